@@ -1,0 +1,1 @@
+"""Datasets (DPPO npz layout, robomimic HDF5), normalization statistics, scripted demos."""
