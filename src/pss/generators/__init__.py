@@ -15,7 +15,12 @@ from pss.generators.config import (
     SamplerConfig,
     architecture,
 )
-from pss.generators.diffusion import DiffusionGenerator, alphas_cumprod, cosine_beta_schedule, ddim_timesteps
+from pss.generators.diffusion import (
+    DiffusionGenerator,
+    alphas_cumprod,
+    cosine_beta_schedule,
+    ddim_timesteps,
+)
 from pss.generators.flow import FlowGenerator, sample_flow_times
 from pss.generators.mlp import DiffusionMLP
 from pss.generators.policy import MLPGenerator

@@ -1,0 +1,329 @@
+"""Behaviour-cloning pretraining of a frozen base (``pss pretrain``), paper Table I settings.
+
+AdamW (lr 1e-4, weight decay 1e-6), batch 256, linear warm-up over 100 optimizer steps then
+cosine decay to ``min_lr``, EMA 0.995 of the weights, 3000 epochs; the checkpoint is selected by
+open-loop action MSE on the validation split (the paper picked epochs 2500 / 3000 that way).
+
+Output folder::
+
+    config.json        resolved config, dataset hash, package version, git revision
+    metrics.jsonl      one line per epoch (train loss, lr) and per validation (val_mse)
+    tb/                TensorBoard events
+    state.pt           everything needed to resume (model, EMA, optimizer, scheduler, epoch)
+    last.pt / best.pt  EMA generators in PSS's checkpoint format (best = lowest val MSE)
+    checkpoints/epoch_XXXX.pt   periodic snapshots
+    normalization.npz  the dataset statistics (DPPO layout)
+
+Every epoch draws its shuffle and noise from a generator seeded by ``(seed, epoch)`` and state is
+saved at epoch boundaries, so a run killed and restarted with the same command continues exactly.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from tqdm.auto import tqdm
+
+import pss
+from pss.data.npz import Dataset, WindowBatches, load_dataset
+from pss.errors import PSSError
+from pss.generators.checkpoint import atomic_torch_save, make_generator, save_generator
+from pss.generators.config import (
+    BackboneConfig,
+    Family,
+    GeneratorConfig,
+    SamplerConfig,
+    architecture,
+)
+from pss.generators.policy import MLPGenerator
+from pss.utils.common import JsonlLog, git_revision, read_json, resolve_device, write_json
+
+# Fields that may change between a run and its resumption without invalidating it.
+_RESUMABLE_CHANGES = {"epochs", "progress", "device", "val_every", "save_every", "snapshot_every"}
+
+
+@dataclass
+class PretrainConfig:
+    """Train a diffusion or flow base on a DPPO-format dataset (train.npz [+ val.npz, normalization.npz])."""
+
+    data: Path
+    """Dataset folder holding train.npz (and optionally val.npz, normalization.npz)."""
+    out: Path
+    """Output folder; rerunning the same command resumes from its state.pt."""
+    family: Family = "diffusion"
+    """Generator family: diffusion (DDPM epsilon + DDIM) or flow (linear path + Euler)."""
+    arch: str = "lift"
+    """Backbone: lift / can (td 16, 512x3), square (td 32, 1024x3, cond [512, 64]), small (256x3)."""
+    horizon: int = 4
+    """Action-chunk length H."""
+    denoising_steps: int | None = None
+    """DDPM steps T (default: the architecture's, 20 or 100)."""
+    ddim_steps: int = 8
+    """Diffusion sampler steps (NFE)."""
+    flow_steps: int = 8
+    """Flow Euler steps (NFE)."""
+    epochs: int = 3000
+    """Passes over all training windows."""
+    batch_size: int = 256
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    warmup_steps: int = 100
+    """Linear learning-rate warm-up, in optimizer steps; cosine decay afterwards."""
+    min_lr: float = 1e-5
+    """Learning rate at the end of the cosine decay."""
+    ema_decay: float = 0.995
+    val_split: float = 0.1
+    """Fraction of trajectories held out when the folder has no val.npz."""
+    val_every: int = 50
+    """Epochs between open-loop validations (and the final epoch)."""
+    val_windows: int = 2048
+    """Validation windows decoded per validation (evenly spaced, fixed noise)."""
+    save_every: int = 25
+    """Epochs between resumable state saves."""
+    snapshot_every: int = 500
+    """Epochs between kept snapshots in checkpoints/ (0 = none)."""
+    seed: int = 0
+    device: str = "auto"
+    """auto, cpu, cuda or cuda:N."""
+    task: str = ""
+    """Task the data came from (recorded in the checkpoint; eval refuses a mismatched task)."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+def generator_config(cfg: PretrainConfig, obs_dim: int, action_dim: int) -> GeneratorConfig:
+    """Resolve the architecture name and overrides into a :class:`GeneratorConfig`."""
+    arch = architecture(cfg.arch)
+    t = cfg.denoising_steps or arch["denoising_steps"]
+    return GeneratorConfig(
+        family=cfg.family,
+        backbone=BackboneConfig(
+            obs_dim=obs_dim,
+            horizon=cfg.horizon,
+            action_dim=action_dim,
+            time_dim=arch["time_dim"],
+            mlp_dims=tuple(arch["mlp_dims"]),
+            cond_mlp_dims=tuple(arch["cond_mlp_dims"]),
+        ),
+        sampler=SamplerConfig(denoising_steps=t, ddim_steps=cfg.ddim_steps, flow_steps=cfg.flow_steps),
+    )
+
+
+def _validate(cfg: PretrainConfig) -> None:
+    checks = [
+        ("epochs", cfg.epochs >= 1, "an integer >= 1"),
+        ("batch_size", cfg.batch_size >= 1, "an integer >= 1"),
+        ("horizon", cfg.horizon >= 1, "an integer >= 1"),
+        ("lr", cfg.lr > 0, "a positive number"),
+        ("min_lr", 0 <= cfg.min_lr <= cfg.lr, "a number in [0, lr]"),
+        ("ema_decay", 0 <= cfg.ema_decay < 1, "a number in [0, 1)"),
+        ("val_every", cfg.val_every >= 1, "an integer >= 1"),
+        ("save_every", cfg.save_every >= 1, "an integer >= 1"),
+        ("warmup_steps", cfg.warmup_steps >= 0, "an integer >= 0"),
+    ]
+    for name, ok, expected in checks:
+        if not ok:
+            raise PSSError(f"field '{name}' must be {expected}, got {getattr(cfg, name)!r}")
+
+
+def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
+    """Multiplier of the base lr at optimizer step ``step``: linear warm-up, then cosine."""
+    if warmup > 0 and step < warmup:
+        return (step + 1) / warmup
+    span = max(1, total - warmup)
+    progress = min(1.0, (step - warmup) / span)
+    return min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def _config_record(cfg: PretrainConfig, gcfg: GeneratorConfig, ds: Dataset) -> dict:
+    return {
+        "pretrain": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
+        "generator": gcfg.to_dict(),
+        "dataset": {
+            "source": ds.source,
+            "hash": ds.content_hash,
+            "train_trajectories": ds.train.n_traj,
+            "train_steps": ds.train.n_steps,
+            "val_trajectories": ds.val.n_traj,
+            "val_from": ds.val_from,
+        },
+        "pss_version": pss.__version__,
+        "git_revision": git_revision(),
+    }
+
+
+def _check_resumable(saved: dict, now: dict) -> None:
+    a, b = saved.get("pretrain", {}), now["pretrain"]
+    diff = sorted(k for k in set(a) | set(b) if k not in _RESUMABLE_CHANGES and a.get(k) != b.get(k))
+    if saved.get("dataset", {}).get("hash") != now["dataset"]["hash"]:
+        diff.append("dataset contents")
+    if diff:
+        raise PSSError(
+            f"output folder already holds a run with different {diff}; "
+            "use a new --out or delete the folder to start over"
+        )
+
+
+class _EMA:
+    """Exponential moving average of a network's floating tensors (paper: decay 0.995)."""
+
+    def __init__(self, net: torch.nn.Module, decay: float) -> None:
+        self.net = copy.deepcopy(net).eval()
+        for p in self.net.parameters():
+            p.requires_grad_(False)
+        self.decay = decay
+
+    @torch.no_grad()
+    def update(self, net: torch.nn.Module) -> None:
+        src = [p.detach() for p in net.parameters()]
+        dst = list(self.net.parameters())
+        torch._foreach_lerp_(dst, src, 1.0 - self.decay)
+
+
+def pretrain(cfg: PretrainConfig) -> Path:
+    """Run (or resume) pretraining; returns the path of the selected (best) checkpoint."""
+    _validate(cfg)
+    device = resolve_device(cfg.device)
+    ds = load_dataset(cfg.data, cfg.val_split, cfg.seed)
+    gcfg = generator_config(cfg, ds.obs_dim, ds.action_dim)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    record = _config_record(cfg, gcfg, ds)
+    state_path = out / "state.pt"
+    if state_path.exists() and (out / "config.json").exists():
+        _check_resumable(read_json(out / "config.json"), record)
+    write_json(out / "config.json", record)
+    ds.normalization.save(out / "normalization.npz")
+
+    train = WindowBatches(ds.train, cfg.horizon, device)
+    val = WindowBatches(ds.val, cfg.horizon, device)
+    if len(train) == 0:
+        raise PSSError(f"dataset '{cfg.data}' has no trajectory of at least horizon={cfg.horizon} steps")
+
+    torch.manual_seed(cfg.seed)
+    model: MLPGenerator = make_generator(gcfg, device=device)
+    net = model.network.train()
+    ema = _EMA(net, cfg.ema_decay)
+    ema_gen = make_generator(gcfg, normalization=ds.normalization, device=device)
+    ema_gen.network = ema.net
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    steps_per_epoch = math.ceil(len(train) / cfg.batch_size)
+    total = steps_per_epoch * cfg.epochs
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: lr_factor(s, cfg.warmup_steps, total, cfg.min_lr / cfg.lr)
+    )
+
+    start_epoch, step, best_val, best_epoch = 0, 0, math.inf, -1
+    if state_path.exists():
+        st = torch.load(state_path, map_location=device, weights_only=False)
+        net.load_state_dict(st["model"])
+        ema.net.load_state_dict(st["ema"])
+        opt.load_state_dict(st["optimizer"])
+        sched.load_state_dict(st["scheduler"])
+        start_epoch, step = st["epoch"], st["step"]
+        best_val, best_epoch = st["best_val"], st["best_epoch"]
+
+    # Fixed validation windows and noise, so val MSE is comparable across epochs.
+    n_val = min(len(val), cfg.val_windows)
+    val_idx = torch.linspace(0, max(len(val) - 1, 0), n_val, device=device).round().long() if n_val else None
+    val_noise = torch.randn(
+        n_val, gcfg.backbone.noise_dim, generator=torch.Generator().manual_seed(cfg.seed + 7)
+    ).to(device)
+
+    log = JsonlLog(out / "metrics.jsonl")
+    log.truncate("epoch", start_epoch)
+    from torch.utils.tensorboard import SummaryWriter
+
+    tb = SummaryWriter(str(out / "tb"))
+    base_meta = {
+        "task": cfg.task,
+        "dataset": ds.source,
+        "dataset_hash": ds.content_hash,
+        "train_trajectories": ds.train.n_traj,
+        "pss_version": pss.__version__,
+    }
+
+    def save_state(epoch: int) -> None:
+        atomic_torch_save(
+            {
+                "model": net.state_dict(),
+                "ema": ema.net.state_dict(),
+                "optimizer": opt.state_dict(),
+                "scheduler": sched.state_dict(),
+                "epoch": epoch,
+                "step": step,
+                "best_val": best_val,
+                "best_epoch": best_epoch,
+            },
+            state_path,
+        )
+
+    def meta(epoch: int, extra: dict) -> dict:
+        return {**base_meta, "epoch": epoch, "optimizer_steps": step, "epochs_planned": cfg.epochs, **extra}
+
+    bar = tqdm(
+        total=cfg.epochs, initial=start_epoch, desc=f"pretrain {cfg.family}", unit="epoch",
+        disable=not cfg.progress, dynamic_ncols=True,
+    )
+    last_loss = float("nan")
+    val_mse = float("nan")
+    t0 = time.time()
+    steps_at_t0 = step
+    try:
+        for epoch in range(start_epoch, cfg.epochs):
+            gen_cpu = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)
+            gen_dev = torch.Generator(device=device).manual_seed(cfg.seed * 1_000_003 + epoch + 1)
+            perm = torch.randperm(len(train), generator=gen_cpu).to(device)
+            loss_sum = 0.0
+            for b in range(steps_per_epoch):
+                obs, act = train.get(perm[b * cfg.batch_size : (b + 1) * cfg.batch_size])
+                loss = model.loss(act, obs, generator=gen_dev)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                sched.step()
+                ema.update(net)
+                step += 1
+                loss_sum += float(loss.detach())
+            last_loss = loss_sum / steps_per_epoch
+            done = epoch + 1
+            lr = opt.param_groups[0]["lr"]
+            log.write(event="train", epoch=done, step=step, loss=last_loss, lr=lr)
+            tb.add_scalar("train/loss", last_loss, done)
+            tb.add_scalar("train/lr", lr, done)
+            is_last = done == cfg.epochs
+            if n_val and (done % cfg.val_every == 0 or is_last):
+                obs_v, act_v = val.get(val_idx)
+                pred = ema_gen.decode(obs_v, val_noise)
+                val_mse = float(((pred - act_v) ** 2).mean())
+                log.write(event="val", epoch=done, step=step, val_mse=val_mse)
+                tb.add_scalar("val/action_mse", val_mse, done)
+                if val_mse < best_val:
+                    best_val, best_epoch = val_mse, done
+                    save_generator(ema_gen, out / "best.pt", meta(done, {"val_mse": val_mse, "train_loss": last_loss}))
+            if done % cfg.save_every == 0 or is_last:
+                save_generator(ema_gen, out / "last.pt", meta(done, {"val_mse": val_mse, "train_loss": last_loss}))
+                save_state(done)
+            if cfg.snapshot_every and done % cfg.snapshot_every == 0:
+                save_generator(ema_gen, out / "checkpoints" / f"epoch_{done:05d}.pt", meta(done, {"val_mse": val_mse}))
+            elapsed = max(time.time() - t0, 1e-9)
+            bar.set_postfix(loss=f"{last_loss:.4f}", val_mse=f"{val_mse:.4f}", steps_s=f"{(step - steps_at_t0) / elapsed:.0f}")
+            bar.update(1)
+    finally:
+        bar.close()
+        tb.close()
+    if not n_val:
+        # No validation data: the last checkpoint is the selected one.
+        save_generator(ema_gen, out / "best.pt", meta(cfg.epochs, {"val_mse": None, "train_loss": last_loss, "selected_by": "last (no validation data)"}))
+    write_json(
+        out / "summary.json",
+        {"epochs": cfg.epochs, "optimizer_steps": step, "final_train_loss": last_loss, "best_val_mse": None if not n_val else best_val,
+         "best_epoch": best_epoch if n_val else cfg.epochs, "wall_s_this_session": time.time() - t0},
+    )
+    return out / "best.pt"
