@@ -62,8 +62,12 @@ def write_dppo_dataset(
 
     def dump(name, s, a, ls):
         np.savez_compressed(
-            directory / name, states=s.astype(np.float32), actions=a.astype(np.float32),
-            rewards=np.zeros(len(s), np.float32), terminals=np.zeros(len(s), bool), traj_lengths=ls,
+            directory / name,
+            states=s.astype(np.float32),
+            actions=a.astype(np.float32),
+            rewards=np.zeros(len(s), np.float32),
+            terminals=np.zeros(len(s), bool),
+            traj_lengths=ls,
         )
 
     dump("train.npz", S[:cut], A[:cut], lengths[:n_tr])

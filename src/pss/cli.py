@@ -33,7 +33,9 @@ def run_info(args: InfoArgs) -> None:
     from pss.generators import load_generator
     from pss.utils.common import dumps
 
-    gen = load_generator(args.checkpoint, denoising_steps=args.denoising_steps, normalization=args.normalization)
+    gen = load_generator(
+        args.checkpoint, denoising_steps=args.denoising_steps, normalization=args.normalization
+    )
     d = gen.describe()
     d["checkpoint"] = str(args.checkpoint)
     if args.json:
@@ -43,11 +45,23 @@ def run_info(args: InfoArgs) -> None:
     from rich.table import Table
 
     t = Table(title=str(args.checkpoint), show_header=False)
-    for k in ("family", "obs_dim", "noise_dim", "horizon", "action_dim", "nfe", "parameters", "has_normalization"):
+    for k in (
+        "family",
+        "obs_dim",
+        "noise_dim",
+        "horizon",
+        "action_dim",
+        "nfe",
+        "parameters",
+        "has_normalization",
+    ):
         t.add_row(k, str(d[k]))
     s = d["config"]["sampler"]
     if d["family"] == "diffusion":
-        t.add_row("sampler", f"DDIM {s['ddim_steps']} steps of DDPM T={s['denoising_steps']}, x0 clamp {s['denoised_clip']}")
+        t.add_row(
+            "sampler",
+            f"DDIM {s['ddim_steps']} steps of DDPM T={s['denoising_steps']}, x0 clamp {s['denoised_clip']}",
+        )
     else:
         t.add_row("sampler", f"Euler {s['flow_steps']} steps, time scale {s['flow_time_scale']}")
     for k, v in d["metadata"].items():

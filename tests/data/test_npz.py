@@ -88,6 +88,11 @@ def test_unnormalized_arrays_with_stats_file_are_refused(tmp_path):
 def test_length_mismatch_is_reported(tmp_path):
     d = tmp_path / "bad"
     d.mkdir()
-    np.savez(d / "train.npz", states=np.zeros((3, 2)), actions=np.zeros((3, 1)), traj_lengths=np.array([4]))
+    np.savez(
+        d / "train.npz",
+        states=np.zeros((3, 2)),
+        actions=np.zeros((3, 1)),
+        traj_lengths=np.array([4]),
+    )
     with pytest.raises(DatasetError, match="traj_lengths sum to 4"):
         load_dataset(d)

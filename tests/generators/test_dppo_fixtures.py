@@ -58,7 +58,8 @@ def test_normalization_file_is_read(dppo_fixtures):
     # a statistics file of the wrong width is refused
     with pytest.raises(CheckpointError, match="obs_dim"):
         load_dppo_checkpoint(
-            dppo_fixtures / "square_state_5000.pt", normalization=dppo_fixtures / "lift_normalization.npz"
+            dppo_fixtures / "square_state_5000.pt",
+            normalization=dppo_fixtures / "lift_normalization.npz",
         )
 
 
@@ -72,4 +73,7 @@ def test_mismatch_lists_missing_and_unexpected_keys(dppo_fixtures, tmp_path):
     with pytest.raises(CheckpointError) as e:
         make_generator(GeneratorConfig(), sd)
     msg = str(e.value)
-    assert "missing keys ['time_embedding.1.bias']" in msg and "unexpected keys ['extra.weight']" in msg
+    assert (
+        "missing keys ['time_embedding.1.bias']" in msg
+        and "unexpected keys ['extra.weight']" in msg
+    )

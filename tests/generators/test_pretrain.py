@@ -13,8 +13,20 @@ from pss.utils.common import read_json
 
 
 def small_cfg(data, out, **kw):
-    base = dict(data=data, out=out, arch="small", epochs=6, batch_size=64, val_every=2, save_every=2,
-                snapshot_every=0, progress=False, device="cpu", task="synthetic", warmup_steps=5)
+    base = dict(
+        data=data,
+        out=out,
+        arch="small",
+        epochs=6,
+        batch_size=64,
+        val_every=2,
+        save_every=2,
+        snapshot_every=0,
+        progress=False,
+        device="cpu",
+        task="synthetic",
+        warmup_steps=5,
+    )
     base.update(kw)
     return PretrainConfig(**base)
 
@@ -31,7 +43,14 @@ def test_tiny_training_run_lowers_the_loss(tiny_dataset, tmp_path, family):
     assert np.mean(losses[-3:]) < 0.7 * np.mean(losses[:2])
     vals = [m["val_mse"] for m in read_metrics(out) if m["event"] == "val"]
     assert len(vals) == 6 and min(vals) < vals[0]
-    for name in ("config.json", "state.pt", "last.pt", "best.pt", "normalization.npz", "summary.json"):
+    for name in (
+        "config.json",
+        "state.pt",
+        "last.pt",
+        "best.pt",
+        "normalization.npz",
+        "summary.json",
+    ):
         assert (out / name).exists(), name
     gen = load_generator(best)
     assert gen.family == family and gen.metadata["task"] == "synthetic"
@@ -70,7 +89,10 @@ def test_killed_run_resumes_to_the_same_result(tiny_dataset, tmp_path, monkeypat
     monkeypatch.setattr(npz.WindowBatches, "get", real_get)
     assert torch.load(part / "state.pt", weights_only=False)["epoch"] == 4
     pretrain(small_cfg(tiny_dataset, part, epochs=6))  # the same command resumes
-    a, b = torch.load(full / "last.pt", weights_only=False), torch.load(part / "last.pt", weights_only=False)
+    a, b = (
+        torch.load(full / "last.pt", weights_only=False),
+        torch.load(part / "last.pt", weights_only=False),
+    )
     for k in a["ema"]:
         torch.testing.assert_close(a["ema"][k], b["ema"][k], atol=1e-6, rtol=0)
     la = {m["epoch"]: m["loss"] for m in read_metrics(full) if m["event"] == "train"}
@@ -99,8 +121,24 @@ def test_lr_schedule_warmup_then_cosine():
 
 def test_cli_pretrain_and_info_json(tiny_dataset, tmp_path, capsys):
     out = tmp_path / "cli"
-    rc = main(["pretrain", "--data", str(tiny_dataset), "--out", str(out), "--arch", "small",
-               "--epochs", "2", "--no-progress", "--device", "cpu", "--family", "flow"])
+    rc = main(
+        [
+            "pretrain",
+            "--data",
+            str(tiny_dataset),
+            "--out",
+            str(out),
+            "--arch",
+            "small",
+            "--epochs",
+            "2",
+            "--no-progress",
+            "--device",
+            "cpu",
+            "--family",
+            "flow",
+        ]
+    )
     assert rc == 0
     capsys.readouterr()
     assert main(["info", str(out / "best.pt"), "--json"]) == 0
@@ -116,7 +154,10 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert main(["info", str(tmp_path / "nope.pt")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("pss: error:") and "does not exist" in err and "\n" not in err
-    assert main(["pretrain", "--data", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    assert (
+        main(["pretrain", "--data", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress"])
+        == 2
+    )
     assert "train.npz" in capsys.readouterr().err
 
 

@@ -38,7 +38,9 @@ class Oracle(torch.nn.Module):
 
 
 def gen_of(family, fn=None, **sampler):
-    g = make_generator(GeneratorConfig(family=family, backbone=SMALL, sampler=SamplerConfig(**sampler)))
+    g = make_generator(
+        GeneratorConfig(family=family, backbone=SMALL, sampler=SamplerConfig(**sampler))
+    )
     if fn is not None:
         g.network = Oracle(g.network, fn)
     return g
@@ -125,7 +127,9 @@ def test_fast_path_equals_dppo_forward(family):
     prep = g.network.prepare(obs, times)
     for k in range(2):
         ref = g.network(x, times[k].expand(6), obs).reshape(6, -1)
-        torch.testing.assert_close(g.network.step(x.reshape(6, -1), k, prep), ref, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(
+            g.network.step(x.reshape(6, -1), k, prep), ref, atol=1e-5, rtol=1e-5
+        )
 
 
 def test_sample_draws_prior_noise_reproducibly():
@@ -141,7 +145,11 @@ def test_sample_draws_prior_noise_reproducibly():
     "obs,noise,match",
     [
         (torch.zeros(2, 4), torch.zeros(2, 12), r"'obs' must have shape \[B, 5\], got \[2, 4\]"),
-        (torch.zeros(2, 5), torch.zeros(3, 12), r"'noise' must have shape \[2, 12\], got \[3, 12\]"),
+        (
+            torch.zeros(2, 5),
+            torch.zeros(3, 12),
+            r"'noise' must have shape \[2, 12\], got \[3, 12\]",
+        ),
         (torch.zeros(2, 5), torch.zeros(2, 4, 3), r"'noise' must have shape \[2, 12\]"),
         (torch.zeros(5), torch.zeros(1, 12), r"'obs' must have shape"),
         (torch.zeros(2, 5, dtype=torch.int64), torch.zeros(2, 12), r"'obs' must be a floating"),

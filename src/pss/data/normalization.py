@@ -88,7 +88,9 @@ class Normalization:
 
     # ------------------------------------------------------------------ maps
     def normalize_obs(self, obs: np.ndarray) -> np.ndarray:
-        return (2.0 * (obs - self.obs_min) / (self.obs_max - self.obs_min + EPS) - 1.0).astype(np.float32)
+        return (2.0 * (obs - self.obs_min) / (self.obs_max - self.obs_min + EPS) - 1.0).astype(
+            np.float32
+        )
 
     def normalize_action(self, action: np.ndarray) -> np.ndarray:
         return (
@@ -129,6 +131,8 @@ class Normalization:
     def load(cls, path: str | Path) -> Normalization:
         path = Path(path)
         if not path.is_file():
-            raise PSSError(f"normalization file '{path}' does not exist (expected DPPO's normalization.npz)")
+            raise PSSError(
+                f"normalization file '{path}' does not exist (expected DPPO's normalization.npz)"
+            )
         with np.load(path) as f:
             return cls.from_dict({k: f[k] for k in f.files})

@@ -81,7 +81,11 @@ class Trajectories:
     def select(self, traj_indices: np.ndarray) -> Trajectories:
         """The trajectories at ``traj_indices`` (in that order)."""
         off = self.offsets
-        rows = np.concatenate([np.arange(off[i], off[i + 1]) for i in traj_indices]) if len(traj_indices) else np.zeros(0, np.int64)
+        rows = (
+            np.concatenate([np.arange(off[i], off[i + 1]) for i in traj_indices])
+            if len(traj_indices)
+            else np.zeros(0, np.int64)
+        )
         return Trajectories(
             self.states[rows],
             self.actions[rows],
@@ -98,7 +102,10 @@ class Trajectories:
     @staticmethod
     def concat(parts: list[Trajectories]) -> Trajectories:
         return Trajectories(
-            *(np.concatenate([getattr(p, k) for p in parts]) for k in ("states", "actions", "rewards", "terminals", "traj_lengths"))
+            *(
+                np.concatenate([getattr(p, k) for p in parts])
+                for k in ("states", "actions", "rewards", "terminals", "traj_lengths")
+            )
         )
 
 
@@ -121,8 +128,14 @@ def load_npz(path: str | Path) -> Trajectories:
         states = np.asarray(f["states"], dtype=np.float32)
         actions = np.asarray(f["actions"], dtype=np.float32)
         n = states.shape[0]
-        rewards = np.asarray(f["rewards"], dtype=np.float32) if "rewards" in f.files else np.zeros(n, np.float32)
-        terminals = np.asarray(f["terminals"], dtype=bool) if "terminals" in f.files else np.zeros(n, bool)
+        rewards = (
+            np.asarray(f["rewards"], dtype=np.float32)
+            if "rewards" in f.files
+            else np.zeros(n, np.float32)
+        )
+        terminals = (
+            np.asarray(f["terminals"], dtype=bool) if "terminals" in f.files else np.zeros(n, bool)
+        )
         lengths = np.asarray(f["traj_lengths"], dtype=np.int64).reshape(-1)
     for name, arr in (("states", states), ("actions", actions)):
         if not np.all(np.isfinite(arr)):
@@ -160,7 +173,9 @@ def window_starts(traj_lengths: np.ndarray, horizon: int) -> np.ndarray:
     return np.concatenate(starts) if starts else np.zeros(0, np.int64)
 
 
-def split_trajectories(n_traj: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def split_trajectories(
+    n_traj: int, val_fraction: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Seeded split of whole trajectories: ``(train_idx, val_idx)``, each sorted."""
     if not 0.0 <= val_fraction < 1.0:
         raise DatasetError(f"val_split must be in [0, 1), got {val_fraction}")
@@ -234,7 +249,9 @@ def load_dataset(directory: str | Path, val_split: float = 0.1, seed: int = 0) -
         )
 
         def _norm(t: Trajectories) -> Trajectories:
-            return replace(t, states=norm.normalize_obs(t.states), actions=norm.normalize_action(t.actions))
+            return replace(
+                t, states=norm.normalize_obs(t.states), actions=norm.normalize_action(t.actions)
+            )
 
         train = _norm(train)
         val = _norm(val) if val is not None else None
@@ -258,7 +275,9 @@ def load_dataset(directory: str | Path, val_split: float = 0.1, seed: int = 0) -
 class WindowBatches:
     """Random access to ``(obs [B, obs_dim], chunk [B, H, A])`` training windows as tensors."""
 
-    def __init__(self, traj: Trajectories, horizon: int, device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self, traj: Trajectories, horizon: int, device: torch.device | str = "cpu"
+    ) -> None:
         self.horizon = horizon
         self.states = torch.as_tensor(traj.states, dtype=torch.float32, device=device)
         self.actions = torch.as_tensor(traj.actions, dtype=torch.float32, device=device)

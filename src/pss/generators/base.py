@@ -83,9 +83,7 @@ def as_batch(
     return t
 
 
-def check_decode_inputs(
-    gen: Generator, obs: ArrayLike, noise: ArrayLike
-) -> tuple[Tensor, Tensor]:
+def check_decode_inputs(gen: Generator, obs: ArrayLike, noise: ArrayLike) -> tuple[Tensor, Tensor]:
     """Validate ``obs [B, obs_dim]`` and ``noise [B, D]`` for ``gen``; return device tensors."""
     o = as_batch(obs, "obs", gen.obs_dim, device=gen.device)
     w = as_batch(noise, "noise", gen.noise_dim, device=gen.device, batch=o.shape[0])

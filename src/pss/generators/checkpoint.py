@@ -54,7 +54,9 @@ def make_generator(
 ) -> MLPGenerator:
     """Build the generator of ``config.family``; load ``state_dict`` strictly if given."""
     if config.family not in _FAMILIES:
-        raise CheckpointError(f"unknown generator family '{config.family}'; known: {sorted(_FAMILIES)}")
+        raise CheckpointError(
+            f"unknown generator family '{config.family}'; known: {sorted(_FAMILIES)}"
+        )
     net = build_network(config)
     if state_dict is not None:
         load_strict(net, state_dict)
@@ -106,7 +108,9 @@ def atomic_torch_save(obj: Any, path: str | Path) -> None:
 
 
 # ---------------------------------------------------------------------------------- DPPO
-def strip_prefix(state_dict: dict[str, torch.Tensor], prefix: str = "network.") -> dict[str, torch.Tensor]:
+def strip_prefix(
+    state_dict: dict[str, torch.Tensor], prefix: str = "network."
+) -> dict[str, torch.Tensor]:
     """Drop DPPO's ``network.`` prefix; keys without it are kept as they are."""
     return {k[len(prefix) :] if k.startswith(prefix) else k: v for k, v in state_dict.items()}
 
@@ -134,9 +138,7 @@ def infer_dppo_backbone(state_dict: dict[str, torch.Tensor], action_dim: int = 7
             first = ws[0]
             mlp_dims = tuple(w.shape[0] for w in ws[:-1])
             out = ws[-1].shape[0]
-        cond = sorted(
-            {int(k.split(".")[2]) for k in sd if k.startswith("cond_mlp.moduleList.")}
-        )
+        cond = sorted({int(k.split(".")[2]) for k in sd if k.startswith("cond_mlp.moduleList.")})
         cond_dims = tuple(sd[f"cond_mlp.moduleList.{i}.linear_1.weight"].shape[0] for i in cond)
         if cond_dims:
             obs_dim = sd["cond_mlp.moduleList.0.linear_1.weight"].shape[1]
@@ -178,7 +180,9 @@ def load_dppo_checkpoint(
     ck = _torch_load(path)
     key = "ema" if use_ema and "ema" in ck else "model"
     if key not in ck:
-        raise CheckpointError(f"'{path}': a DPPO checkpoint must hold 'ema' or 'model', found {sorted(ck)}")
+        raise CheckpointError(
+            f"'{path}': a DPPO checkpoint must hold 'ema' or 'model', found {sorted(ck)}"
+        )
     norm = _as_normalization(normalization, path)
     sd = strip_prefix(ck[key])
     backbone = infer_dppo_backbone(sd, action_dim=norm.action_dim if norm else 7)
@@ -204,7 +208,9 @@ def load_dppo_checkpoint(
     return gen
 
 
-def _as_normalization(norm: str | Path | Normalization | None, ck_path: str | Path) -> Normalization | None:
+def _as_normalization(
+    norm: str | Path | Normalization | None, ck_path: str | Path
+) -> Normalization | None:
     if isinstance(norm, Normalization):
         return norm
     if norm is not None:

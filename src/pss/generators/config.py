@@ -88,13 +88,17 @@ class GeneratorConfig:
                 sampler=SamplerConfig(**d["sampler"]),
             )
         except (KeyError, TypeError) as e:
-            raise PSSError(f"generator config is malformed ({e}); expected family/backbone/sampler") from e
+            raise PSSError(
+                f"generator config is malformed ({e}); expected family/backbone/sampler"
+            ) from e
 
 
 ARCHITECTURES: dict[str, dict[str, Any]] = {
     "lift": dict(time_dim=16, mlp_dims=(512, 512, 512), cond_mlp_dims=(), denoising_steps=20),
     "can": dict(time_dim=16, mlp_dims=(512, 512, 512), cond_mlp_dims=(), denoising_steps=20),
-    "square": dict(time_dim=32, mlp_dims=(1024, 1024, 1024), cond_mlp_dims=(512, 64), denoising_steps=100),
+    "square": dict(
+        time_dim=32, mlp_dims=(1024, 1024, 1024), cond_mlp_dims=(512, 64), denoising_steps=100
+    ),
     # A smaller backbone for CPU-scale experiments (Fetch, smoke tests): same module layout.
     "small": dict(time_dim=16, mlp_dims=(256, 256, 256), cond_mlp_dims=(), denoising_steps=20),
 }

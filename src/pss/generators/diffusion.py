@@ -43,7 +43,9 @@ def alphas_cumprod(timesteps: int) -> Tensor:
 def ddim_timesteps(timesteps: int, ddim_steps: int) -> Tensor:
     """Leading spacing, largest first: ``[K]`` int64, e.g. T=20, K=8 -> 14, 12, ..., 0."""
     if not 1 <= ddim_steps <= timesteps:
-        raise ValueError(f"ddim_steps must be in [1, denoising_steps={timesteps}], got {ddim_steps}")
+        raise ValueError(
+            f"ddim_steps must be in [1, denoising_steps={timesteps}], got {ddim_steps}"
+        )
     return torch.flip(torch.arange(ddim_steps) * (timesteps // ddim_steps), [0])
 
 
@@ -94,11 +96,16 @@ class DiffusionGenerator(MLPGenerator):
             prep = self.network.prepare(o, self._times[:1])
             return self.network.step(w, 0, prep).view(-1, self.horizon, self.action_dim)
 
-    def loss(self, actions: Tensor, obs: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    def loss(
+        self, actions: Tensor, obs: Tensor, generator: torch.Generator | None = None
+    ) -> Tensor:
         """``E_{t, eps} || eps - eps_theta(sqrt(ac_t) x0 + sqrt(1 - ac_t) eps, t, s) ||^2``."""
         b = actions.shape[0]
         T = self.config.sampler.denoising_steps
         t = torch.randint(0, T, (b,), device=actions.device, generator=generator)
         eps = torch.randn(actions.shape, device=actions.device, generator=generator)
-        x_t = self._train_sqrt_ac[t].view(b, 1, 1) * actions + self._train_sqrt_1mac[t].view(b, 1, 1) * eps
+        x_t = (
+            self._train_sqrt_ac[t].view(b, 1, 1) * actions
+            + self._train_sqrt_1mac[t].view(b, 1, 1) * eps
+        )
         return F.mse_loss(self.network(x_t, t, obs), eps)

@@ -37,7 +37,9 @@ class FlowGenerator(MLPGenerator):
         if k < 1:
             raise ValueError(f"flow_steps must be >= 1, got {k}")
         self._dt = 1.0 / k
-        self._times = torch.arange(k, dtype=torch.float32, device=self.device) * (s.flow_time_scale / k)
+        self._times = torch.arange(k, dtype=torch.float32, device=self.device) * (
+            s.flow_time_scale / k
+        )
 
     def _decode(self, obs: Tensor, noise: Tensor) -> Tensor:
         net = self.network
@@ -48,7 +50,9 @@ class FlowGenerator(MLPGenerator):
         clip = self.config.sampler.clip
         return x.clamp_(-clip, clip).view(-1, self.horizon, self.action_dim)
 
-    def loss(self, actions: Tensor, obs: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    def loss(
+        self, actions: Tensor, obs: Tensor, generator: torch.Generator | None = None
+    ) -> Tensor:
         """``E || v_theta(x_tau, tau, s) - (a - w) ||^2`` on the linear path."""
         b = actions.shape[0]
         tau = sample_flow_times(b, generator, actions.device)

@@ -69,7 +69,9 @@ class MLPGenerator:
         """``obs [B, obs_dim], noise [B, D] -> [B, H, A]``; inputs already validated."""
         raise NotImplementedError
 
-    def loss(self, actions: Tensor, obs: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    def loss(
+        self, actions: Tensor, obs: Tensor, generator: torch.Generator | None = None
+    ) -> Tensor:
         """Training loss of the backbone on ``actions [B, H, A]`` given ``obs [B, obs_dim]``."""
         raise NotImplementedError
 

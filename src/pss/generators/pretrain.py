@@ -111,7 +111,9 @@ def generator_config(cfg: PretrainConfig, obs_dim: int, action_dim: int) -> Gene
             mlp_dims=tuple(arch["mlp_dims"]),
             cond_mlp_dims=tuple(arch["cond_mlp_dims"]),
         ),
-        sampler=SamplerConfig(denoising_steps=t, ddim_steps=cfg.ddim_steps, flow_steps=cfg.flow_steps),
+        sampler=SamplerConfig(
+            denoising_steps=t, ddim_steps=cfg.ddim_steps, flow_steps=cfg.flow_steps
+        ),
     )
 
 
@@ -143,7 +145,9 @@ def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
 
 def _config_record(cfg: PretrainConfig, gcfg: GeneratorConfig, ds: Dataset) -> dict:
     return {
-        "pretrain": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
+        "pretrain": {
+            k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()
+        },
         "generator": gcfg.to_dict(),
         "dataset": {
             "source": ds.source,
@@ -160,7 +164,9 @@ def _config_record(cfg: PretrainConfig, gcfg: GeneratorConfig, ds: Dataset) -> d
 
 def _check_resumable(saved: dict, now: dict) -> None:
     a, b = saved.get("pretrain", {}), now["pretrain"]
-    diff = sorted(k for k in set(a) | set(b) if k not in _RESUMABLE_CHANGES and a.get(k) != b.get(k))
+    diff = sorted(
+        k for k in set(a) | set(b) if k not in _RESUMABLE_CHANGES and a.get(k) != b.get(k)
+    )
     if saved.get("dataset", {}).get("hash") != now["dataset"]["hash"]:
         diff.append("dataset contents")
     if diff:
@@ -204,7 +210,9 @@ def pretrain(cfg: PretrainConfig) -> Path:
     train = WindowBatches(ds.train, cfg.horizon, device)
     val = WindowBatches(ds.val, cfg.horizon, device)
     if len(train) == 0:
-        raise PSSError(f"dataset '{cfg.data}' has no trajectory of at least horizon={cfg.horizon} steps")
+        raise PSSError(
+            f"dataset '{cfg.data}' has no trajectory of at least horizon={cfg.horizon} steps"
+        )
 
     torch.manual_seed(cfg.seed)
     model: MLPGenerator = make_generator(gcfg, device=device)
@@ -231,7 +239,11 @@ def pretrain(cfg: PretrainConfig) -> Path:
 
     # Fixed validation windows and noise, so val MSE is comparable across epochs.
     n_val = min(len(val), cfg.val_windows)
-    val_idx = torch.linspace(0, max(len(val) - 1, 0), n_val, device=device).round().long() if n_val else None
+    val_idx = (
+        torch.linspace(0, max(len(val) - 1, 0), n_val, device=device).round().long()
+        if n_val
+        else None
+    )
     val_noise = torch.randn(
         n_val, gcfg.backbone.noise_dim, generator=torch.Generator().manual_seed(cfg.seed + 7)
     ).to(device)
@@ -265,11 +277,21 @@ def pretrain(cfg: PretrainConfig) -> Path:
         )
 
     def meta(epoch: int, extra: dict) -> dict:
-        return {**base_meta, "epoch": epoch, "optimizer_steps": step, "epochs_planned": cfg.epochs, **extra}
+        return {
+            **base_meta,
+            "epoch": epoch,
+            "optimizer_steps": step,
+            "epochs_planned": cfg.epochs,
+            **extra,
+        }
 
     bar = tqdm(
-        total=cfg.epochs, initial=start_epoch, desc=f"pretrain {cfg.family}", unit="epoch",
-        disable=not cfg.progress, dynamic_ncols=True,
+        total=cfg.epochs,
+        initial=start_epoch,
+        desc=f"pretrain {cfg.family}",
+        unit="epoch",
+        disable=not cfg.progress,
+        dynamic_ncols=True,
     )
     last_loss = float("nan")
     val_mse = float("nan")
@@ -306,24 +328,57 @@ def pretrain(cfg: PretrainConfig) -> Path:
                 tb.add_scalar("val/action_mse", val_mse, done)
                 if val_mse < best_val:
                     best_val, best_epoch = val_mse, done
-                    save_generator(ema_gen, out / "best.pt", meta(done, {"val_mse": val_mse, "train_loss": last_loss}))
+                    save_generator(
+                        ema_gen,
+                        out / "best.pt",
+                        meta(done, {"val_mse": val_mse, "train_loss": last_loss}),
+                    )
             if done % cfg.save_every == 0 or is_last:
-                save_generator(ema_gen, out / "last.pt", meta(done, {"val_mse": val_mse, "train_loss": last_loss}))
+                save_generator(
+                    ema_gen,
+                    out / "last.pt",
+                    meta(done, {"val_mse": val_mse, "train_loss": last_loss}),
+                )
                 save_state(done)
             if cfg.snapshot_every and done % cfg.snapshot_every == 0:
-                save_generator(ema_gen, out / "checkpoints" / f"epoch_{done:05d}.pt", meta(done, {"val_mse": val_mse}))
+                save_generator(
+                    ema_gen,
+                    out / "checkpoints" / f"epoch_{done:05d}.pt",
+                    meta(done, {"val_mse": val_mse}),
+                )
             elapsed = max(time.time() - t0, 1e-9)
-            bar.set_postfix(loss=f"{last_loss:.4f}", val_mse=f"{val_mse:.4f}", steps_s=f"{(step - steps_at_t0) / elapsed:.0f}")
+            bar.set_postfix(
+                loss=f"{last_loss:.4f}",
+                val_mse=f"{val_mse:.4f}",
+                steps_s=f"{(step - steps_at_t0) / elapsed:.0f}",
+            )
             bar.update(1)
     finally:
         bar.close()
         tb.close()
     if not n_val:
         # No validation data: the last checkpoint is the selected one.
-        save_generator(ema_gen, out / "best.pt", meta(cfg.epochs, {"val_mse": None, "train_loss": last_loss, "selected_by": "last (no validation data)"}))
+        save_generator(
+            ema_gen,
+            out / "best.pt",
+            meta(
+                cfg.epochs,
+                {
+                    "val_mse": None,
+                    "train_loss": last_loss,
+                    "selected_by": "last (no validation data)",
+                },
+            ),
+        )
     write_json(
         out / "summary.json",
-        {"epochs": cfg.epochs, "optimizer_steps": step, "final_train_loss": last_loss, "best_val_mse": None if not n_val else best_val,
-         "best_epoch": best_epoch if n_val else cfg.epochs, "wall_s_this_session": time.time() - t0},
+        {
+            "epochs": cfg.epochs,
+            "optimizer_steps": step,
+            "final_train_loss": last_loss,
+            "best_val_mse": None if not n_val else best_val,
+            "best_epoch": best_epoch if n_val else cfg.epochs,
+            "wall_s_this_session": time.time() - t0,
+        },
     )
     return out / "best.pt"

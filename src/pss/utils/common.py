@@ -25,7 +25,9 @@ def resolve_device(name: str) -> torch.device:
     except RuntimeError as e:
         raise PSSError(f"field 'device' must be auto, cpu, cuda or cuda:N, got '{name}'") from e
     if dev.type == "cuda" and not torch.cuda.is_available():
-        raise PSSError(f"field 'device' is '{name}' but no CUDA device is available; use --device cpu")
+        raise PSSError(
+            f"field 'device' is '{name}' but no CUDA device is available; use --device cpu"
+        )
     return dev
 
 
