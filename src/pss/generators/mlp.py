@@ -24,6 +24,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 _ACTIVATIONS = {
@@ -150,10 +151,12 @@ class Prepared:
 
     state_bias: [B, h] first-layer contribution of the observation (plus the bias).
     time_bias: [K, h] first-layer contribution of each sampler step's time embedding.
+    w_x: [H*A, h] the first layer's weight for the noisy chunk, transposed.
     """
 
     state_bias: Tensor
     time_bias: Tensor
+    w_x: Tensor | None = None
 
 
 class DiffusionMLP(nn.Module):
@@ -228,20 +231,32 @@ class DiffusionMLP(nn.Module):
         w = lin.weight
         time_bias = self.time_embedding(times) @ w[:, d : d + self.time_dim].T
         state_bias = torch.addmm(lin.bias, self.encode_state(state), w[:, d + self.time_dim :].T)
-        return Prepared(state_bias=state_bias, time_bias=time_bias)
+        return Prepared(state_bias=state_bias, time_bias=time_bias, w_x=w[:, :d].T)
 
     def step(self, x_flat: Tensor, k: int, prep: Prepared) -> Tensor:
-        """Network output ``[B, H*A]`` for sampler step ``k`` given ``x_flat [B, H*A]``."""
-        lin = self._first_linear()
-        d = self.action_dim * self.horizon_steps
-        h = torch.addmm(prep.state_bias + prep.time_bias[k], x_flat, lin.weight[:, :d].T)
-        if self._residual:
-            for layer in self.mlp_mean.layers[1:]:
-                h = layer(h)
+        """Network output ``[B, H*A]`` for sampler step ``k`` given ``x_flat [B, H*A]``.
+
+        Same arithmetic as :meth:`forward`, called through ``torch.nn.functional`` to keep the
+        per-step Python overhead low (it dominates at batch 1-4).
+        """
+        h = torch.addmm(prep.state_bias + prep.time_bias[k], x_flat, prep.w_x)
+        if not self._residual:
+            first = self.mlp_mean.moduleList[0]
+            for name, m in first.named_children():
+                if name != "linear_1":
+                    h = m(h)
+            for m in self.mlp_mean.moduleList[1:]:
+                h = m(h)
             return h
-        first = self.mlp_mean.moduleList[0]
-        for m in list(first)[1:]:
-            h = m(h)
-        for m in self.mlp_mean.moduleList[1:]:
-            h = m(h)
-        return h
+        layers = self.mlp_mean.layers
+        n = len(layers)
+        for i in range(1, n - 2):
+            blk = layers[i]
+            if hasattr(blk, "norm1") or not isinstance(blk.act, nn.Mish):
+                h = blk(h)
+                continue
+            r = F.linear(F.mish(h), blk.l1.weight, blk.l1.bias)
+            h = h + F.linear(F.mish(r), blk.l2.weight, blk.l2.bias)
+        out = F.linear(h, layers[n - 2].weight, layers[n - 2].bias)
+        last = layers[n - 1]
+        return out if isinstance(last, nn.Identity) else last(out)
