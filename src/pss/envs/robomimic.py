@@ -1,0 +1,107 @@
+"""RoboMimic Lift / Can / Square on robosuite 1.5.2 (MuJoCo < 3.4), low-dim observations.
+
+Settings of the RoboMimic MH datasets (SPEC section 3): Panda, OSC_POSE delta control (outputs
++/-0.05 m and +/-0.5 rad, kp 150; robosuite's ``BASIC`` composite controller), control_freq 20,
+gripper command last (+1 closes). Observation in RoboMimic's order::
+
+    robot0_eef_pos (3) | robot0_eef_quat (4, xyzw) | robot0_gripper_qpos (2) | object (10 / 14)
+
+``object`` is assembled from the named keys in the older robosuite order (object pose first,
+then the object-to-gripper relative pose), because robosuite 1.5's ``object-state`` reverses it.
+The observation right after ``reset`` is recomputed so the relative entries are not zero.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from pss.envs.base import TaskEnv, TaskSpec
+from pss.errors import MissingExtraError
+
+# Keys of the 'object' block in RoboMimic's (robosuite <= 1.4) order.
+OBJECT_KEYS: dict[str, list[str]] = {
+    "Lift": ["cube_pos", "cube_quat", "gripper_to_cube_pos"],
+    "PickPlaceCan": ["Can_pos", "Can_quat", "Can_to_robot0_eef_pos", "Can_to_robot0_eef_quat"],
+    "NutAssemblySquare": [
+        "SquareNut_pos",
+        "SquareNut_quat",
+        "SquareNut_to_robot0_eef_pos",
+        "SquareNut_to_robot0_eef_quat",
+    ],
+}
+ROBOT_KEYS = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"]
+
+
+def _import_robosuite():
+    try:
+        import logging
+
+        import robosuite
+        from robosuite.controllers import load_composite_controller_config
+    except ImportError as e:  # pragma: no cover - depends on the install
+        raise MissingExtraError("robosuite", "robomimic", "The RoboMimic tasks") from e
+    # robosuite logs a page of warnings about optional robots at import; keep the console quiet.
+    logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
+    return robosuite, load_composite_controller_config
+
+
+def _set_rng(obj: Any, rng: np.random.Generator) -> None:
+    """Point a placement sampler (and its children) at ``rng``."""
+    if obj is None:
+        return
+    if hasattr(obj, "rng"):
+        obj.rng = rng
+    for child in getattr(obj, "samplers", {}).values():
+        _set_rng(child, rng)
+
+
+class RoboMimicEnv(TaskEnv):
+    """A robosuite manipulation task with RoboMimic's low-dim observation."""
+
+    def __init__(self, spec: TaskSpec, lite_physics: bool = False, **kw) -> None:
+        super().__init__(spec, **kw)
+        suite, load_cfg = _import_robosuite()
+        controller = load_cfg(controller="BASIC", robot="Panda")
+        self.sim = suite.make(
+            spec.sim_name,
+            robots="Panda",
+            controller_configs=controller,
+            has_renderer=False,
+            has_offscreen_renderer=False,
+            use_camera_obs=False,
+            use_object_obs=True,
+            control_freq=20,
+            reward_shaping=False,
+            ignore_done=True,
+            horizon=10**6,  # PSS applies the time limit itself (truncation)
+            hard_reset=False,  # do not reload the model at every reset
+            lite_physics=lite_physics,
+            **spec.kwargs,
+        )
+        self._keys = ROBOT_KEYS + OBJECT_KEYS[spec.sim_name]
+        self._od: dict[str, np.ndarray] = {}
+
+    def _flat(self, od: dict[str, np.ndarray]) -> np.ndarray:
+        self._od = od
+        return np.concatenate([np.asarray(od[k], dtype=np.float64).reshape(-1) for k in self._keys])
+
+    def _reset_raw(self, seed: int | None) -> np.ndarray:
+        if seed is not None:
+            rng = np.random.default_rng(seed)
+            self.sim.rng = rng
+            _set_rng(getattr(self.sim, "placement_initializer", None), rng)
+        self.sim.reset()
+        return self._flat(self.sim._get_observations(force_update=True))
+
+    def _step_raw(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
+        od, _, _, _ = self.sim.step(action)
+        return self._flat(od), bool(self.sim._check_success())
+
+    def raw_state(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v).copy() for k, v in self._od.items()}
+
+    def close(self) -> None:
+        self.sim.close()
+        super().close()

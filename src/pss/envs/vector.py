@@ -1,0 +1,85 @@
+"""Vectorized task environments in subprocess workers (Gymnasium's vector API).
+
+Autoreset is Gymnasium's ``SAME_STEP`` mode: when a worker's episode ends, ``step`` returns the
+*first observation of the next episode* in ``obs`` and puts the ending episode's last observation
+and info in ``info["final_obs"]`` / ``info["final_info"]`` (masks ``info["_final_obs"]``), so a
+learner can store the true ``s'`` and read the episode's success. :func:`final_observations`
+and :func:`episode_ends` unpack them.
+
+Seeding: ``reset(seed=s)`` seeds worker ``i`` with ``s + i``; later episodes continue each
+worker's own random stream, so a run is reproducible for a given seed and worker count.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+
+from pss.data.normalization import Normalization
+from pss.envs.base import ChunkEnv
+from pss.envs.registry import make_env, task_spec
+
+
+def _make(task: str, normalization: dict | None, chunk: int | None, env_kwargs: dict) -> gym.Env:
+    norm = Normalization.from_dict(normalization) if normalization is not None else None
+    env: gym.Env = make_env(task, normalization=norm, **env_kwargs)
+    if chunk:
+        env = ChunkEnv(env, chunk)
+    return env
+
+
+def make_vector_env(
+    task: str,
+    n_envs: int,
+    normalization: Normalization | None = None,
+    chunk_horizon: int | None = None,
+    asynchronous: bool = True,
+    context: str | None = "fork",
+    **env_kwargs: Any,
+) -> gym.vector.VectorEnv:
+    """``n_envs`` copies of ``task`` (each a :class:`ChunkEnv` when ``chunk_horizon`` is set).
+
+    ``asynchronous`` runs them in subprocesses (forked: workers only step simulators, never
+    torch, and fork works without a ``__main__`` guard); otherwise in this process.
+    """
+    task_spec(task)  # unknown names fail here, in the parent, with the list of known ones
+    fn = functools.partial(
+        _make, task, normalization.to_dict() if normalization is not None else None, chunk_horizon, env_kwargs
+    )
+    fns = [fn] * n_envs
+    if asynchronous and n_envs > 1:
+        return AsyncVectorEnv(fns, context=context, autoreset_mode=AutoresetMode.SAME_STEP)
+    return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+
+
+def episode_ends(terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
+    """``[n_envs]`` bool: the worker's episode ended at this step."""
+    return np.logical_or(terminated, truncated)
+
+
+def final_observations(obs: np.ndarray, info: dict, ended: np.ndarray) -> np.ndarray:
+    """``s'`` per worker: the ending episode's last observation where ``ended``, else ``obs``."""
+    nxt = np.array(obs, copy=True)
+    if ended.any():
+        mask = info.get("_final_obs", ended)
+        for i in np.flatnonzero(mask):
+            nxt[i] = info["final_obs"][i]
+    return nxt
+
+
+def info_field(info: dict, key: str, ended: np.ndarray, default: Any = 0) -> np.ndarray:
+    """Per-worker ``key`` of this step's info, taken from ``final_info`` for ending workers."""
+    n = len(ended)
+    out = np.array(info.get(key, np.full(n, default)), copy=True)
+    if ended.any() and "final_info" in info:
+        fin = info["final_info"]
+        vals = fin.get(key)
+        mask = fin.get(f"_{key}", ended)
+        if vals is not None:
+            for i in np.flatnonzero(np.logical_and(mask, ended)):
+                out[i] = vals[i]
+    return out
