@@ -83,10 +83,110 @@ def run_pretrain(cfg: Any) -> None:
     print(f"best checkpoint: {best}")
 
 
+# ---------------------------------------------------------------------------------- demos
+def _demos_cls() -> type:
+    from pss.data.scripted.collect import DemosConfig
+
+    return DemosConfig
+
+
+def run_demos(cfg: Any) -> None:
+    from pss.data.scripted.collect import collect_demos
+    from pss.utils.common import dumps
+
+    summary = collect_demos(cfg)
+    print(dumps(summary))
+
+
+# ---------------------------------------------------------------------------------- eval
+@dataclass
+class EvalArgs:
+    """Evaluate a frozen base with prior noise (--checkpoint, or the built-in base of --task),
+    or a training run's actor (RUN_DIR): success rate, Wilson 95% interval, mean length, steps/s."""
+
+    run_dir: tyro.conf.Positional[Path | None] = None
+    """A training run folder (pss train); omit to evaluate a frozen base."""
+    checkpoint: Path | None = None
+    """Generator checkpoint (PSS or DPPO format); default: the built-in base of --task."""
+    task: str | None = None
+    """Task to evaluate on (default: the task recorded in the checkpoint or run)."""
+    family: str = "diffusion"
+    """Built-in base family when --checkpoint is omitted (diffusion or flow)."""
+    episodes: int = 200
+    n_envs: int = 4
+    """Parallel environment workers."""
+    seed: int = 0
+    best: bool = False
+    """RUN_DIR only: evaluate the best checkpoint instead of the latest."""
+    end_on_success: bool = True
+    """End an episode at its first success (False keeps DPPO's never-ending episodes)."""
+    normalization: Path | None = None
+    """DPPO checkpoints: normalization.npz (default: the file next to the checkpoint)."""
+    device: str = "cpu"
+    json: bool = False
+    """Print the result as JSON."""
+    progress: bool = True
+
+
+def run_eval(args: EvalArgs) -> None:
+    from pss.utils.common import dumps
+
+    if args.episodes < 1:
+        raise PSSError(f"field 'episodes' must be >= 1, got {args.episodes}")
+    if args.run_dir is not None:
+        from pss.experiments.runner import evaluate_run
+
+        res = evaluate_run(args.run_dir, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed,
+                           best=args.best, device=args.device, progress=args.progress)
+    else:
+        res = evaluate_base(args)
+    if args.json:
+        print(dumps(res))
+    else:
+        print(f"{res['task']}: success {res['success_rate']:.3f} [{res['ci_low']:.3f}, {res['ci_high']:.3f}] "
+              f"over {res['episodes']} episodes, mean length {res['mean_length']:.1f}, "
+              f"{res['env_steps_per_s']:.0f} env steps/s")
+
+
+def evaluate_base(args: EvalArgs) -> dict:
+    from pss.envs import task_spec
+    from pss.experiments.evaluate import evaluate, generator_policy
+    from pss.generators import load_generator
+    from pss.generators.zoo import builtin_checkpoint
+    from pss.utils.common import resolve_device
+
+    if args.checkpoint is None and args.task is None:
+        raise PSSError("give --checkpoint CK or --task T (to evaluate the built-in base of T)")
+    ck = args.checkpoint or builtin_checkpoint(task_spec(args.task).name, args.family)
+    gen = load_generator(ck, resolve_device(args.device), normalization=args.normalization)
+    trained_for = gen.metadata.get("task") or None
+    task = task_spec(args.task or trained_for or "").name if (args.task or trained_for) else None
+    if task is None:
+        raise PSSError(f"checkpoint '{ck}' does not record its task; pass --task")
+    if trained_for and task_spec(trained_for).name != task:
+        raise PSSError(f"checkpoint '{ck}' was trained for task '{trained_for}', not '{task}'")
+    spec = task_spec(task)
+    if (gen.obs_dim, gen.action_dim) != (spec.obs_dim, spec.action_dim):
+        raise PSSError(
+            f"checkpoint '{ck}' has obs/action dims {gen.obs_dim}/{gen.action_dim} but task '{task}' "
+            f"needs {spec.obs_dim}/{spec.action_dim}"
+        )
+    if gen.normalization is None:
+        raise PSSError(f"checkpoint '{ck}' has no normalization statistics; pass --normalization")
+    res = evaluate(task, generator_policy(gen, args.seed), gen.horizon, gen.normalization,
+                   episodes=args.episodes, n_envs=args.n_envs, seed=args.seed,
+                   end_on_success=args.end_on_success, progress=args.progress).to_dict()
+    res.update(checkpoint=str(ck), family=gen.family, checkpoint_hash=gen.metadata.get("checkpoint_hash"),
+               data=gen.metadata.get("dataset"))
+    return res
+
+
 def commands() -> dict[str, tuple[type, Callable[[Any], None]]]:
     """Subcommand name -> (config dataclass, handler)."""
     return {
+        "demos": (_demos_cls(), run_demos),
         "pretrain": (_pretrain_cls(), run_pretrain),
+        "eval": (EvalArgs, run_eval),
         "info": (InfoArgs, run_info),
     }
 

@@ -1,0 +1,8 @@
+"""Scripted demonstrations: six operators of mixed proficiency, one expert per task.
+
+Stands in for RoboMimic's multi-human (MH) data when the download is absent (SPEC section 8).
+"""
+
+from pss.data.scripted.operators import OPERATORS, Operator
+
+__all__ = ["OPERATORS", "Operator"]

@@ -1,0 +1,215 @@
+"""``pss demos``: collect scripted demonstrations of mixed proficiency in DPPO's layout.
+
+Operators take turns (round robin among those still below their quota of successes); every
+attempt has its own seed, and only successful episodes are kept, as RoboMimic does. Accepted
+episodes are written as they come to ``OUT/.parts`` with a log of every attempt, so a killed run
+continues where it stopped when the same command is run again. At the end::
+
+    OUT/train.npz           normalized states/actions, rewards, terminals, traj_lengths (DPPO)
+    OUT/normalization.npz   obs/action min/max (from +/-inf)
+    OUT/demos.json          per operator: attempts, successes, mean length; totals
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from pss.data.normalization import Normalization
+from pss.data.npz import Trajectories, save_npz
+from pss.data.scripted.base import Expert
+from pss.data.scripted.operators import OPERATORS, Operator, operator
+from pss.envs.registry import make_env, task_spec
+from pss.errors import PSSError
+from pss.utils.common import write_json
+
+
+def expert_class(task: str) -> type[Expert]:
+    """The scripted expert of a task."""
+    name = task_spec(task).name
+    if name.startswith("fetch"):
+        from pss.data.scripted import fetch
+
+        return {"fetch-pick-place": fetch.FetchPickPlaceExpert, "fetch-push": fetch.FetchPushExpert}[name]
+    from pss.data.scripted import robomimic
+
+    return {
+        "robomimic-lift": robomimic.LiftExpert,
+        "robomimic-can": robomimic.CanExpert,
+        "robomimic-square": robomimic.SquareExpert,
+    }[name]
+
+
+@dataclass
+class DemosConfig:
+    """Collect scripted demonstrations from six operators of mixed skill (successes only)."""
+
+    task: str
+    """Task name (robomimic-lift, robomimic-can, robomimic-square, fetch-pick-place, fetch-push)."""
+    out: Path
+    """Output folder (DPPO layout); rerunning the same command resumes."""
+    episodes: int = 300
+    """Successful demonstrations to keep, split evenly over the operators (RoboMimic MH: 300)."""
+    operators: tuple[str, ...] = tuple(op.name for op in OPERATORS)
+    """Operator profiles to use (default: all six)."""
+    max_attempts_factor: float = 30.0
+    """Give up on an operator after quota * factor attempts."""
+    seed: int = 0
+    progress: bool = True
+
+
+def run_episode(env, expert: Expert, seed: int) -> tuple[dict[str, np.ndarray], bool]:
+    """Roll one scripted episode in a raw (unnormalized) env; returns arrays and success."""
+    obs, _ = env.reset(seed=seed)
+    states, actions, rewards = [], [], []
+    terminated = truncated = False
+    info = {"is_success": False}
+    while not (terminated or truncated):
+        a = expert.act(env)
+        states.append(obs)
+        actions.append(a)
+        obs, r, terminated, truncated, info = env.step(a)
+        rewards.append(r)
+    n = len(actions)
+    term = np.zeros(n, bool)
+    term[-1] = bool(terminated)
+    return (
+        {
+            "states": np.asarray(states, np.float64),
+            "actions": np.asarray(actions, np.float64),
+            "rewards": np.asarray(rewards, np.float32),
+            "terminals": term,
+        },
+        bool(info["is_success"]),
+    )
+
+
+def _quotas(n: int, ops: list[Operator]) -> dict[str, int]:
+    base, extra = divmod(n, len(ops))
+    return {op.name: base + (1 if i < extra else 0) for i, op in enumerate(ops)}
+
+
+def collect_demos(cfg: DemosConfig) -> dict:
+    """Run (or resume) a collection; returns the summary written to ``demos.json``."""
+    spec = task_spec(cfg.task)
+    if cfg.episodes < 1:
+        raise PSSError(f"field 'episodes' must be >= 1, got {cfg.episodes}")
+    try:
+        ops = [operator(n) for n in cfg.operators]
+    except KeyError as e:
+        raise PSSError(str(e.args[0])) from None
+    expert_cls = expert_class(cfg.task)
+    out = Path(cfg.out)
+    parts = out / ".parts"
+    parts.mkdir(parents=True, exist_ok=True)
+    log_path = parts / "attempts.jsonl"
+    meta_path = parts / "collection.json"
+    meta = {"task": spec.name, "episodes": cfg.episodes, "operators": [o.name for o in ops], "seed": cfg.seed}
+    if meta_path.exists() and json.loads(meta_path.read_text()) != meta:
+        raise PSSError(
+            f"'{out}' holds a collection with different settings {json.loads(meta_path.read_text())}; "
+            "use a new --out"
+        )
+    write_json(meta_path, meta)
+
+    quotas = _quotas(cfg.episodes, ops)
+    attempts = {o.name: 0 for o in ops}
+    successes = {o.name: 0 for o in ops}
+    lengths: dict[str, list[int]] = {o.name: [] for o in ops}
+    next_attempt = 0
+    if log_path.exists():
+        for line in log_path.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if rec["success"] and not (parts / f"attempt_{rec['attempt']:06d}.npz").exists():
+                continue  # killed between logging and writing: redo
+            attempts[rec["operator"]] += 1
+            successes[rec["operator"]] += int(rec["success"])
+            if rec["success"]:
+                lengths[rec["operator"]].append(rec["length"])
+            next_attempt = max(next_attempt, rec["attempt"] + 1)
+
+    env = make_env(spec.name)
+    bar = tqdm(total=cfg.episodes, initial=sum(successes.values()), desc=f"demos {spec.name}",
+               unit="demo", disable=not cfg.progress, dynamic_ncols=True)
+    t0 = time.time()
+    steps = 0
+    try:
+        while True:
+            active = [o for o in ops if successes[o.name] < quotas[o.name]
+                      and attempts[o.name] < quotas[o.name] * cfg.max_attempts_factor]
+            if not active:
+                break
+            op = active[next_attempt % len(active)]
+            seed = cfg.seed * 1_000_003 + next_attempt
+            expert = expert_cls(op, np.random.default_rng([cfg.seed, next_attempt]))
+            ep, ok = run_episode(env, expert, seed)
+            steps += len(ep["actions"])
+            if ok:
+                np.savez(parts / f"attempt_{next_attempt:06d}.npz", **ep)
+            with open(log_path, "a") as f:
+                f.write(json.dumps({"attempt": next_attempt, "operator": op.name, "seed": seed,
+                                    "success": ok, "length": len(ep["actions"])}) + "\n")
+            attempts[op.name] += 1
+            if ok:
+                successes[op.name] += 1
+                lengths[op.name].append(len(ep["actions"]))
+                bar.update(1)
+            next_attempt += 1
+            bar.set_postfix(attempts=next_attempt, steps_s=f"{steps / max(time.time() - t0, 1e-9):.0f}")
+    finally:
+        bar.close()
+        env.close()
+    return _assemble(out, spec.name, ops, attempts, successes, lengths, log_path, cfg)
+
+
+def _assemble(out, task, ops, attempts, successes, lengths, log_path, cfg) -> dict:
+    recs = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+    ok = sorted({r["attempt"] for r in recs if r["success"]})
+    if not ok:
+        raise PSSError(f"no successful demonstration for task '{task}'; nothing written")
+    eps = [dict(np.load(out / ".parts" / f"attempt_{a:06d}.npz")) for a in ok]
+    raw = Trajectories(
+        np.concatenate([e["states"] for e in eps]).astype(np.float64),
+        np.concatenate([e["actions"] for e in eps]).astype(np.float64),
+        np.concatenate([e["rewards"] for e in eps]),
+        np.concatenate([e["terminals"] for e in eps]),
+        np.array([len(e["actions"]) for e in eps], np.int64),
+    )
+    norm = Normalization.from_data(raw.states, raw.actions)
+    norm.save(out / "normalization.npz")
+    save_npz(out / "train.npz", Trajectories(norm.normalize_obs(raw.states), norm.normalize_action(raw.actions),
+                                             raw.rewards, raw.terminals, raw.traj_lengths))
+    spec = task_spec(task)
+    per_op = {
+        o.name: {
+            "skill": o.skill,
+            "attempts": attempts[o.name],
+            "successes": successes[o.name],
+            "success_rate": successes[o.name] / max(attempts[o.name], 1),
+            "mean_length": float(np.mean(lengths[o.name])) if lengths[o.name] else None,
+        }
+        for o in ops
+    }
+    summary = {
+        "task": task,
+        "demonstrations": int(raw.n_traj),
+        "transitions": int(raw.n_steps),
+        "mean_length": float(np.mean(raw.traj_lengths)),
+        "reference_mean_length": spec.demo_mean_length,
+        "attempts": sum(attempts.values()),
+        "operators": per_op,
+        "seed": cfg.seed,
+        "source": "scripted (pss demos)",
+    }
+    if raw.n_traj < cfg.episodes:
+        summary["shortfall"] = f"{cfg.episodes - raw.n_traj} operator quota(s) unmet within max_attempts_factor"
+    write_json(out / "demos.json", summary)
+    return summary

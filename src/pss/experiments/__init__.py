@@ -1,0 +1,1 @@
+"""Loops that own time: evaluation, training runs, presets, reports."""

@@ -1,0 +1,56 @@
+"""Evaluation statistics of SPEC section 5: Wilson intervals and the learning-curve summaries."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Two-sided Wilson score interval for a binomial proportion (95 % by default).
+
+    The paper's hardware table: 2/10 -> [0.057, 0.510], 6/10 -> [0.313, 0.832].
+    """
+    if n <= 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def final_window_mean(rates: Sequence[float], window: int = 5) -> float:
+    """Mean of the last ``window`` evaluations (the paper's endpoint metric)."""
+    r = list(rates)[-window:]
+    return float(np.mean(r)) if r else float("nan")
+
+
+def stable_step(steps: Sequence[int], rates: Sequence[float], threshold: float = 0.8, run: int = 3) -> int | None:
+    """Env steps of the third checkpoint of the first run of ``run`` evaluations >= threshold."""
+    count = 0
+    for s, r in zip(steps, rates):
+        count = count + 1 if r >= threshold else 0
+        if count == run:
+            return int(s)
+    return None
+
+
+def late_variability(rates: Sequence[float], fraction: float = 0.2) -> float:
+    """Population std over the final ``fraction`` of evaluated checkpoints."""
+    r = np.asarray(rates, dtype=float)
+    if r.size == 0:
+        return float("nan")
+    k = max(1, int(math.ceil(fraction * r.size)))
+    return float(np.std(r[-k:]))
+
+
+def post_threshold_regressions(rates: Sequence[float], threshold: float = 0.8) -> int:
+    """Evaluations below ``threshold`` after the first one at or above it."""
+    r = list(rates)
+    for i, x in enumerate(r):
+        if x >= threshold:
+            return sum(1 for y in r[i + 1 :] if y < threshold)
+    return 0
