@@ -98,6 +98,20 @@ def run_demos(cfg: Any) -> None:
     print(dumps(summary))
 
 
+# ---------------------------------------------------------------------------------- convert
+def _convert_cls() -> type:
+    from pss.data.robomimic_hdf5 import ConvertConfig
+
+    return ConvertConfig
+
+
+def run_convert(cfg: Any) -> None:
+    from pss.data.robomimic_hdf5 import convert_robomimic
+    from pss.utils.common import dumps
+
+    print(dumps(convert_robomimic(cfg)))
+
+
 # ---------------------------------------------------------------------------------- eval
 @dataclass
 class EvalArgs:
@@ -136,16 +150,25 @@ def run_eval(args: EvalArgs) -> None:
     if args.run_dir is not None:
         from pss.experiments.runner import evaluate_run
 
-        res = evaluate_run(args.run_dir, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed,
-                           best=args.best, device=args.device, progress=args.progress)
+        res = evaluate_run(
+            args.run_dir,
+            episodes=args.episodes,
+            n_envs=args.n_envs,
+            seed=args.seed,
+            best=args.best,
+            device=args.device,
+            progress=args.progress,
+        )
     else:
         res = evaluate_base(args)
     if args.json:
         print(dumps(res))
     else:
-        print(f"{res['task']}: success {res['success_rate']:.3f} [{res['ci_low']:.3f}, {res['ci_high']:.3f}] "
-              f"over {res['episodes']} episodes, mean length {res['mean_length']:.1f}, "
-              f"{res['env_steps_per_s']:.0f} env steps/s")
+        print(
+            f"{res['task']}: success {res['success_rate']:.3f} [{res['ci_low']:.3f}, {res['ci_high']:.3f}] "
+            f"over {res['episodes']} episodes, mean length {res['mean_length']:.1f}, "
+            f"{res['env_steps_per_s']:.0f} env steps/s"
+        )
 
 
 def evaluate_base(args: EvalArgs) -> dict:
@@ -173,11 +196,23 @@ def evaluate_base(args: EvalArgs) -> dict:
         )
     if gen.normalization is None:
         raise PSSError(f"checkpoint '{ck}' has no normalization statistics; pass --normalization")
-    res = evaluate(task, generator_policy(gen, args.seed), gen.horizon, gen.normalization,
-                   episodes=args.episodes, n_envs=args.n_envs, seed=args.seed,
-                   end_on_success=args.end_on_success, progress=args.progress).to_dict()
-    res.update(checkpoint=str(ck), family=gen.family, checkpoint_hash=gen.metadata.get("checkpoint_hash"),
-               data=gen.metadata.get("dataset"))
+    res = evaluate(
+        task,
+        generator_policy(gen, args.seed),
+        gen.horizon,
+        gen.normalization,
+        episodes=args.episodes,
+        n_envs=args.n_envs,
+        seed=args.seed,
+        end_on_success=args.end_on_success,
+        progress=args.progress,
+    ).to_dict()
+    res.update(
+        checkpoint=str(ck),
+        family=gen.family,
+        checkpoint_hash=gen.metadata.get("checkpoint_hash"),
+        data=gen.metadata.get("dataset"),
+    )
     return res
 
 
@@ -185,6 +220,7 @@ def commands() -> dict[str, tuple[type, Callable[[Any], None]]]:
     """Subcommand name -> (config dataclass, handler)."""
     return {
         "demos": (_demos_cls(), run_demos),
+        "convert-robomimic": (_convert_cls(), run_convert),
         "pretrain": (_pretrain_cls(), run_pretrain),
         "eval": (EvalArgs, run_eval),
         "info": (InfoArgs, run_info),

@@ -5,4 +5,12 @@ from pss.envs.registry import TASKS, make_env, register_gymnasium, task_spec
 
 register_gymnasium()
 
-__all__ = ["TASKS", "ChunkEnv", "TaskEnv", "TaskSpec", "make_env", "register_gymnasium", "task_spec"]
+__all__ = [
+    "TASKS",
+    "ChunkEnv",
+    "TaskEnv",
+    "TaskSpec",
+    "make_env",
+    "register_gymnasium",
+    "task_spec",
+]

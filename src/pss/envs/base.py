@@ -119,7 +119,13 @@ class TaskEnv(gym.Env):
         self._success = bool(success)
         terminated = self._success and self.end_on_success
         truncated = (not terminated) and self._t >= self.horizon
-        return self._obs(raw), float(self._success), terminated, truncated, {"is_success": self._success}
+        return (
+            self._obs(raw),
+            float(self._success),
+            terminated,
+            truncated,
+            {"is_success": self._success},
+        )
 
 
 class ChunkEnv(gym.Wrapper):
@@ -142,7 +148,9 @@ class ChunkEnv(gym.Wrapper):
     def step(self, chunk):
         chunk = np.asarray(chunk)
         if chunk.shape != self.action_space.shape:
-            raise PSSError(f"action chunk must have shape {list(self.action_space.shape)}, got {list(chunk.shape)}")
+            raise PSSError(
+                f"action chunk must have shape {list(self.action_space.shape)}, got {list(chunk.shape)}"
+            )
         total = 0.0
         success = False
         obs = None

@@ -14,28 +14,71 @@ from pss.errors import PSSError
 
 TASKS: dict[str, TaskSpec] = {
     "robomimic-lift": TaskSpec(
-        "robomimic-lift", 19, 7, 300, "robomimic", "Lift", "robomimic", "lift",
-        "Panda lifts a cube (RoboMimic Lift)", demo_mean_length=104,
+        "robomimic-lift",
+        19,
+        7,
+        300,
+        "robomimic",
+        "Lift",
+        "robomimic",
+        "lift",
+        "Panda lifts a cube (RoboMimic Lift)",
+        demo_mean_length=104,
     ),
     "robomimic-can": TaskSpec(
-        "robomimic-can", 23, 7, 300, "robomimic", "PickPlaceCan", "robomimic", "can",
-        "Panda places a can in its bin (RoboMimic Can)", demo_mean_length=209,
+        "robomimic-can",
+        23,
+        7,
+        300,
+        "robomimic",
+        "PickPlaceCan",
+        "robomimic",
+        "can",
+        "Panda places a can in its bin (RoboMimic Can)",
+        demo_mean_length=209,
     ),
     "robomimic-square": TaskSpec(
-        "robomimic-square", 23, 7, 400, "robomimic", "NutAssemblySquare", "robomimic", "square",
-        "Panda fits a square nut on its peg (RoboMimic Square)", demo_mean_length=269,
+        "robomimic-square",
+        23,
+        7,
+        400,
+        "robomimic",
+        "NutAssemblySquare",
+        "robomimic",
+        "square",
+        "Panda fits a square nut on its peg (RoboMimic Square)",
+        demo_mean_length=269,
     ),
     "fetch-pick-place": TaskSpec(
-        "fetch-pick-place", 28, 4, 50, "fetch", "FetchPickAndPlace-v4", "fetch", "small",
+        "fetch-pick-place",
+        28,
+        4,
+        50,
+        "fetch",
+        "FetchPickAndPlace-v4",
+        "fetch",
+        "small",
         "Fetch picks a block and places it at a goal, on the table or in the air",
     ),
     "fetch-push": TaskSpec(
-        "fetch-push", 28, 4, 50, "fetch", "FetchPush-v4", "fetch", "small",
+        "fetch-push",
+        28,
+        4,
+        50,
+        "fetch",
+        "FetchPush-v4",
+        "fetch",
+        "small",
         "Fetch pushes a block to a goal on the table",
     ),
 }
-ALIASES = {"lift": "robomimic-lift", "can": "robomimic-can", "square": "robomimic-square",
-           "pick-place": "fetch-pick-place", "push": "fetch-push"}
+ALIASES = {
+    "lift": "robomimic-lift",
+    "can": "robomimic-can",
+    "square": "robomimic-square",
+    "pick-place": "fetch-pick-place",
+    "push": "fetch-push",
+}
 
 
 def task_spec(name: str) -> TaskSpec:
@@ -58,10 +101,18 @@ def make_env(
     if spec.suite == "robomimic":
         from pss.envs.robomimic import RoboMimicEnv
 
-        return RoboMimicEnv(spec, normalization=normalization, end_on_success=end_on_success, horizon=horizon, **kwargs)
+        return RoboMimicEnv(
+            spec,
+            normalization=normalization,
+            end_on_success=end_on_success,
+            horizon=horizon,
+            **kwargs,
+        )
     from pss.envs.fetch import FetchTaskEnv
 
-    return FetchTaskEnv(spec, normalization=normalization, end_on_success=end_on_success, horizon=horizon, **kwargs)
+    return FetchTaskEnv(
+        spec, normalization=normalization, end_on_success=end_on_success, horizon=horizon, **kwargs
+    )
 
 
 def _entry(task: str):

@@ -48,7 +48,11 @@ def make_vector_env(
     """
     task_spec(task)  # unknown names fail here, in the parent, with the list of known ones
     fn = functools.partial(
-        _make, task, normalization.to_dict() if normalization is not None else None, chunk_horizon, env_kwargs
+        _make,
+        task,
+        normalization.to_dict() if normalization is not None else None,
+        chunk_horizon,
+        env_kwargs,
     )
     fns = [fn] * n_envs
     if asynchronous and n_envs > 1:

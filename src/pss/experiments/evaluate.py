@@ -62,7 +62,9 @@ def evaluate(
     own = venv is None
     n_envs = max(1, min(n_envs, episodes))
     if own:
-        venv = make_vector_env(task, n_envs, normalization, chunk_horizon=horizon, end_on_success=end_on_success)
+        venv = make_vector_env(
+            task, n_envs, normalization, chunk_horizon=horizon, end_on_success=end_on_success
+        )
     n_envs = venv.num_envs
     quota = np.full(n_envs, episodes // n_envs)
     quota[: episodes % n_envs] += 1
@@ -72,7 +74,9 @@ def evaluate(
     ep_len = np.zeros(n_envs, int)
     t0 = time.time()
     obs, _ = venv.reset(seed=seed)
-    bar = tqdm(total=episodes, desc=f"eval {task}", unit="ep", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=episodes, desc=f"eval {task}", unit="ep", disable=not progress, dynamic_ncols=True
+    )
     try:
         while (done < quota).any():
             chunk = policy(obs)
@@ -96,8 +100,20 @@ def evaluate(
     wall = time.time() - t0
     lo, hi = wilson_interval(succ, episodes)
     total = int(sum(lengths))
-    return EvalResult(task, episodes, succ, succ / episodes, lo, hi, float(np.mean(lengths)), total, wall,
-                      total / max(wall, 1e-9), seed, n_envs)
+    return EvalResult(
+        task,
+        episodes,
+        succ,
+        succ / episodes,
+        lo,
+        hi,
+        float(np.mean(lengths)),
+        total,
+        wall,
+        total / max(wall, 1e-9),
+        seed,
+        n_envs,
+    )
 
 
 def generator_policy(gen, seed: int = 0) -> ChunkPolicy:

@@ -28,7 +28,9 @@ def final_window_mean(rates: Sequence[float], window: int = 5) -> float:
     return float(np.mean(r)) if r else float("nan")
 
 
-def stable_step(steps: Sequence[int], rates: Sequence[float], threshold: float = 0.8, run: int = 3) -> int | None:
+def stable_step(
+    steps: Sequence[int], rates: Sequence[float], threshold: float = 0.8, run: int = 3
+) -> int | None:
     """Env steps of the third checkpoint of the first run of ``run`` evaluations >= threshold."""
     count = 0
     for s, r in zip(steps, rates):

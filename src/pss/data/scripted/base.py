@@ -18,6 +18,9 @@ class Expert:
     motion_dims: slice = slice(0, 6)
     step_scale: float = 0.05
     """Metres moved by a full-scale position command in one step."""
+    pace: float = 1.0
+    """Task-level speed factor on every operator's maximum command (teleoperation is slower
+    on some tasks than a script; this sets the demonstration lengths, SPEC section 3)."""
 
     def __init__(self, op: Operator, rng: np.random.Generator) -> None:
         self.op = op
@@ -35,7 +38,7 @@ class Expert:
     def goto(self, current: np.ndarray, target: np.ndarray, speed: float = 1.0) -> np.ndarray:
         """Proportional position command towards ``target`` (raw units), clipped to max speed."""
         cmd = self.op.gain * (np.asarray(target) - np.asarray(current)) / self.step_scale
-        lim = self.op.max_speed * speed
+        lim = self.op.max_speed * speed * self.pace
         norm = np.linalg.norm(cmd)
         return cmd * (lim / norm) if norm > lim else cmd
 

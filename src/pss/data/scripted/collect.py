@@ -35,7 +35,10 @@ def expert_class(task: str) -> type[Expert]:
     if name.startswith("fetch"):
         from pss.data.scripted import fetch
 
-        return {"fetch-pick-place": fetch.FetchPickPlaceExpert, "fetch-push": fetch.FetchPushExpert}[name]
+        return {
+            "fetch-pick-place": fetch.FetchPickPlaceExpert,
+            "fetch-push": fetch.FetchPushExpert,
+        }[name]
     from pss.data.scripted import robomimic
 
     return {
@@ -109,7 +112,12 @@ def collect_demos(cfg: DemosConfig) -> dict:
     parts.mkdir(parents=True, exist_ok=True)
     log_path = parts / "attempts.jsonl"
     meta_path = parts / "collection.json"
-    meta = {"task": spec.name, "episodes": cfg.episodes, "operators": [o.name for o in ops], "seed": cfg.seed}
+    meta = {
+        "task": spec.name,
+        "episodes": cfg.episodes,
+        "operators": [o.name for o in ops],
+        "seed": cfg.seed,
+    }
     if meta_path.exists() and json.loads(meta_path.read_text()) != meta:
         raise PSSError(
             f"'{out}' holds a collection with different settings {json.loads(meta_path.read_text())}; "
@@ -137,14 +145,24 @@ def collect_demos(cfg: DemosConfig) -> dict:
             next_attempt = max(next_attempt, rec["attempt"] + 1)
 
     env = make_env(spec.name)
-    bar = tqdm(total=cfg.episodes, initial=sum(successes.values()), desc=f"demos {spec.name}",
-               unit="demo", disable=not cfg.progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=cfg.episodes,
+        initial=sum(successes.values()),
+        desc=f"demos {spec.name}",
+        unit="demo",
+        disable=not cfg.progress,
+        dynamic_ncols=True,
+    )
     t0 = time.time()
     steps = 0
     try:
         while True:
-            active = [o for o in ops if successes[o.name] < quotas[o.name]
-                      and attempts[o.name] < quotas[o.name] * cfg.max_attempts_factor]
+            active = [
+                o
+                for o in ops
+                if successes[o.name] < quotas[o.name]
+                and attempts[o.name] < quotas[o.name] * cfg.max_attempts_factor
+            ]
             if not active:
                 break
             op = active[next_attempt % len(active)]
@@ -155,15 +173,27 @@ def collect_demos(cfg: DemosConfig) -> dict:
             if ok:
                 np.savez(parts / f"attempt_{next_attempt:06d}.npz", **ep)
             with open(log_path, "a") as f:
-                f.write(json.dumps({"attempt": next_attempt, "operator": op.name, "seed": seed,
-                                    "success": ok, "length": len(ep["actions"])}) + "\n")
+                f.write(
+                    json.dumps(
+                        {
+                            "attempt": next_attempt,
+                            "operator": op.name,
+                            "seed": seed,
+                            "success": ok,
+                            "length": len(ep["actions"]),
+                        }
+                    )
+                    + "\n"
+                )
             attempts[op.name] += 1
             if ok:
                 successes[op.name] += 1
                 lengths[op.name].append(len(ep["actions"]))
                 bar.update(1)
             next_attempt += 1
-            bar.set_postfix(attempts=next_attempt, steps_s=f"{steps / max(time.time() - t0, 1e-9):.0f}")
+            bar.set_postfix(
+                attempts=next_attempt, steps_s=f"{steps / max(time.time() - t0, 1e-9):.0f}"
+            )
     finally:
         bar.close()
         env.close()
@@ -185,8 +215,16 @@ def _assemble(out, task, ops, attempts, successes, lengths, log_path, cfg) -> di
     )
     norm = Normalization.from_data(raw.states, raw.actions)
     norm.save(out / "normalization.npz")
-    save_npz(out / "train.npz", Trajectories(norm.normalize_obs(raw.states), norm.normalize_action(raw.actions),
-                                             raw.rewards, raw.terminals, raw.traj_lengths))
+    save_npz(
+        out / "train.npz",
+        Trajectories(
+            norm.normalize_obs(raw.states),
+            norm.normalize_action(raw.actions),
+            raw.rewards,
+            raw.terminals,
+            raw.traj_lengths,
+        ),
+    )
     spec = task_spec(task)
     per_op = {
         o.name: {
@@ -210,6 +248,8 @@ def _assemble(out, task, ops, attempts, successes, lengths, log_path, cfg) -> di
         "source": "scripted (pss demos)",
     }
     if raw.n_traj < cfg.episodes:
-        summary["shortfall"] = f"{cfg.episodes - raw.n_traj} operator quota(s) unmet within max_attempts_factor"
+        summary["shortfall"] = (
+            f"{cfg.episodes - raw.n_traj} operator quota(s) unmet within max_attempts_factor"
+        )
     write_json(out / "demos.json", summary)
     return summary

@@ -13,7 +13,9 @@ from pss.data.scripted.base import Expert
 OPEN, CLOSE = 1.0, -1.0
 
 
-def clear_path(grip: np.ndarray, target: np.ndarray, obj: np.ndarray, clearance: float = 0.05) -> np.ndarray:
+def clear_path(
+    grip: np.ndarray, target: np.ndarray, obj: np.ndarray, clearance: float = 0.05
+) -> np.ndarray:
     """Waypoint that first rises above the block when a straight line could hit it."""
     far = np.linalg.norm((target - grip)[:2]) > 0.03
     low = grip[2] < obj[2] + clearance
@@ -45,7 +47,11 @@ class FetchPickPlaceExpert(Expert):
             self.grip = OPEN
             tgt = target_grasp + [0, 0, self.height]
             a[:3] = self.goto(grip, clear_path(grip, tgt, obj))
-            if np.linalg.norm((grip - tgt)[:2]) < self.tol(0.01) and abs(grip[2] - tgt[2]) < self.tol(0.02) or self.phase_steps > 25:
+            if (
+                np.linalg.norm((grip - tgt)[:2]) < self.tol(0.01)
+                and abs(grip[2] - tgt[2]) < self.tol(0.02)
+                or self.phase_steps > 25
+            ):
                 self.next_phase()
         elif self.phase == 1:  # descend
             tgt = target_grasp + [0, 0, -0.005]
@@ -93,7 +99,10 @@ class FetchPushExpert(Expert):
         u = d / dist if dist > 1e-6 else np.array([1.0, 0.0])
         behind = obj[:2] - 0.06 * u + self.offset
         a = np.zeros(4)
-        a[3] = CLOSE
+        # FetchPush blocks the fingers, so this command has no effect; like a teleoperator's idle
+        # trigger it wanders a little instead of being a constant (a constant column would have
+        # zero range in the normalization statistics).
+        a[3] = CLOSE + 0.2 * self.rng.random()
         if self.phase == 0:  # above the point behind the block
             tgt = np.array([*behind, obj[2] + max(self.height, 0.05)])
             a[:3] = self.goto(grip, clear_path(grip, tgt, obj))

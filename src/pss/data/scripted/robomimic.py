@@ -79,6 +79,8 @@ def _grasp_yaw(obj_yaw: float, period: float, current: float) -> float:
 class LiftExpert(RobosuiteExpert):
     """Above the cube, align with its faces, descend, close, lift."""
 
+    pace = 0.45  # MH Lift demonstrations average 104 steps; a full-speed script needs ~35
+
     def plan(self, env):
         s = self.state(env)
         cube = s["cube_pos"]
@@ -90,7 +92,11 @@ class LiftExpert(RobosuiteExpert):
         if self.phase == 0:  # approach from above
             self.grip = OPEN
             tgt = grasp + [0, 0, self.height]
-            if np.linalg.norm((self.eef - tgt)[:2]) < self.tol(0.01) and abs(self.eef[2] - tgt[2]) < self.tol(0.02) or self.timed_out(80):
+            if (
+                np.linalg.norm((self.eef - tgt)[:2]) < self.tol(0.01)
+                and abs(self.eef[2] - tgt[2]) < self.tol(0.02)
+                or self.timed_out(80)
+            ):
                 self.next_phase()
             return self.command(tgt)
         if self.phase == 1:  # descend
@@ -138,7 +144,11 @@ class CanExpert(RobosuiteExpert):
             tgt = grasp + [0, 0, 0.06 + self.height]
             if self.eef[2] < can[2] + 0.05 and np.linalg.norm((self.eef - tgt)[:2]) > 0.03:
                 tgt = np.array([self.eef[0], self.eef[1], tgt[2]])  # rise before moving sideways
-            if np.linalg.norm((self.eef - tgt)[:2]) < self.tol(0.01) and abs(self.eef[2] - tgt[2]) < self.tol(0.03) or self.timed_out(90):
+            if (
+                np.linalg.norm((self.eef - tgt)[:2]) < self.tol(0.01)
+                and abs(self.eef[2] - tgt[2]) < self.tol(0.03)
+                or self.timed_out(90)
+            ):
                 self.next_phase()
             return self.command(tgt)
         if self.phase == 1:  # descend around it
@@ -201,7 +211,11 @@ class SquareExpert(RobosuiteExpert):
         peg = env.sim.sim.data.body_xpos[env.sim.peg1_body_id]
         handle = nut + self.HANDLE * np.array([math.cos(nut_yaw), math.sin(nut_yaw), 0.0])
         grasp = handle + self.offset + [0, 0, 0.004]
-        held = abs(np.linalg.norm((self.eef - nut)[:2]) - self.HANDLE) < 0.025 and self.width > 0.006 and self.phase >= 3
+        held = (
+            abs(np.linalg.norm((self.eef - nut)[:2]) - self.HANDLE) < 0.025
+            and self.width > 0.006
+            and self.phase >= 3
+        )
         self.noise_scale = 0.35 if self.phase in (1, 4, 5) else 1.0
         if self.phase == 0:  # above the handle, gripper across it
             self.grip = OPEN
@@ -209,8 +223,15 @@ class SquareExpert(RobosuiteExpert):
             tgt = grasp + [0, 0, self.height]
             if self.eef[2] < nut[2] + 0.04 and np.linalg.norm((self.eef - tgt)[:2]) > 0.03:
                 tgt = np.array([self.eef[0], self.eef[1], tgt[2]])
-            yaw_ok = abs(wrap(gripper_yaw(self.R) - self.yaw_target)) < math.radians(6) * self.op.tolerance
-            if (np.linalg.norm((self.eef - tgt)[:2]) < self.tol(0.008) and abs(self.eef[2] - tgt[2]) < self.tol(0.02) and yaw_ok) or self.timed_out(100):
+            yaw_ok = (
+                abs(wrap(gripper_yaw(self.R) - self.yaw_target))
+                < math.radians(6) * self.op.tolerance
+            )
+            if (
+                np.linalg.norm((self.eef - tgt)[:2]) < self.tol(0.008)
+                and abs(self.eef[2] - tgt[2]) < self.tol(0.02)
+                and yaw_ok
+            ) or self.timed_out(100):
                 self.next_phase()
             return self.command(tgt)
         if self.phase == 1:  # descend onto the handle
@@ -243,7 +264,9 @@ class SquareExpert(RobosuiteExpert):
                 self.next_phase()
             return self.command(np.array([self.eef[0], self.eef[1], self.CARRY_Z]))
         err_xy = float(np.linalg.norm(peg[:2] - nut[:2]))
-        moving = float(np.linalg.norm(nut[:2] - self._prev_nut)) if self._prev_nut is not None else 1.0
+        moving = (
+            float(np.linalg.norm(nut[:2] - self._prev_nut)) if self._prev_nut is not None else 1.0
+        )
         self._prev_nut = nut[:2].copy()
         if self.phase == 4:  # carry and turn; lower only once steady and aligned
             err_yaw = abs(wrap(4 * nut_yaw) / 4)  # distance to the nearest multiple of 90 degrees

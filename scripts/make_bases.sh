@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# Regenerate the frozen bases: scripted demonstrations -> pretraining (diffusion, flow) -> 200-episode
+# evaluation, for each task given (default: all). Fetch pick-place bases are copied into the
+# package (src/pss/assets/bases) as the built-in default.
+#
+#   scripts/make_bases.sh [TASK ...]        env: EPOCHS_FETCH (3000), EPOCHS_ROBOMIMIC (300), JOBS (2)
+#
+# Resumable: each step is skipped when its output exists, and pss demos / pss pretrain resume.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PSS=${PSS:-.venv/bin/pss}
+EPOCHS_FETCH=${EPOCHS_FETCH:-3000}
+EPOCHS_ROBOMIMIC=${EPOCHS_ROBOMIMIC:-300}
+EVAL_EPISODES=${EVAL_EPISODES:-200}
+TASKS=("$@")
+[ ${#TASKS[@]} -eq 0 ] && TASKS=(fetch-pick-place fetch-push robomimic-lift robomimic-can robomimic-square)
+export OMP_NUM_THREADS=1
+
+for task in "${TASKS[@]}"; do
+  case "$task" in
+    fetch-*) arch=small; epochs=$EPOCHS_FETCH ;;
+    robomimic-lift) arch=lift; epochs=$EPOCHS_ROBOMIMIC ;;
+    robomimic-can) arch=can; epochs=$EPOCHS_ROBOMIMIC ;;
+    robomimic-square) arch=square; epochs=$EPOCHS_ROBOMIMIC ;;
+    *) echo "unknown task $task"; exit 2 ;;
+  esac
+  data=data/$task
+  [ -f "$data/demos.json" ] || $PSS demos --task "$task" --out "$data" --episodes 300 --no-progress > /dev/null
+  # the two families train side by side (one core each)
+  for fam in diffusion flow; do
+    out=outputs/bases/${task}_$fam
+    if [ ! -f "$out/summary.json" ]; then
+      $PSS pretrain --data "$data" --out "$out" --arch $arch --family $fam --epochs "$epochs" \
+        --task "$task" --device cpu --no-progress > "$out.log" 2>&1 &
+    fi
+  done
+  wait
+  for fam in diffusion flow; do
+    out=outputs/bases/${task}_$fam
+    [ -f "$out/eval.json" ] || $PSS eval --checkpoint "$out/best.pt" --task "$task" --episodes "$EVAL_EPISODES" \
+      --n-envs 2 --no-progress --json > "$out/eval.json"
+    if [ "$task" = fetch-pick-place ]; then
+      cp "$out/best.pt" "src/pss/assets/bases/${task}_$fam.pt"
+    fi
+  done
+done
+.venv/bin/python scripts/bases_table.py > docs/bases.md
+cat docs/bases.md

@@ -1,0 +1,44 @@
+"""`pss eval` on frozen bases: the built-in Fetch bases, bad inputs."""
+
+import json
+
+import pytest
+
+from pss.cli import main
+from pss.generators.zoo import bases_dir
+
+pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")
+
+
+@pytest.mark.parametrize("family", ["diffusion", "flow"])
+def test_builtin_base_evaluates_with_only_the_task(family, capsys):
+    if not (bases_dir() / f"fetch-pick-place_{family}.pt").exists():
+        pytest.fail("the built-in Fetch base is missing from the package (run `make bases`)")
+    args = [
+        "eval",
+        "--task",
+        "fetch-pick-place",
+        "--episodes",
+        "4",
+        "--n-envs",
+        "2",
+        "--json",
+        "--no-progress",
+    ]
+    if family == "flow":
+        args += ["--family", "flow"]
+    assert main(args) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["episodes"] == 4 and 0 <= res["ci_low"] <= res["success_rate"] <= res["ci_high"] <= 1
+    assert res["family"] == family and res["env_steps"] > 0
+
+
+def test_checkpoint_for_another_task_is_refused(capsys):
+    ck = bases_dir() / "fetch-pick-place_diffusion.pt"
+    assert main(["eval", "--checkpoint", str(ck), "--task", "fetch-push", "--episodes", "2"]) == 2
+    assert "trained for task 'fetch-pick-place', not 'fetch-push'" in capsys.readouterr().err
+    assert (
+        main(["eval", "--checkpoint", str(ck), "--task", "robomimic-lift", "--episodes", "2"]) == 2
+    )
+    assert main(["eval", "--task", "nope"]) == 2
+    assert "unknown task 'nope'" in capsys.readouterr().err
