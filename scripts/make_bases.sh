@@ -3,14 +3,17 @@
 # evaluation, for each task given (default: all). Fetch pick-place bases are copied into the
 # package (src/pss/assets/bases) as the built-in default.
 #
-#   scripts/make_bases.sh [TASK ...]        env: EPOCHS_FETCH (3000), EPOCHS_ROBOMIMIC (300), JOBS (2)
+#   scripts/make_bases.sh [TASK ...]   env: EPOCHS_FETCH (3000), EPOCHS_ROBOMIMIC (200), EPOCHS_SQUARE (100)
+#
+# The paper trains 3000 epochs; on 2 CPU cores the RoboMimic bases get fewer (documented in the README).
 #
 # Resumable: each step is skipped when its output exists, and pss demos / pss pretrain resume.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PSS=${PSS:-.venv/bin/pss}
 EPOCHS_FETCH=${EPOCHS_FETCH:-3000}
-EPOCHS_ROBOMIMIC=${EPOCHS_ROBOMIMIC:-300}
+EPOCHS_ROBOMIMIC=${EPOCHS_ROBOMIMIC:-200}
+EPOCHS_SQUARE=${EPOCHS_SQUARE:-100}
 EVAL_EPISODES=${EVAL_EPISODES:-200}
 TASKS=("$@")
 [ ${#TASKS[@]} -eq 0 ] && TASKS=(fetch-pick-place fetch-push robomimic-lift robomimic-can robomimic-square)
@@ -21,7 +24,7 @@ for task in "${TASKS[@]}"; do
     fetch-*) arch=small; epochs=$EPOCHS_FETCH ;;
     robomimic-lift) arch=lift; epochs=$EPOCHS_ROBOMIMIC ;;
     robomimic-can) arch=can; epochs=$EPOCHS_ROBOMIMIC ;;
-    robomimic-square) arch=square; epochs=$EPOCHS_ROBOMIMIC ;;
+    robomimic-square) arch=square; epochs=$EPOCHS_SQUARE ;;
     *) echo "unknown task $task"; exit 2 ;;
   esac
   data=data/$task

@@ -216,29 +216,108 @@ def evaluate_base(args: EvalArgs) -> dict:
     return res
 
 
-def commands() -> dict[str, tuple[type, Callable[[Any], None]]]:
-    """Subcommand name -> (config dataclass, handler)."""
+# ---------------------------------------------------------------------------------- probe
+def _probe_cls() -> type:
+    from pss.experiments.probe import ProbeConfig
+
+    return ProbeConfig
+
+
+def run_probe_cmd(cfg: Any) -> None:
+    from pss.envs import task_spec
+    from pss.experiments.probe import run_probe
+    from pss.generators import load_generator
+    from pss.generators.zoo import builtin_checkpoint
+    from pss.utils.common import dumps, resolve_device
+
+    if cfg.checkpoint is None and cfg.task is None:
+        raise PSSError("give --checkpoint CK and/or --task T (the built-in base of T is probed)")
+    ck = cfg.checkpoint or builtin_checkpoint(task_spec(cfg.task).name, cfg.family)
+    gen = load_generator(ck, resolve_device(cfg.device))
+    task = cfg.task or gen.metadata.get("task")
+    if not task:
+        raise PSSError(f"checkpoint '{ck}' does not record its task; pass --task")
+    trained = gen.metadata.get("task")
+    if trained and task_spec(trained).name != task_spec(task).name:
+        raise PSSError(f"checkpoint '{ck}' was trained for task '{trained}', not '{task}'")
+    spec = run_probe(gen, task, cfg.out, cfg.n, cfg.delta, cfg.k, cfg.seed, cfg.n_envs, cfg.basis, cfg.max_batch)
+    if cfg.json:
+        print(dumps(spec.to_json()))
+    else:
+        e = spec.energy
+        print(f"D={spec.dim}  E(2)={e[min(1, spec.dim - 1)]:.3f}  E(4)={e[min(3, spec.dim - 1)]:.3f}  "
+              f"E({cfg.k})={spec.energy_at(min(cfg.k, spec.dim)):.3f} (isotropic {min(cfg.k, spec.dim) / spec.dim:.3f})  "
+              f"{spec.seconds:.2f} s -> {cfg.out}/spectrum.json, spectrum.png, basis.npz")
+
+
+# ---------------------------------------------------------------------------------- train
+def run_train(cfg: Any) -> None:
+    from pss.experiments.runner import train
+
+    out = train(cfg)
+    print(f"run folder: {out}")
+
+
+def _train_union() -> Any:
+    from typing import Annotated, Union
+
+    from pss.experiments.presets import PRESETS
+
+    return Union[tuple(  # noqa: UP007
+        Annotated[type(f()), tyro.conf.subcommand(name, default=f(), description=doc)]
+        for name, (doc, f) in PRESETS.items()
+    )]
+
+
+# ---------------------------------------------------------------------------------- demo
+def _demo_cls() -> type:
+    from pss.experiments.demo import DemoConfig
+
+    return DemoConfig
+
+
+def run_demo(cfg: Any) -> None:
+    from pss.experiments.demo import run_demo as go
+
+    go(cfg)
+
+
+def commands() -> dict[str, tuple[Any, Callable[[Any], None], str]]:
+    """Subcommand name -> (config type, handler, one-line description)."""
     return {
-        "demos": (_demos_cls(), run_demos),
-        "convert-robomimic": (_convert_cls(), run_convert),
-        "pretrain": (_pretrain_cls(), run_pretrain),
-        "eval": (EvalArgs, run_eval),
-        "info": (InfoArgs, run_info),
+        "demo": (_demo_cls(), run_demo, "The whole path on the built-in Fetch base: eval, probe, PSS-SAC, eval, table."),
+        "demos": (_demos_cls(), run_demos, "Collect scripted demonstrations from six operators of mixed skill."),
+        "convert-robomimic": (_convert_cls(), run_convert, "Convert a robomimic HDF5 file to DPPO's npz layout."),
+        "pretrain": (_pretrain_cls(), run_pretrain, "Train a diffusion or flow base on a DPPO-format dataset."),
+        "info": (InfoArgs, run_info, "Describe a generator checkpoint."),
+        "eval": (EvalArgs, run_eval, "Evaluate a frozen base or a training run."),
+        "probe": (_probe_cls(), run_probe_cmd, "Measure the decoder-response spectrum and write a steering basis."),
+        "train": (_train_union(), run_train, "Online SAC on the latent (PSS or full) from a named preset."),
     }
 
 
 def main(argv: list[str] | None = None) -> int:
+    from typing import Annotated, Union
+
     cmds = commands()
+    union = Union[tuple(  # noqa: UP007
+        Annotated[t, tyro.conf.subcommand(name, description=desc)] for name, (t, _, desc) in cmds.items()
+    )]
     try:
-        cfg = tyro.extras.subcommand_cli_from_dict(
-            {name: cls for name, (cls, _) in cmds.items()},
+        cfg = tyro.cli(
+            tyro.conf.OmitSubcommandPrefixes[union],  # type: ignore[valid-type]
             prog="pss",
             description="PSS: Principal Steering Subspaces for frozen generative robot policies.",
             args=argv,
         )
     except SystemExit as e:  # --help or a parse error: tyro already printed it
         return int(e.code or 0)
-    handler = next(h for cls, h in cmds.values() if isinstance(cfg, cls))
+    from pss.experiments.runner import TrainConfig
+
+    if isinstance(cfg, TrainConfig):
+        handler = run_train
+    else:
+        handler = next(h for name, (t, h, _) in cmds.items() if name != "train" and isinstance(cfg, t))
     try:
         handler(cfg)
     except PSSError as e:

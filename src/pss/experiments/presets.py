@@ -1,0 +1,92 @@
+"""Named training presets: every task x {diffusion, flow} x {full, pss} at the paper's settings,
+and a CPU-scale variant of each (suffix ``-cpu``).
+
+Paper settings (SPEC sections 4-5): 4 training envs; SAC lr 3e-4 (actor, critics, temperature),
+batch 256, tau 0.005; gamma 0.99 (Square 0.999); updates per transition 30 (Lift) / 20 (others);
+k = 8; DSRL's defaults for what the paper leaves open (3 x 2048 LayerNorm + Tanh networks,
+initial temperature 1, target entropy 0, warm-up with prior noise, latent bound 1.5, and 1 for
+Flow-Square PSS); 200-episode evaluations every 48k env steps (Lift, Can) or 64k (Square). The
+paper does not state its total budgets; ours follow its curves' horizons as described in the
+text: 2M env steps for Lift and Can, 4M for Square and for Flow-Lift (reported at 2M).
+
+CPU-scale variants (``<preset>-cpu``) differ only in what a 2-core machine can afford, and say so:
+networks 256 x 3 (LayerNorm + Tanh), 2 updates per transition, 1500 warm-up vector steps kept,
+budget 150k env steps, an evaluation of 100 episodes every 25k env steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+from pss.errors import PSSError
+from pss.experiments.runner import TrainConfig
+from pss.rl.sac import SACConfig
+
+ROBOMIMIC = {"lift": "robomimic-lift", "can": "robomimic-can", "square": "robomimic-square"}
+
+
+def paper_preset(family: str, task: str, mode: str) -> TrainConfig:
+    """The paper's configuration for one (generator, task, condition)."""
+    square = task == "square"
+    sac = SACConfig(hidden=(2048, 2048, 2048), gamma=0.999 if square else 0.99)
+    bound = 1.0 if (family == "flow" and square and mode == "pss") else 1.5
+    budget = 4_000_000 if square or (family == "flow" and task == "lift") else 2_000_000
+    return TrainConfig(
+        task=ROBOMIMIC[task], family=family, mode=mode, k=8, bound=bound, n_envs=4,  # type: ignore[arg-type]
+        total_env_steps=budget, eval_every=64_000 if square else 48_000, eval_episodes=200,
+        utd=30.0 if task == "lift" else 20.0, sac=sac, warmup_steps=1500, end_on_success=True,
+        name=f"{family}-{task}-{mode}",
+    )
+
+
+def cpu_variant(cfg: TrainConfig) -> TrainConfig:
+    """The CPU-scale version of a preset (see the module docstring for every difference)."""
+    return dataclasses.replace(
+        cfg, sac=dataclasses.replace(cfg.sac, hidden=(256, 256, 256)), utd=2.0, total_env_steps=150_000,
+        eval_every=25_000, eval_episodes=100, name=cfg.name + "-cpu",
+    )
+
+
+def fetch_preset(family: str, mode: str) -> TrainConfig:
+    """Fetch pick-and-place (the built-in bases; D = 16): a CPU-native setting, no paper analogue.
+
+    The settings of `make demo` (see docs/demo_study.md for the runs behind them): 256 x 3
+    LayerNorm + Tanh networks, 4 envs, 4 updates per transition, 300 warm-up vector steps with
+    prior noise, bound 1.5, k = 8, episodes end on success, -1 per step reward shift; 100-episode
+    evaluations every 10k env steps over 60k env steps.
+    """
+    return TrainConfig(
+        task="fetch-pick-place", family=family, mode=mode, k=8, bound=1.5, n_envs=4,  # type: ignore[arg-type]
+        total_env_steps=60_000, eval_every=10_000, eval_episodes=100, utd=4.0, warmup_steps=300,
+        sac=SACConfig(hidden=(256, 256, 256), gamma=0.99), name=f"{family}-fetch-pick-place-{mode}",
+    )
+
+
+def _registry() -> dict[str, tuple[str, Callable[[], TrainConfig]]]:
+    reg: dict[str, tuple[str, Callable[[], TrainConfig]]] = {}
+    for family in ("diffusion", "flow"):
+        for task in ROBOMIMIC:
+            for mode in ("pss", "full"):
+                what = "PSS k=8" if mode == "pss" else "full latent (DSRL)"
+                name = f"{family}-{task}-{mode}"
+                reg[name] = (f"{family.title()} {task.title()}, {what}: the paper's settings.",
+                             lambda f=family, t=task, m=mode: paper_preset(f, t, m))
+                reg[name + "-cpu"] = (f"{family.title()} {task.title()}, {what}: CPU scale (256x3, 2 upd/transition, 150k steps).",
+                                      lambda f=family, t=task, m=mode: cpu_variant(paper_preset(f, t, m)))
+        for mode in ("pss", "full"):
+            what = "PSS k=8" if mode == "pss" else "full latent (DSRL)"
+            reg[f"{family}-fetch-pick-place-{mode}"] = (
+                f"{family.title()} Fetch pick-and-place (built-in base), {what}: CPU-native settings.",
+                lambda f=family, m=mode: fetch_preset(f, m))
+    return reg
+
+
+PRESETS = _registry()
+
+
+def preset(name: str) -> TrainConfig:
+    """A fresh :class:`TrainConfig` of the named preset."""
+    if name not in PRESETS:
+        raise PSSError(f"unknown preset '{name}'; known presets: {', '.join(PRESETS)}")
+    return PRESETS[name][1]()

@@ -1,0 +1,95 @@
+"""``pss probe``: collect probe states from rollouts of the frozen policy, measure the response
+spectrum (steering/probe.py), and write ``spectrum.json``, ``spectrum.png`` and ``basis.npz``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pss.envs.registry import task_spec
+from pss.envs.vector import episode_ends, make_vector_env
+from pss.errors import PSSError
+from pss.experiments.plots import plot_spectrum
+from pss.generators.policy import MLPGenerator
+from pss.steering.basis import BasisKind, make_basis
+from pss.steering.probe import ResponseSpectrum, response_spectrum
+from pss.utils.common import write_json
+
+
+@dataclass
+class ProbeConfig:
+    """Measure how the frozen decoder's chunks respond to its initial noise (paper Eq. fd)."""
+
+    out: Path
+    """Output folder for spectrum.json, spectrum.png and basis.npz."""
+    checkpoint: Path | None = None
+    """Generator checkpoint (default: the built-in base of --task)."""
+    task: str | None = None
+    """Task whose rollouts provide the probe states (default: the checkpoint's)."""
+    family: str = "diffusion"
+    """Built-in base family when --checkpoint is omitted."""
+    n: int = 64
+    """Probe states N."""
+    delta: float = 0.05
+    """Finite-difference step."""
+    k: int = 8
+    """Controlled directions marked on the plot and kept in basis.npz."""
+    basis: BasisKind = "top"
+    """Basis kind saved in basis.npz: top, random or least."""
+    seed: int = 0
+    n_envs: int = 4
+    max_batch: int = 8192
+    """Largest decode batch (bounds memory); N (D + 1) rows are split into such chunks."""
+    device: str = "cpu"
+    json: bool = False
+    """Print spectrum.json."""
+
+
+def probe_states(gen: MLPGenerator, task: str, n: int, seed: int = 0, n_envs: int = 4,
+                 min_episodes: int | None = None) -> np.ndarray:
+    """``[n, obs_dim]`` normalized observations at query times of frozen-policy rollouts with
+    i.i.d. N(0, I) noise, drawn uniformly without replacement from all visited query states."""
+    if n < 1:
+        raise PSSError(f"field 'n' must be >= 1, got {n}")
+    if gen.normalization is None:
+        raise PSSError("the generator has no normalization statistics; pass --normalization")
+    min_episodes = min_episodes or max(4, n // 8)
+    venv = make_vector_env(task, n_envs, gen.normalization, chunk_horizon=gen.horizon)
+    g = torch.Generator(device=gen.device).manual_seed(seed + 17)
+    seen: list[np.ndarray] = []
+    episodes = 0
+    try:
+        obs, _ = venv.reset(seed=seed + 101)
+        while episodes < min_episodes or len(seen) < n:
+            seen.append(obs.copy())
+            chunk = gen.sample(obs.astype(np.float32), generator=g).cpu().numpy()
+            obs, _, term, trunc, _ = venv.step(chunk)
+            episodes += int(episode_ends(term, trunc).sum())
+    finally:
+        venv.close()
+    pool = np.concatenate(seen)
+    idx = np.random.default_rng(seed).choice(len(pool), size=n, replace=len(pool) < n)
+    return pool[np.sort(idx)]
+
+
+def run_probe(gen: MLPGenerator, task: str, out: Path, n: int = 64, delta: float = 0.05, k: int = 8,
+              seed: int = 0, n_envs: int = 4, basis_kind: BasisKind = "top", max_batch: int = 8192,
+              basis_seed: int = 0) -> ResponseSpectrum:
+    """Probe ``gen`` on ``task``; writes spectrum.json / spectrum.png / basis.npz into ``out``."""
+    task = task_spec(task).name
+    states = probe_states(gen, task, n, seed, n_envs)
+    w = torch.randn(n, gen.noise_dim, generator=torch.Generator().manual_seed(seed + 23))
+    spec = response_spectrum(gen, states, w, delta, max_batch, gen.metadata.get("checkpoint_hash", ""))
+    spec = ResponseSpectrum(spec.eigenvalues, spec.eigenvectors, spec.gram, spec.n_states, spec.delta,
+                            spec.checkpoint_hash, spec.seconds,
+                            {"task": task, "family": gen.family, "k": k, "E_k": spec.energy_at(min(k, spec.dim)),
+                             "isotropic_k": min(k, spec.dim) / spec.dim, "seed": seed})
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "spectrum.json", spec.to_json())
+    plot_spectrum(spec.energy, out / "spectrum.png", min(k, spec.dim), f"{gen.family} on {task} (N={n}, δ={delta})")
+    make_basis(spec, min(k, spec.dim), basis_kind, basis_seed).save(out / "basis.npz")
+    return spec

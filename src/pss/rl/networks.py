@@ -1,0 +1,112 @@
+"""Networks for SAC: an MLP trunk and a stacked ensemble of critics (one batched matmul for all
+critics instead of one call per critic; what measured fastest on CPU at 256 x 3)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from pss.generators.mlp import activation
+
+
+def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, act: str = "Tanh", layernorm: bool = True) -> nn.Sequential:
+    """``Linear -> [LayerNorm] -> act`` per hidden width, then a linear head (DSRL's trunk)."""
+    layers: list[nn.Module] = []
+    d = in_dim
+    for h in hidden:
+        layers.append(nn.Linear(d, h))
+        if layernorm:
+            layers.append(nn.LayerNorm(h))
+        layers.append(activation(act))
+        d = h
+    layers.append(nn.Linear(d, out_dim))
+    return nn.Sequential(*layers)
+
+
+class EnsembleLinear(nn.Module):
+    """E independent linear layers applied as one ``baddbmm``: ``[E, B, in] -> [E, B, out]``."""
+
+    def __init__(self, n: int, in_dim: int, out_dim: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim))
+        self.bias = nn.Parameter(torch.empty(n, 1, out_dim))
+        bound = 1 / math.sqrt(in_dim)  # nn.Linear's default initialisation, per member
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleLayerNorm(nn.Module):
+    """LayerNorm with separate affine parameters per ensemble member."""
+
+    def __init__(self, n: int, dim: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.ones(n, 1, dim))
+        self.bias = nn.Parameter(torch.zeros(n, 1, dim))
+        self.dim = dim
+
+    def forward(self, x: Tensor) -> Tensor:
+        return F.layer_norm(x, (self.dim,)) * self.weight + self.bias
+
+
+class EnsembleCritic(nn.Module):
+    """``Q_i(s, a)`` for i < n: ``(obs [B, o], act [B, a]) -> [n, B]``."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], n: int = 2, act: str = "Tanh",
+                 layernorm: bool = True) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        d = obs_dim + act_dim
+        for h in hidden:
+            layers.append(EnsembleLinear(n, d, h))
+            if layernorm:
+                layers.append(EnsembleLayerNorm(n, h))
+            layers.append(activation(act))
+            d = h
+        layers.append(EnsembleLinear(n, d, 1))
+        self.net = nn.Sequential(*layers)
+        self.n = n
+
+    def forward(self, obs: Tensor, act: Tensor) -> Tensor:
+        x = torch.cat([obs, act], dim=-1)
+        x = x.unsqueeze(0).expand(self.n, *x.shape)
+        return self.net(x).squeeze(-1)
+
+
+class SquashedGaussianActor(nn.Module):
+    """``pi(a|s)``: Gaussian in an unbounded space, squashed by tanh, scaled to ``[-bound, bound]``."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], bound: float, act: str = "Tanh",
+                 layernorm: bool = True, log_std_range: tuple[float, float] = (-5.0, 2.0)) -> None:
+        super().__init__()
+        self.trunk = mlp(obs_dim, hidden, 2 * act_dim, act, layernorm)
+        self.act_dim = act_dim
+        self.bound = float(bound)
+        self.log_std_min, self.log_std_max = log_std_range
+
+    def dist_params(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        mean, raw = self.trunk(obs).chunk(2, dim=-1)
+        # Smoothly map into [log_std_min, log_std_max] (no hard clamp: gradients everywhere).
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(raw) + 1)
+        return mean, log_std
+
+    def sample(self, obs: Tensor, deterministic: bool = False,
+               generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+        """``(action [B, a], log_prob [B])``; the log-density includes the tanh and scale Jacobians."""
+        mean, log_std = self.dist_params(obs)
+        if deterministic:
+            u = mean
+        else:
+            eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+            u = mean + log_std.exp() * eps
+        # log N(u; mean, std), then change of variables a = bound * tanh(u)
+        logp = (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), numerically stable
+        logp = logp - (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1) - self.act_dim * math.log(self.bound)
+        return self.bound * torch.tanh(u), logp

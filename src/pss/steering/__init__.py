@@ -1,0 +1,1 @@
+"""Principal Steering Subspaces: the response probe, steering bases, latent-action envs."""
