@@ -96,11 +96,14 @@ class TrainConfig:
     """Added to the reward of every executed low-level step (DSRL's success - 1)."""
     reward_scale: float = 1.0
     end_on_success: bool = True
-    """End an episode at its first success (False: DPPO's never-ending episodes)."""
+    """End a training episode at its first success (False: DPPO/DSRL's never-ending episodes, the
+    reward then stays at 1 + reward_offset while success holds). Evaluation always ends at success."""
     sac: SACConfig = field(default_factory=SACConfig)
     replay_capacity: int = 1_000_000
     seed: int = 0
     device: str = "auto"
+    threads: int = 1
+    """torch CPU threads of the learner (1 is fastest on 2 cores next to the env workers)."""
     run_dir: Path | None = None
     """Run folder (default runs/<name>-s<seed>)."""
     name: str = "run"
@@ -180,10 +183,15 @@ def _config_record(cfg: TrainConfig, ck: Path, gen: MLPGenerator) -> dict:
             "generator": gen.describe(), "pss_version": pss.__version__, "git_revision": git_revision()}
 
 
-_FREE_FIELDS = {"total_env_steps", "progress", "device", "run_dir", "log_every", "eval_n_envs"}
+_FREE_FIELDS = {"total_env_steps", "progress", "device", "run_dir", "log_every", "eval_n_envs", "threads"}
 
 
 def _check_resume(saved: dict, now: dict) -> None:
+    import json
+
+    from pss.utils.common import dumps
+
+    now = json.loads(dumps(now))  # compare in JSON form (tuples become lists)
     a, b = saved.get("train", {}), now["train"]
     diff = sorted(k for k in set(a) | set(b) if k not in _FREE_FIELDS and a.get(k) != b.get(k))
     if saved.get("checkpoint_hash") != now.get("checkpoint_hash"):
@@ -234,6 +242,8 @@ def train(cfg: TrainConfig) -> Path:
     """Run or resume a training run; returns the run folder."""
     cfg.validate()
     device = resolve_device(cfg.device)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
     out = cfg.resolved_dir()
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     gen, ck = load_base(cfg, device)
@@ -253,8 +263,10 @@ def train(cfg: TrainConfig) -> Path:
     warm_rng = np.random.default_rng(cfg.seed + 5)
     venv = make_vector_env(cfg.task, cfg.n_envs, gen.normalization, chunk_horizon=H, end_on_success=cfg.end_on_success)
     lenv = LatentVectorEnv(venv, gen, basis, cfg.bound, cfg.seed + 3)
+    # Evaluation always ends an episode at its first success (the success-rate metric); the
+    # training rule is cfg.end_on_success.
     eval_venv = make_vector_env(cfg.task, min(cfg.eval_n_envs, cfg.eval_episodes), gen.normalization,
-                                chunk_horizon=H, end_on_success=cfg.end_on_success)
+                                chunk_horizon=H, end_on_success=True)
     if latest.exists():
         st = torch.load(latest, map_location=device, weights_only=False)
         sac.load_state_dict(st["sac"])
@@ -392,6 +404,6 @@ def evaluate_run(run_dir: Path, episodes: int = 200, n_envs: int = 4, seed: int 
     sac.actor.load_state_dict(st["actor"] if best else st["sac"]["actor"])
     steps = st["env_steps"] if best else st["state"]["env_steps"]
     res = evaluate(cfg.task, ActorPolicy(sac, gen, basis, cfg.bound, seed + 12345), gen.horizon, gen.normalization,
-                   episodes, n_envs, seed, cfg.end_on_success, progress).to_dict()
+                   episodes, n_envs, seed, True, progress).to_dict()
     res.update(run=str(run_dir), actor=str(path), actor_env_steps=int(steps), mode=cfg.mode, family=gen.family)
     return res

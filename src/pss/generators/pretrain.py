@@ -163,6 +163,11 @@ def _config_record(cfg: PretrainConfig, gcfg: GeneratorConfig, ds: Dataset) -> d
 
 
 def _check_resumable(saved: dict, now: dict) -> None:
+    import json
+
+    from pss.utils.common import dumps
+
+    now = json.loads(dumps(now))  # compare in JSON form (tuples become lists)
     a, b = saved.get("pretrain", {}), now["pretrain"]
     diff = sorted(
         k for k in set(a) | set(b) if k not in _RESUMABLE_CHANGES and a.get(k) != b.get(k)

@@ -83,12 +83,21 @@ class SquashedGaussianActor(nn.Module):
     """``pi(a|s)``: Gaussian in an unbounded space, squashed by tanh, scaled to ``[-bound, bound]``."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], bound: float, act: str = "Tanh",
-                 layernorm: bool = True, log_std_range: tuple[float, float] = (-5.0, 2.0)) -> None:
+                 layernorm: bool = True, log_std_range: tuple[float, float] = (-5.0, 2.0),
+                 init_log_std: float | None = None) -> None:
         super().__init__()
         self.trunk = mlp(obs_dim, hidden, 2 * act_dim, act, layernorm)
         self.act_dim = act_dim
         self.bound = float(bound)
         self.log_std_min, self.log_std_max = log_std_range
+        if init_log_std is not None:
+            # Start the std head at init_log_std: bias = atanh of its place in the range, small weights.
+            lo, hi = log_std_range
+            frac = min(max((init_log_std - lo) / (hi - lo), 1e-3), 1 - 1e-3)
+            head = self.trunk[-1]
+            with torch.no_grad():
+                head.weight[act_dim:].mul_(0.01)
+                head.bias[act_dim:].fill_(math.atanh(2 * frac - 1))
 
     def dist_params(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         mean, raw = self.trunk(obs).chunk(2, dim=-1)
