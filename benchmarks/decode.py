@@ -17,7 +17,13 @@ import time
 
 import torch
 
-from pss.generators import BackboneConfig, GeneratorConfig, SamplerConfig, architecture, make_generator
+from pss.generators import (
+    BackboneConfig,
+    GeneratorConfig,
+    SamplerConfig,
+    architecture,
+    make_generator,
+)
 
 
 def dppo_style_decode(gen, obs, noise):
@@ -52,7 +58,9 @@ def timeit(fn, repeats: int, sync) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 4, 1856])
@@ -63,29 +71,61 @@ def main() -> None:
     rows = []
     for arch, obs_dim in (("lift", 19), ("square", 23)):
         a = architecture(arch)
-        bb = BackboneConfig(obs_dim=obs_dim, time_dim=a["time_dim"], mlp_dims=a["mlp_dims"], cond_mlp_dims=a["cond_mlp_dims"])
+        bb = BackboneConfig(
+            obs_dim=obs_dim,
+            time_dim=a["time_dim"],
+            mlp_dims=a["mlp_dims"],
+            cond_mlp_dims=a["cond_mlp_dims"],
+        )
         for family in ("diffusion", "flow"):
             torch.manual_seed(0)
             gen = make_generator(
-                GeneratorConfig(family=family, backbone=bb, sampler=SamplerConfig(denoising_steps=a["denoising_steps"])),
+                GeneratorConfig(
+                    family=family,
+                    backbone=bb,
+                    sampler=SamplerConfig(denoising_steps=a["denoising_steps"]),
+                ),
                 device=dev,
             )
             for b in args.batches:
                 obs = torch.randn(b, obs_dim, device=dev).clamp(-1, 1)
                 w = torch.randn(b, 28, device=dev)
-                ours = timeit(lambda: gen.decode(obs, w), args.repeats, sync)
-                ref = timeit(lambda: dppo_style_decode(gen, obs, w), args.repeats, sync)
-                err = float((gen.decode(obs, w).reshape(b, -1) - dppo_style_decode(gen, obs, w).reshape(b, -1)).abs().max())
-                rows.append(dict(arch=arch, family=family, batch=b, pss_ms=ours * 1e3, dppo_ms=ref * 1e3,
-                                 rows_per_s=b / ours, speedup=ref / ours, max_abs_diff=err))
-    print(f"device: {dev} ({torch.cuda.get_device_name(dev) if dev.type == 'cuda' else 'CPU'}), "
-          f"torch {torch.__version__}, threads {torch.get_num_threads()}, 8 NFE, median of {args.repeats}")
+                ours = timeit(lambda g=gen, o=obs, x=w: g.decode(o, x), args.repeats, sync)
+                ref = timeit(
+                    lambda g=gen, o=obs, x=w: dppo_style_decode(g, o, x), args.repeats, sync
+                )
+                err = float(
+                    (
+                        gen.decode(obs, w).reshape(b, -1)
+                        - dppo_style_decode(gen, obs, w).reshape(b, -1)
+                    )
+                    .abs()
+                    .max()
+                )
+                rows.append(
+                    dict(
+                        arch=arch,
+                        family=family,
+                        batch=b,
+                        pss_ms=ours * 1e3,
+                        dppo_ms=ref * 1e3,
+                        rows_per_s=b / ours,
+                        speedup=ref / ours,
+                        max_abs_diff=err,
+                    )
+                )
+    print(
+        f"device: {dev} ({torch.cuda.get_device_name(dev) if dev.type == 'cuda' else 'CPU'}), "
+        f"torch {torch.__version__}, threads {torch.get_num_threads()}, 8 NFE, median of {args.repeats}"
+    )
     hdr = "| arch | family | batch | PSS ms | DPPO-loop ms | PSS rows/s | speed-up | max |diff| |"
     print(hdr)
     print("|" + "---|" * 8)
     for r in rows:
-        print(f"| {r['arch']} | {r['family']} | {r['batch']} | {r['pss_ms']:.3f} | {r['dppo_ms']:.3f} | "
-              f"{r['rows_per_s']:,.0f} | {r['speedup']:.2f}x | {r['max_abs_diff']:.1e} |")
+        print(
+            f"| {r['arch']} | {r['family']} | {r['batch']} | {r['pss_ms']:.3f} | {r['dppo_ms']:.3f} | "
+            f"{r['rows_per_s']:,.0f} | {r['speedup']:.2f}x | {r['max_abs_diff']:.1e} |"
+        )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

@@ -20,6 +20,8 @@ for ev in sorted(Path("outputs/bases").glob("*/eval.json")):
         f"{e['success_rate']:.3f} [{e['ci_low']:.3f}, {e['ci_high']:.3f}] | {e['mean_length']:.0f} | "
         f"`pss eval --checkpoint {run}/best.pt --task {task} --episodes {e['episodes']}` |"
     )
-print("| task | family | data | arch | epochs | success (200 ep, Wilson 95%) | mean length | command |")
+print(
+    "| task | family | data | arch | epochs | success (200 ep, Wilson 95%) | mean length | command |"
+)
 print("|---|---|---|---|---|---|---|---|")
 print("\n".join(rows))

@@ -16,7 +16,6 @@ from pathlib import Path
 
 from pss.experiments.presets import fetch_preset
 from pss.experiments.runner import train
-from pss.rl.sac import SACConfig
 
 VARIANTS: dict[str, dict] = {
     # the SPEC section 4 recipe: LN+Tanh 256x3, alpha0 = 1, target entropy 0, -1/step, ends on success
@@ -41,9 +40,17 @@ def build(name: str, steps: int, seed: int, family: str):
     sac_over = over.pop("sac", {})
     base = fetch_preset(family, over.get("mode", "pss"))
     cfg = dataclasses.replace(base, sac=dataclasses.replace(base.sac, **sac_over), **over)
-    return dataclasses.replace(cfg, total_env_steps=steps, eval_every=steps // 3, eval_episodes=50, seed=seed,
-                               utd=over.get("utd", 2.0), run_dir=Path(f"outputs/study/{family}-{name}-s{seed}"),
-                               name=name, progress=False)
+    return dataclasses.replace(
+        cfg,
+        total_env_steps=steps,
+        eval_every=steps // 3,
+        eval_episodes=50,
+        seed=seed,
+        utd=over.get("utd", 2.0),
+        run_dir=Path(f"outputs/study/{family}-{name}-s{seed}"),
+        name=name,
+        progress=False,
+    )
 
 
 def main() -> None:
@@ -60,10 +67,12 @@ def main() -> None:
         rows = list(csv.DictReader(open(out / "evals.csv")))
         curve = " → ".join(f"{float(r['success_rate']):.2f}" for r in rows)
         last = [json.loads(x) for x in open(out / "metrics.jsonl") if '"train"' in x][-1]
-        line = (f"| {args.family} | {v} | {json.dumps(VARIANTS[v])} | utd {cfg.utd:g}, k {cfg.k}, b {cfg.bound} | "
-                f"{args.steps:,} | {args.seed} | {curve} | α {last.get('train/alpha', float('nan')):.3f}, "
-                f"H {last.get('train/entropy', float('nan')):.1f}, critic {last.get('train/critic_loss', float('nan')):.2f}, "
-                f"Q {last.get('train/q', float('nan')):.2f} | {(time.time() - t0) / 60:.1f} |")
+        line = (
+            f"| {args.family} | {v} | {json.dumps(VARIANTS[v])} | utd {cfg.utd:g}, k {cfg.k}, b {cfg.bound} | "
+            f"{args.steps:,} | {args.seed} | {curve} | α {last.get('train/alpha', float('nan')):.3f}, "
+            f"H {last.get('train/entropy', float('nan')):.1f}, critic {last.get('train/critic_loss', float('nan')):.2f}, "
+            f"Q {last.get('train/q', float('nan')):.2f} | {(time.time() - t0) / 60:.1f} |"
+        )
         with open("docs/demo_study.md", "a") as f:
             f.write(line + "\n")
         print(line, flush=True)

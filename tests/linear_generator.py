@@ -7,11 +7,25 @@ from pss.generators.base import check_decode_inputs
 
 
 class LinearGenerator:
-    def __init__(self, M: np.ndarray, obs_dim: int, horizon: int, action_dim: int, bias: np.ndarray | None = None):
+    def __init__(
+        self,
+        M: np.ndarray,
+        obs_dim: int,
+        horizon: int,
+        action_dim: int,
+        bias: np.ndarray | None = None,
+    ):
         assert M.shape[0] == horizon * action_dim
         self.M = torch.as_tensor(M, dtype=torch.float32)
-        self.bias = torch.zeros(M.shape[0]) if bias is None else torch.as_tensor(bias, dtype=torch.float32)
-        self.obs_dim, self.noise_dim, self.horizon, self.action_dim = obs_dim, M.shape[1], horizon, action_dim
+        self.bias = (
+            torch.zeros(M.shape[0]) if bias is None else torch.as_tensor(bias, dtype=torch.float32)
+        )
+        self.obs_dim, self.noise_dim, self.horizon, self.action_dim = (
+            obs_dim,
+            M.shape[1],
+            horizon,
+            action_dim,
+        )
         self.device = torch.device("cpu")
         self.metadata = {"checkpoint_hash": "linear"}
         self.family = "linear"
@@ -24,7 +38,9 @@ class LinearGenerator:
         return self.decode(obs, torch.randn(obs.shape[0], self.noise_dim, generator=generator))
 
 
-def known_matrix(m: int, d: int, singular: list[float], seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def known_matrix(
+    m: int, d: int, singular: list[float], seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """``M [m, d] = U diag(s) V^T`` with random orthonormal U, V; returns (M, V)."""
     rng = np.random.default_rng(seed)
     U, _ = np.linalg.qr(rng.normal(size=(m, m)))

@@ -240,14 +240,18 @@ def run_probe_cmd(cfg: Any) -> None:
     trained = gen.metadata.get("task")
     if trained and task_spec(trained).name != task_spec(task).name:
         raise PSSError(f"checkpoint '{ck}' was trained for task '{trained}', not '{task}'")
-    spec = run_probe(gen, task, cfg.out, cfg.n, cfg.delta, cfg.k, cfg.seed, cfg.n_envs, cfg.basis, cfg.max_batch)
+    spec = run_probe(
+        gen, task, cfg.out, cfg.n, cfg.delta, cfg.k, cfg.seed, cfg.n_envs, cfg.basis, cfg.max_batch
+    )
     if cfg.json:
         print(dumps(spec.to_json()))
     else:
         e = spec.energy
-        print(f"D={spec.dim}  E(2)={e[min(1, spec.dim - 1)]:.3f}  E(4)={e[min(3, spec.dim - 1)]:.3f}  "
-              f"E({cfg.k})={spec.energy_at(min(cfg.k, spec.dim)):.3f} (isotropic {min(cfg.k, spec.dim) / spec.dim:.3f})  "
-              f"{spec.seconds:.2f} s -> {cfg.out}/spectrum.json, spectrum.png, basis.npz")
+        print(
+            f"D={spec.dim}  E(2)={e[min(1, spec.dim - 1)]:.3f}  E(4)={e[min(3, spec.dim - 1)]:.3f}  "
+            f"E({cfg.k})={spec.energy_at(min(cfg.k, spec.dim)):.3f} (isotropic {min(cfg.k, spec.dim) / spec.dim:.3f})  "
+            f"{spec.seconds:.2f} s -> {cfg.out}/spectrum.json, spectrum.png, basis.npz"
+        )
 
 
 # ---------------------------------------------------------------------------------- train
@@ -263,10 +267,12 @@ def _train_union() -> Any:
 
     from pss.experiments.presets import PRESETS
 
-    return Union[tuple(  # noqa: UP007
-        Annotated[type(f()), tyro.conf.subcommand(name, default=f(), description=doc)]
-        for name, (doc, f) in PRESETS.items()
-    )]
+    return Union[
+        tuple(  # noqa: UP007
+            Annotated[type(f()), tyro.conf.subcommand(name, default=f(), description=doc)]
+            for name, (doc, f) in PRESETS.items()
+        )
+    ]
 
 
 # ---------------------------------------------------------------------------------- demo
@@ -285,14 +291,38 @@ def run_demo(cfg: Any) -> None:
 def commands() -> dict[str, tuple[Any, Callable[[Any], None], str]]:
     """Subcommand name -> (config type, handler, one-line description)."""
     return {
-        "demo": (_demo_cls(), run_demo, "The whole path on the built-in Fetch base: eval, probe, PSS-SAC, eval, table."),
-        "demos": (_demos_cls(), run_demos, "Collect scripted demonstrations from six operators of mixed skill."),
-        "convert-robomimic": (_convert_cls(), run_convert, "Convert a robomimic HDF5 file to DPPO's npz layout."),
-        "pretrain": (_pretrain_cls(), run_pretrain, "Train a diffusion or flow base on a DPPO-format dataset."),
+        "demo": (
+            _demo_cls(),
+            run_demo,
+            "The whole path on the built-in Fetch base: eval, probe, PSS-SAC, eval, table.",
+        ),
+        "demos": (
+            _demos_cls(),
+            run_demos,
+            "Collect scripted demonstrations from six operators of mixed skill.",
+        ),
+        "convert-robomimic": (
+            _convert_cls(),
+            run_convert,
+            "Convert a robomimic HDF5 file to DPPO's npz layout.",
+        ),
+        "pretrain": (
+            _pretrain_cls(),
+            run_pretrain,
+            "Train a diffusion or flow base on a DPPO-format dataset.",
+        ),
         "info": (InfoArgs, run_info, "Describe a generator checkpoint."),
         "eval": (EvalArgs, run_eval, "Evaluate a frozen base or a training run."),
-        "probe": (_probe_cls(), run_probe_cmd, "Measure the decoder-response spectrum and write a steering basis."),
-        "train": (_train_union(), run_train, "Online SAC on the latent (PSS or full) from a named preset."),
+        "probe": (
+            _probe_cls(),
+            run_probe_cmd,
+            "Measure the decoder-response spectrum and write a steering basis.",
+        ),
+        "train": (
+            _train_union(),
+            run_train,
+            "Online SAC on the latent (PSS or full) from a named preset.",
+        ),
     }
 
 
@@ -300,9 +330,12 @@ def main(argv: list[str] | None = None) -> int:
     from typing import Annotated, Union
 
     cmds = commands()
-    union = Union[tuple(  # noqa: UP007
-        Annotated[t, tyro.conf.subcommand(name, description=desc)] for name, (t, _, desc) in cmds.items()
-    )]
+    union = Union[
+        tuple(  # noqa: UP007
+            Annotated[t, tyro.conf.subcommand(name, description=desc)]
+            for name, (t, _, desc) in cmds.items()
+        )
+    ]
     try:
         cfg = tyro.cli(
             tyro.conf.OmitSubcommandPrefixes[union],  # type: ignore[valid-type]
@@ -317,7 +350,9 @@ def main(argv: list[str] | None = None) -> int:
     if isinstance(cfg, TrainConfig):
         handler = run_train
     else:
-        handler = next(h for name, (t, h, _) in cmds.items() if name != "train" and isinstance(cfg, t))
+        handler = next(
+            h for name, (t, h, _) in cmds.items() if name != "train" and isinstance(cfg, t)
+        )
     try:
         handler(cfg)
     except PSSError as e:

@@ -56,7 +56,7 @@ def test_robomimic_observation_order_and_relative_pose_after_reset():
 def test_truncation_and_end_on_success():
     env = make_env("fetch-pick-place", horizon=5)
     env.reset(seed=0)
-    for t in range(5):
+    for _t in range(5):
         _, r, term, trunc, info = env.step(np.zeros(4))
     assert trunc and not term and info["is_success"] in (True, False)
     # never-ending option: a success does not terminate

@@ -24,9 +24,22 @@ TINY_SAC = SACConfig(hidden=(32, 32), batch_size=32)
 
 def tiny_fetch(run_dir, **kw):
     cfg = preset("diffusion-fetch-pick-place-pss")
-    base = dict(n_envs=2, total_env_steps=480, eval_every=160, eval_episodes=4, eval_n_envs=2, warmup_steps=10,
-                utd=0.5, sac=TINY_SAC, probe_n=8, replay_capacity=5000, log_every=80, run_dir=run_dir,
-                progress=False, device="cpu")
+    base = dict(
+        n_envs=2,
+        total_env_steps=480,
+        eval_every=160,
+        eval_episodes=4,
+        eval_n_envs=2,
+        warmup_steps=10,
+        utd=0.5,
+        sac=TINY_SAC,
+        probe_n=8,
+        replay_capacity=5000,
+        log_every=80,
+        run_dir=run_dir,
+        progress=False,
+        device="cpu",
+    )
     base.update(kw)
     return dataclasses.replace(cfg, **base)
 
@@ -64,13 +77,31 @@ def test_killed_run_resumes_to_the_same_evals(tmp_path, monkeypatch):
 
 def test_run_folder_layout_and_eval_run(tmp_path, capsys):
     out = train(tiny_fetch(tmp_path / "r", total_env_steps=160))
-    for name in ("config.json", "metrics.jsonl", "evals.csv", "basis.npz", "spectrum.json", "spectrum.png",
-                 "curve.png", "checkpoints/latest.pt", "checkpoints/replay.npz", "checkpoints/best_actor.pt"):
+    for name in (
+        "config.json",
+        "metrics.jsonl",
+        "evals.csv",
+        "basis.npz",
+        "spectrum.json",
+        "spectrum.png",
+        "curve.png",
+        "checkpoints/latest.pt",
+        "checkpoints/replay.npz",
+        "checkpoints/best_actor.pt",
+    ):
         assert (out / name).exists(), name
     assert (out / "tb").is_dir()
-    assert list(csv.DictReader(open(out / "evals.csv")))[0].keys() >= {"env_steps", "success_rate", "n_episodes",
-                                                                      "ci_low", "ci_high", "wall_s"}
-    assert main(["eval", str(out), "--episodes", "2", "--n-envs", "2", "--json", "--no-progress"]) == 0
+    assert list(csv.DictReader(open(out / "evals.csv")))[0].keys() >= {
+        "env_steps",
+        "success_rate",
+        "n_episodes",
+        "ci_low",
+        "ci_high",
+        "wall_s",
+    }
+    assert (
+        main(["eval", str(out), "--episodes", "2", "--n-envs", "2", "--json", "--no-progress"]) == 0
+    )
     import json
 
     res = json.loads(capsys.readouterr().out)
@@ -91,16 +122,29 @@ def test_survival_margin_is_logged(tmp_path):
     out = train(tiny_fetch(tmp_path / "r", total_env_steps=160))
     init = [json.loads(x) for x in open(out / "metrics.jsonl") if '"init"' in x][0]
     # reward -1 per step, H = 4: the per-query penalty is 4; alpha0 * H0 must be compared with it
-    assert init["train/survival_margin"] == pytest.approx(4 - 1.0 * init["train/initial_entropy"], abs=1e-3)
+    assert init["train/survival_margin"] == pytest.approx(
+        4 - 1.0 * init["train/initial_entropy"], abs=1e-3
+    )
 
 
 def _tiny_checkpoint(tmp_path, task, family):
     spec = task_spec(task)
-    cfg = GeneratorConfig(family=family, backbone=BackboneConfig(obs_dim=spec.obs_dim, horizon=4,
-                                                                  action_dim=spec.action_dim, time_dim=8,
-                                                                  mlp_dims=(16, 16, 16)))
-    norm = Normalization(-np.ones(spec.obs_dim) * 2, np.ones(spec.obs_dim) * 2, -np.ones(spec.action_dim),
-                         np.ones(spec.action_dim))
+    cfg = GeneratorConfig(
+        family=family,
+        backbone=BackboneConfig(
+            obs_dim=spec.obs_dim,
+            horizon=4,
+            action_dim=spec.action_dim,
+            time_dim=8,
+            mlp_dims=(16, 16, 16),
+        ),
+    )
+    norm = Normalization(
+        -np.ones(spec.obs_dim) * 2,
+        np.ones(spec.obs_dim) * 2,
+        -np.ones(spec.action_dim),
+        np.ones(spec.action_dim),
+    )
     torch.manual_seed(0)
     gen = make_generator(cfg, normalization=norm, metadata={"task": spec.name})
     path = tmp_path / f"{task}_{family}.pt"
@@ -108,22 +152,48 @@ def _tiny_checkpoint(tmp_path, task, family):
     from pss.generators import load_generator
 
     gen = load_generator(path)
-    spec_ = response_spectrum(gen, np.zeros((4, spec.obs_dim), np.float32), np.random.default_rng(0).normal(size=(4, 28)),
-                              checkpoint_hash=gen.metadata["checkpoint_hash"])
+    spec_ = response_spectrum(
+        gen,
+        np.zeros((4, spec.obs_dim), np.float32),
+        np.random.default_rng(0).normal(size=(4, 28)),
+        checkpoint_hash=gen.metadata["checkpoint_hash"],
+    )
     make_basis(spec_, 8).save(tmp_path / f"{task}_{family}_basis.npz")
     return path, tmp_path / f"{task}_{family}_basis.npz"
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [n for n in PRESETS if "fetch" not in n and not n.endswith("-cpu")])
+@pytest.mark.parametrize(
+    "name", [n for n in PRESETS if "fetch" not in n and not n.endswith("-cpu")]
+)
 def test_every_paper_preset_and_its_cpu_variant_run(name, tmp_path):
     pytest.importorskip("robosuite", reason="needs the robomimic extra (robosuite)")
     for variant in (name, name + "-cpu"):
         cfg = preset(variant)
         ck, basis = _tiny_checkpoint(tmp_path, cfg.task, cfg.family)
-        args = ["train", variant, "--checkpoint", str(ck), "--total-env-steps", "200", "--n-envs", "1",
-                "--warmup-steps", "20", "--sac.hidden", "16", "16", "--no-eval-at-start",
-                "--eval-every", "1000000", "--run-dir", str(tmp_path / variant), "--no-progress", "--device", "cpu"]
+        args = [
+            "train",
+            variant,
+            "--checkpoint",
+            str(ck),
+            "--total-env-steps",
+            "200",
+            "--n-envs",
+            "1",
+            "--warmup-steps",
+            "20",
+            "--sac.hidden",
+            "16",
+            "16",
+            "--no-eval-at-start",
+            "--eval-every",
+            "1000000",
+            "--run-dir",
+            str(tmp_path / variant),
+            "--no-progress",
+            "--device",
+            "cpu",
+        ]
         if cfg.mode == "pss":
             args += ["--basis-file", str(basis)]
         assert main(args) == 0, variant
@@ -132,9 +202,30 @@ def test_every_paper_preset_and_its_cpu_variant_run(name, tmp_path):
 
 @pytest.mark.parametrize("name", [n for n in PRESETS if "fetch" in n])
 def test_fetch_presets_run_on_the_builtin_bases(name, tmp_path):
-    args = ["train", name, "--total-env-steps", "200", "--n-envs", "2", "--warmup-steps", "10", "--sac.hidden", "16",
-            "16", "--eval-episodes", "2", "--eval-every", "1000000", "--probe-n", "8", "--run-dir", str(tmp_path / name),
-            "--no-progress", "--device", "cpu"]
+    args = [
+        "train",
+        name,
+        "--total-env-steps",
+        "200",
+        "--n-envs",
+        "2",
+        "--warmup-steps",
+        "10",
+        "--sac.hidden",
+        "16",
+        "16",
+        "--eval-episodes",
+        "2",
+        "--eval-every",
+        "1000000",
+        "--probe-n",
+        "8",
+        "--run-dir",
+        str(tmp_path / name),
+        "--no-progress",
+        "--device",
+        "cpu",
+    ]
     assert main(args) == 0
     rows = list(csv.DictReader(open(tmp_path / name / "evals.csv")))
     assert len(rows) == 1 and rows[0]["env_steps"] == "0"

@@ -18,8 +18,13 @@ def test_critic_target_discounts_once_and_ignores_bootstrap_at_termination():
         sac.critic_target.net[-1].bias.fill_(5.0)
         for p in sac.critic.parameters():
             p.zero_()
-    b = Batch(torch.zeros(4, 3), torch.zeros(4, 2), torch.tensor([1.0, 2.0, 3.0, -4.0]), torch.zeros(4, 3),
-              torch.tensor([0.0, 0.0, 1.0, 1.0]))
+    b = Batch(
+        torch.zeros(4, 3),
+        torch.zeros(4, 2),
+        torch.tensor([1.0, 2.0, 3.0, -4.0]),
+        torch.zeros(4, 3),
+        torch.tensor([0.0, 0.0, 1.0, 1.0]),
+    )
     m = sac.update(b)
     y = torch.tensor([1 + 0.9 * 5, 2 + 0.9 * 5, 3.0, -4.0])
     assert abs(m["target_q"] - float(y.mean())) < 1e-5
@@ -36,7 +41,7 @@ def test_sac_solves_a_contextual_bandit():
     def reward(s, a):
         return -((a - 0.6 * np.tanh(s)) ** 2).sum(-1)
 
-    for it in range(60):
+    for _it in range(60):
         s = rng.uniform(-2, 2, (64, 2)).astype(np.float32)
         a = sac.act(s)
         rb.add(s, a, reward(s, a), s, np.ones(64))
@@ -50,8 +55,13 @@ def test_sac_solves_a_contextual_bandit():
 def test_state_dict_round_trip_continues_identically():
     rb = ReplayBuffer(1000, 3, 2)
     rng = np.random.default_rng(1)
-    rb.add(rng.normal(size=(500, 3)), rng.uniform(-1, 1, (500, 2)), rng.normal(size=500), rng.normal(size=(500, 3)),
-           np.zeros(500))
+    rb.add(
+        rng.normal(size=(500, 3)),
+        rng.uniform(-1, 1, (500, 2)),
+        rng.normal(size=500),
+        rng.normal(size=(500, 3)),
+        np.zeros(500),
+    )
     a = SAC(3, 2, 1.5, SMALL, seed=3)
     a.update(rb.sample(5, 32, a.rng))
     b = SAC(3, 2, 1.5, SMALL, seed=99)

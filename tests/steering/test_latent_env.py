@@ -1,10 +1,8 @@
 """Latent-action environments: one decode per vector step, reward summation, step accounting,
 Gymnasium's env checker and Stable-Baselines3 interoperability."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
-import torch
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from pss.envs.base import ChunkEnv
@@ -18,7 +16,9 @@ from tests.linear_generator import LinearGenerator, known_matrix
 def counter_setup(n_envs=2, end=6):
     M, _ = known_matrix(8, 8, [1, 1, 1, 1, 1, 1, 1, 1])  # H=4, A=2 -> 8
     gen = LinearGenerator(0.1 * M, obs_dim=1, horizon=4, action_dim=2)
-    venv = SyncVectorEnv([lambda: ChunkEnv(Counter(end=end), 4)] * n_envs, autoreset_mode=AutoresetMode.SAME_STEP)
+    venv = SyncVectorEnv(
+        [lambda: ChunkEnv(Counter(end=end), 4)] * n_envs, autoreset_mode=AutoresetMode.SAME_STEP
+    )
     return gen, venv
 
 
@@ -33,7 +33,9 @@ class CountingGen(LinearGenerator):
 def test_one_decode_per_vector_step_and_reward_accounting():
     M, _ = known_matrix(8, 8, [1] * 8)
     gen = CountingGen(0.1 * M, 1, 4, 2)
-    venv = SyncVectorEnv([lambda: ChunkEnv(Counter(end=6), 4)] * 3, autoreset_mode=AutoresetMode.SAME_STEP)
+    venv = SyncVectorEnv(
+        [lambda: ChunkEnv(Counter(end=6), 4)] * 3, autoreset_mode=AutoresetMode.SAME_STEP
+    )
     spec = response_spectrum(gen, np.zeros((4, 1)), np.zeros((4, 8)))
     env = LatentVectorEnv(venv, gen, make_basis(spec, 3), bound=1.0, seed=0)
     env.reset(seed=0)
@@ -73,7 +75,9 @@ def test_single_env_wrapper_passes_env_checker():
 
     gen, _ = counter_setup()
     spec = response_spectrum(gen, np.zeros((4, 1)), np.zeros((4, 8)))
-    env = LatentActionEnv(ChunkEnv(Counter(end=50, horizon=40), 4), gen, make_basis(spec, 3), bound=1.0)
+    env = LatentActionEnv(
+        ChunkEnv(Counter(end=50, horizon=40), 4), gen, make_basis(spec, 3), bound=1.0
+    )
     check_env(env, skip_render_check=True)
 
 
@@ -86,11 +90,24 @@ def test_stable_baselines3_sac_trains_on_the_latent_env():
     from pss.generators.zoo import builtin_checkpoint
 
     gen = load_generator(builtin_checkpoint("fetch-pick-place", "diffusion"))
-    spec = response_spectrum(gen, np.zeros((8, gen.obs_dim), np.float32), np.random.default_rng(0).normal(size=(8, 16)))
-    env = LatentActionEnv(ChunkEnv(make_env("fetch-pick-place", normalization=gen.normalization), 4), gen,
-                          make_basis(spec, 8), bound=1.5)
-    model = sb3.SAC("MlpPolicy", env, learning_starts=50, batch_size=32, policy_kwargs={"net_arch": [32, 32]},
-                    seed=0, device="cpu")
+    spec = response_spectrum(
+        gen, np.zeros((8, gen.obs_dim), np.float32), np.random.default_rng(0).normal(size=(8, 16))
+    )
+    env = LatentActionEnv(
+        ChunkEnv(make_env("fetch-pick-place", normalization=gen.normalization), 4),
+        gen,
+        make_basis(spec, 8),
+        bound=1.5,
+    )
+    model = sb3.SAC(
+        "MlpPolicy",
+        env,
+        learning_starts=50,
+        batch_size=32,
+        policy_kwargs={"net_arch": [32, 32]},
+        seed=0,
+        device="cpu",
+    )
     model.learn(total_timesteps=300)
     assert model.num_timesteps == 300
     a, _ = model.predict(env.reset(seed=0)[0])

@@ -37,7 +37,9 @@ def test_probe_recovers_spectrum_and_top_subspace():
         P_true = V[:, :k] @ V[:, :k].T
         assert np.abs(P_est - P_true).max() < 1e-3
     np.testing.assert_allclose(spec.energy[-1], 1.0)
-    assert spec.energy_at(2) == pytest.approx(sum(s**2 for s in SING[:2]) / sum(s**2 for s in SING), rel=1e-4)
+    assert spec.energy_at(2) == pytest.approx(
+        sum(s**2 for s in SING[:2]) / sum(s**2 for s in SING), rel=1e-4
+    )
     assert spec.smallest_k_for(0.95) == 4 and spec.smallest_k_for(0.9) == 3
 
 
@@ -84,7 +86,9 @@ def test_haar_bases_are_orthonormal_and_rotation_invariant():
 
 def test_reconstructed_noise_is_standard_gaussian():
     gen, _ = linear_case(D=10)
-    spec = response_spectrum(gen, np.zeros((16, 3)), np.random.default_rng(0).normal(size=(16, 10)) * 0.3)
+    spec = response_spectrum(
+        gen, np.zeros((16, 3)), np.random.default_rng(0).normal(size=(16, 10)) * 0.3
+    )
     for kind in ("top", "random", "least"):
         b = make_basis(spec, 4, kind, seed=3)
         g = torch.Generator().manual_seed(0)

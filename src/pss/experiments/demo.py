@@ -45,36 +45,81 @@ class DemoConfig:
 def run_demo(cfg: DemoConfig) -> dict:
     t0 = time.time()
     tc = fetch_preset(cfg.family, cfg.mode)
-    tc = dataclasses.replace(tc, seed=cfg.seed, run_dir=cfg.run_dir, device=cfg.device, progress=cfg.progress,
-                             total_env_steps=cfg.budget or tc.total_env_steps, k=cfg.k or tc.k)
+    tc = dataclasses.replace(
+        tc,
+        seed=cfg.seed,
+        run_dir=cfg.run_dir,
+        device=cfg.device,
+        progress=cfg.progress,
+        total_env_steps=cfg.budget or tc.total_env_steps,
+        k=cfg.k or tc.k,
+    )
     gen, ck = load_base(tc, resolve_device(cfg.device))
-    print(f"[1/4] frozen {cfg.family} base {ck.name}: {cfg.eval_episodes} episodes with prior noise")
-    before = evaluate(tc.task, generator_policy(gen, cfg.seed + 1), gen.horizon, gen.normalization,
-                      cfg.eval_episodes, 4, seed=cfg.seed + 424242, progress=cfg.progress)
-    print(f"[2/4] probe + [3/4] {cfg.mode.upper()}-SAC for {tc.total_env_steps:,} env steps -> {cfg.run_dir}")
+    print(
+        f"[1/4] frozen {cfg.family} base {ck.name}: {cfg.eval_episodes} episodes with prior noise"
+    )
+    before = evaluate(
+        tc.task,
+        generator_policy(gen, cfg.seed + 1),
+        gen.horizon,
+        gen.normalization,
+        cfg.eval_episodes,
+        4,
+        seed=cfg.seed + 424242,
+        progress=cfg.progress,
+    )
+    print(
+        f"[2/4] probe + [3/4] {cfg.mode.upper()}-SAC for {tc.total_env_steps:,} env steps -> {cfg.run_dir}"
+    )
     out = train(tc)
     print("[4/4] learned actor on the same episode seeds")
-    after = evaluate_run(out, cfg.eval_episodes, 4, seed=cfg.seed + 424242, device=cfg.device, progress=cfg.progress)
-    plot_curves({f"{cfg.mode.upper()} k={tc.k}" if cfg.mode == "pss" else "full latent": out / "evals.csv"},
-                out / "curve.png", baseline=before.success_rate, title=f"{cfg.family} Fetch pick-and-place")
+    after = evaluate_run(
+        out, cfg.eval_episodes, 4, seed=cfg.seed + 424242, device=cfg.device, progress=cfg.progress
+    )
+    plot_curves(
+        {f"{cfg.mode.upper()} k={tc.k}" if cfg.mode == "pss" else "full latent": out / "evals.csv"},
+        out / "curve.png",
+        baseline=before.success_rate,
+        title=f"{cfg.family} Fetch pick-and-place",
+    )
     summary = {
-        "before": before.to_dict(), "after": after, "improvement": after["success_rate"] - before.success_rate,
-        "budget_env_steps": tc.total_env_steps, "seed": cfg.seed, "family": cfg.family, "mode": cfg.mode,
-        "k": tc.k, "checkpoint": str(ck), "wall_s": time.time() - t0, "run_dir": str(out),
+        "before": before.to_dict(),
+        "after": after,
+        "improvement": after["success_rate"] - before.success_rate,
+        "budget_env_steps": tc.total_env_steps,
+        "seed": cfg.seed,
+        "family": cfg.family,
+        "mode": cfg.mode,
+        "k": tc.k,
+        "checkpoint": str(ck),
+        "wall_s": time.time() - t0,
+        "run_dir": str(out),
     }
     write_json(out / "demo.json", summary)
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"{cfg.family} base on fetch-pick-place, {cfg.eval_episodes} episodes each, seed {cfg.seed}")
+    t = Table(
+        title=f"{cfg.family} base on fetch-pick-place, {cfg.eval_episodes} episodes each, seed {cfg.seed}"
+    )
     for col in ("policy", "success", "95% Wilson CI", "mean length"):
         t.add_column(col)
-    t.add_row("frozen base (prior noise)", f"{before.success_rate:.3f}", f"[{before.ci_low:.3f}, {before.ci_high:.3f}]",
-              f"{before.mean_length:.1f}")
+    t.add_row(
+        "frozen base (prior noise)",
+        f"{before.success_rate:.3f}",
+        f"[{before.ci_low:.3f}, {before.ci_high:.3f}]",
+        f"{before.mean_length:.1f}",
+    )
     label = f"SAC + PSS (k={tc.k})" if cfg.mode == "pss" else "SAC full latent"
-    t.add_row(f"{label}, {tc.total_env_steps:,} env steps", f"{after['success_rate']:.3f}",
-              f"[{after['ci_low']:.3f}, {after['ci_high']:.3f}]", f"{after['mean_length']:.1f}")
+    t.add_row(
+        f"{label}, {tc.total_env_steps:,} env steps",
+        f"{after['success_rate']:.3f}",
+        f"[{after['ci_low']:.3f}, {after['ci_high']:.3f}]",
+        f"{after['mean_length']:.1f}",
+    )
     Console().print(t)
-    print(f"change: {summary['improvement']:+.3f}; wall {summary['wall_s'] / 60:.1f} min; "
-          f"figures: {out}/spectrum.png, {out}/curve.png")
+    print(
+        f"change: {summary['improvement']:+.3f}; wall {summary['wall_s'] / 60:.1f} min; "
+        f"figures: {out}/spectrum.png, {out}/curve.png"
+    )
     return summary

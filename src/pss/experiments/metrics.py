@@ -33,7 +33,7 @@ def stable_step(
 ) -> int | None:
     """Env steps of the third checkpoint of the first run of ``run`` evaluations >= threshold."""
     count = 0
-    for s, r in zip(steps, rates):
+    for s, r in zip(steps, rates, strict=False):
         count = count + 1 if r >= threshold else 0
         if count == run:
             return int(s)

@@ -17,7 +17,9 @@ def _plt():
     return plt
 
 
-def plot_spectrum(energy: np.ndarray, path: str | Path, k: int | None = None, title: str = "") -> None:
+def plot_spectrum(
+    energy: np.ndarray, path: str | Path, k: int | None = None, title: str = ""
+) -> None:
     """Cumulative response energy E(k) against k, with the isotropic k/D diagonal."""
     plt = _plt()
     d = len(energy)
@@ -45,8 +47,9 @@ def read_evals(path: str | Path) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in rows]) for k in (rows[0].keys() if rows else [])}
 
 
-def plot_curves(curves: dict[str, str | Path], path: str | Path, baseline: float | None = None,
-                title: str = "") -> None:
+def plot_curves(
+    curves: dict[str, str | Path], path: str | Path, baseline: float | None = None, title: str = ""
+) -> None:
     """Success rate vs env steps for several runs (label -> evals.csv), with Wilson bands."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.2, 3.4), dpi=120)

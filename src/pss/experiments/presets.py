@@ -33,9 +33,19 @@ def paper_preset(family: str, task: str, mode: str) -> TrainConfig:
     bound = 1.0 if (family == "flow" and square and mode == "pss") else 1.5
     budget = 4_000_000 if square or (family == "flow" and task == "lift") else 2_000_000
     return TrainConfig(
-        task=ROBOMIMIC[task], family=family, mode=mode, k=8, bound=bound, n_envs=4,  # type: ignore[arg-type]
-        total_env_steps=budget, eval_every=64_000 if square else 48_000, eval_episodes=200,
-        utd=30.0 if task == "lift" else 20.0, sac=sac, warmup_steps=1500, end_on_success=True,
+        task=ROBOMIMIC[task],
+        family=family,
+        mode=mode,
+        k=8,
+        bound=bound,
+        n_envs=4,  # type: ignore[arg-type]
+        total_env_steps=budget,
+        eval_every=64_000 if square else 48_000,
+        eval_episodes=200,
+        utd=30.0 if task == "lift" else 20.0,
+        sac=sac,
+        warmup_steps=1500,
+        end_on_success=True,
         name=f"{family}-{task}-{mode}",
     )
 
@@ -43,8 +53,13 @@ def paper_preset(family: str, task: str, mode: str) -> TrainConfig:
 def cpu_variant(cfg: TrainConfig) -> TrainConfig:
     """The CPU-scale version of a preset (see the module docstring for every difference)."""
     return dataclasses.replace(
-        cfg, sac=dataclasses.replace(cfg.sac, hidden=(256, 256, 256)), utd=2.0, total_env_steps=150_000,
-        eval_every=25_000, eval_episodes=100, name=cfg.name + "-cpu",
+        cfg,
+        sac=dataclasses.replace(cfg.sac, hidden=(256, 256, 256)),
+        utd=2.0,
+        total_env_steps=150_000,
+        eval_every=25_000,
+        eval_episodes=100,
+        name=cfg.name + "-cpu",
     )
 
 
@@ -57,9 +72,19 @@ def fetch_preset(family: str, mode: str) -> TrainConfig:
     evaluations every 10k env steps over 60k env steps.
     """
     return TrainConfig(
-        task="fetch-pick-place", family=family, mode=mode, k=8, bound=1.5, n_envs=4,  # type: ignore[arg-type]
-        total_env_steps=60_000, eval_every=10_000, eval_episodes=100, utd=4.0, warmup_steps=300,
-        sac=SACConfig(hidden=(256, 256, 256), gamma=0.99), name=f"{family}-fetch-pick-place-{mode}",
+        task="fetch-pick-place",
+        family=family,
+        mode=mode,
+        k=8,
+        bound=1.5,
+        n_envs=4,  # type: ignore[arg-type]
+        total_env_steps=60_000,
+        eval_every=10_000,
+        eval_episodes=100,
+        utd=4.0,
+        warmup_steps=300,
+        sac=SACConfig(hidden=(256, 256, 256), gamma=0.99),
+        name=f"{family}-fetch-pick-place-{mode}",
     )
 
 
@@ -70,15 +95,20 @@ def _registry() -> dict[str, tuple[str, Callable[[], TrainConfig]]]:
             for mode in ("pss", "full"):
                 what = "PSS k=8" if mode == "pss" else "full latent (DSRL)"
                 name = f"{family}-{task}-{mode}"
-                reg[name] = (f"{family.title()} {task.title()}, {what}: the paper's settings.",
-                             lambda f=family, t=task, m=mode: paper_preset(f, t, m))
-                reg[name + "-cpu"] = (f"{family.title()} {task.title()}, {what}: CPU scale (256x3, 2 upd/transition, 150k steps).",
-                                      lambda f=family, t=task, m=mode: cpu_variant(paper_preset(f, t, m)))
+                reg[name] = (
+                    f"{family.title()} {task.title()}, {what}: the paper's settings.",
+                    lambda f=family, t=task, m=mode: paper_preset(f, t, m),
+                )
+                reg[name + "-cpu"] = (
+                    f"{family.title()} {task.title()}, {what}: CPU scale (256x3, 2 upd/transition, 150k steps).",
+                    lambda f=family, t=task, m=mode: cpu_variant(paper_preset(f, t, m)),
+                )
         for mode in ("pss", "full"):
             what = "PSS k=8" if mode == "pss" else "full latent (DSRL)"
             reg[f"{family}-fetch-pick-place-{mode}"] = (
                 f"{family.title()} Fetch pick-and-place (built-in base), {what}: CPU-native settings.",
-                lambda f=family, m=mode: fetch_preset(f, m))
+                lambda f=family, m=mode: fetch_preset(f, m),
+            )
     return reg
 
 

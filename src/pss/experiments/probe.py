@@ -48,8 +48,14 @@ class ProbeConfig:
     """Print spectrum.json."""
 
 
-def probe_states(gen: MLPGenerator, task: str, n: int, seed: int = 0, n_envs: int = 4,
-                 min_episodes: int | None = None) -> np.ndarray:
+def probe_states(
+    gen: MLPGenerator,
+    task: str,
+    n: int,
+    seed: int = 0,
+    n_envs: int = 4,
+    min_episodes: int | None = None,
+) -> np.ndarray:
     """``[n, obs_dim]`` normalized observations at query times of frozen-policy rollouts with
     i.i.d. N(0, I) noise, drawn uniformly without replacement from all visited query states."""
     if n < 1:
@@ -75,21 +81,51 @@ def probe_states(gen: MLPGenerator, task: str, n: int, seed: int = 0, n_envs: in
     return pool[np.sort(idx)]
 
 
-def run_probe(gen: MLPGenerator, task: str, out: Path, n: int = 64, delta: float = 0.05, k: int = 8,
-              seed: int = 0, n_envs: int = 4, basis_kind: BasisKind = "top", max_batch: int = 8192,
-              basis_seed: int = 0) -> ResponseSpectrum:
+def run_probe(
+    gen: MLPGenerator,
+    task: str,
+    out: Path,
+    n: int = 64,
+    delta: float = 0.05,
+    k: int = 8,
+    seed: int = 0,
+    n_envs: int = 4,
+    basis_kind: BasisKind = "top",
+    max_batch: int = 8192,
+    basis_seed: int = 0,
+) -> ResponseSpectrum:
     """Probe ``gen`` on ``task``; writes spectrum.json / spectrum.png / basis.npz into ``out``."""
     task = task_spec(task).name
     states = probe_states(gen, task, n, seed, n_envs)
     w = torch.randn(n, gen.noise_dim, generator=torch.Generator().manual_seed(seed + 23))
-    spec = response_spectrum(gen, states, w, delta, max_batch, gen.metadata.get("checkpoint_hash", ""))
-    spec = ResponseSpectrum(spec.eigenvalues, spec.eigenvectors, spec.gram, spec.n_states, spec.delta,
-                            spec.checkpoint_hash, spec.seconds,
-                            {"task": task, "family": gen.family, "k": k, "E_k": spec.energy_at(min(k, spec.dim)),
-                             "isotropic_k": min(k, spec.dim) / spec.dim, "seed": seed})
+    spec = response_spectrum(
+        gen, states, w, delta, max_batch, gen.metadata.get("checkpoint_hash", "")
+    )
+    spec = ResponseSpectrum(
+        spec.eigenvalues,
+        spec.eigenvectors,
+        spec.gram,
+        spec.n_states,
+        spec.delta,
+        spec.checkpoint_hash,
+        spec.seconds,
+        {
+            "task": task,
+            "family": gen.family,
+            "k": k,
+            "E_k": spec.energy_at(min(k, spec.dim)),
+            "isotropic_k": min(k, spec.dim) / spec.dim,
+            "seed": seed,
+        },
+    )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "spectrum.json", spec.to_json())
-    plot_spectrum(spec.energy, out / "spectrum.png", min(k, spec.dim), f"{gen.family} on {task} (N={n}, δ={delta})")
+    plot_spectrum(
+        spec.energy,
+        out / "spectrum.png",
+        min(k, spec.dim),
+        f"{gen.family} on {task} (N={n}, δ={delta})",
+    )
     make_basis(spec, min(k, spec.dim), basis_kind, basis_seed).save(out / "basis.npz")
     return spec

@@ -54,7 +54,15 @@ from pss.steering.basis import BasisKind, SteeringBasis
 from pss.steering.latent_env import LatentMap, LatentVectorEnv
 from pss.utils.common import JsonlLog, git_revision, read_json, resolve_device, write_json
 
-EVAL_FIELDS = ["env_steps", "success_rate", "n_episodes", "ci_low", "ci_high", "wall_s", "mean_length"]
+EVAL_FIELDS = [
+    "env_steps",
+    "success_rate",
+    "n_episodes",
+    "ci_low",
+    "ci_high",
+    "wall_s",
+    "mean_length",
+]
 
 
 @dataclass
@@ -88,6 +96,9 @@ class TrainConfig:
     eval_episodes: int = 200
     eval_n_envs: int = 4
     eval_at_start: bool = True
+    eval_base: bool = False
+    """Also evaluate the frozen base (prior noise) on the first evaluation's episode seeds and log
+    it as eval/base_success_rate: the reference the curve should beat."""
     warmup_steps: int = 1500
     """Vector steps acting with prior noise (clipped to the bound) before SAC acts and learns."""
     utd: float = 30.0
@@ -129,7 +140,11 @@ class TrainConfig:
         task_spec(self.task)
 
     def resolved_dir(self) -> Path:
-        return Path(self.run_dir) if self.run_dir is not None else Path("runs") / f"{self.name}-s{self.seed}"
+        return (
+            Path(self.run_dir)
+            if self.run_dir is not None
+            else Path("runs") / f"{self.name}-s{self.seed}"
+        )
 
 
 # ------------------------------------------------------------------------------------ setup
@@ -141,8 +156,10 @@ def load_base(cfg: TrainConfig, device: torch.device) -> tuple[MLPGenerator, Pat
     if trained and task_spec(trained).name != spec.name:
         raise PSSError(f"checkpoint '{ck}' was trained for task '{trained}', not '{spec.name}'")
     if (gen.obs_dim, gen.action_dim) != (spec.obs_dim, spec.action_dim):
-        raise PSSError(f"checkpoint '{ck}' has obs/action dims {gen.obs_dim}/{gen.action_dim}; task "
-                       f"'{spec.name}' needs {spec.obs_dim}/{spec.action_dim}")
+        raise PSSError(
+            f"checkpoint '{ck}' has obs/action dims {gen.obs_dim}/{gen.action_dim}; task "
+            f"'{spec.name}' needs {spec.obs_dim}/{spec.action_dim}"
+        )
     if gen.normalization is None:
         raise PSSError(f"checkpoint '{ck}' has no normalization statistics; pass --normalization")
     return gen, ck
@@ -159,31 +176,59 @@ def prepare_basis(cfg: TrainConfig, gen: MLPGenerator, out: Path) -> SteeringBas
     if path.exists():
         b = SteeringBasis.load(path, h, gen.noise_dim)
         if (b.k, b.kind) != (cfg.k, cfg.basis):
-            raise PSSError(f"run folder basis has k={b.k}, kind={b.kind}; config asks k={cfg.k}, kind={cfg.basis}")
+            raise PSSError(
+                f"run folder basis has k={b.k}, kind={b.kind}; config asks k={cfg.k}, kind={cfg.basis}"
+            )
         return b
     if cfg.basis_file is not None:
         src = SteeringBasis.load(cfg.basis_file, h, gen.noise_dim)
         if src.spectrum is None:
-            raise PSSError(f"basis file '{cfg.basis_file}' carries no spectrum to rebuild k={cfg.k} from")
+            raise PSSError(
+                f"basis file '{cfg.basis_file}' carries no spectrum to rebuild k={cfg.k} from"
+            )
         from pss.steering.basis import make_basis
 
         b = make_basis(src.spectrum, cfg.k, cfg.basis, cfg.basis_seed)
         b.save(path)
         plot_spectrum(src.spectrum.energy, out / "spectrum.png", cfg.k)
         return b
-    run_probe(gen, cfg.task, out, cfg.probe_n, cfg.probe_delta, cfg.k, cfg.seed, min(cfg.n_envs, 4),
-              cfg.basis, basis_seed=cfg.basis_seed)
+    run_probe(
+        gen,
+        cfg.task,
+        out,
+        cfg.probe_n,
+        cfg.probe_delta,
+        cfg.k,
+        cfg.seed,
+        min(cfg.n_envs, 4),
+        cfg.basis,
+        basis_seed=cfg.basis_seed,
+    )
     return SteeringBasis.load(path, h, gen.noise_dim)
 
 
 def _config_record(cfg: TrainConfig, ck: Path, gen: MLPGenerator) -> dict:
     d = dataclasses.asdict(cfg)
     d = {k: (str(v) if isinstance(v, Path) else v) for k, v in d.items()}
-    return {"train": d, "checkpoint": str(ck), "checkpoint_hash": gen.metadata.get("checkpoint_hash"),
-            "generator": gen.describe(), "pss_version": pss.__version__, "git_revision": git_revision()}
+    return {
+        "train": d,
+        "checkpoint": str(ck),
+        "checkpoint_hash": gen.metadata.get("checkpoint_hash"),
+        "generator": gen.describe(),
+        "pss_version": pss.__version__,
+        "git_revision": git_revision(),
+    }
 
 
-_FREE_FIELDS = {"total_env_steps", "progress", "device", "run_dir", "log_every", "eval_n_envs", "threads"}
+_FREE_FIELDS = {
+    "total_env_steps",
+    "progress",
+    "device",
+    "run_dir",
+    "log_every",
+    "eval_n_envs",
+    "threads",
+}
 
 
 def _check_resume(saved: dict, now: dict) -> None:
@@ -197,14 +242,23 @@ def _check_resume(saved: dict, now: dict) -> None:
     if saved.get("checkpoint_hash") != now.get("checkpoint_hash"):
         diff.append("checkpoint contents")
     if diff:
-        raise PSSError(f"run folder holds a run with different {diff}; use a new --run-dir (or delete it)")
+        raise PSSError(
+            f"run folder holds a run with different {diff}; use a new --run-dir (or delete it)"
+        )
 
 
 class ActorPolicy:
     """The SAC actor composed with the latent map and the generator: a chunk policy for evaluation."""
 
-    def __init__(self, sac: SAC, gen: MLPGenerator, basis: SteeringBasis | None, bound: float, seed: int,
-                 deterministic: bool = False) -> None:
+    def __init__(
+        self,
+        sac: SAC,
+        gen: MLPGenerator,
+        basis: SteeringBasis | None,
+        bound: float,
+        seed: int,
+        deterministic: bool = False,
+    ) -> None:
         self.sac, self.gen, self.bound, self.deterministic = sac, gen, bound, deterministic
         self.latent = LatentMap(gen, basis, seed)
         self.g = torch.Generator(device=sac.device).manual_seed(seed + 1)
@@ -212,7 +266,11 @@ class ActorPolicy:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         a = self.sac.act(obs, self.deterministic, self.g)
         w = self.latent(torch.as_tensor(a, device=self.gen.device))
-        return self.gen.decode(torch.as_tensor(obs, dtype=torch.float32, device=self.gen.device), w).cpu().numpy()
+        return (
+            self.gen.decode(torch.as_tensor(obs, dtype=torch.float32, device=self.gen.device), w)
+            .cpu()
+            .numpy()
+        )
 
 
 def _append_eval(path: Path, res: EvalResult, env_steps: int, wall: float) -> None:
@@ -221,8 +279,17 @@ def _append_eval(path: Path, res: EvalResult, env_steps: int, wall: float) -> No
         w = csv.writer(f)
         if new:
             w.writerow(EVAL_FIELDS)
-        w.writerow([env_steps, f"{res.success_rate:.6f}", res.episodes, f"{res.ci_low:.6f}", f"{res.ci_high:.6f}",
-                    f"{wall:.1f}", f"{res.mean_length:.2f}"])
+        w.writerow(
+            [
+                env_steps,
+                f"{res.success_rate:.6f}",
+                res.episodes,
+                f"{res.ci_low:.6f}",
+                f"{res.ci_high:.6f}",
+                f"{wall:.1f}",
+                f"{res.mean_length:.2f}",
+            ]
+        )
 
 
 def _truncate_evals(path: Path, env_steps: int) -> None:
@@ -256,17 +323,39 @@ def train(cfg: TrainConfig) -> Path:
     spec = task_spec(cfg.task)
     H = gen.horizon
 
-    sac = SAC(spec.obs_dim, basis.k if basis is not None else gen.noise_dim, cfg.bound, cfg.sac, device, cfg.seed)
+    sac = SAC(
+        spec.obs_dim,
+        basis.k if basis is not None else gen.noise_dim,
+        cfg.bound,
+        cfg.sac,
+        device,
+        cfg.seed,
+    )
     replay = ReplayBuffer(cfg.replay_capacity, spec.obs_dim, sac.act_dim, device)
-    state = {"env_steps": 0, "vector_steps": 0, "segment": 0, "next_eval": 0 if cfg.eval_at_start else cfg.eval_every,
-             "update_debt": 0.0, "episodes": 0, "best": -1.0, "wall": 0.0}
+    state = {
+        "env_steps": 0,
+        "vector_steps": 0,
+        "segment": 0,
+        "next_eval": 0 if cfg.eval_at_start else cfg.eval_every,
+        "update_debt": 0.0,
+        "episodes": 0,
+        "best": -1.0,
+        "wall": 0.0,
+    }
     warm_rng = np.random.default_rng(cfg.seed + 5)
-    venv = make_vector_env(cfg.task, cfg.n_envs, gen.normalization, chunk_horizon=H, end_on_success=cfg.end_on_success)
+    venv = make_vector_env(
+        cfg.task, cfg.n_envs, gen.normalization, chunk_horizon=H, end_on_success=cfg.end_on_success
+    )
     lenv = LatentVectorEnv(venv, gen, basis, cfg.bound, cfg.seed + 3)
     # Evaluation always ends an episode at its first success (the success-rate metric); the
     # training rule is cfg.end_on_success.
-    eval_venv = make_vector_env(cfg.task, min(cfg.eval_n_envs, cfg.eval_episodes), gen.normalization,
-                                chunk_horizon=H, end_on_success=True)
+    eval_venv = make_vector_env(
+        cfg.task,
+        min(cfg.eval_n_envs, cfg.eval_episodes),
+        gen.normalization,
+        chunk_horizon=H,
+        end_on_success=True,
+    )
     if latest.exists():
         st = torch.load(latest, map_location=device, weights_only=False)
         sac.load_state_dict(st["sac"])
@@ -289,19 +378,55 @@ def train(cfg: TrainConfig) -> Path:
 
     def checkpoint() -> None:
         replay.save(out / "checkpoints" / "replay.npz")
-        atomic_torch_save({"sac": sac.state_dict(), "state": dict(state), "warm_rng": warm_rng.bit_generator.state,
-                           "latent_rng": lenv.latent.rng.get_state()}, latest)
+        atomic_torch_save(
+            {
+                "sac": sac.state_dict(),
+                "state": dict(state),
+                "warm_rng": warm_rng.bit_generator.state,
+                "latent_rng": lenv.latent.rng.get_state(),
+            },
+            latest,
+        )
 
     def run_eval() -> EvalResult:
         n_eval = state["segment"]
         policy = ActorPolicy(sac, gen, basis, cfg.bound, cfg.seed * 7919 + 1000 + n_eval)
-        return evaluate(cfg.task, policy, H, gen.normalization, cfg.eval_episodes, seed=cfg.seed * 7919 + 100 * n_eval,
-                        progress=False, venv=eval_venv)
+        return evaluate(
+            cfg.task,
+            policy,
+            H,
+            gen.normalization,
+            cfg.eval_episodes,
+            seed=cfg.seed * 7919 + 100 * n_eval,
+            progress=False,
+            venv=eval_venv,
+        )
+
+    if cfg.eval_base and state["vector_steps"] == 0 and not (out / "base_eval.json").exists():
+        from pss.experiments.evaluate import generator_policy
+
+        base = evaluate(
+            cfg.task,
+            generator_policy(gen, cfg.seed * 7919 + 1000),
+            H,
+            gen.normalization,
+            cfg.eval_episodes,
+            seed=cfg.seed * 7919,
+            progress=False,
+            venv=eval_venv,
+        )
+        write_json(out / "base_eval.json", base.to_dict())
 
     # survival-bonus check (SPEC section 4): alpha * entropy must stay below the per-query penalty
     penalty = -cfg.reward_scale * cfg.reward_offset * H
-    bar = tqdm(total=cfg.total_env_steps, initial=min(state["env_steps"], cfg.total_env_steps), unit="step",
-               desc=cfg.name, disable=not cfg.progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=cfg.total_env_steps,
+        initial=min(state["env_steps"], cfg.total_env_steps),
+        unit="step",
+        desc=cfg.name,
+        disable=not cfg.progress,
+        dynamic_ncols=True,
+    )
     t_start = time.time() - state["wall"]
     last_eval = float("nan")
     ep_success: list[float] = []
@@ -311,37 +436,68 @@ def train(cfg: TrainConfig) -> Path:
     try:
         obs, _ = lenv.reset(seed=cfg.seed * 7919 + 13 * state["segment"] + 1)
         if state["vector_steps"] == 0:
+            if (out / "base_eval.json").exists():
+                emit(
+                    "base",
+                    {"eval/base_success_rate": read_json(out / "base_eval.json")["success_rate"]},
+                )
             ent = sac.entropy_estimate(torch.as_tensor(obs, dtype=torch.float32, device=device))
-            emit("init", {"train/initial_entropy": ent, "train/survival_margin": penalty - sac.alpha * ent * int(cfg.sac.backup_entropy)})
+            emit(
+                "init",
+                {
+                    "train/initial_entropy": ent,
+                    "train/survival_margin": penalty
+                    - sac.alpha * ent * int(cfg.sac.backup_entropy),
+                },
+            )
         while True:
             if state["env_steps"] >= state["next_eval"]:
                 res = run_eval()
                 wall = time.time() - t_start
                 _append_eval(out / "evals.csv", res, state["env_steps"], wall)
-                emit("eval", {"eval/success_rate": res.success_rate, "eval/ci_low": res.ci_low, "eval/ci_high": res.ci_high,
-                              "eval/mean_length": res.mean_length})
+                emit(
+                    "eval",
+                    {
+                        "eval/success_rate": res.success_rate,
+                        "eval/ci_low": res.ci_low,
+                        "eval/ci_high": res.ci_high,
+                        "eval/mean_length": res.mean_length,
+                    },
+                )
                 last_eval = res.success_rate
                 if res.success_rate > state["best"]:
                     state["best"] = res.success_rate
-                    atomic_torch_save({"actor": sac.actor.state_dict(), "env_steps": state["env_steps"],
-                                       "success_rate": res.success_rate}, out / "checkpoints" / "best_actor.pt")
+                    atomic_torch_save(
+                        {
+                            "actor": sac.actor.state_dict(),
+                            "env_steps": state["env_steps"],
+                            "success_rate": res.success_rate,
+                        },
+                        out / "checkpoints" / "best_actor.pt",
+                    )
                 state["next_eval"] += cfg.eval_every
                 state["segment"] += 1
                 state["wall"] = wall
                 checkpoint()
-                obs, _ = lenv.reset(seed=cfg.seed * 7919 + 13 * state["segment"] + 1)  # cut episodes in flight
+                obs, _ = lenv.reset(
+                    seed=cfg.seed * 7919 + 13 * state["segment"] + 1
+                )  # cut episodes in flight
                 bar.set_postfix(success=f"{last_eval:.2f}")
             if state["env_steps"] >= cfg.total_env_steps:
                 break
             if state["vector_steps"] < cfg.warmup_steps:
-                act = np.clip(warm_rng.standard_normal((cfg.n_envs, sac.act_dim)), -cfg.bound, cfg.bound).astype(np.float32)
+                act = np.clip(
+                    warm_rng.standard_normal((cfg.n_envs, sac.act_dim)), -cfg.bound, cfg.bound
+                ).astype(np.float32)
             else:
                 act = sac.act(obs)
             nxt, r_sum, term, trunc, info = lenv.step(act)
             ended = episode_ends(term, trunc)
             steps = info["steps"]
             reward = cfg.reward_scale * (r_sum + cfg.reward_offset * steps)
-            replay.add(obs, act, reward, final_observations(nxt, info, ended), term.astype(np.float32))
+            replay.add(
+                obs, act, reward, final_observations(nxt, info, ended), term.astype(np.float32)
+            )
             for i in np.flatnonzero(ended):
                 ep_success.append(float(info["is_success"][i]))
             state["episodes"] += int(ended.sum())
@@ -361,49 +517,94 @@ def train(cfg: TrainConfig) -> Path:
             if state["env_steps"] >= next_log:
                 next_log += cfg.log_every
                 wall = time.time() - t_start
-                vals = {f"train/{k}": v / n_metric for k, v in metrics_acc.items()} if n_metric else {}
+                vals = (
+                    {f"train/{k}": v / n_metric for k, v in metrics_acc.items()} if n_metric else {}
+                )
                 if ep_success:
                     vals["train/episode_success"] = float(np.mean(ep_success))
                 vals["time/env_steps_per_s"] = state["env_steps"] / max(wall, 1e-9)
                 vals["train/updates"] = float(sac.updates)
                 if n_metric:
-                    vals["train/survival_margin"] = penalty - vals["train/alpha"] * vals["train/entropy"] * int(cfg.sac.backup_entropy)
+                    vals["train/survival_margin"] = penalty - vals["train/alpha"] * vals[
+                        "train/entropy"
+                    ] * int(cfg.sac.backup_entropy)
                 emit("train", vals)
                 metrics_acc, n_metric, ep_success = {}, 0, []
-                bar.set_postfix(success=f"{last_eval:.2f}", sps=f"{vals['time/env_steps_per_s']:.0f}")
+                bar.set_postfix(
+                    success=f"{last_eval:.2f}", sps=f"{vals['time/env_steps_per_s']:.0f}"
+                )
     finally:
         bar.close()
         tb.close()
         lenv.close()
         eval_venv.close()
     if (out / "evals.csv").exists():
-        plot_curves({f"{cfg.mode} ({cfg.family})": out / "evals.csv"}, out / "curve.png", title=cfg.name)
+        plot_curves(
+            {f"{cfg.mode} ({cfg.family})": out / "evals.csv"}, out / "curve.png", title=cfg.name
+        )
     return out
 
 
 # ------------------------------------------------------------------------------------ eval
-def evaluate_run(run_dir: Path, episodes: int = 200, n_envs: int = 4, seed: int = 0, best: bool = False,
-                 device: str = "cpu", progress: bool = True) -> dict[str, Any]:
+def evaluate_run(
+    run_dir: Path,
+    episodes: int = 200,
+    n_envs: int = 4,
+    seed: int = 0,
+    best: bool = False,
+    device: str = "cpu",
+    progress: bool = True,
+) -> dict[str, Any]:
     """Evaluate a run's latest (or best) actor with the stochastic policy."""
     run_dir = Path(run_dir)
     if not (run_dir / "config.json").exists():
         raise PSSError(f"'{run_dir}' is not a training run folder (no config.json)")
     rec = read_json(run_dir / "config.json")["train"]
     sac_cfg = SACConfig(**{**rec["sac"], "hidden": tuple(rec["sac"]["hidden"])})
-    cfg = TrainConfig(**{**rec, "sac": sac_cfg, "checkpoint": rec["checkpoint"] and Path(rec["checkpoint"]),
-                         "normalization": rec["normalization"] and Path(rec["normalization"]),
-                         "basis_file": None, "run_dir": run_dir})
+    cfg = TrainConfig(
+        **{
+            **rec,
+            "sac": sac_cfg,
+            "checkpoint": rec["checkpoint"] and Path(rec["checkpoint"]),
+            "normalization": rec["normalization"] and Path(rec["normalization"]),
+            "basis_file": None,
+            "run_dir": run_dir,
+        }
+    )
     dev = resolve_device(device)
     gen, _ = load_base(cfg, dev)
-    basis = SteeringBasis.load(run_dir / "basis.npz", gen.metadata.get("checkpoint_hash"), gen.noise_dim) if cfg.mode == "pss" else None
+    basis = (
+        SteeringBasis.load(
+            run_dir / "basis.npz", gen.metadata.get("checkpoint_hash"), gen.noise_dim
+        )
+        if cfg.mode == "pss"
+        else None
+    )
     sac = SAC(gen.obs_dim, basis.k if basis else gen.noise_dim, cfg.bound, sac_cfg, dev, cfg.seed)
     path = run_dir / "checkpoints" / ("best_actor.pt" if best else "latest.pt")
     if not path.exists():
-        raise PSSError(f"'{path}' does not exist yet (the run has not reached its first evaluation)")
+        raise PSSError(
+            f"'{path}' does not exist yet (the run has not reached its first evaluation)"
+        )
     st = torch.load(path, map_location=dev, weights_only=False)
     sac.actor.load_state_dict(st["actor"] if best else st["sac"]["actor"])
     steps = st["env_steps"] if best else st["state"]["env_steps"]
-    res = evaluate(cfg.task, ActorPolicy(sac, gen, basis, cfg.bound, seed + 12345), gen.horizon, gen.normalization,
-                   episodes, n_envs, seed, True, progress).to_dict()
-    res.update(run=str(run_dir), actor=str(path), actor_env_steps=int(steps), mode=cfg.mode, family=gen.family)
+    res = evaluate(
+        cfg.task,
+        ActorPolicy(sac, gen, basis, cfg.bound, seed + 12345),
+        gen.horizon,
+        gen.normalization,
+        episodes,
+        n_envs,
+        seed,
+        True,
+        progress,
+    ).to_dict()
+    res.update(
+        run=str(run_dir),
+        actor=str(path),
+        actor_env_steps=int(steps),
+        mode=cfg.mode,
+        family=gen.family,
+    )
     return res

@@ -13,7 +13,9 @@ from torch import Tensor, nn
 from pss.generators.mlp import activation
 
 
-def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, act: str = "Tanh", layernorm: bool = True) -> nn.Sequential:
+def mlp(
+    in_dim: int, hidden: Sequence[int], out_dim: int, act: str = "Tanh", layernorm: bool = True
+) -> nn.Sequential:
     """``Linear -> [LayerNorm] -> act`` per hidden width, then a linear head (DSRL's trunk)."""
     layers: list[nn.Module] = []
     d = in_dim
@@ -58,8 +60,15 @@ class EnsembleLayerNorm(nn.Module):
 class EnsembleCritic(nn.Module):
     """``Q_i(s, a)`` for i < n: ``(obs [B, o], act [B, a]) -> [n, B]``."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], n: int = 2, act: str = "Tanh",
-                 layernorm: bool = True) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: Sequence[int],
+        n: int = 2,
+        act: str = "Tanh",
+        layernorm: bool = True,
+    ) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         d = obs_dim + act_dim
@@ -82,9 +91,17 @@ class EnsembleCritic(nn.Module):
 class SquashedGaussianActor(nn.Module):
     """``pi(a|s)``: Gaussian in an unbounded space, squashed by tanh, scaled to ``[-bound, bound]``."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], bound: float, act: str = "Tanh",
-                 layernorm: bool = True, log_std_range: tuple[float, float] = (-5.0, 2.0),
-                 init_log_std: float | None = None) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: Sequence[int],
+        bound: float,
+        act: str = "Tanh",
+        layernorm: bool = True,
+        log_std_range: tuple[float, float] = (-5.0, 2.0),
+        init_log_std: float | None = None,
+    ) -> None:
         super().__init__()
         self.trunk = mlp(obs_dim, hidden, 2 * act_dim, act, layernorm)
         self.act_dim = act_dim
@@ -102,11 +119,14 @@ class SquashedGaussianActor(nn.Module):
     def dist_params(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         mean, raw = self.trunk(obs).chunk(2, dim=-1)
         # Smoothly map into [log_std_min, log_std_max] (no hard clamp: gradients everywhere).
-        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(raw) + 1)
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (
+            torch.tanh(raw) + 1
+        )
         return mean, log_std
 
-    def sample(self, obs: Tensor, deterministic: bool = False,
-               generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+    def sample(
+        self, obs: Tensor, deterministic: bool = False, generator: torch.Generator | None = None
+    ) -> tuple[Tensor, Tensor]:
         """``(action [B, a], log_prob [B])``; the log-density includes the tanh and scale Jacobians."""
         mean, log_std = self.dist_params(obs)
         if deterministic:
@@ -115,7 +135,13 @@ class SquashedGaussianActor(nn.Module):
             eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
             u = mean + log_std.exp() * eps
         # log N(u; mean, std), then change of variables a = bound * tanh(u)
-        logp = (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        logp = (
+            -0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+        ).sum(-1)
         # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), numerically stable
-        logp = logp - (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1) - self.act_dim * math.log(self.bound)
+        logp = (
+            logp
+            - (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
+            - self.act_dim * math.log(self.bound)
+        )
         return self.bound * torch.tanh(u), logp

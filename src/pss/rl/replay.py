@@ -30,7 +30,9 @@ class Batch:
 class ReplayBuffer:
     """A ring buffer of fixed capacity, stored as tensors on ``device``."""
 
-    def __init__(self, capacity: int, obs_dim: int, act_dim: int, device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self, capacity: int, obs_dim: int, act_dim: int, device: torch.device | str = "cpu"
+    ) -> None:
         if capacity < 1:
             raise PSSError(f"field 'replay_capacity' must be >= 1, got {capacity}")
         self.capacity, self.device = int(capacity), torch.device(device)
@@ -45,36 +47,57 @@ class ReplayBuffer:
 
     def add(self, obs, action, reward, next_obs, done) -> None:
         """Append a batch of transitions (``[n, ...]`` arrays), overwriting the oldest."""
-        arrays = [torch.as_tensor(np.asarray(x), dtype=torch.float32, device=self.device)
-                  for x in (obs, action, reward, next_obs, done)]
+        arrays = [
+            torch.as_tensor(np.asarray(x), dtype=torch.float32, device=self.device)
+            for x in (obs, action, reward, next_obs, done)
+        ]
         n = arrays[0].shape[0]
         idx = (torch.arange(n, device=self.device) + self.ptr) % self.capacity
-        for buf, x in zip((self.obs, self.action, self.reward, self.next_obs, self.done), arrays, strict=True):
+        for buf, x in zip(
+            (self.obs, self.action, self.reward, self.next_obs, self.done), arrays, strict=True
+        ):
             buf[idx] = x
         self.ptr = (self.ptr + n) % self.capacity
         self.size = min(self.size + n, self.capacity)
 
-    def sample(self, n_batches: int, batch_size: int, generator: torch.Generator | None = None) -> Batch:
+    def sample(
+        self, n_batches: int, batch_size: int, generator: torch.Generator | None = None
+    ) -> Batch:
         """``n_batches`` batches at once, shapes ``[n_batches, batch_size, ...]`` (uniform, with replacement)."""
         if self.size == 0:
             raise PSSError("cannot sample from an empty replay buffer")
-        idx = torch.randint(0, self.size, (n_batches, batch_size), generator=generator, device=self.device)
-        return Batch(self.obs[idx], self.action[idx], self.reward[idx], self.next_obs[idx], self.done[idx])
+        idx = torch.randint(
+            0, self.size, (n_batches, batch_size), generator=generator, device=self.device
+        )
+        return Batch(
+            self.obs[idx], self.action[idx], self.reward[idx], self.next_obs[idx], self.done[idx]
+        )
 
     # io ---------------------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp.npz")
         n = self.size
-        np.savez(tmp, obs=self.obs[:n].cpu().numpy(), action=self.action[:n].cpu().numpy(),
-                 reward=self.reward[:n].cpu().numpy(), next_obs=self.next_obs[:n].cpu().numpy(),
-                 done=self.done[:n].cpu().numpy(), ptr=self.ptr, size=n, capacity=self.capacity)
+        np.savez(
+            tmp,
+            obs=self.obs[:n].cpu().numpy(),
+            action=self.action[:n].cpu().numpy(),
+            reward=self.reward[:n].cpu().numpy(),
+            next_obs=self.next_obs[:n].cpu().numpy(),
+            done=self.done[:n].cpu().numpy(),
+            ptr=self.ptr,
+            size=n,
+            capacity=self.capacity,
+        )
         tmp.replace(path)
 
     def load(self, path: str | Path) -> None:
         with np.load(path) as f:
-            if int(f["capacity"]) != self.capacity or f["obs"].shape[1:] != tuple(self.obs.shape[1:]) \
-                    or f["action"].shape[1:] != tuple(self.action.shape[1:]):
+            if (
+                int(f["capacity"]) != self.capacity
+                or f["obs"].shape[1:] != tuple(self.obs.shape[1:])
+                or f["action"].shape[1:] != tuple(self.action.shape[1:])
+            ):
                 raise PSSError(f"replay file '{path}' does not match this run's buffer shape")
             n = int(f["size"])
             for name in ("obs", "action", "reward", "next_obs", "done"):

@@ -69,22 +69,41 @@ def _adam(params, lr: float) -> torch.optim.Adam:
 class SAC:
     """``act(obs [B, o]) -> [B, a]`` in ``[-bound, bound]``; ``update(batch [U, B]) -> metrics``."""
 
-    def __init__(self, obs_dim: int, act_dim: int, bound: float, cfg: SACConfig = SACConfig(),
-                 device: str | torch.device = "cpu", seed: int = 0) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        bound: float,
+        cfg: SACConfig = SACConfig(),
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+    ) -> None:
         if cfg.n_critics < 1:
             raise PSSError(f"field 'n_critics' must be >= 1, got {cfg.n_critics}")
         self.cfg, self.device = cfg, torch.device(device)
         self.obs_dim, self.act_dim, self.bound = obs_dim, act_dim, float(bound)
         torch.manual_seed(seed)
-        self.actor = SquashedGaussianActor(obs_dim, act_dim, cfg.hidden, bound, cfg.activation, cfg.layernorm,
-                                           (cfg.log_std_min, cfg.log_std_max), cfg.init_log_std).to(self.device)
-        self.critic = EnsembleCritic(obs_dim, act_dim, cfg.hidden, cfg.n_critics, cfg.activation,
-                                     cfg.layernorm).to(self.device)
-        self.critic_target = EnsembleCritic(obs_dim, act_dim, cfg.hidden, cfg.n_critics, cfg.activation,
-                                            cfg.layernorm).to(self.device)
+        self.actor = SquashedGaussianActor(
+            obs_dim,
+            act_dim,
+            cfg.hidden,
+            bound,
+            cfg.activation,
+            cfg.layernorm,
+            (cfg.log_std_min, cfg.log_std_max),
+            cfg.init_log_std,
+        ).to(self.device)
+        self.critic = EnsembleCritic(
+            obs_dim, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
+        ).to(self.device)
+        self.critic_target = EnsembleCritic(
+            obs_dim, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
+        ).to(self.device)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
-        self.log_alpha = torch.tensor(math.log(cfg.init_temperature), device=self.device, requires_grad=True)
+        self.log_alpha = torch.tensor(
+            math.log(cfg.init_temperature), device=self.device, requires_grad=True
+        )
         self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
         self.actor_opt = _adam(self.actor.parameters(), cfg.actor_lr)
         self.critic_opt = _adam(self.critic.parameters(), cfg.critic_lr)
@@ -98,8 +117,12 @@ class SAC:
 
     # acting -----------------------------------------------------------------------------------
     @torch.no_grad()
-    def act(self, obs: np.ndarray | Tensor, deterministic: bool = False,
-            generator: torch.Generator | None = None) -> np.ndarray:
+    def act(
+        self,
+        obs: np.ndarray | Tensor,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> np.ndarray:
         o = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
         a, _ = self.actor.sample(o, deterministic, generator or self.rng)
         return a.cpu().numpy()
@@ -115,8 +138,18 @@ class SAC:
     def update(self, batches: Batch) -> dict[str, float]:
         """U gradient steps on ``batches`` (tensors ``[U, B, ...]``); returns mean metrics."""
         if batches.obs.ndim == 2:
-            batches = Batch(*(x.unsqueeze(0) for x in (batches.obs, batches.action, batches.reward,
-                                                        batches.next_obs, batches.done)))
+            batches = Batch(
+                *(
+                    x.unsqueeze(0)
+                    for x in (
+                        batches.obs,
+                        batches.action,
+                        batches.reward,
+                        batches.next_obs,
+                        batches.done,
+                    )
+                )
+            )
         sums: dict[str, float] = {}
         n = batches.obs.shape[0]
         for u in range(n):
@@ -186,8 +219,10 @@ class SAC:
     def load_state_dict(self, st: dict) -> None:
         st = copy.deepcopy(st)  # optimizers keep references to the tensors they are given
         if tuple(st["dims"]) != (self.obs_dim, self.act_dim, self.bound):
-            raise PSSError(f"SAC checkpoint is for (obs, action, bound) {tuple(st['dims'])}, "
-                           f"not {(self.obs_dim, self.act_dim, self.bound)}")
+            raise PSSError(
+                f"SAC checkpoint is for (obs, action, bound) {tuple(st['dims'])}, "
+                f"not {(self.obs_dim, self.act_dim, self.bound)}"
+            )
         self.actor.load_state_dict(st["actor"])
         self.critic.load_state_dict(st["critic"])
         self.critic_target.load_state_dict(st["critic_target"])

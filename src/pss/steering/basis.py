@@ -96,7 +96,9 @@ class SteeringBasis:
         )
 
     @classmethod
-    def load(cls, path: str | Path, expect_hash: str | None = None, expect_dim: int | None = None) -> SteeringBasis:
+    def load(
+        cls, path: str | Path, expect_hash: str | None = None, expect_dim: int | None = None
+    ) -> SteeringBasis:
         """Load a basis; refuse one made for another checkpoint or noise dimension."""
         path = Path(path)
         if not path.is_file():
@@ -105,11 +107,19 @@ class SteeringBasis:
             V = f["V"]
             spec = None
             if f["eigenvalues"].size:
-                spec = ResponseSpectrum(f["eigenvalues"], f["eigenvectors"], f["gram"], int(f["n_states"]),
-                                        float(f["delta"]), str(f["checkpoint_hash"]))
+                spec = ResponseSpectrum(
+                    f["eigenvalues"],
+                    f["eigenvectors"],
+                    f["gram"],
+                    int(f["n_states"]),
+                    float(f["delta"]),
+                    str(f["checkpoint_hash"]),
+                )
             b = cls(V, int(f["k"]), str(f["kind"]), spec, str(f["checkpoint_hash"]), int(f["seed"]))  # type: ignore[arg-type]
         if expect_dim is not None and b.dim != expect_dim:
-            raise PSSError(f"basis '{path}' is for noise dimension D={b.dim}, but the generator has D={expect_dim}")
+            raise PSSError(
+                f"basis '{path}' is for noise dimension D={b.dim}, but the generator has D={expect_dim}"
+            )
         if expect_hash and b.checkpoint_hash and b.checkpoint_hash != expect_hash:
             raise PSSError(
                 f"basis '{path}' was probed on checkpoint {b.checkpoint_hash}, not on this one ({expect_hash}); "
@@ -118,7 +128,9 @@ class SteeringBasis:
         return b
 
 
-def make_basis(spectrum: ResponseSpectrum, k: int, kind: BasisKind = "top", seed: int = 0) -> SteeringBasis:
+def make_basis(
+    spectrum: ResponseSpectrum, k: int, kind: BasisKind = "top", seed: int = 0
+) -> SteeringBasis:
     """Build a basis of ``kind`` with ``k`` controlled directions from a probe's spectrum."""
     d = spectrum.dim
     if not 1 <= k <= d:

@@ -44,15 +44,23 @@ class LatentMap:
         if self.basis is None:
             return action
         b = action.shape[0]
-        eps = torch.randn(b, self._vp.shape[0], generator=self.rng, device=action.device)  # fresh every decode
+        eps = torch.randn(
+            b, self._vp.shape[0], generator=self.rng, device=action.device
+        )  # fresh every decode
         return action @ self._vk + eps @ self._vp
 
 
 class LatentVectorEnv(gym.vector.VectorWrapper):
     """Vector env with latent actions; see the module docstring."""
 
-    def __init__(self, venv: gym.vector.VectorEnv, gen: Generator, basis: SteeringBasis | None,
-                 bound: float, seed: int = 0) -> None:
+    def __init__(
+        self,
+        venv: gym.vector.VectorEnv,
+        gen: Generator,
+        basis: SteeringBasis | None,
+        bound: float,
+        seed: int = 0,
+    ) -> None:
         super().__init__(venv)
         if bound <= 0:
             raise PSSError(f"field 'bound' must be positive, got {bound}")
@@ -72,16 +80,22 @@ class LatentVectorEnv(gym.vector.VectorWrapper):
 
     def decode(self, obs: np.ndarray, action: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """``(w [B, D], chunk [B, H, A])`` for latent ``action [B, k]`` at ``obs``: one decode call."""
-        a = torch.as_tensor(np.clip(action, -self.bound, self.bound), dtype=torch.float32, device=self.gen.device)
+        a = torch.as_tensor(
+            np.clip(action, -self.bound, self.bound), dtype=torch.float32, device=self.gen.device
+        )
         w = self.latent(a)
-        return w, self.gen.decode(torch.as_tensor(obs, dtype=torch.float32, device=self.gen.device), w)
+        return w, self.gen.decode(
+            torch.as_tensor(obs, dtype=torch.float32, device=self.gen.device), w
+        )
 
     def step(self, action):
         if self._obs is None:
             raise PSSError("call reset() before step()")
         action = np.asarray(action, dtype=np.float32)
         if action.shape != self.action_space.shape:
-            raise PSSError(f"latent action must have shape {list(self.action_space.shape)}, got {list(action.shape)}")
+            raise PSSError(
+                f"latent action must have shape {list(self.action_space.shape)}, got {list(action.shape)}"
+            )
         w, chunk = self.decode(self._obs, action)
         chunk_np = chunk.cpu().numpy()
         obs, reward, term, trunc, info = self.env.step(chunk_np)
@@ -98,11 +112,15 @@ class LatentVectorEnv(gym.vector.VectorWrapper):
 class LatentActionEnv(gym.Wrapper):
     """Single-env version: a :class:`~pss.envs.base.ChunkEnv` driven through the latent."""
 
-    def __init__(self, env: gym.Env, gen: Generator, basis: SteeringBasis | None, bound: float, seed: int = 0):
+    def __init__(
+        self, env: gym.Env, gen: Generator, basis: SteeringBasis | None, bound: float, seed: int = 0
+    ):
         super().__init__(env)
         self.gen, self.bound = gen, float(bound)
         self.latent = LatentMap(gen, basis, seed)
-        self.action_space = gym.spaces.Box(-self.bound, self.bound, (self.latent.action_dim,), np.float32)
+        self.action_space = gym.spaces.Box(
+            -self.bound, self.bound, (self.latent.action_dim,), np.float32
+        )
         self._obs: np.ndarray | None = None
 
     def reset(self, *, seed=None, options=None):
@@ -113,9 +131,14 @@ class LatentActionEnv(gym.Wrapper):
         return obs, info
 
     def step(self, action):
-        a = torch.as_tensor(np.clip(np.asarray(action, np.float32), -self.bound, self.bound)[None], device=self.gen.device)
+        a = torch.as_tensor(
+            np.clip(np.asarray(action, np.float32), -self.bound, self.bound)[None],
+            device=self.gen.device,
+        )
         w = self.latent(a)
-        chunk = self.gen.decode(torch.as_tensor(self._obs[None], dtype=torch.float32, device=self.gen.device), w)
+        chunk = self.gen.decode(
+            torch.as_tensor(self._obs[None], dtype=torch.float32, device=self.gen.device), w
+        )
         obs, r, term, trunc, info = self.env.step(chunk[0].cpu().numpy())
         self._obs = obs
         info: dict[str, Any] = dict(info, noise=w[0].cpu().numpy(), chunk=chunk[0].cpu().numpy())

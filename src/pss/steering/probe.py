@@ -93,7 +93,9 @@ def response_matrices(
     flat_w = perturbed.reshape(n * (d + 1), d)
     flat_s = obs.reshape(n * (d + 1), -1)
     outs = [
-        gen.decode(flat_s[i : i + max_batch], flat_w[i : i + max_batch]).reshape(-1, gen.horizon * gen.action_dim)
+        gen.decode(flat_s[i : i + max_batch], flat_w[i : i + max_batch]).reshape(
+            -1, gen.horizon * gen.action_dim
+        )
         for i in range(0, flat_w.shape[0], max_batch)
     ]
     chunks = torch.cat(outs).double().reshape(n, d + 1, -1)
@@ -119,4 +121,6 @@ def response_spectrum(
     # Fix each eigenvector's sign (largest-magnitude entry positive) so bases are reproducible.
     signs = np.sign(V[np.abs(V).argmax(axis=0), np.arange(V.shape[1])])
     V = V * np.where(signs == 0, 1.0, signs)
-    return ResponseSpectrum(lam, V, C.cpu().numpy(), int(R.shape[0]), float(delta), checkpoint_hash, time.time() - t0)
+    return ResponseSpectrum(
+        lam, V, C.cpu().numpy(), int(R.shape[0]), float(delta), checkpoint_hash, time.time() - t0
+    )
