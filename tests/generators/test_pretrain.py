@@ -24,7 +24,7 @@ def small_cfg(data, out, **kw):
         snapshot_every=0,
         progress=False,
         device="cpu",
-        task="synthetic",
+        task="",
         warmup_steps=5,
     )
     base.update(kw)
@@ -53,7 +53,7 @@ def test_tiny_training_run_lowers_the_loss(tiny_dataset, tmp_path, family):
     ):
         assert (out / name).exists(), name
     gen = load_generator(best)
-    assert gen.family == family and gen.metadata["task"] == "synthetic"
+    assert gen.family == family and gen.metadata["task"] == ""
     assert gen.metadata["val_mse"] == pytest.approx(min(vals))
 
 
@@ -109,6 +109,13 @@ def test_changed_config_refuses_to_resume(tiny_dataset, tmp_path):
 
     with pytest.raises(PSSError, match=r"different \['lr'\]"):
         pretrain(small_cfg(tiny_dataset, out, epochs=2, lr=3e-4))
+
+
+def test_dataset_of_another_task_is_refused(tiny_dataset, tmp_path):
+    from pss.errors import PSSError
+
+    with pytest.raises(PSSError, match="obs/action dims 5/3, but task 'robomimic-lift' needs 19/7"):
+        pretrain(small_cfg(tiny_dataset, tmp_path / "r", task="lift"))
 
 
 def test_lr_schedule_warmup_then_cosine():

@@ -202,6 +202,15 @@ def pretrain(cfg: PretrainConfig) -> Path:
     _validate(cfg)
     device = resolve_device(cfg.device)
     ds = load_dataset(cfg.data, cfg.val_split, cfg.seed)
+    if cfg.task:
+        from pss.envs.registry import task_spec
+
+        spec = task_spec(cfg.task)
+        if (ds.obs_dim, ds.action_dim) != (spec.obs_dim, spec.action_dim):
+            raise PSSError(
+                f"dataset '{cfg.data}' has obs/action dims {ds.obs_dim}/{ds.action_dim}, but task "
+                f"'{spec.name}' needs {spec.obs_dim}/{spec.action_dim}"
+            )
     gcfg = generator_config(cfg, ds.obs_dim, ds.action_dim)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
