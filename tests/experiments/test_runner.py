@@ -229,3 +229,17 @@ def test_fetch_presets_run_on_the_builtin_bases(name, tmp_path):
     assert main(args) == 0
     rows = list(csv.DictReader(open(tmp_path / name / "evals.csv")))
     assert len(rows) == 1 and rows[0]["env_steps"] == "0"
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+def test_presets_have_no_survival_bonus(name):
+    """SPEC section 4: with episodes ending on success and a -1 per-step reward, alpha * entropy
+    must stay below the per-query penalty early, or the actor learns to avoid success."""
+    cfg = preset(name)
+    if not cfg.end_on_success or not cfg.sac.backup_entropy:
+        return  # success is never cut short, or no entropy enters the target: no incentive
+    d = 8 if cfg.mode == "pss" else 28
+    sac = SAC(4, cfg.k if cfg.mode == "pss" else d, cfg.bound, dataclasses.replace(cfg.sac, hidden=(16,)))
+    h0 = sac.entropy_estimate(torch.zeros(256, 4))
+    penalty = -cfg.reward_offset * cfg.reward_scale * 4
+    assert cfg.sac.init_temperature * h0 < penalty, name

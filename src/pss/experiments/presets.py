@@ -5,7 +5,9 @@ Paper settings (SPEC sections 4-5): 4 training envs; SAC lr 3e-4 (actor, critics
 batch 256, tau 0.005; gamma 0.99 (Square 0.999); updates per transition 30 (Lift) / 20 (others);
 k = 8; DSRL's defaults for what the paper leaves open (3 x 2048 LayerNorm + Tanh networks,
 initial temperature 1, target entropy 0, warm-up with prior noise, latent bound 1.5, and 1 for
-Flow-Square PSS); 200-episode evaluations every 48k env steps (Lift, Can) or 64k (Square). The
+Flow-Square PSS, and DSRL's episode rule: training episodes do not end on success, so the
+reward stays at 0 while success holds); 200-episode evaluations (which do end at the first
+success) every 48k env steps (Lift, Can) or 64k (Square). The
 paper does not state its total budgets; ours follow its curves' horizons as described in the
 text: 2M env steps for Lift and Can, 4M for Square and for Flow-Lift (reported at 2M).
 
@@ -45,7 +47,7 @@ def paper_preset(family: str, task: str, mode: str) -> TrainConfig:
         utd=30.0 if task == "lift" else 20.0,
         sac=sac,
         warmup_steps=1500,
-        end_on_success=True,
+        end_on_success=False,
         name=f"{family}-{task}-{mode}",
     )
 
@@ -66,23 +68,26 @@ def cpu_variant(cfg: TrainConfig) -> TrainConfig:
 def fetch_preset(family: str, mode: str) -> TrainConfig:
     """Fetch pick-and-place (the built-in bases; D = 16): a CPU-native setting, no paper analogue.
 
-    The settings of `make demo` (see docs/demo_study.md for the runs behind them): 256 x 3
-    LayerNorm + Tanh networks, 4 envs, 4 updates per transition, 300 warm-up vector steps with
-    prior noise, bound 1.5, k = 8, episodes end on success, -1 per step reward shift; 100-episode
-    evaluations every 10k env steps over 60k env steps.
+    The settings of `make demo` (docs/demo_study.md holds the runs behind them): DSRL's recipe at
+    CPU scale: 256 x 3 LayerNorm + Tanh networks, alpha0 = 1, target entropy 0, 4 envs, 2 updates
+    per transition, 300 warm-up vector steps with prior noise, bound 1.5, k = 8, -1 per step
+    reward shift, and DSRL's episode rule (training episodes do not end on success: with them
+    ending, alpha * entropy exceeded the -4 per-query penalty early and the actor learned to
+    avoid success, 0.46 -> 0.02); 100-episode evaluations every 10k env steps over 30k env steps.
     """
     return TrainConfig(
         task="fetch-pick-place",
-        family=family,
-        mode=mode,
+        family=family,  # type: ignore[arg-type]
+        mode=mode,  # type: ignore[arg-type]
         k=8,
         bound=1.5,
-        n_envs=4,  # type: ignore[arg-type]
-        total_env_steps=60_000,
+        n_envs=4,
+        total_env_steps=30_000,
         eval_every=10_000,
         eval_episodes=100,
-        utd=4.0,
+        utd=2.0,
         warmup_steps=300,
+        end_on_success=False,
         sac=SACConfig(hidden=(256, 256, 256), gamma=0.99),
         name=f"{family}-fetch-pick-place-{mode}",
     )
