@@ -243,3 +243,16 @@ def test_presets_have_no_survival_bonus(name):
     h0 = sac.entropy_estimate(torch.zeros(256, 4))
     penalty = -cfg.reward_offset * cfg.reward_scale * 4
     assert cfg.sac.init_temperature * h0 < penalty, name
+
+
+def test_demo_smoke_prints_before_after_table(tmp_path, capsys):
+    import json
+
+    rc = main(["demo", "--budget", "300", "--eval-episodes", "4", "--run-dir", str(tmp_path / "demo"), "--no-progress"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "frozen base (prior noise)" in out and "SAC + PSS (k=8)" in out and "95% Wilson CI" in out
+    summary = json.loads((tmp_path / "demo" / "demo.json").read_text())
+    assert summary["before"]["episodes"] == 4 and summary["after"]["episodes"] == 4
+    for fig in ("spectrum.png", "curve.png"):
+        assert (tmp_path / "demo" / fig).exists()
