@@ -172,30 +172,13 @@ def run_eval(args: EvalArgs) -> None:
 
 
 def evaluate_base(args: EvalArgs) -> dict:
-    from pss.envs import task_spec
+    from pss.experiments.bases import load_frozen_base
     from pss.experiments.evaluate import evaluate, generator_policy
-    from pss.generators import load_generator
-    from pss.generators.zoo import builtin_checkpoint
     from pss.utils.common import resolve_device
 
-    if args.checkpoint is None and args.task is None:
-        raise PSSError("give --checkpoint CK or --task T (to evaluate the built-in base of T)")
-    ck = args.checkpoint or builtin_checkpoint(task_spec(args.task).name, args.family)
-    gen = load_generator(ck, resolve_device(args.device), normalization=args.normalization)
-    trained_for = gen.metadata.get("task") or None
-    task = task_spec(args.task or trained_for or "").name if (args.task or trained_for) else None
-    if task is None:
-        raise PSSError(f"checkpoint '{ck}' does not record its task; pass --task")
-    if trained_for and task_spec(trained_for).name != task:
-        raise PSSError(f"checkpoint '{ck}' was trained for task '{trained_for}', not '{task}'")
-    spec = task_spec(task)
-    if (gen.obs_dim, gen.action_dim) != (spec.obs_dim, spec.action_dim):
-        raise PSSError(
-            f"checkpoint '{ck}' has obs/action dims {gen.obs_dim}/{gen.action_dim} but task '{task}' "
-            f"needs {spec.obs_dim}/{spec.action_dim}"
-        )
-    if gen.normalization is None:
-        raise PSSError(f"checkpoint '{ck}' has no normalization statistics; pass --normalization")
+    gen, ck, task = load_frozen_base(
+        args.task, args.checkpoint, args.family, args.normalization, resolve_device(args.device)
+    )
     res = evaluate(
         task,
         generator_policy(gen, args.seed),
@@ -224,22 +207,13 @@ def _probe_cls() -> type:
 
 
 def run_probe_cmd(cfg: Any) -> None:
-    from pss.envs import task_spec
+    from pss.experiments.bases import load_frozen_base
     from pss.experiments.probe import run_probe
-    from pss.generators import load_generator
-    from pss.generators.zoo import builtin_checkpoint
     from pss.utils.common import dumps, resolve_device
 
-    if cfg.checkpoint is None and cfg.task is None:
-        raise PSSError("give --checkpoint CK and/or --task T (the built-in base of T is probed)")
-    ck = cfg.checkpoint or builtin_checkpoint(task_spec(cfg.task).name, cfg.family)
-    gen = load_generator(ck, resolve_device(cfg.device))
-    task = cfg.task or gen.metadata.get("task")
-    if not task:
-        raise PSSError(f"checkpoint '{ck}' does not record its task; pass --task")
-    trained = gen.metadata.get("task")
-    if trained and task_spec(trained).name != task_spec(task).name:
-        raise PSSError(f"checkpoint '{ck}' was trained for task '{trained}', not '{task}'")
+    gen, _, task = load_frozen_base(
+        cfg.task, cfg.checkpoint, cfg.family, None, resolve_device(cfg.device)
+    )
     spec = run_probe(
         gen, task, cfg.out, cfg.n, cfg.delta, cfg.k, cfg.seed, cfg.n_envs, cfg.basis, cfg.max_batch
     )

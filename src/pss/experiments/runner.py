@@ -42,12 +42,12 @@ import pss
 from pss.envs.registry import task_spec
 from pss.envs.vector import episode_ends, final_observations, make_vector_env
 from pss.errors import PSSError
+from pss.experiments.bases import load_frozen_base
 from pss.experiments.evaluate import EvalResult, evaluate
 from pss.experiments.plots import plot_curves, plot_spectrum
 from pss.experiments.probe import run_probe
-from pss.generators.checkpoint import atomic_torch_save, load_generator
+from pss.generators.checkpoint import atomic_torch_save
 from pss.generators.policy import MLPGenerator
-from pss.generators.zoo import builtin_checkpoint
 from pss.rl.replay import ReplayBuffer
 from pss.rl.sac import SAC, SACConfig
 from pss.steering.basis import BasisKind, SteeringBasis
@@ -149,19 +149,7 @@ class TrainConfig:
 
 # ------------------------------------------------------------------------------------ setup
 def load_base(cfg: TrainConfig, device: torch.device) -> tuple[MLPGenerator, Path]:
-    spec = task_spec(cfg.task)
-    ck = Path(cfg.checkpoint) if cfg.checkpoint else builtin_checkpoint(spec.name, cfg.family)
-    gen = load_generator(ck, device, normalization=cfg.normalization)
-    trained = gen.metadata.get("task")
-    if trained and task_spec(trained).name != spec.name:
-        raise PSSError(f"checkpoint '{ck}' was trained for task '{trained}', not '{spec.name}'")
-    if (gen.obs_dim, gen.action_dim) != (spec.obs_dim, spec.action_dim):
-        raise PSSError(
-            f"checkpoint '{ck}' has obs/action dims {gen.obs_dim}/{gen.action_dim}; task "
-            f"'{spec.name}' needs {spec.obs_dim}/{spec.action_dim}"
-        )
-    if gen.normalization is None:
-        raise PSSError(f"checkpoint '{ck}' has no normalization statistics; pass --normalization")
+    gen, ck, _ = load_frozen_base(cfg.task, cfg.checkpoint, cfg.family, cfg.normalization, device)
     return gen, ck
 
 
