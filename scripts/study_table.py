@@ -10,7 +10,7 @@ import csv
 import json
 from pathlib import Path
 
-from pss.experiments.metrics import final_window_mean, late_variability
+from pss.experiments.metrics import final_window_mean
 from pss.experiments.plots import plot_curves
 
 ap = argparse.ArgumentParser()
@@ -21,9 +21,9 @@ root = Path(args.root)
 runs = sorted(p for p in root.iterdir() if (p / "evals.csv").exists())
 print(f"Runs under `{root}` (one line each; evaluations of the stochastic actor; the base is the frozen policy "
       "with prior noise on the first evaluation's episode seeds).\n")
-print("| run | mode | seed | success by evaluation | final [95% CI] | mean of last 3 | base | late std | "
+print("| run | mode | seed | success by evaluation | final [95% CI] | mean of last 3 | base | "
       "critic loss | entropy | α | Q | wall min |")
-print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+print("|---|---|---|---|---|---|---|---|---|---|---|---|")
 curves = {}
 for r in runs:
     cfg = json.loads((r / "config.json").read_text())["train"]
@@ -35,7 +35,7 @@ for r in runs:
     t = tr[-1] if tr else {}
     print(f"| {r.name} | {cfg['mode']} | {cfg['seed']} | {' → '.join(f'{x:.2f}' for x in rates)} | "
           f"{float(last['success_rate']):.2f} [{float(last['ci_low']):.2f}, {float(last['ci_high']):.2f}] | "
-          f"{final_window_mean(rates, 3):.3f} | {base:.2f} | {late_variability(rates):.3f} | "
+          f"{final_window_mean(rates, 3):.3f} | {base:.2f} | "
           f"{t.get('train/critic_loss', float('nan')):.3f} | {t.get('train/entropy', float('nan')):.2f} | "
           f"{t.get('train/alpha', float('nan')):.3f} | {t.get('train/q', float('nan')):.2f} | {float(last['wall_s']) / 60:.1f} |")
     curves[f"{cfg['mode']} s{cfg['seed']}"] = r / "evals.csv"
