@@ -12,11 +12,11 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from pss.data.normalization import Normalization
 from pss.envs.vector import episode_ends, info_field, make_vector_env
 from pss.experiments.metrics import wilson_interval
+from pss.utils.common import progress_bar
 
 ChunkPolicy = Callable[[np.ndarray], np.ndarray]
 """``obs [n_envs, obs_dim] (normalized) -> chunk [n_envs, H, A] (normalized)``."""
@@ -74,9 +74,7 @@ def evaluate(
     ep_len = np.zeros(n_envs, int)
     t0 = time.time()
     obs, _ = venv.reset(seed=seed)
-    bar = tqdm(
-        total=episodes, desc=f"eval {task}", unit="ep", disable=not progress, dynamic_ncols=True
-    )
+    bar = progress_bar(total=episodes, desc=f"eval {task}", unit="ep", disable=not progress)
     try:
         while (done < quota).any():
             chunk = policy(obs)

@@ -36,7 +36,6 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 import pss
 from pss.envs.registry import task_spec
@@ -52,7 +51,14 @@ from pss.rl.replay import ReplayBuffer
 from pss.rl.sac import SAC, SACConfig
 from pss.steering.basis import BasisKind, SteeringBasis
 from pss.steering.latent_env import LatentMap, LatentVectorEnv
-from pss.utils.common import JsonlLog, git_revision, read_json, resolve_device, write_json
+from pss.utils.common import (
+    JsonlLog,
+    git_revision,
+    progress_bar,
+    read_json,
+    resolve_device,
+    write_json,
+)
 
 EVAL_FIELDS = [
     "env_steps",
@@ -407,13 +413,12 @@ def train(cfg: TrainConfig) -> Path:
 
     # survival-bonus check (SPEC section 4): alpha * entropy must stay below the per-query penalty
     penalty = -cfg.reward_scale * cfg.reward_offset * H
-    bar = tqdm(
+    bar = progress_bar(
         total=cfg.total_env_steps,
         initial=min(state["env_steps"], cfg.total_env_steps),
         unit="step",
         desc=cfg.name,
         disable=not cfg.progress,
-        dynamic_ncols=True,
     )
     t_start = time.time() - state["wall"]
     last_eval = float("nan")

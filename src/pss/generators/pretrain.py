@@ -28,7 +28,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from tqdm.auto import tqdm
 
 import pss
 from pss.data.npz import Dataset, WindowBatches, load_dataset
@@ -42,7 +41,14 @@ from pss.generators.config import (
     architecture,
 )
 from pss.generators.policy import MLPGenerator
-from pss.utils.common import JsonlLog, git_revision, read_json, resolve_device, write_json
+from pss.utils.common import (
+    JsonlLog,
+    git_revision,
+    progress_bar,
+    read_json,
+    resolve_device,
+    write_json,
+)
 
 # Fields that may change between a run and its resumption without invalidating it.
 _RESUMABLE_CHANGES = {"epochs", "progress", "device", "val_every", "save_every", "snapshot_every"}
@@ -299,13 +305,12 @@ def pretrain(cfg: PretrainConfig) -> Path:
             **extra,
         }
 
-    bar = tqdm(
+    bar = progress_bar(
         total=cfg.epochs,
         initial=start_epoch,
         desc=f"pretrain {cfg.family}",
         unit="epoch",
         disable=not cfg.progress,
-        dynamic_ncols=True,
     )
     last_loss = float("nan")
     val_mse = float("nan")

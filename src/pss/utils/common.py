@@ -112,3 +112,14 @@ def torch_rng_state() -> dict[str, Any]:
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
+
+
+def progress_bar(**kwargs: Any):
+    """A tqdm bar that redraws often on a terminal and rarely in a log file (CI, nohup)."""
+    import sys
+
+    from tqdm.auto import tqdm
+
+    kwargs.setdefault("mininterval", 0.5 if sys.stderr.isatty() else 30.0)
+    kwargs.setdefault("dynamic_ncols", True)
+    return tqdm(**kwargs)

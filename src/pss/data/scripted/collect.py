@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from pss.data.normalization import Normalization
 from pss.data.npz import Trajectories, save_npz
@@ -26,7 +25,7 @@ from pss.data.scripted.base import Expert
 from pss.data.scripted.operators import OPERATORS, Operator, operator
 from pss.envs.registry import make_env, task_spec
 from pss.errors import PSSError
-from pss.utils.common import write_json
+from pss.utils.common import progress_bar, write_json
 
 
 def expert_class(task: str) -> type[Expert]:
@@ -145,13 +144,12 @@ def collect_demos(cfg: DemosConfig) -> dict:
             next_attempt = max(next_attempt, rec["attempt"] + 1)
 
     env = make_env(spec.name)
-    bar = tqdm(
+    bar = progress_bar(
         total=cfg.episodes,
         initial=sum(successes.values()),
         desc=f"demos {spec.name}",
         unit="demo",
         disable=not cfg.progress,
-        dynamic_ncols=True,
     )
     t0 = time.time()
     steps = 0
