@@ -3,7 +3,7 @@
 # evaluation, for each task given (default: all). Fetch pick-place bases are copied into the
 # package (src/pss/assets/bases) as the built-in default.
 #
-#   scripts/make_bases.sh [TASK ...]   env: EPOCHS_FETCH (3000), EPOCHS_ROBOMIMIC (200), EPOCHS_SQUARE (100)
+#   scripts/make_bases.sh [TASK ...]   env: EPOCHS_FETCH (3000), EPOCHS_ROBOMIMIC (200), EPOCHS_SQUARE (60)
 #
 # The paper trains 3000 epochs; on 2 CPU cores the RoboMimic bases get fewer (documented in the README).
 #
@@ -13,7 +13,7 @@ cd "$(dirname "$0")/.."
 PSS=${PSS:-.venv/bin/pss}
 EPOCHS_FETCH=${EPOCHS_FETCH:-3000}
 EPOCHS_ROBOMIMIC=${EPOCHS_ROBOMIMIC:-200}
-EPOCHS_SQUARE=${EPOCHS_SQUARE:-100}
+EPOCHS_SQUARE=${EPOCHS_SQUARE:-60}
 EVAL_EPISODES=${EVAL_EPISODES:-200}
 TASKS=("$@")
 [ ${#TASKS[@]} -eq 0 ] && TASKS=(fetch-pick-place fetch-push robomimic-lift robomimic-can robomimic-square)
