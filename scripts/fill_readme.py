@@ -12,6 +12,10 @@ for m in re.finditer(r"<!-- BEGIN (\S+) -->", text):
     if not src.exists():
         continue
     body = src.read_text().strip()
-    text = re.sub(rf"(<!-- BEGIN {re.escape(name)} -->)(.*?)(<!-- END {re.escape(name)} -->)",
-                  lambda mm: f"{mm.group(1)}\n{body}\n{mm.group(3)}", text, flags=re.S)
+    text = re.sub(
+        rf"(<!-- BEGIN {re.escape(name)} -->)(.*?)(<!-- END {re.escape(name)} -->)",
+        lambda mm, b=body: f"{mm.group(1)}\n{b}\n{mm.group(3)}",
+        text,
+        flags=re.S,
+    )
 readme.write_text(text)

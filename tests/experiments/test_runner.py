@@ -239,7 +239,9 @@ def test_presets_have_no_survival_bonus(name):
     if not cfg.end_on_success or not cfg.sac.backup_entropy:
         return  # success is never cut short, or no entropy enters the target: no incentive
     d = 8 if cfg.mode == "pss" else 28
-    sac = SAC(4, cfg.k if cfg.mode == "pss" else d, cfg.bound, dataclasses.replace(cfg.sac, hidden=(16,)))
+    sac = SAC(
+        4, cfg.k if cfg.mode == "pss" else d, cfg.bound, dataclasses.replace(cfg.sac, hidden=(16,))
+    )
     h0 = sac.entropy_estimate(torch.zeros(256, 4))
     penalty = -cfg.reward_offset * cfg.reward_scale * 4
     assert cfg.sac.init_temperature * h0 < penalty, name
@@ -248,10 +250,23 @@ def test_presets_have_no_survival_bonus(name):
 def test_demo_smoke_prints_before_after_table(tmp_path, capsys):
     import json
 
-    rc = main(["demo", "--budget", "300", "--eval-episodes", "4", "--run-dir", str(tmp_path / "demo"), "--no-progress"])
+    rc = main(
+        [
+            "demo",
+            "--budget",
+            "300",
+            "--eval-episodes",
+            "4",
+            "--run-dir",
+            str(tmp_path / "demo"),
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     out = capsys.readouterr().out
-    assert "frozen base (prior noise)" in out and "SAC + PSS (k=8)" in out and "95% Wilson CI" in out
+    assert (
+        "frozen base (prior noise)" in out and "SAC + PSS (k=8)" in out and "95% Wilson CI" in out
+    )
     summary = json.loads((tmp_path / "demo" / "demo.json").read_text())
     assert summary["before"]["episodes"] == 4 and summary["after"]["episodes"] == 4
     for fig in ("spectrum.png", "curve.png"):
