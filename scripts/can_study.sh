@@ -4,11 +4,11 @@
 # scripts/make_bases.sh robomimic-can), presets diffusion-can-{pss,full}-cpu cut to 60k env steps
 # (the presets' 150k did not fit this session's CPU time), 100-episode evaluations every 30k.
 # Then docs/can_study.md and docs/can_study.png.  Resumable (each run resumes).
-#   scripts/can_study.sh [SEEDS...]   (default: 0)
+#   scripts/can_study.sh [SEEDS...]   (default: 0 1)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
-SEEDS=("$@"); [ ${#SEEDS[@]} -eq 0 ] && SEEDS=(0)
+SEEDS=("$@"); [ ${#SEEDS[@]} -eq 0 ] && SEEDS=(0 1)
 CK=outputs/bases/robomimic-can_diffusion/best.pt
 for seed in "${SEEDS[@]}"; do
   for mode in pss full; do
