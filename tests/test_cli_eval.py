@@ -46,9 +46,21 @@ def test_checkpoint_for_another_task_is_refused(capsys):
 
 def test_dppo_checkpoint_evaluates_on_robomimic_lift(dppo_fixtures, capsys):
     pytest.importorskip("robosuite", reason="needs the robomimic extra (robosuite)")
-    args = ["eval", "--checkpoint", str(dppo_fixtures / "lift_state_5000.pt"), "--task", "lift",
-            "--normalization", str(dppo_fixtures / "lift_normalization.npz"), "--episodes", "1", "--n-envs", "1",
-            "--json", "--no-progress"]
+    args = [
+        "eval",
+        "--checkpoint",
+        str(dppo_fixtures / "lift_state_5000.pt"),
+        "--task",
+        "lift",
+        "--normalization",
+        str(dppo_fixtures / "lift_normalization.npz"),
+        "--episodes",
+        "1",
+        "--n-envs",
+        "1",
+        "--json",
+        "--no-progress",
+    ]
     assert main(args) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["task"] == "robomimic-lift" and res["episodes"] == 1 and res["env_steps"] > 0
