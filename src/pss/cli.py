@@ -215,7 +215,17 @@ def run_probe_cmd(cfg: Any) -> None:
         cfg.task, cfg.checkpoint, cfg.family, None, resolve_device(cfg.device)
     )
     spec = run_probe(
-        gen, task, cfg.out, cfg.n, cfg.delta, cfg.k, cfg.seed, cfg.n_envs, cfg.basis, cfg.max_batch
+        gen,
+        task,
+        cfg.out,
+        cfg.n,
+        cfg.delta,
+        cfg.k,
+        cfg.seed,
+        cfg.n_envs,
+        cfg.basis,
+        cfg.max_batch,
+        progress=cfg.progress,
     )
     if cfg.json:
         print(dumps(spec.to_json()))

@@ -16,7 +16,7 @@ from pss.experiments.plots import plot_spectrum
 from pss.generators.policy import MLPGenerator
 from pss.steering.basis import BasisKind, make_basis
 from pss.steering.probe import ResponseSpectrum, response_spectrum
-from pss.utils.common import write_json
+from pss.utils.common import progress_bar, write_json
 
 
 @dataclass
@@ -46,6 +46,8 @@ class ProbeConfig:
     device: str = "cpu"
     json: bool = False
     """Print spectrum.json."""
+    progress: bool = True
+    """Show a progress bar over the probe-state rollouts (the slow part on robosuite)."""
 
 
 def probe_states(
@@ -55,6 +57,7 @@ def probe_states(
     seed: int = 0,
     n_envs: int = 4,
     min_episodes: int | None = None,
+    progress: bool = False,
 ) -> np.ndarray:
     """``[n, obs_dim]`` normalized observations at query times of frozen-policy rollouts with
     i.i.d. N(0, I) noise, drawn uniformly without replacement from all visited query states."""
@@ -67,14 +70,21 @@ def probe_states(
     g = torch.Generator(device=gen.device).manual_seed(seed + 17)
     seen: list[np.ndarray] = []
     episodes = 0
+    # the bar counts the min_episodes finished rollouts that collection waits for
+    bar = progress_bar(
+        total=min_episodes, desc="probe rollouts", unit="episode", disable=not progress
+    )
     try:
         obs, _ = venv.reset(seed=seed + 101)
         while episodes < min_episodes or len(seen) < n:
             seen.append(obs.copy())
             chunk = gen.sample(obs.astype(np.float32), generator=g).cpu().numpy()
             obs, _, term, trunc, _ = venv.step(chunk)
-            episodes += int(episode_ends(term, trunc).sum())
+            ended = int(episode_ends(term, trunc).sum())
+            episodes += ended
+            bar.update(min(ended, max(0, min_episodes - bar.n)))
     finally:
+        bar.close()
         venv.close()
     pool = np.concatenate(seen)
     idx = np.random.default_rng(seed).choice(len(pool), size=n, replace=len(pool) < n)
@@ -93,10 +103,11 @@ def run_probe(
     basis_kind: BasisKind = "top",
     max_batch: int = 8192,
     basis_seed: int = 0,
+    progress: bool = False,
 ) -> ResponseSpectrum:
     """Probe ``gen`` on ``task``; writes spectrum.json / spectrum.png / basis.npz into ``out``."""
     task = task_spec(task).name
-    states = probe_states(gen, task, n, seed, n_envs)
+    states = probe_states(gen, task, n, seed, n_envs, progress=progress)
     w = torch.randn(n, gen.noise_dim, generator=torch.Generator().manual_seed(seed + 23))
     spec = response_spectrum(
         gen, states, w, delta, max_batch, gen.metadata.get("checkpoint_hash", "")
