@@ -11,7 +11,7 @@ from pss.cli import main
 from pss.data.normalization import Normalization
 from pss.envs import task_spec
 from pss.experiments.presets import PRESETS, preset
-from pss.experiments.runner import train
+from pss.experiments.runner import survival_margin, train
 from pss.generators import BackboneConfig, GeneratorConfig, make_generator, save_generator
 from pss.rl.sac import SAC, SACConfig
 from pss.steering.basis import make_basis
@@ -238,13 +238,24 @@ def test_presets_have_no_survival_bonus(name):
     cfg = preset(name)
     if not cfg.end_on_success or not cfg.sac.backup_entropy:
         return  # success is never cut short, or no entropy enters the target: no incentive
+    assert _initial_survival_margin(cfg) > 0, name
+
+
+def _initial_survival_margin(cfg) -> float:
+    """The margin at the untrained actor (H = 4 for every task's base)."""
     d = 8 if cfg.mode == "pss" else 28
     sac = SAC(
         4, cfg.k if cfg.mode == "pss" else d, cfg.bound, dataclasses.replace(cfg.sac, hidden=(16,))
     )
     h0 = sac.entropy_estimate(torch.zeros(256, 4))
-    penalty = -cfg.reward_offset * cfg.reward_scale * 4
-    assert cfg.sac.init_temperature * h0 < penalty, name
+    return survival_margin(cfg, 4, cfg.sac.init_temperature, h0)
+
+
+def test_survival_guard_flags_the_recipe_that_ends_on_success():
+    """The SPEC recipe with episodes ending on success (docs/demo_study.md: 0.46 -> 0.02) has
+    alpha0 * H0 ~ 8 nats against a penalty of 4: the guard above must catch it."""
+    cfg = dataclasses.replace(preset("diffusion-fetch-pick-place-pss"), end_on_success=True)
+    assert _initial_survival_margin(cfg) < 0
 
 
 def test_demo_smoke_prints_before_after_table(tmp_path, capsys):

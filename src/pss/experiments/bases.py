@@ -37,10 +37,10 @@ def load_frozen_base(
     trained = gen.metadata.get("task") or None
     if task is None and trained is None:
         raise PSSError(f"checkpoint '{ck}' does not record its task; pass --task")
-    name = task_spec(task or trained).name  # type: ignore[arg-type]
+    spec = task_spec(task or trained)  # type: ignore[arg-type]
+    name = spec.name
     if trained and task_spec(trained).name != name:
         raise PSSError(f"checkpoint '{ck}' was trained for task '{trained}', not '{name}'")
-    spec = task_spec(name)
     if (gen.obs_dim, gen.action_dim) != (spec.obs_dim, spec.action_dim):
         raise PSSError(
             f"checkpoint '{ck}' has obs/action dims {gen.obs_dim}/{gen.action_dim}, but task '{name}' "

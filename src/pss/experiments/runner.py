@@ -153,6 +153,18 @@ class TrainConfig:
         )
 
 
+def survival_margin(cfg: TrainConfig, horizon: int, alpha: float, entropy: float) -> float:
+    """Per-query penalty minus the entropy bonus entering the target (SPEC section 4).
+
+    With a reward shifted by ``reward_offset`` per low-level step, ending an episode (on success)
+    forfeits ``alpha * entropy`` per query that the backup would otherwise collect; when that
+    exceeds the ``-reward_scale * reward_offset * horizon`` penalty of continuing, the actor
+    learns to avoid success. A positive margin means no such "survival bonus".
+    """
+    penalty = -cfg.reward_scale * cfg.reward_offset * horizon
+    return penalty - alpha * entropy * int(cfg.sac.backup_entropy)
+
+
 # ------------------------------------------------------------------------------------ setup
 def load_base(cfg: TrainConfig, device: torch.device) -> tuple[MLPGenerator, Path]:
     gen, ck, _ = load_frozen_base(cfg.task, cfg.checkpoint, cfg.family, cfg.normalization, device)
@@ -411,8 +423,6 @@ def train(cfg: TrainConfig) -> Path:
         )
         write_json(out / "base_eval.json", base.to_dict())
 
-    # survival-bonus check (SPEC section 4): alpha * entropy must stay below the per-query penalty
-    penalty = -cfg.reward_scale * cfg.reward_offset * H
     bar = progress_bar(
         total=cfg.total_env_steps,
         initial=min(state["env_steps"], cfg.total_env_steps),
@@ -439,8 +449,7 @@ def train(cfg: TrainConfig) -> Path:
                 "init",
                 {
                     "train/initial_entropy": ent,
-                    "train/survival_margin": penalty
-                    - sac.alpha * ent * int(cfg.sac.backup_entropy),
+                    "train/survival_margin": survival_margin(cfg, H, sac.alpha, ent),
                 },
             )
         while True:
@@ -518,9 +527,9 @@ def train(cfg: TrainConfig) -> Path:
                 vals["time/env_steps_per_s"] = state["env_steps"] / max(wall, 1e-9)
                 vals["train/updates"] = float(sac.updates)
                 if n_metric:
-                    vals["train/survival_margin"] = penalty - vals["train/alpha"] * vals[
-                        "train/entropy"
-                    ] * int(cfg.sac.backup_entropy)
+                    vals["train/survival_margin"] = survival_margin(
+                        cfg, H, vals["train/alpha"], vals["train/entropy"]
+                    )
                 emit("train", vals)
                 metrics_acc, n_metric, ep_success = {}, 0, []
                 bar.set_postfix(
