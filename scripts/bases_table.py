@@ -1,6 +1,13 @@
-"""Print the README's table of trained bases from data/*/demos.json and outputs/bases/*/."""
+"""The README's table of trained bases from data/*/demos.json and outputs/bases/*/.
+
+    python scripts/bases_table.py [TABLE.md]
+
+With TABLE.md, rows of that file for bases not rebuilt here are kept and the file is rewritten;
+without it the table is printed.
+"""
 
 import json
+import sys
 from pathlib import Path
 
 rows = []
@@ -20,8 +27,22 @@ for ev in sorted(Path("outputs/bases").glob("*/eval.json")):
         f"{e['success_rate']:.3f} [{e['ci_low']:.3f}, {e['ci_high']:.3f}] | {e['mean_length']:.0f} | "
         f"`pss eval --checkpoint {run}/best.pt --task {task} --episodes {e['episodes']}` |"
     )
-print(
-    "| task | family | data | arch | epochs | success (200 ep, Wilson 95%) | mean length | command |"
-)
-print("|---|---|---|---|---|---|---|---|")
-print("\n".join(rows))
+
+def key(row: str) -> tuple[str, str]:
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    return cells[0], cells[1]
+
+
+head = [
+    "| task | family | data | arch | epochs | success (200 ep, Wilson 95%) | mean length | command |",
+    "|---|---|---|---|---|---|---|---|",
+]
+if len(sys.argv) > 1:
+    target = Path(sys.argv[1])
+    old = target.read_text().splitlines()[2:] if target.exists() else []
+    new = {key(r): r for r in rows}
+    merged = {key(r): r for r in old if r.startswith("|")}
+    merged.update(new)
+    target.write_text("\n".join(head + [merged[k] for k in sorted(merged)]) + "\n")
+else:
+    print("\n".join(head + rows))

@@ -42,10 +42,9 @@ for task in "${TASKS[@]}"; do
     out=outputs/bases/${task}_$fam
     [ -f "$out/eval.json" ] || $PSS eval --checkpoint "$out/best.pt" --task "$task" --episodes "$EVAL_EPISODES" \
       --n-envs 2 --no-progress --json > "$out/eval.json"
-    if [ "$task" = fetch-pick-place ]; then
-      cp "$out/best.pt" "src/pss/assets/bases/${task}_$fam.pt"
-    fi
+    case "$task" in  # the bases that ship inside the package (EMA weights only)
+      fetch-pick-place|robomimic-lift|robomimic-can) cp "$out/best.pt" "src/pss/assets/bases/${task}_$fam.pt" ;;
+    esac
   done
 done
-.venv/bin/python scripts/bases_table.py > docs/bases.md
-cat docs/bases.md
+[ -n "${NO_TABLE:-}" ] || { .venv/bin/python scripts/bases_table.py docs/bases.md; cat docs/bases.md; }

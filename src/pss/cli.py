@@ -85,13 +85,13 @@ def run_pretrain(cfg: Any) -> None:
 
 # ---------------------------------------------------------------------------------- demos
 def _demos_cls() -> type:
-    from pss.data.scripted.collect import DemosConfig
+    from pss.scripted.collect import DemosConfig
 
     return DemosConfig
 
 
 def run_demos(cfg: Any) -> None:
-    from pss.data.scripted.collect import collect_demos
+    from pss.scripted.collect import collect_demos
     from pss.utils.common import dumps
 
     summary = collect_demos(cfg)

@@ -7,8 +7,8 @@ import pytest
 
 from pss.cli import main
 from pss.data.npz import load_dataset
-from pss.data.scripted.collect import DemosConfig, collect_demos
-from pss.data.scripted.operators import OPERATORS, OUNoise
+from pss.scripted.collect import DemosConfig, collect_demos
+from pss.scripted.operators import OPERATORS, OUNoise
 from pss.envs import TASKS
 
 pytest.importorskip("robosuite", reason="needs the robomimic extra (robosuite)")

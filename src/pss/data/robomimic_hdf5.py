@@ -25,7 +25,7 @@ import tyro
 
 from pss.data.normalization import Normalization
 from pss.data.npz import DatasetError, Trajectories, save_npz, split_trajectories
-from pss.envs.registry import task_spec
+from pss.tasks import task_spec
 
 OBS_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
 

@@ -12,7 +12,6 @@ early on termination or truncation (paper Sec. III-A: one RL step = one generato
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -20,28 +19,7 @@ import numpy as np
 
 from pss.data.normalization import Normalization
 from pss.errors import PSSError
-
-
-@dataclass(frozen=True)
-class TaskSpec:
-    """Static description of a task (what the registry and the README tables list)."""
-
-    name: str
-    obs_dim: int
-    action_dim: int
-    horizon: int
-    """Episode length limit in low-level steps (truncation, not termination)."""
-    suite: str
-    """'robomimic' or 'fetch'."""
-    sim_name: str
-    """robosuite environment or Gymnasium-Robotics id."""
-    extra: str
-    """Name of the pip extra that provides the simulator."""
-    default_arch: str = "lift"
-    description: str = ""
-    demo_mean_length: float | None = None
-    """Mean length of the RoboMimic MH demonstrations (SPEC section 3), when there is one."""
-    kwargs: dict[str, Any] = field(default_factory=dict)
+from pss.tasks import TaskSpec
 
 
 class TaskEnv(gym.Env):

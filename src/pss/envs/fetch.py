@@ -12,12 +12,15 @@ import numpy as np
 
 from pss.envs.base import TaskEnv, TaskSpec
 from pss.errors import MissingExtraError
+from pss.utils.quiet import quiet_import
 
 
 def _import_robotics():
     try:
         import gymnasium as gym
-        import gymnasium_robotics
+
+        with quiet_import():  # gymnasium-robotics prints a notice about Adroit versions
+            import gymnasium_robotics
     except ImportError as e:  # pragma: no cover - depends on the install
         raise MissingExtraError("gymnasium_robotics", "fetch", "The Fetch tasks") from e
     gym.register_envs(gymnasium_robotics)

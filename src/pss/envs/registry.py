@@ -1,4 +1,5 @@
-"""Task registry: every task PSS knows by name, and ``make_env``.
+"""Task registry: ``make_env`` for every task PSS knows by name (the simulator-free table of
+tasks lives in :mod:`pss.tasks`).
 
 Tasks are also registered with Gymnasium (``gymnasium.make("robomimic-lift")``) when
 ``pss.envs`` is imported.
@@ -9,85 +10,10 @@ from __future__ import annotations
 import gymnasium as gym
 
 from pss.data.normalization import Normalization
-from pss.envs.base import TaskEnv, TaskSpec
-from pss.errors import PSSError
+from pss.envs.base import TaskEnv
+from pss.tasks import ALIASES, TASKS, TaskSpec, task_spec
 
-TASKS: dict[str, TaskSpec] = {
-    "robomimic-lift": TaskSpec(
-        "robomimic-lift",
-        19,
-        7,
-        300,
-        "robomimic",
-        "Lift",
-        "robomimic",
-        "lift",
-        "Panda lifts a cube (RoboMimic Lift)",
-        demo_mean_length=104,
-    ),
-    "robomimic-can": TaskSpec(
-        "robomimic-can",
-        23,
-        7,
-        300,
-        "robomimic",
-        "PickPlaceCan",
-        "robomimic",
-        "can",
-        "Panda places a can in its bin (RoboMimic Can)",
-        demo_mean_length=209,
-    ),
-    "robomimic-square": TaskSpec(
-        "robomimic-square",
-        23,
-        7,
-        400,
-        "robomimic",
-        "NutAssemblySquare",
-        "robomimic",
-        "square",
-        "Panda fits a square nut on its peg (RoboMimic Square)",
-        demo_mean_length=269,
-    ),
-    "fetch-pick-place": TaskSpec(
-        "fetch-pick-place",
-        28,
-        4,
-        50,
-        "fetch",
-        "FetchPickAndPlace-v4",
-        "fetch",
-        "small",
-        "Fetch picks a block and places it at a goal, on the table or in the air",
-    ),
-    "fetch-push": TaskSpec(
-        "fetch-push",
-        28,
-        4,
-        50,
-        "fetch",
-        "FetchPush-v4",
-        "fetch",
-        "small",
-        "Fetch pushes a block to a goal on the table",
-    ),
-}
-ALIASES = {
-    "lift": "robomimic-lift",
-    "can": "robomimic-can",
-    "square": "robomimic-square",
-    "pick-place": "fetch-pick-place",
-    "push": "fetch-push",
-}
-
-
-def task_spec(name: str) -> TaskSpec:
-    """The :class:`TaskSpec` of ``name`` (short aliases ``lift``, ``can``, ``square`` accepted)."""
-    key = ALIASES.get(name, name)
-    if key not in TASKS:
-        raise PSSError(f"unknown task '{name}'; known tasks: {', '.join(TASKS)}")
-    return TASKS[key]
-
+__all__ = ["ALIASES", "TASKS", "TaskSpec", "make_env", "register_gymnasium", "task_spec"]
 
 def make_env(
     task: str,

@@ -6,9 +6,15 @@ gripper command last (+1 closes). Observation in RoboMimic's order::
 
     robot0_eef_pos (3) | robot0_eef_quat (4, xyzw) | robot0_gripper_qpos (2) | object (10 / 14)
 
-``object`` is assembled from the named keys in the older robosuite order (object pose first,
-then the object-to-gripper relative pose), because robosuite 1.5's ``object-state`` reverses it.
-The observation right after ``reset`` is recomputed so the relative entries are not zero.
+The observation is robosuite 1.4.1's, the version that wrote the RoboMimic MH ``low_dim_v141``
+files DPPO's checkpoints were trained on (SPEC section 3; each entry was checked against both
+versions' source, README "Observations"):
+
+- ``object`` is assembled from the named keys in 1.4.1's order (object pose first, then the
+  object-to-gripper relative pose), because robosuite 1.5's ``object-state`` reverses it;
+- Lift's ``gripper_to_cube_pos`` is ``eef_pos - cube_pos`` as in 1.4.1; robosuite 1.5.2 computes
+  ``cube_pos - eef_pos``, so the three entries are recomputed here;
+- the observation right after ``reset`` is recomputed so the relative entries are not zero.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import numpy as np
 
 from pss.envs.base import TaskEnv, TaskSpec
 from pss.errors import MissingExtraError
+from pss.utils.quiet import quiet_import
 
 # Keys of the 'object' block in RoboMimic's (robosuite <= 1.4) order.
 OBJECT_KEYS: dict[str, list[str]] = {
@@ -36,14 +43,11 @@ ROBOT_KEYS = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"]
 
 def _import_robosuite():
     try:
-        import logging
-
-        import robosuite
-        from robosuite.controllers import load_composite_controller_config
+        with quiet_import(("robosuite_logs",)):  # robosuite's page of import-time warnings
+            import robosuite
+            from robosuite.controllers import load_composite_controller_config
     except ImportError as e:  # pragma: no cover - depends on the install
         raise MissingExtraError("robosuite", "robomimic", "The RoboMimic tasks") from e
-    # robosuite logs a page of warnings about optional robots at import; keep the console quiet.
-    logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
     return robosuite, load_composite_controller_config
 
 
@@ -84,6 +88,9 @@ class RoboMimicEnv(TaskEnv):
         self._od: dict[str, np.ndarray] = {}
 
     def _flat(self, od: dict[str, np.ndarray]) -> np.ndarray:
+        if "gripper_to_cube_pos" in od:  # Lift: 1.4.1's sign (robosuite 1.5.2 flips it)
+            od = dict(od)
+            od["gripper_to_cube_pos"] = np.asarray(od["robot0_eef_pos"]) - np.asarray(od["cube_pos"])
         self._od = od
         return np.concatenate([np.asarray(od[k], dtype=np.float64).reshape(-1) for k in self._keys])
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from pss.envs.registry import task_spec
+from pss.tasks import task_spec
 from pss.errors import PSSError
 from pss.generators.checkpoint import load_generator
 from pss.generators.policy import MLPGenerator

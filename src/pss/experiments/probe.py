@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pss.envs.registry import task_spec
+from pss.tasks import task_spec
 from pss.envs.vector import episode_ends, make_vector_env
 from pss.errors import PSSError
 from pss.experiments.plots import plot_spectrum

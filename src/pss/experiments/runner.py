@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 import pss
-from pss.envs.registry import task_spec
+from pss.tasks import task_spec
 from pss.envs.vector import episode_ends, final_observations, make_vector_env
 from pss.errors import PSSError
 from pss.experiments.bases import load_frozen_base

@@ -27,24 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-_ACTIVATIONS = {
-    "ReLU": nn.ReLU,
-    "ELU": nn.ELU,
-    "GELU": nn.GELU,
-    "Tanh": nn.Tanh,
-    "Mish": nn.Mish,
-    "Identity": nn.Identity,
-    "Softplus": nn.Softplus,
-}
-
-
-def activation(name: str) -> nn.Module:
-    """An activation module by DPPO's name (``Mish``, ``ReLU``, ``Tanh``, ...)."""
-    try:
-        return _ACTIVATIONS[name]()
-    except KeyError:
-        raise ValueError(f"unknown activation '{name}'; known: {sorted(_ACTIVATIONS)}") from None
-
+from pss.utils.nn import activation
 
 class SinusoidalPosEmb(nn.Module):
     """``t [B] -> [B, dim]``: ``cat(sin(t f), cos(t f))``, ``f_i = exp(-i ln(10^4) / (dim/2 - 1))``."""

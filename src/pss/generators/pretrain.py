@@ -209,7 +209,7 @@ def pretrain(cfg: PretrainConfig) -> Path:
     device = resolve_device(cfg.device)
     ds = load_dataset(cfg.data, cfg.val_split, cfg.seed)
     if cfg.task:
-        from pss.envs.registry import task_spec
+        from pss.tasks import task_spec
 
         spec = task_spec(cfg.task)
         if (ds.obs_dim, ds.action_dim) != (spec.obs_dim, spec.action_dim):

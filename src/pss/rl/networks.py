@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from pss.generators.mlp import activation
+from pss.utils.nn import activation
 
 
 def mlp(
@@ -89,7 +89,8 @@ class EnsembleCritic(nn.Module):
 
 
 class SquashedGaussianActor(nn.Module):
-    """``pi(a|s)``: Gaussian in an unbounded space, squashed by tanh, scaled to ``[-bound, bound]``."""
+    """``pi(a|s)``: Gaussian in an unbounded space, squashed by tanh into the unit box, scaled to
+    ``[-bound, bound]``; log-probabilities are those of the unit-box action (see :meth:`sample`)."""
 
     def __init__(
         self,
@@ -127,21 +128,24 @@ class SquashedGaussianActor(nn.Module):
     def sample(
         self, obs: Tensor, deterministic: bool = False, generator: torch.Generator | None = None
     ) -> tuple[Tensor, Tensor]:
-        """``(action [B, a], log_prob [B])``; the log-density includes the tanh and scale Jacobians."""
+        """``(action [B, a] in [-bound, bound], log_prob [B])``.
+
+        The log-density is that of the *unit-box* action ``tanh(u) in [-1, 1]^a`` (Gaussian plus
+        the tanh Jacobian), as in SB3 and so DSRL: the action is rescaled to the bound only
+        afterwards. Adding the scale's Jacobian ``a log(bound)`` would move "target entropy 0" by
+        ``a log(bound)`` nats, 11.4 for full latent (a = 28) but 3.2 for PSS (a = 8) at bound 1.5,
+        and tilt the comparison (SPEC section 4).
+        """
         mean, log_std = self.dist_params(obs)
         if deterministic:
             u = mean
         else:
             eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
             u = mean + log_std.exp() * eps
-        # log N(u; mean, std), then change of variables a = bound * tanh(u)
+        # log N(u; mean, std), then the change of variables x = tanh(u) into the unit box
         logp = (
             -0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
         ).sum(-1)
         # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), numerically stable
-        logp = (
-            logp
-            - (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
-            - self.act_dim * math.log(self.bound)
-        )
+        logp = logp - (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
         return self.bound * torch.tanh(u), logp

@@ -5,7 +5,9 @@
     J_pi = E_{a ~ pi} [ alpha log pi(a | s) - min_i Q_i(s, a) ]
     J_alpha = E [ -log(alpha) (log pi(a | s) + target_entropy) ]
 
-Squashed Gaussian actor scaled to the latent bound, twin critics stacked into one ensemble with
+Squashed Gaussian actor scaled to the latent bound, with log pi (and so the entropy, its target
+and the temperature loss) measured in the unit box [-1, 1]^a before the rescale, as SB3/DSRL do,
+so one target entropy means the same per-coordinate pressure at every action width; twin critics stacked into one ensemble with
 a min target, automatic temperature, Polyak averaging with tau. The algorithm never steps an
 environment: :meth:`SAC.act` and :meth:`SAC.update`. ``update`` takes a stack of ``U`` batches
 and performs U gradient steps in one call (the many updates per transition of the paper).
@@ -45,7 +47,7 @@ class SACConfig:
     batch_size: int = 256
     init_temperature: float = 1.0
     target_entropy: float | None = 0.0
-    """None means -(action dims)."""
+    """Target of -E log pi in the unit box [-1, 1]^a (nats per query; None means -(action dims))."""
     backup_entropy: bool = True
     """Include -alpha log pi(a'|s') in the critic target (standard SAC)."""
     log_std_min: float = -5.0
@@ -129,7 +131,7 @@ class SAC:
 
     @torch.no_grad()
     def entropy_estimate(self, obs: Tensor, samples: int = 8) -> float:
-        """Monte-Carlo ``-E log pi`` at ``obs`` (nats per query)."""
+        """Monte-Carlo ``-E log pi`` at ``obs`` (nats per query, unit box)."""
         o = obs.repeat(samples, 1)
         _, logp = self.actor.sample(o, generator=self.rng)
         return float(-logp.mean())

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pss.data.scripted.operators import Hesitation, Operator, OUNoise
+from pss.scripted.operators import Hesitation, Operator, OUNoise
 
 
 class Expert:

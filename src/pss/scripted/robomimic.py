@@ -13,8 +13,8 @@ import math
 
 import numpy as np
 
-from pss.data.scripted.base import Expert
-from pss.data.scripted.geometry import gripper_yaw, quat_to_mat, rotvec, top_down, wrap, yaw_of_quat
+from pss.scripted.base import Expert
+from pss.scripted.geometry import gripper_yaw, quat_to_mat, rotvec, top_down, wrap, yaw_of_quat
 
 OPEN, CLOSE = -1.0, 1.0
 ROT_SCALE = 0.06  # rad per step at full-scale rotation command

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pss.data.scripted.base import Expert
+from pss.scripted.base import Expert
 
 OPEN, CLOSE = 1.0, -1.0
 

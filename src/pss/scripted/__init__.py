@@ -3,6 +3,6 @@
 Stands in for RoboMimic's multi-human (MH) data when the download is absent (SPEC section 8).
 """
 
-from pss.data.scripted.operators import OPERATORS, Operator
+from pss.scripted.operators import OPERATORS, Operator
 
 __all__ = ["OPERATORS", "Operator"]

@@ -21,9 +21,10 @@ import numpy as np
 
 from pss.data.normalization import Normalization
 from pss.data.npz import Trajectories, save_npz
-from pss.data.scripted.base import Expert
-from pss.data.scripted.operators import OPERATORS, Operator, operator
-from pss.envs.registry import make_env, task_spec
+from pss.scripted.base import Expert
+from pss.scripted.operators import OPERATORS, Operator, operator
+from pss.envs.registry import make_env
+from pss.tasks import task_spec
 from pss.errors import PSSError
 from pss.utils.common import progress_bar, write_json
 
@@ -32,13 +33,13 @@ def expert_class(task: str) -> type[Expert]:
     """The scripted expert of a task."""
     name = task_spec(task).name
     if name.startswith("fetch"):
-        from pss.data.scripted import fetch
+        from pss.scripted import fetch
 
         return {
             "fetch-pick-place": fetch.FetchPickPlaceExpert,
             "fetch-push": fetch.FetchPushExpert,
         }[name]
-    from pss.data.scripted import robomimic
+    from pss.scripted import robomimic
 
     return {
         "robomimic-lift": robomimic.LiftExpert,
