@@ -24,7 +24,7 @@ VARIANTS: dict[str, dict] = {
     "no-backup": {"sac": {"backup_entropy": False}},
     "alpha0.1": {"sac": {"init_temperature": 0.1}},
     "no-end-alpha0.1": {"end_on_success": False, "sac": {"init_temperature": 0.1}},
-    "no-backup-utd4": {"sac": {"backup_entropy": False}, "utd": 4.0},
+    "no-backup-utd16": {"sac": {"backup_entropy": False}, "updates_per_vector_step": 16.0},
     "no-backup-b1": {"sac": {"backup_entropy": False}, "bound": 1.0},
     "no-backup-k4": {"sac": {"backup_entropy": False}, "k": 4},
     "no-backup-full": {"sac": {"backup_entropy": False}, "mode": "full"},
@@ -46,7 +46,7 @@ def build(name: str, steps: int, seed: int, family: str):
         eval_every=steps // 3,
         eval_episodes=50,
         seed=seed,
-        utd=over.get("utd", 2.0),
+        updates_per_vector_step=over.get("updates_per_vector_step", 8.0),
         run_dir=Path(f"outputs/study/{family}-{name}-s{seed}"),
         name=name,
         progress=False,
@@ -68,7 +68,7 @@ def main() -> None:
         curve = " → ".join(f"{float(r['success_rate']):.2f}" for r in rows)
         last = [json.loads(x) for x in open(out / "metrics.jsonl") if '"train"' in x][-1]
         line = (
-            f"| {args.family} | {v} | {json.dumps(VARIANTS[v])} | utd {cfg.utd:g}, k {cfg.k}, b {cfg.bound} | "
+            f"| {args.family} | {v} | {json.dumps(VARIANTS[v])} | {cfg.updates_per_vector_step:g} upd/vector step, k {cfg.k}, b {cfg.bound} | "
             f"{args.steps:,} | {args.seed} | {curve} | α {last.get('train/alpha', float('nan')):.3f}, "
             f"H {last.get('train/entropy', float('nan')):.1f}, critic {last.get('train/critic_loss', float('nan')):.2f}, "
             f"Q {last.get('train/q', float('nan')):.2f} | {(time.time() - t0) / 60:.1f} |"

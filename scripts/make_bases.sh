@@ -28,6 +28,7 @@ for task in "${TASKS[@]}"; do
     *) echo "unknown task $task"; exit 2 ;;
   esac
   data=data/$task
+  mkdir -p outputs/bases
   [ -f "$data/demos.json" ] || $PSS demos --task "$task" --out "$data" --episodes 300 --no-progress > /dev/null
   # the two families train side by side (one core each)
   for fam in diffusion flow; do

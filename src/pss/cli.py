@@ -243,7 +243,8 @@ def run_train(cfg: Any) -> None:
     from pss.experiments.runner import train
 
     out = train(cfg)
-    print(f"run folder: {out}")
+    if not cfg.estimate_only:
+        print(f"run folder: {out}")
 
 
 def _train_union() -> Any:

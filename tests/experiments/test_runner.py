@@ -2,6 +2,7 @@
 
 import csv
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -31,7 +32,7 @@ def tiny_fetch(run_dir, **kw):
         eval_episodes=4,
         eval_n_envs=2,
         warmup_steps=10,
-        utd=0.5,
+        updates_per_vector_step=1.0,
         sac=TINY_SAC,
         probe_n=8,
         replay_capacity=5000,
@@ -69,14 +70,20 @@ def test_killed_run_resumes_to_the_same_evals(tmp_path, monkeypatch):
     part = train(tiny_fetch(tmp_path / "part"))  # the same command resumes
     a, b = evals_without_wall(full / "evals.csv"), evals_without_wall(part / "evals.csv")
     assert len(a) == 4 and a == b
-    sa = torch.load(full / "checkpoints" / "latest.pt", weights_only=False)["sac"]["actor"]
-    sb = torch.load(part / "checkpoints" / "latest.pt", weights_only=False)["sac"]["actor"]
+    sa = torch.load(full / "checkpoints" / "latest.pt", weights_only=True)["sac"]["actor"]
+    sb = torch.load(part / "checkpoints" / "latest.pt", weights_only=True)["sac"]["actor"]
     for k in sa:
         torch.testing.assert_close(sa[k], sb[k], atol=0, rtol=0)
 
 
-def test_run_folder_layout_and_eval_run(tmp_path, capsys):
-    out = train(tiny_fetch(tmp_path / "r", total_env_steps=160))
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """One small trained run shared by the run-folder tests (two evaluations, 160 env steps)."""
+    return train(tiny_fetch(tmp_path_factory.mktemp("run") / "r", total_env_steps=160))
+
+
+def test_run_folder_layout_and_eval_run(small_run, capsys):
+    out = small_run
     for name in (
         "config.json",
         "metrics.jsonl",
@@ -91,40 +98,70 @@ def test_run_folder_layout_and_eval_run(tmp_path, capsys):
     ):
         assert (out / name).exists(), name
     assert (out / "tb").is_dir()
-    assert list(csv.DictReader(open(out / "evals.csv")))[0].keys() >= {
-        "env_steps",
-        "success_rate",
-        "n_episodes",
-        "ci_low",
-        "ci_high",
-        "wall_s",
-    }
-    assert (
-        main(["eval", str(out), "--episodes", "2", "--n-envs", "2", "--json", "--no-progress"]) == 0
-    )
+    rows = list(csv.DictReader(open(out / "evals.csv")))
+    assert rows[0].keys() >= {"env_steps", "success_rate", "n_episodes", "ci_low", "ci_high", "wall_s"}
+    steps = [int(r["env_steps"]) for r in rows]
+    assert steps[0] == 0 and 160 <= steps[1] < 160 + 8  # evaluated at the first vector step past 160
+    assert all(int(r["n_episodes"]) == 4 for r in rows)
     import json
 
+    # the run's actor after 160 steps, evaluated again: the counters come from the checkpoint
+    assert main(["eval", str(out), "--episodes", "3", "--n-envs", "2", "--json", "--no-progress"]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["episodes"] == 2 and res["mode"] == "pss"
+    assert res["actor_env_steps"] == steps[1] and res["successes"] <= 3
+    assert res["env_steps"] >= 3 * 4  # at least one chunk per episode
+    assert res["mean_length"] == pytest.approx(res["env_steps"] / 3)
 
 
-def test_changed_config_refuses_to_resume(tmp_path):
-    train(tiny_fetch(tmp_path / "r", total_env_steps=160))
+def test_checkpoint_holds_the_learner_state(small_run):
+    from pss.rl.learner import load_run_checkpoint
+
+    st = load_run_checkpoint(small_run / "checkpoints" / "latest.pt")  # weights_only=True
+    c = st["counters"]
+    assert 160 <= c["env_steps"] < 168 and c["transitions"] == 2 * c["steps"]
+    # warm-up of 10 vector steps, then 1 gradient step per vector step
+    assert st["sac"]["updates"] == c["steps"] - 10
+    assert st["extra"]["schedule"]["segment"] == 2
+
+
+def test_changed_config_refuses_to_resume(small_run):
     from pss.errors import PSSError
 
     with pytest.raises(PSSError, match=r"different \['k'\]"):
-        train(tiny_fetch(tmp_path / "r", total_env_steps=160, k=4))
+        train(tiny_fetch(small_run, total_env_steps=160, k=4))
 
 
-def test_survival_margin_is_logged(tmp_path):
+def test_survival_margin_is_logged(small_run):
     import json
 
-    out = train(tiny_fetch(tmp_path / "r", total_env_steps=160))
-    init = [json.loads(x) for x in open(out / "metrics.jsonl") if '"init"' in x][0]
+    init = [json.loads(x) for x in open(small_run / "metrics.jsonl") if '"init"' in x][0]
     # reward -1 per step, H = 4: the per-query penalty is 4; alpha0 * H0 must be compared with it
     assert init["train/survival_margin"] == pytest.approx(
         4 - 1.0 * init["train/initial_entropy"], abs=1e-3
     )
+
+
+def test_a_run_checkpoint_with_pickled_code_is_refused(small_run, tmp_path, capsys):
+    import shutil
+
+    from pss.errors import PSSError
+    from pss.rl.learner import load_run_checkpoint
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("this must never run",))
+
+    run = tmp_path / "received"  # a run folder someone sent, its latest.pt replaced
+    shutil.copytree(small_run, run)
+    bad = run / "checkpoints" / "latest.pt"
+    torch.save({"format": "pss-run", "sac": Evil()}, bad)
+    with pytest.raises(PSSError, match=r"pickled Python objects \(print\)") as e:
+        load_run_checkpoint(bad)
+    assert "\n" not in str(e.value)
+    assert main(["eval", str(run), "--episodes", "2", "--n-envs", "1", "--no-progress"]) == 2
+    out, err = capsys.readouterr()
+    assert "this must never run" not in out + err
+    assert err.count("\n") == 1 and "refused" in err and "weights_only" not in err
 
 
 def _tiny_checkpoint(tmp_path, task, family):
@@ -162,42 +199,92 @@ def _tiny_checkpoint(tmp_path, task, family):
     return path, tmp_path / f"{task}_{family}_basis.npz"
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize(
-    "name", [n for n in PRESETS if "fetch" not in n and not n.endswith("-cpu")]
-)
-def test_every_paper_preset_and_its_cpu_variant_run(name, tmp_path):
+@pytest.mark.parametrize("name", [n for n in PRESETS if "fetch" not in n])
+def test_paper_presets_state_the_papers_numbers(name):
+    """SPEC sections 4-5 (and DSRL's defaults for what the paper leaves open), field by field."""
+    cfg = preset(name)
+    family, task, mode = name.split("-")[:3]
+    cpu = name.endswith("-cpu")
+    assert cfg.task == f"robomimic-{task}" and cfg.family == family and cfg.mode == mode
+    assert cfg.n_envs == 4 and cfg.k == 8 and cfg.warmup_steps == 1500
+    assert cfg.sac.gamma == (0.999 if task == "square" else 0.99)
+    assert cfg.bound == (1.0 if (family, task, mode) == ("flow", "square", "pss") else 1.5)
+    assert (cfg.sac.init_temperature, cfg.sac.target_entropy) == (1.0, 0.0)
+    assert (cfg.sac.activation, cfg.sac.layernorm, cfg.sac.batch_size) == ("Tanh", True, 256)
+    assert (cfg.sac.actor_lr, cfg.sac.critic_lr, cfg.sac.alpha_lr, cfg.sac.tau) == (3e-4, 3e-4, 3e-4, 0.005)
+    assert cfg.end_on_success is False and cfg.updates_per_transition is None
+    if cpu:
+        assert cfg.sac.hidden == (256, 256, 256) and cfg.updates_per_vector_step == 8.0
+        assert (cfg.total_env_steps, cfg.eval_every, cfg.eval_episodes) == (150_000, 25_000, 100)
+    else:
+        assert cfg.sac.hidden == (2048, 2048, 2048)
+        # DSRL's utd: gradient steps per vector step of 4 envs (7.5 / 5 per transition)
+        assert cfg.updates_per_vector_step == (30.0 if task == "lift" else 20.0)
+        assert cfg.gradient_steps_per_vector_step == cfg.updates_per_vector_step
+        assert cfg.eval_every == (64_000 if task == "square" else 48_000)
+        assert cfg.eval_episodes == 200
+        long = task == "square" or (family, task) == ("flow", "lift")
+        assert cfg.total_env_steps == (4_000_000 if long else 2_000_000)
+
+
+def test_the_literal_update_reading_is_four_times_dsrls():
+    cfg = dataclasses.replace(preset("diffusion-can-pss"), updates_per_transition=20.0)
+    assert cfg.gradient_steps_per_vector_step == 80.0  # 20 per transition x 4 envs
+
+
+def test_train_config_defaults_are_the_diffusion_lift_pss_preset():
+    from pss.experiments.runner import TrainConfig
+
+    assert TrainConfig() == preset("diffusion-lift-pss")
+
+
+def test_train_help_states_the_update_unit(capsys):
+    assert main(["train", "diffusion-can-pss", "--help"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "--updates-per-vector-step" in out and "gradient steps per *vector* step" in out
+    assert "--updates-per-transition" in out
+
+
+def test_estimate_only_prints_the_cost_and_suggests_the_cpu_variant(tmp_path, capsys):
     pytest.importorskip("robosuite", reason="needs the robomimic extra (robosuite)")
-    for variant in (name, name + "-cpu"):
-        cfg = preset(variant)
-        ck, basis = _tiny_checkpoint(tmp_path, cfg.task, cfg.family)
-        args = [
-            "train",
-            variant,
-            "--checkpoint",
-            str(ck),
-            "--total-env-steps",
-            "200",
-            "--n-envs",
-            "1",
-            "--warmup-steps",
-            "20",
-            "--sac.hidden",
-            "16",
-            "16",
-            "--no-eval-at-start",
-            "--eval-every",
-            "1000000",
-            "--run-dir",
-            str(tmp_path / variant),
-            "--no-progress",
-            "--device",
-            "cpu",
-        ]
-        if cfg.mode == "pss":
-            args += ["--basis-file", str(basis)]
-        assert main(args) == 0, variant
-        assert (tmp_path / variant / "config.json").exists()
+    ck, _ = _tiny_checkpoint(tmp_path, "robomimic-can", "diffusion")
+    args = ["train", "diffusion-can-pss", "--checkpoint", str(ck), "--estimate-only", "--device", "cpu"]
+    assert main(args + ["--run-dir", str(tmp_path / "r")]) == 0
+    err = " ".join(capsys.readouterr().err.split())
+    # 2M env steps / (4 envs x H 4) = 125,000 vector steps; (125,000 - 1,500) x 20 = 2,470,000
+    assert "2,000,000 env steps" in err and "~125,000 vector steps" in err
+    assert "~2,470,000 gradient steps (20 per vector step" in err
+    assert "42 evaluations x 200 episodes" in err
+    assert "pss train diffusion-can-pss-cpu" in err  # days on a CPU
+    assert not (tmp_path / "r").exists()  # nothing written
+
+
+# What differs between presets in code: the task (simulator), the family (sampler), the mode
+# (latent map) and the bound; these five runs cover each value at least once.
+SMOKE = ["diffusion-lift-pss", "flow-lift-full", "diffusion-can-full", "flow-square-pss", "diffusion-square-full-cpu"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SMOKE)
+def test_presets_run_end_to_end(name, tmp_path):
+    pytest.importorskip("robosuite", reason="needs the robomimic extra (robosuite)")
+    cfg = preset(name)
+    ck, basis = _tiny_checkpoint(tmp_path, cfg.task, cfg.family)
+    args = [
+        "train", name, "--checkpoint", str(ck), "--total-env-steps", "120", "--n-envs", "1",
+        "--warmup-steps", "10", "--updates-per-vector-step", "2", "--sac.hidden", "16", "16",
+        "--no-eval-at-start", "--eval-every", "1000000", "--run-dir", str(tmp_path / name),
+        "--log-every", "40", "--no-progress", "--device", "cpu",
+    ]
+    if cfg.mode == "pss":
+        args += ["--basis-file", str(basis)]
+    assert main(args) == 0
+    rec = json.loads((tmp_path / name / "config.json").read_text())
+    assert rec["train"]["bound"] == cfg.bound and rec["train"]["sac"]["gamma"] == cfg.sac.gamma
+    assert not (tmp_path / name / "checkpoints" / "latest.pt").exists()  # no evaluation was due
+    lines = [json.loads(x) for x in open(tmp_path / name / "metrics.jsonl")]
+    trains = [x for x in lines if x["event"] == "train"]
+    assert trains and trains[-1]["train/updates"] == 2 * (30 - 10)  # 120 steps = 30 queries
 
 
 @pytest.mark.parametrize("name", [n for n in PRESETS if "fetch" in n])
@@ -232,13 +319,18 @@ def test_fetch_presets_run_on_the_builtin_bases(name, tmp_path):
 
 
 @pytest.mark.parametrize("name", list(PRESETS))
-def test_presets_have_no_survival_bonus(name):
+def test_every_preset_trains_with_dsrls_episode_rule_and_needs_it(name):
     """SPEC section 4: with episodes ending on success and a -1 per-step reward, alpha * entropy
-    must stay below the per-query penalty early, or the actor learns to avoid success."""
+    above the per-query penalty makes the actor avoid success. Every preset trains with DSRL's
+    rule (no end on success), and would have that incentive without it: the guard fires."""
+    from pss.experiments.runner import survival_warning
+
     cfg = preset(name)
-    if not cfg.end_on_success or not cfg.sac.backup_entropy:
-        return  # success is never cut short, or no entropy enters the target: no incentive
-    assert _initial_survival_margin(cfg) > 0, name
+    assert cfg.end_on_success is False
+    assert survival_warning(cfg, 4, 1.0, 100.0) is None  # no incentive whatever the entropy
+    flipped = dataclasses.replace(cfg, end_on_success=True)
+    assert _initial_survival_margin(flipped) < 0, name
+    assert "survival bonus" in survival_warning(flipped, 4, 1.0, 8.0)
 
 
 def _initial_survival_margin(cfg) -> float:

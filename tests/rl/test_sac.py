@@ -1,7 +1,10 @@
 """SAC: the target applies gamma once per transition, it solves a small continuous task, and its
 state round-trips; the replay buffer stores and restores exactly."""
 
+import math
+
 import numpy as np
+import pytest
 import torch
 
 from pss.rl import SAC, ReplayBuffer, SACConfig
@@ -10,14 +13,43 @@ from pss.rl.replay import Batch
 SMALL = SACConfig(hidden=(64, 64), batch_size=64, init_temperature=0.1, target_entropy=None)
 
 
-def test_critic_target_discounts_once_and_ignores_bootstrap_at_termination():
-    sac = SAC(3, 2, 1.0, SACConfig(hidden=(8,), gamma=0.9, backup_entropy=False), seed=0)
-    with torch.no_grad():  # target critics output the constant 5
+def _constant_target_critic(sac, value: float) -> None:
+    with torch.no_grad():  # target critics output the constant `value`, the critic outputs 0
         for p in sac.critic_target.parameters():
             p.zero_()
-        sac.critic_target.net[-1].bias.fill_(5.0)
+        sac.critic_target.net[-1].bias.fill_(value)
         for p in sac.critic.parameters():
             p.zero_()
+
+
+def test_critic_target_subtracts_the_entropy_term_by_default():
+    """The default backup: y = r + gamma (1 - d) (min Q_targ(s', a') - alpha log pi(a'|s'))."""
+    cfg = SACConfig(hidden=(8,), gamma=0.9, init_temperature=0.5)
+    assert cfg.backup_entropy
+    sac = SAC(3, 2, 1.5, cfg, seed=0)
+    _constant_target_critic(sac, 5.0)
+    b = Batch(
+        torch.zeros(4, 3),
+        torch.zeros(4, 2),
+        torch.tensor([1.0, 2.0, 3.0, -4.0]),
+        torch.randn(4, 3, generator=torch.Generator().manual_seed(0)),
+        torch.tensor([0.0, 0.0, 1.0, 1.0]),
+    )
+    # the update draws a' from sac.rng first: replay that draw on a copy of the stream
+    g = torch.Generator().manual_seed(0)
+    g.set_state(sac.rng.get_state())
+    with torch.no_grad():
+        _, logp2 = sac.actor.sample(b.next_obs, generator=g)
+    y = b.reward + 0.9 * (1 - b.done) * (5.0 - 0.5 * logp2)
+    assert float(logp2.abs().min()) > 0.05  # the entropy term matters here
+    m = sac.update(b)
+    assert m["target_q"] == pytest.approx(float(y.mean()), abs=1e-5)
+    assert m["critic_loss"] == pytest.approx(2 * float((y**2).mean()), abs=1e-4)
+
+
+def test_critic_target_discounts_once_and_ignores_bootstrap_at_termination():
+    sac = SAC(3, 2, 1.0, SACConfig(hidden=(8,), gamma=0.9, backup_entropy=False), seed=0)
+    _constant_target_critic(sac, 5.0)
     b = Batch(
         torch.zeros(4, 3),
         torch.zeros(4, 2),
@@ -84,17 +116,79 @@ def test_replay_ring_buffer_and_save_load(tmp_path):
     assert torch.equal(rb.obs, rb2.obs) and rb2.ptr == rb.ptr and rb2.size == 5
 
 
-def test_actions_respect_the_bound_and_log_prob_is_a_density():
-    sac = SAC(2, 1, 1.5, SMALL, seed=0)
-    a = sac.act(np.zeros((10000, 2), np.float32))
-    assert np.abs(a).max() <= 1.5
-    # numerically integrate exp(log pi) over the action interval: ~1
+def _unit_box_samples(sac, n, seed=0):
+    """Actions of the actor's own ``sample()`` mapped back to the unit box, with its log pi."""
     with torch.no_grad():
-        mean, log_std = sac.actor.dist_params(torch.zeros(1, 2))
-        xs = torch.linspace(-1.5 + 1e-4, 1.5 - 1e-4, 20001)
-        u = torch.atanh(xs / 1.5)
-        std = log_std.exp()[0, 0]
-        logn = -0.5 * ((u - mean[0, 0]) / std) ** 2 - torch.log(std) - 0.5 * np.log(2 * np.pi)
-        logp = logn - torch.log(1.5 * (1 - torch.tanh(u) ** 2))
-        integral = torch.trapezoid(logp.exp(), xs)
-    assert abs(float(integral) - 1.0) < 1e-2
+        a, logp = sac.actor.sample(torch.zeros(n, sac.obs_dim), generator=torch.Generator().manual_seed(seed))
+    return a / sac.bound, logp
+
+
+def test_sample_log_prob_is_a_density_of_the_unit_box_action():
+    """exp(log pi) of the actor's own samples integrates to 1 over x = a / bound in [-1, 1] and
+    matches their histogram: the density lives in the unit box (SB3/DSRL), not in [-b, b]."""
+    sac = SAC(2, 1, 1.5, SMALL, seed=0)
+    with torch.no_grad():  # a non-trivial distribution: mean 0.4, std exp(-0.3)
+        head = sac.actor.trunk[-1]
+        head.weight.zero_()
+        head.bias[0] = 0.4
+        lo, hi = sac.actor.log_std_min, sac.actor.log_std_max
+        head.bias[1] = math.atanh(2 * (-0.3 - lo) / (hi - lo) - 1)
+    x, logp = _unit_box_samples(sac, 400_000)
+    assert x.abs().max() <= 1.0
+    order = torch.argsort(x[:, 0])
+    xs, dens = x[order, 0].double(), logp[order].double().exp()
+    assert abs(float(torch.trapezoid(dens, xs)) - 1.0) < 5e-3
+    # the histogram of the samples agrees with exp(log pi) bin by bin
+    edges = torch.linspace(-0.9, 0.9, 19)
+    hist = torch.histogram(x[:, 0].double(), edges.double()).hist / (len(x) * (edges[1] - edges[0]))
+    centre = 0.5 * (edges[1:] + edges[:-1])
+    u = torch.atanh(centre)
+    std = math.exp(-0.3)
+    closed = torch.exp(-0.5 * ((u - 0.4) / std) ** 2) / (std * math.sqrt(2 * math.pi)) / (1 - centre**2)
+    torch.testing.assert_close(hist.float(), closed.float(), atol=0.03, rtol=0.03)
+
+
+def test_log_prob_matches_sb3_squashed_gaussian():
+    dist_mod = pytest.importorskip(
+        "stable_baselines3.common.distributions", reason="needs the dev extra (stable-baselines3)"
+    )
+    sac = SAC(3, 5, 1.5, SMALL, seed=4)
+    obs = torch.randn(64, 3)
+    with torch.no_grad():
+        mean, log_std = sac.actor.dist_params(obs)
+        a, logp = sac.actor.sample(obs, generator=torch.Generator().manual_seed(1))
+    x = a / 1.5  # the unit-box action SB3 scores
+    u = torch.atanh(x.clamp(-1 + 1e-6, 1 - 1e-6))
+    d = dist_mod.SquashedDiagGaussianDistribution(5)
+    d.proba_distribution(mean, log_std)
+    ref = d.log_prob(x, gaussian_actions=u)
+    keep = x.abs().max(-1).values < 0.99  # SB3 adds 1e-6 inside log(1 - x^2)
+    assert keep.sum() > 40
+    torch.testing.assert_close(logp[keep], ref[keep], atol=2e-3, rtol=0)
+
+
+def _tanh_gaussian_entropy(std: float) -> float:
+    """Entropy of tanh(N(0, std^2)) in nats, by quadrature: H(u) + E log(1 - tanh(u)^2)."""
+    u = np.linspace(-12 * std, 12 * std, 200_001)
+    pdf = np.exp(-0.5 * (u / std) ** 2) / (std * np.sqrt(2 * np.pi))
+    log_jac = 2 * (np.log(2) - u - np.logaddexp(0, -2 * u))
+    return 0.5 * np.log(2 * np.pi * np.e * std**2) + np.trapz(pdf * log_jac, u)
+
+
+@pytest.mark.parametrize("bound", [1.0, 1.5])
+def test_entropy_per_coordinate_is_the_same_at_every_width_and_bound(bound):
+    """Full latent (a = 28) and PSS (a = 8) with the same per-coordinate distribution get the same
+    per-coordinate entropy, so target entropy 0 pulls on each coordinate alike; and it does not
+    depend on the bound (a scale Jacobian would add log(bound) per coordinate)."""
+    expected = _tanh_gaussian_entropy(1.0)
+    for width in (8, 28):
+        sac = SAC(4, width, bound, SACConfig(hidden=(16,), init_log_std=0.0), seed=width)
+        with torch.no_grad():
+            head = sac.actor.trunk[-1]
+            head.weight.zero_()
+            head.bias[:width] = 0.0  # mean 0; log std stays at init_log_std = 0 (std 1)
+        h = sac.entropy_estimate(torch.zeros(4096, 4), samples=8)
+        assert h / width == pytest.approx(expected, abs=0.01), (width, bound)
+        # the temperature loss sees (log pi + target): its gradient in log(alpha) is H - target
+        logp = -h
+        assert (-(logp + sac.target_entropy)) / width == pytest.approx(expected, abs=0.01)

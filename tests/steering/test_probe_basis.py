@@ -5,7 +5,6 @@ import pytest
 import torch
 
 from pss.errors import PSSError
-from pss.generators.base import Generator
 from pss.steering.basis import SteeringBasis, haar_orthogonal, make_basis
 from pss.steering.probe import response_matrices, response_spectrum
 from tests.linear_generator import LinearGenerator, known_matrix
@@ -16,11 +15,6 @@ SING = [3.0, 2.0, 1.5, 1.0, 0.5, 0.2, 0.1, 0.05]
 def linear_case(D=12, seed=0):
     M, V = known_matrix(16, D, SING, seed)
     return LinearGenerator(0.05 * M, obs_dim=3, horizon=4, action_dim=4), V
-
-
-def test_linear_generator_meets_the_protocol():
-    gen, _ = linear_case()
-    assert isinstance(gen, Generator)
 
 
 def test_probe_recovers_spectrum_and_top_subspace():
@@ -84,21 +78,35 @@ def test_haar_bases_are_orthonormal_and_rotation_invariant():
     assert np.abs(np.quantile(X[:, 0], qs) - np.quantile(Y[:, 0], qs)).max() < 0.05
 
 
-def test_reconstructed_noise_is_standard_gaussian():
+def test_latent_map_noise_is_the_prior_and_keeps_z_on_the_controlled_directions():
+    """LatentMap (what the training, evaluation and robot paths call): w = V_k z + V_perp eps.
+    For z ~ N(0, I_k) the moments of w are those of N(0, I_D); V_k^T w returns z exactly; the
+    complement is fresh at every call and independent of z."""
+    from pss.steering.latent_env import LatentMap
+
     gen, _ = linear_case(D=10)
     spec = response_spectrum(
         gen, np.zeros((16, 3)), np.random.default_rng(0).normal(size=(16, 10)) * 0.3
     )
     for kind in ("top", "random", "least"):
         b = make_basis(spec, 4, kind, seed=3)
-        g = torch.Generator().manual_seed(0)
-        z = torch.randn(200_000, 4, generator=g)
-        eps = torch.randn(200_000, 6, generator=g)
-        w = b.compose(z, eps).double()
+        lm = LatentMap(gen, b, seed=5)
+        z = torch.randn(200_000, 4, generator=torch.Generator().manual_seed(0))
+        w = lm(z).double()
+        assert w.shape == (200_000, 10)
         assert w.mean(0).abs().max() < 0.01
         cov = (w.T @ w) / w.shape[0]
         assert (cov - torch.eye(10, dtype=torch.float64)).abs().max() < 0.015
         assert ((w**4).mean(0) - 3).abs().max() < 0.1  # Gaussian kurtosis (s.e. 0.022)
+        Vk, Vp = torch.as_tensor(b.Vk), torch.as_tensor(b.Vperp)
+        torch.testing.assert_close(w @ Vk, z.double(), atol=1e-5, rtol=0)
+        eps = w @ Vp
+        assert (eps.T @ z.double() / len(z)).abs().max() < 0.01  # complement independent of z
+        eps2 = lm(z).double() @ Vp
+        assert (eps * eps2).mean().abs() < 0.01  # redrawn, not reused
+    full = LatentMap(gen, None)
+    a = torch.randn(5, 10)
+    assert full(a) is a and full.action_dim == 10
 
 
 def test_basis_kinds_and_complement():

@@ -53,11 +53,13 @@ def evaluate(
     end_on_success: bool = True,
     progress: bool = True,
     venv=None,
+    on_episode: Callable[[int, int, int], None] | None = None,
 ) -> EvalResult:
     """Run ``episodes`` episodes of ``policy`` on ``task``; success rate with a Wilson 95 % CI.
 
     ``venv`` may be an existing vector env of :class:`~pss.envs.base.ChunkEnv` (it is reset, not
-    closed); otherwise one is made and closed here.
+    closed); otherwise one is made and closed here. ``on_episode(done, total, successes)`` is
+    called after every counted episode (the training bar shows evaluation progress with it).
     """
     own = venv is None
     n_envs = max(1, min(n_envs, episodes))
@@ -88,8 +90,10 @@ def evaluate(
                 succ += int(bool(success[i]))
                 lengths.append(int(ep_len[i]))
                 done[i] += 1
-                bar.update(1)
                 bar.set_postfix(success=f"{succ / len(lengths):.2f}")
+                bar.update(1)
+                if on_episode is not None:
+                    on_episode(len(lengths), episodes, succ)
             ep_len[ended] = 0
     finally:
         bar.close()

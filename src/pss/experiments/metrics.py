@@ -7,6 +7,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from pss.errors import PSSError
+
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
     """Two-sided Wilson score interval for a binomial proportion (95 % by default).
@@ -22,10 +24,33 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def final_window_mean(rates: Sequence[float], window: int = 5) -> float:
-    """Mean of the last ``window`` evaluations (the paper's endpoint metric)."""
-    r = list(rates)[-window:]
-    return float(np.mean(r)) if r else float("nan")
+class TooFewEvaluations(PSSError):
+    """A curve metric asked of a curve with fewer evaluations than it needs."""
+
+
+def final_window_mean(
+    rates: Sequence[float],
+    window: int = 5,
+    steps: Sequence[int] | None = None,
+    horizon: int | None = None,
+) -> float:
+    """Mean of the last ``window`` evaluations (the paper's endpoint metric, SPEC section 5).
+
+    With a reporting ``horizon`` (and the evaluations' env ``steps``), only evaluations at or
+    before it count: Flow-Lift's last five at or before 2e6 steps in runs of about 4e6. A curve
+    with fewer than ``window`` such evaluations raises :class:`TooFewEvaluations`.
+    """
+    r = list(rates)
+    if horizon is not None:
+        if steps is None or len(steps) != len(r):
+            raise PSSError("final_window_mean: a horizon needs the evaluations' env steps")
+        r = [x for s, x in zip(steps, r, strict=True) if s <= horizon]
+    if len(r) < window:
+        where = f" at or before {horizon:,} env steps" if horizon is not None else ""
+        raise TooFewEvaluations(
+            f"only {len(r)} evaluation(s){where}; the final-window mean needs {window}"
+        )
+    return float(np.mean(r[-window:]))
 
 
 def stable_step(

@@ -2,7 +2,9 @@
 and a CPU-scale variant of each (suffix ``-cpu``).
 
 Paper settings (SPEC sections 4-5): 4 training envs; SAC lr 3e-4 (actor, critics, temperature),
-batch 256, tau 0.005; gamma 0.99 (Square 0.999); updates per transition 30 (Lift) / 20 (others);
+batch 256, tau 0.005; gamma 0.99 (Square 0.999); the paper's "updates per transition" 30 (Lift) /
+20 (others) as DSRL ran them: gradient steps per *vector* step of 4 envs (DSRL's ``utd``; 7.5 / 5
+per collected transition; ``--updates-per-transition`` gives the literal reading, 4x the updates);
 k = 8; DSRL's defaults for what the paper leaves open (3 x 2048 LayerNorm + Tanh networks,
 initial temperature 1, target entropy 0, warm-up with prior noise, latent bound 1.5, and 1 for
 Flow-Square PSS, and DSRL's episode rule: training episodes do not end on success, so the
@@ -12,8 +14,9 @@ paper does not state its total budgets; ours follow its curves' horizons as desc
 text: 2M env steps for Lift and Can, 4M for Square and for Flow-Lift (reported at 2M).
 
 CPU-scale variants (``<preset>-cpu``) differ only in what a 2-core machine can afford, and say so:
-networks 256 x 3 (LayerNorm + Tanh), 2 updates per transition, 1500 warm-up vector steps kept,
-budget 150k env steps, an evaluation of 100 episodes every 25k env steps.
+networks 256 x 3 (LayerNorm + Tanh), 8 gradient steps per vector step (2 per transition: the
+update count the CPU studies measured, kept when the unit was made DSRL's), 1500 warm-up vector
+steps kept, budget 150k env steps, an evaluation of 100 episodes every 25k env steps.
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ def paper_preset(family: str, task: str, mode: str) -> TrainConfig:
         total_env_steps=budget,
         eval_every=64_000 if square else 48_000,
         eval_episodes=200,
-        utd=30.0 if task == "lift" else 20.0,
+        updates_per_vector_step=30.0 if task == "lift" else 20.0,
         sac=sac,
         warmup_steps=1500,
         end_on_success=False,
@@ -57,7 +60,7 @@ def cpu_variant(cfg: TrainConfig) -> TrainConfig:
     return dataclasses.replace(
         cfg,
         sac=dataclasses.replace(cfg.sac, hidden=(256, 256, 256)),
-        utd=2.0,
+        updates_per_vector_step=8.0,
         total_env_steps=150_000,
         eval_every=25_000,
         eval_episodes=100,
@@ -69,8 +72,8 @@ def fetch_preset(family: str, mode: str) -> TrainConfig:
     """Fetch pick-and-place (the built-in bases; D = 16): a CPU-native setting, no paper analogue.
 
     The settings of `make demo` (docs/demo_study.md holds the runs behind them): DSRL's recipe at
-    CPU scale: 256 x 3 LayerNorm + Tanh networks, alpha0 = 1, target entropy 0, 4 envs, 2 updates
-    per transition, 300 warm-up vector steps with prior noise, bound 1.5, k = 8, -1 per step
+    CPU scale: 256 x 3 LayerNorm + Tanh networks, alpha0 = 1, target entropy 0, 4 envs, 8 gradient
+    steps per vector step (2 per transition), 300 warm-up vector steps with prior noise, bound 1.5, k = 8, -1 per step
     reward shift, and DSRL's episode rule (training episodes do not end on success: with them
     ending, alpha * entropy exceeded the -4 per-query penalty early and the actor learned to
     avoid success, 0.46 -> 0.02); 100-episode evaluations every 10k env steps over 30k env steps.
@@ -85,7 +88,7 @@ def fetch_preset(family: str, mode: str) -> TrainConfig:
         total_env_steps=30_000,
         eval_every=10_000,
         eval_episodes=100,
-        utd=2.0,
+        updates_per_vector_step=8.0,
         warmup_steps=300,
         end_on_success=False,
         sac=SACConfig(hidden=(256, 256, 256), gamma=0.99),
@@ -101,11 +104,11 @@ def _registry() -> dict[str, tuple[str, Callable[[], TrainConfig]]]:
                 what = "PSS k=8" if mode == "pss" else "full latent (DSRL)"
                 name = f"{family}-{task}-{mode}"
                 reg[name] = (
-                    f"{family.title()} {task.title()}, {what}: the paper's settings.",
+                    f"{family.title()} {task.title()}, {what}: the paper's settings ({30 if task == 'lift' else 20} gradient steps per vector step of 4 envs).",
                     lambda f=family, t=task, m=mode: paper_preset(f, t, m),
                 )
                 reg[name + "-cpu"] = (
-                    f"{family.title()} {task.title()}, {what}: CPU scale (256x3, 2 upd/transition, 150k steps).",
+                    f"{family.title()} {task.title()}, {what}: CPU scale (256x3, 8 gradient steps per vector step, 150k env steps).",
                     lambda f=family, t=task, m=mode: cpu_variant(paper_preset(f, t, m)),
                 )
         for mode in ("pss", "full"):

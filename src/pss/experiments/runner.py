@@ -15,20 +15,25 @@ Protocol (paper Sec. III-A, SPEC section 4): one RL step = one generator query f
 up to H low-level actions execute, their rewards (plus ``reward_offset`` per executed step, times
 ``reward_scale``) are summed, gamma is applied once per query, and ``d`` is true only for real
 termination. Env steps count executed low-level actions over all training workers. Warm-up
-vector steps act with prior noise clipped to the bound; then ``utd`` updates per transition.
+vector steps act with prior noise clipped to the bound; then ``updates_per_vector_step``
+gradient steps follow every vector step (DSRL's ``utd``).
+
+This module is the simulated loop around :class:`~pss.rl.learner.Learner`, in CleanRL's order:
+act, step, final observation, store, update, log; evaluations and checkpoints on a schedule.
 
 Resumption: a checkpoint is written right after every evaluation. At that point the training
-episodes in flight are cut (stored as time-limit truncations, never terminals) and the workers
-are reseeded from the checkpoint index, so a run killed at any moment and started again with the
-same command continues exactly as if it had not been stopped (on the CPU).
+episodes in flight are cut (their last transitions are stored without a terminal flag) and the
+workers are reseeded from the checkpoint index, so a run killed at any moment and started again
+with the same command continues exactly as if it had not been stopped (on the CPU).
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
-import math
+import json
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,21 +43,22 @@ import numpy as np
 import torch
 
 import pss
-from pss.tasks import task_spec
 from pss.envs.vector import episode_ends, final_observations, make_vector_env
 from pss.errors import PSSError
 from pss.experiments.bases import load_frozen_base
-from pss.experiments.evaluate import EvalResult, evaluate
+from pss.experiments.evaluate import EvalResult, evaluate, generator_policy
 from pss.experiments.plots import plot_curves, plot_spectrum
 from pss.experiments.probe import run_probe
-from pss.generators.checkpoint import atomic_torch_save
 from pss.generators.policy import MLPGenerator
-from pss.rl.replay import ReplayBuffer
+from pss.rl.learner import ActorPolicy, Learner, load_run_checkpoint
 from pss.rl.sac import SAC, SACConfig
-from pss.steering.basis import BasisKind, SteeringBasis
-from pss.steering.latent_env import LatentMap, LatentVectorEnv
+from pss.steering.basis import BasisKind, SteeringBasis, make_basis
+from pss.steering.latent_env import LatentVectorEnv
+from pss.tasks import task_spec
+from pss.utils.checkpoint import atomic_torch_save, safe_torch_load
 from pss.utils.common import (
-    JsonlLog,
+    derive_seed,
+    dumps,
     git_revision,
     progress_bar,
     read_json,
@@ -73,7 +79,8 @@ EVAL_FIELDS = [
 
 @dataclass
 class TrainConfig:
-    """Online SAC on the noise of a frozen generator. Defaults are the paper's Diffusion-Lift PSS."""
+    """Online SAC on the noise of a frozen generator. The defaults are the paper's Diffusion-Lift
+    PSS (preset ``diffusion-lift-pss``: SPEC sections 4-5 and DSRL's defaults)."""
 
     task: str = "robomimic-lift"
     family: Literal["diffusion", "flow"] = "diffusion"
@@ -96,7 +103,7 @@ class TrainConfig:
     bound: float = 1.5
     """Latent action bound b: actions in [-b, b] (DSRL 1.5; the paper's Flow-Square PSS uses 1)."""
     n_envs: int = 4
-    total_env_steps: int = 1_000_000
+    total_env_steps: int = 2_000_000
     eval_every: int = 48_000
     """Env steps between evaluations (48k Lift/Can, 64k Square); a checkpoint follows each."""
     eval_episodes: int = 200
@@ -107,14 +114,20 @@ class TrainConfig:
     it as eval/base_success_rate: the reference the curve should beat."""
     warmup_steps: int = 1500
     """Vector steps acting with prior noise (clipped to the bound) before SAC acts and learns."""
-    utd: float = 30.0
-    """SAC updates per transition (30 Lift, 20 otherwise)."""
+    updates_per_vector_step: float = 30.0
+    """SAC gradient steps per *vector* step of n_envs transitions: DSRL's `utd`, which the paper
+    reports as "updates per transition" (30 Lift, 20 otherwise; with 4 envs that is 7.5 / 5
+    gradient steps per collected transition). Ignored when --updates-per-transition is set."""
+    updates_per_transition: float | None = None
+    """The paper's wording read literally: this many gradient steps per collected transition,
+    i.e. x n_envs per vector step (4x DSRL's updates and learner time). Unset by default."""
     reward_offset: float = -1.0
     """Added to the reward of every executed low-level step (DSRL's success - 1)."""
     reward_scale: float = 1.0
-    end_on_success: bool = True
-    """End a training episode at its first success (False: DPPO/DSRL's never-ending episodes, the
-    reward then stays at 1 + reward_offset while success holds). Evaluation always ends at success."""
+    end_on_success: bool = False
+    """End a training episode at its first success. False (DSRL/DPPO): episodes run to the time
+    limit and the reward stays at 1 + reward_offset while success holds. Evaluation always ends
+    at the first success."""
     sac: SACConfig = field(default_factory=SACConfig)
     replay_capacity: int = 1_000_000
     seed: int = 0
@@ -123,10 +136,12 @@ class TrainConfig:
     """torch CPU threads of the learner (1 is fastest on 2 cores next to the env workers)."""
     run_dir: Path | None = None
     """Run folder (default runs/<name>-s<seed>)."""
-    name: str = "run"
+    name: str = "diffusion-lift-pss"
     log_every: int = 2000
     """Env steps between train/* log lines."""
     progress: bool = True
+    estimate_only: bool = False
+    """Print what the run will cost (updates, env steps, a time measured on this machine) and exit."""
 
     def validate(self) -> None:
         checks = [
@@ -136,7 +151,12 @@ class TrainConfig:
             ("total_env_steps", self.total_env_steps >= 1, "an integer >= 1"),
             ("eval_every", self.eval_every >= 1, "an integer >= 1"),
             ("eval_episodes", self.eval_episodes >= 1, "an integer >= 1"),
-            ("utd", self.utd >= 0, "a number >= 0"),
+            ("updates_per_vector_step", self.updates_per_vector_step >= 0, "a number >= 0"),
+            (
+                "updates_per_transition",
+                self.updates_per_transition is None or self.updates_per_transition >= 0,
+                "a number >= 0 (or unset)",
+            ),
             ("warmup_steps", self.warmup_steps >= 0, "an integer >= 0"),
             ("probe_n", self.probe_n >= 1, "an integer >= 1"),
         ]
@@ -144,6 +164,13 @@ class TrainConfig:
             if not ok:
                 raise PSSError(f"field '{name}' must be {expected}, got {getattr(self, name)!r}")
         task_spec(self.task)
+
+    @property
+    def gradient_steps_per_vector_step(self) -> float:
+        """What one vector step owes the learner, in either reading of the update ratio."""
+        if self.updates_per_transition is not None:
+            return self.updates_per_transition * self.n_envs
+        return self.updates_per_vector_step
 
     def resolved_dir(self) -> Path:
         return (
@@ -159,10 +186,28 @@ def survival_margin(cfg: TrainConfig, horizon: int, alpha: float, entropy: float
     With a reward shifted by ``reward_offset`` per low-level step, ending an episode (on success)
     forfeits ``alpha * entropy`` per query that the backup would otherwise collect; when that
     exceeds the ``-reward_scale * reward_offset * horizon`` penalty of continuing, the actor
-    learns to avoid success. A positive margin means no such "survival bonus".
+    learns to avoid success. A positive margin means no such "survival bonus". ``entropy`` is
+    in the unit box, as SAC's log pi is.
     """
     penalty = -cfg.reward_scale * cfg.reward_offset * horizon
     return penalty - alpha * entropy * int(cfg.sac.backup_entropy)
+
+
+def survival_warning(cfg: TrainConfig, horizon: int, alpha: float, entropy: float) -> str | None:
+    """A warning when episodes end on success and the entropy bonus outweighs the per-query
+    penalty (the actor would learn to avoid success); None when there is no such incentive."""
+    if not cfg.end_on_success:
+        return None
+    m = survival_margin(cfg, horizon, alpha, entropy)
+    if m >= 0:
+        return None
+    return (
+        f"survival bonus: training episodes end on success and alpha * entropy "
+        f"({alpha:.2f} x {entropy:.1f} nats) exceeds the per-query penalty "
+        f"({-cfg.reward_scale * cfg.reward_offset * horizon:.1f}) by {-m:.1f}: the actor may learn "
+        "to avoid success (SPEC section 4); use --no-end-on-success (DSRL's rule), a smaller "
+        "--sac.init-temperature or a larger penalty"
+    )
 
 
 # ------------------------------------------------------------------------------------ setup
@@ -192,8 +237,6 @@ def prepare_basis(cfg: TrainConfig, gen: MLPGenerator, out: Path) -> SteeringBas
             raise PSSError(
                 f"basis file '{cfg.basis_file}' carries no spectrum to rebuild k={cfg.k} from"
             )
-        from pss.steering.basis import make_basis
-
         b = make_basis(src.spectrum, cfg.k, cfg.basis, cfg.basis_seed)
         b.save(path)
         plot_spectrum(src.spectrum.energy, out / "spectrum.png", cfg.k)
@@ -223,9 +266,11 @@ def _config_record(cfg: TrainConfig, ck: Path, gen: MLPGenerator) -> dict:
         "generator": gen.describe(),
         "pss_version": pss.__version__,
         "git_revision": git_revision(),
+        "command": "pss train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else None,
     }
 
 
+# Fields that may change between a run and its resumption (they do not change what it computes).
 _FREE_FIELDS = {
     "total_env_steps",
     "progress",
@@ -234,14 +279,11 @@ _FREE_FIELDS = {
     "log_every",
     "eval_n_envs",
     "threads",
+    "estimate_only",
 }
 
 
 def _check_resume(saved: dict, now: dict) -> None:
-    import json
-
-    from pss.utils.common import dumps
-
     now = json.loads(dumps(now))  # compare in JSON form (tuples become lists)
     a, b = saved.get("train", {}), now["train"]
     diff = sorted(k for k in set(a) | set(b) if k not in _FREE_FIELDS and a.get(k) != b.get(k))
@@ -250,32 +292,6 @@ def _check_resume(saved: dict, now: dict) -> None:
     if diff:
         raise PSSError(
             f"run folder holds a run with different {diff}; use a new --run-dir (or delete it)"
-        )
-
-
-class ActorPolicy:
-    """The SAC actor composed with the latent map and the generator: a chunk policy for evaluation."""
-
-    def __init__(
-        self,
-        sac: SAC,
-        gen: MLPGenerator,
-        basis: SteeringBasis | None,
-        bound: float,
-        seed: int,
-        deterministic: bool = False,
-    ) -> None:
-        self.sac, self.gen, self.bound, self.deterministic = sac, gen, bound, deterministic
-        self.latent = LatentMap(gen, basis, seed)
-        self.g = torch.Generator(device=sac.device).manual_seed(seed + 1)
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        a = self.sac.act(obs, self.deterministic, self.g)
-        w = self.latent(torch.as_tensor(a, device=self.gen.device))
-        return (
-            self.gen.decode(torch.as_tensor(obs, dtype=torch.float32, device=self.gen.device), w)
-            .cpu()
-            .numpy()
         )
 
 
@@ -310,154 +326,158 @@ def _truncate_evals(path: Path, env_steps: int) -> None:
     os.replace(tmp, path)
 
 
+def make_learner(cfg: TrainConfig, gen: MLPGenerator, basis: SteeringBasis | None, out: Path,
+                 device: torch.device) -> Learner:
+    """The run's :class:`Learner` from its config (shared with ``pss robot train``)."""
+    return Learner(
+        out,
+        task_spec(cfg.task).obs_dim,
+        gen,
+        basis,
+        cfg.bound,
+        cfg.sac,
+        updates_per_step=cfg.gradient_steps_per_vector_step,
+        warmup_steps=cfg.warmup_steps,
+        replay_capacity=cfg.replay_capacity,
+        device=device,
+        seed=cfg.seed,
+    )
+
+
+def _eval_seeds(cfg: TrainConfig, index: int) -> tuple[int, int]:
+    """(episode seed, policy seed) of the ``index``-th evaluation: the same episodes for every
+    condition run with the same seed, so PSS and full latent are scored on identical starts."""
+    return derive_seed(cfg.seed, "eval-episodes", index), derive_seed(cfg.seed, "eval-policy", index)
+
+
 # ------------------------------------------------------------------------------------ train
 def train(cfg: TrainConfig) -> Path:
     """Run or resume a training run; returns the run folder."""
+    from pss.experiments.cost import estimate_cost, print_estimate
+
     cfg.validate()
     device = resolve_device(cfg.device)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     out = cfg.resolved_dir()
-    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     gen, ck = load_base(cfg, device)
+    if cfg.estimate_only:
+        print_estimate(estimate_cost(cfg, gen, device), cfg, device)
+        return out
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     record = _config_record(cfg, ck, gen)
-    latest = out / "checkpoints" / "latest.pt"
-    if latest.exists() and (out / "config.json").exists():
+    if (out / "checkpoints" / "latest.pt").exists() and (out / "config.json").exists():
         _check_resume(read_json(out / "config.json"), record)
     write_json(out / "config.json", record)
     basis = prepare_basis(cfg, gen, out)
-    spec = task_spec(cfg.task)
     H = gen.horizon
 
-    sac = SAC(
-        spec.obs_dim,
-        basis.k if basis is not None else gen.noise_dim,
-        cfg.bound,
-        cfg.sac,
-        device,
-        cfg.seed,
-    )
-    replay = ReplayBuffer(cfg.replay_capacity, spec.obs_dim, sac.act_dim, device)
-    state = {
-        "env_steps": 0,
-        "vector_steps": 0,
+    learner = make_learner(cfg, gen, basis, out, device)
+    schedule = {
         "segment": 0,
         "next_eval": 0 if cfg.eval_at_start else cfg.eval_every,
-        "update_debt": 0.0,
-        "episodes": 0,
         "best": -1.0,
         "wall": 0.0,
     }
-    warm_rng = np.random.default_rng(cfg.seed + 5)
+    extra = learner.resume()
+    if extra is not None:
+        schedule.update(extra["schedule"])
+    c = learner.counters
+    _truncate_evals(out / "evals.csv", c.env_steps)
+
     venv = make_vector_env(
         cfg.task, cfg.n_envs, gen.normalization, chunk_horizon=H, end_on_success=cfg.end_on_success
     )
-    lenv = LatentVectorEnv(venv, gen, basis, cfg.bound, cfg.seed + 3)
-    # Evaluation always ends an episode at its first success (the success-rate metric); the
-    # training rule is cfg.end_on_success.
-    eval_venv = make_vector_env(
-        cfg.task,
-        min(cfg.eval_n_envs, cfg.eval_episodes),
-        gen.normalization,
-        chunk_horizon=H,
-        end_on_success=True,
-    )
-    if latest.exists():
-        st = torch.load(latest, map_location=device, weights_only=False)
-        sac.load_state_dict(st["sac"])
-        state.update(st["state"])
-        warm_rng.bit_generator.state = st["warm_rng"]
-        lenv.latent.rng.set_state(st["latent_rng"])
-        replay.load(out / "checkpoints" / "replay.npz")
-    _truncate_evals(out / "evals.csv", state["env_steps"])
-    log = JsonlLog(out / "metrics.jsonl")
-    log.truncate("env_steps", state["env_steps"])
-    from torch.utils.tensorboard import SummaryWriter
+    lenv = LatentVectorEnv(venv, gen, basis, cfg.bound, latent=learner.latent)
+    eval_envs: list = []
 
-    tb = SummaryWriter(str(out / "tb"), purge_step=state["env_steps"] or None)
+    def eval_venv():
+        """The evaluation workers, started at the first evaluation (or estimate) that needs
+        them. Evaluation always ends an episode at its first success (the success-rate
+        metric); the training rule is cfg.end_on_success."""
+        if not eval_envs:
+            eval_envs.append(
+                make_vector_env(
+                    cfg.task,
+                    min(cfg.eval_n_envs, cfg.eval_episodes),
+                    gen.normalization,
+                    chunk_horizon=H,
+                    end_on_success=True,
+                )
+            )
+        return eval_envs[0]
 
-    def emit(kind: str, values: dict[str, float]) -> None:
-        log.write(event=kind, env_steps=state["env_steps"], **values)
-        for k, v in values.items():
-            if isinstance(v, (int, float)) and math.isfinite(v):
-                tb.add_scalar(k, v, state["env_steps"])
-
-    def checkpoint() -> None:
-        replay.save(out / "checkpoints" / "replay.npz")
-        atomic_torch_save(
-            {
-                "sac": sac.state_dict(),
-                "state": dict(state),
-                "warm_rng": warm_rng.bit_generator.state,
-                "latent_rng": lenv.latent.rng.get_state(),
-            },
-            latest,
-        )
-
-    def run_eval() -> EvalResult:
-        n_eval = state["segment"]
-        policy = ActorPolicy(sac, gen, basis, cfg.bound, cfg.seed * 7919 + 1000 + n_eval)
-        return evaluate(
-            cfg.task,
-            policy,
-            H,
-            gen.normalization,
-            cfg.eval_episodes,
-            seed=cfg.seed * 7919 + 100 * n_eval,
-            progress=False,
-            venv=eval_venv,
-        )
-
-    if cfg.eval_base and state["vector_steps"] == 0 and not (out / "base_eval.json").exists():
-        from pss.experiments.evaluate import generator_policy
-
-        base = evaluate(
-            cfg.task,
-            generator_policy(gen, cfg.seed * 7919 + 1000),
-            H,
-            gen.normalization,
-            cfg.eval_episodes,
-            seed=cfg.seed * 7919,
-            progress=False,
-            venv=eval_venv,
-        )
-        write_json(out / "base_eval.json", base.to_dict())
-
-    bar = progress_bar(
-        total=cfg.total_env_steps,
-        initial=min(state["env_steps"], cfg.total_env_steps),
-        unit="step",
-        desc=cfg.name,
-        disable=not cfg.progress,
-    )
-    t_start = time.time() - state["wall"]
-    last_eval = float("nan")
-    ep_success: list[float] = []
-    metrics_acc: dict[str, float] = {}
-    n_metric = 0
-    next_log = state["env_steps"] + cfg.log_every
+    bar = None
     try:
-        obs, _ = lenv.reset(seed=cfg.seed * 7919 + 13 * state["segment"] + 1)
-        if state["vector_steps"] == 0:
+        if c.env_steps < cfg.total_env_steps and cfg.progress:
+            print_estimate(
+                estimate_cost(cfg, gen, device, eval_venv(), c.env_steps, schedule["next_eval"]),
+                cfg,
+                device,
+            )
+        bar = progress_bar(
+            total=cfg.total_env_steps,
+            initial=min(c.env_steps, cfg.total_env_steps),
+            unit="step",
+            desc=cfg.name,
+            disable=not cfg.progress,
+        )
+
+        def eval_progress(done: int, total: int, successes: int) -> None:
+            bar.set_postfix_str(f"eval {done}/{total} episodes, success {successes / max(done, 1):.2f}")
+            bar.update(0)  # a redraw, rate-limited by the bar's mininterval
+
+        def run_eval(policy, index: int) -> EvalResult:
+            ep_seed, _ = _eval_seeds(cfg, index)
+            return evaluate(
+                cfg.task,
+                policy,
+                H,
+                gen.normalization,
+                cfg.eval_episodes,
+                seed=ep_seed,
+                progress=False,
+                venv=eval_venv(),
+                on_episode=eval_progress if cfg.progress else None,
+            )
+
+        if cfg.eval_base and c.steps == 0 and not (out / "base_eval.json").exists():
+            base = run_eval(generator_policy(gen, _eval_seeds(cfg, 0)[1]), 0)
+            write_json(out / "base_eval.json", base.to_dict())
+
+        t_start = time.time() - schedule["wall"]
+        last_eval = float("nan")
+        ep_success: list[float] = []
+        next_log = c.env_steps + cfg.log_every
+        obs, _ = lenv.reset(seed=derive_seed(cfg.seed, "train-env", schedule["segment"]))
+        if c.steps == 0:
             if (out / "base_eval.json").exists():
-                emit(
+                learner.write(
                     "base",
                     {"eval/base_success_rate": read_json(out / "base_eval.json")["success_rate"]},
                 )
-            ent = sac.entropy_estimate(torch.as_tensor(obs, dtype=torch.float32, device=device))
-            emit(
+            ent = learner.sac.entropy_estimate(torch.as_tensor(obs, dtype=torch.float32, device=device))
+            learner.write(
                 "init",
                 {
                     "train/initial_entropy": ent,
-                    "train/survival_margin": survival_margin(cfg, H, sac.alpha, ent),
+                    "train/survival_margin": survival_margin(cfg, H, learner.sac.alpha, ent),
                 },
             )
+            warning = survival_warning(cfg, H, learner.sac.alpha, ent)
+            if warning:
+                learner.write("warning", {"message": warning})
+                print(f"pss: warning: {warning}", file=sys.stderr)
         while True:
-            if state["env_steps"] >= state["next_eval"]:
-                res = run_eval()
+            if c.env_steps >= schedule["next_eval"]:
+                index = schedule["segment"]
+                policy = ActorPolicy(
+                    learner.sac.actor, gen, basis, cfg.bound, _eval_seeds(cfg, index)[1]
+                )
+                res = run_eval(policy, index)
                 wall = time.time() - t_start
-                _append_eval(out / "evals.csv", res, state["env_steps"], wall)
-                emit(
+                _append_eval(out / "evals.csv", res, c.env_steps, wall)
+                learner.write(
                     "eval",
                     {
                         "eval/success_rate": res.success_rate,
@@ -467,79 +487,68 @@ def train(cfg: TrainConfig) -> Path:
                     },
                 )
                 last_eval = res.success_rate
-                if res.success_rate > state["best"]:
-                    state["best"] = res.success_rate
+                if res.success_rate > schedule["best"]:
+                    schedule["best"] = res.success_rate
                     atomic_torch_save(
                         {
-                            "actor": sac.actor.state_dict(),
-                            "env_steps": state["env_steps"],
+                            "actor": learner.sac.actor.state_dict(),
+                            "env_steps": c.env_steps,
                             "success_rate": res.success_rate,
                         },
                         out / "checkpoints" / "best_actor.pt",
                     )
-                state["next_eval"] += cfg.eval_every
-                state["segment"] += 1
-                state["wall"] = wall
-                checkpoint()
-                obs, _ = lenv.reset(
-                    seed=cfg.seed * 7919 + 13 * state["segment"] + 1
-                )  # cut episodes in flight
-                bar.set_postfix(success=f"{last_eval:.2f}")
-            if state["env_steps"] >= cfg.total_env_steps:
+                schedule["next_eval"] += cfg.eval_every
+                schedule["segment"] += 1
+                schedule["wall"] = wall
+                learner.checkpoint({"schedule": schedule})
+                # cut the episodes in flight: the resumed run restarts from exactly here
+                obs, _ = lenv.reset(seed=derive_seed(cfg.seed, "train-env", schedule["segment"]))
+                bar.set_postfix_str(f"success {last_eval:.2f}")
+            if c.env_steps >= cfg.total_env_steps:
                 break
-            if state["vector_steps"] < cfg.warmup_steps:
-                act = np.clip(
-                    warm_rng.standard_normal((cfg.n_envs, sac.act_dim)), -cfg.bound, cfg.bound
-                ).astype(np.float32)
-            else:
-                act = sac.act(obs)
+            # act, step, final observation, store, update, log
+            act = learner.act(obs)
             nxt, r_sum, term, trunc, info = lenv.step(act)
             ended = episode_ends(term, trunc)
             steps = info["steps"]
             reward = cfg.reward_scale * (r_sum + cfg.reward_offset * steps)
-            replay.add(
-                obs, act, reward, final_observations(nxt, info, ended), term.astype(np.float32)
+            learner.observe(
+                obs,
+                act,
+                reward,
+                final_observations(nxt, info, ended),
+                term,
+                env_steps=int(steps.sum()),
+                episodes_ended=int(ended.sum()),
             )
-            for i in np.flatnonzero(ended):
-                ep_success.append(float(info["is_success"][i]))
-            state["episodes"] += int(ended.sum())
+            ep_success.extend(float(info["is_success"][i]) for i in np.flatnonzero(ended))
             obs = nxt
-            state["env_steps"] += int(steps.sum())
-            state["vector_steps"] += 1
             bar.update(int(steps.sum()))
-            if state["vector_steps"] > cfg.warmup_steps or (cfg.warmup_steps == 0):
-                state["update_debt"] += cfg.utd * cfg.n_envs
-                n_up = int(state["update_debt"])
-                if n_up > 0 and len(replay) >= 1:
-                    state["update_debt"] -= n_up
-                    m = sac.update(replay.sample(n_up, cfg.sac.batch_size, sac.rng))
-                    for k, v in m.items():
-                        metrics_acc[k] = metrics_acc.get(k, 0.0) + v
-                    n_metric += 1
-            if state["env_steps"] >= next_log:
+            learner.update()
+            if c.env_steps >= next_log:
                 next_log += cfg.log_every
                 wall = time.time() - t_start
-                vals = (
-                    {f"train/{k}": v / n_metric for k, v in metrics_acc.items()} if n_metric else {}
-                )
+                vals = learner.train_metrics()
                 if ep_success:
                     vals["train/episode_success"] = float(np.mean(ep_success))
-                vals["time/env_steps_per_s"] = state["env_steps"] / max(wall, 1e-9)
-                vals["train/updates"] = float(sac.updates)
-                if n_metric:
+                vals["time/env_steps_per_s"] = c.env_steps / max(wall, 1e-9)
+                vals["time/update_s_share"] = c.update_seconds / max(wall, 1e-9)
+                if "train/alpha" in vals:
                     vals["train/survival_margin"] = survival_margin(
                         cfg, H, vals["train/alpha"], vals["train/entropy"]
                     )
-                emit("train", vals)
-                metrics_acc, n_metric, ep_success = {}, 0, []
-                bar.set_postfix(
-                    success=f"{last_eval:.2f}", sps=f"{vals['time/env_steps_per_s']:.0f}"
+                learner.write("train", vals)
+                ep_success = []
+                bar.set_postfix_str(
+                    f"success {last_eval:.2f}, {vals['time/env_steps_per_s']:.0f} steps/s"
                 )
     finally:
-        bar.close()
-        tb.close()
+        if bar is not None:
+            bar.close()
+        learner.close()
         lenv.close()
-        eval_venv.close()
+        for v in eval_envs:
+            v.close()
     if (out / "evals.csv").exists():
         plot_curves(
             {f"{cfg.mode} ({cfg.family})": out / "evals.csv"}, out / "curve.png", title=cfg.name
@@ -548,6 +557,29 @@ def train(cfg: TrainConfig) -> Path:
 
 
 # ------------------------------------------------------------------------------------ eval
+def load_run_config(run_dir: Path) -> TrainConfig:
+    """The :class:`TrainConfig` recorded in a run folder's ``config.json``."""
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.json").exists():
+        raise PSSError(f"'{run_dir}' is not a training run folder (no config.json)")
+    rec = dict(read_json(run_dir / "config.json")["train"])
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(rec) - known)
+    if unknown:
+        raise PSSError(f"'{run_dir}/config.json' has fields this PSS does not know: {unknown}")
+    sac_cfg = SACConfig(**{**rec["sac"], "hidden": tuple(rec["sac"]["hidden"])})
+    return TrainConfig(
+        **{
+            **rec,
+            "sac": sac_cfg,
+            "checkpoint": rec["checkpoint"] and Path(rec["checkpoint"]),
+            "normalization": rec["normalization"] and Path(rec["normalization"]),
+            "basis_file": None,
+            "run_dir": run_dir,
+        }
+    )
+
+
 def evaluate_run(
     run_dir: Path,
     episodes: int = 200,
@@ -559,20 +591,7 @@ def evaluate_run(
 ) -> dict[str, Any]:
     """Evaluate a run's latest (or best) actor with the stochastic policy."""
     run_dir = Path(run_dir)
-    if not (run_dir / "config.json").exists():
-        raise PSSError(f"'{run_dir}' is not a training run folder (no config.json)")
-    rec = read_json(run_dir / "config.json")["train"]
-    sac_cfg = SACConfig(**{**rec["sac"], "hidden": tuple(rec["sac"]["hidden"])})
-    cfg = TrainConfig(
-        **{
-            **rec,
-            "sac": sac_cfg,
-            "checkpoint": rec["checkpoint"] and Path(rec["checkpoint"]),
-            "normalization": rec["normalization"] and Path(rec["normalization"]),
-            "basis_file": None,
-            "run_dir": run_dir,
-        }
-    )
+    cfg = load_run_config(run_dir)
     dev = resolve_device(device)
     gen, _ = load_base(cfg, dev)
     basis = (
@@ -582,18 +601,22 @@ def evaluate_run(
         if cfg.mode == "pss"
         else None
     )
-    sac = SAC(gen.obs_dim, basis.k if basis else gen.noise_dim, cfg.bound, sac_cfg, dev, cfg.seed)
+    sac = SAC(gen.obs_dim, basis.k if basis else gen.noise_dim, cfg.bound, cfg.sac, dev, cfg.seed)
     path = run_dir / "checkpoints" / ("best_actor.pt" if best else "latest.pt")
     if not path.exists():
         raise PSSError(
             f"'{path}' does not exist yet (the run has not reached its first evaluation)"
         )
-    st = torch.load(path, map_location=dev, weights_only=False)
-    sac.actor.load_state_dict(st["actor"] if best else st["sac"]["actor"])
-    steps = st["env_steps"] if best else st["state"]["env_steps"]
+    if best:
+        st = safe_torch_load(path, "actor checkpoint", dev)
+        actor_sd, steps = st["actor"], st["env_steps"]
+    else:
+        st = load_run_checkpoint(path, dev)
+        actor_sd, steps = st["sac"]["actor"], st["counters"]["env_steps"]
+    sac.actor.load_state_dict(actor_sd)
     res = evaluate(
         cfg.task,
-        ActorPolicy(sac, gen, basis, cfg.bound, seed + 12345),
+        ActorPolicy(sac.actor, gen, basis, cfg.bound, derive_seed(seed, "eval-run-policy")),
         gen.horizon,
         gen.normalization,
         episodes,

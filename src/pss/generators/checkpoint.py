@@ -14,14 +14,13 @@ file (20 for RoboMimic Lift/Can, 100 for Square) and the statistics come from DP
 from __future__ import annotations
 
 import hashlib
-import os
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from pss.data.normalization import Normalization
-from pss.errors import PSSError
+from pss.utils.checkpoint import CheckpointError, atomic_torch_save, safe_torch_load
 from pss.generators.config import BackboneConfig, GeneratorConfig, SamplerConfig
 from pss.generators.diffusion import DiffusionGenerator
 from pss.generators.flow import FlowGenerator
@@ -30,10 +29,6 @@ from pss.generators.policy import MLPGenerator, build_network
 FORMAT = "pss-generator"
 FORMAT_VERSION = 1
 _FAMILIES: dict[str, type[MLPGenerator]] = {"diffusion": DiffusionGenerator, "flow": FlowGenerator}
-
-
-class CheckpointError(PSSError):
-    """A checkpoint that cannot be read or does not match the expected architecture."""
 
 
 def file_hash(path: str | Path, n: int = 16) -> str:
@@ -97,14 +92,6 @@ def save_generator(gen: MLPGenerator, path: str | Path, extra_metadata: dict | N
         "metadata": {**gen.metadata, **(extra_metadata or {})},
     }
     atomic_torch_save(payload, path)
-
-
-def atomic_torch_save(obj: Any, path: str | Path) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
 
 
 # ---------------------------------------------------------------------------------- DPPO
@@ -220,16 +207,7 @@ def _as_normalization(
 
 
 def _torch_load(path: str | Path) -> dict[str, Any]:
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint '{path}' does not exist")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # pickle errors, truncated files, ...
-        raise CheckpointError(f"checkpoint '{path}' could not be read: {e}") from e
-    if not isinstance(ck, dict):
-        raise CheckpointError(f"checkpoint '{path}' holds a {type(ck).__name__}, expected a dict")
-    return ck
+    return safe_torch_load(path, "checkpoint")
 
 
 # ---------------------------------------------------------------------------------- either

@@ -32,7 +32,8 @@ import torch
 import pss
 from pss.data.npz import Dataset, WindowBatches, load_dataset
 from pss.errors import PSSError
-from pss.generators.checkpoint import atomic_torch_save, make_generator, save_generator
+from pss.generators.checkpoint import make_generator, save_generator
+from pss.utils.checkpoint import atomic_torch_save, safe_torch_load
 from pss.generators.config import (
     BackboneConfig,
     Family,
@@ -249,7 +250,7 @@ def pretrain(cfg: PretrainConfig) -> Path:
 
     start_epoch, step, best_val, best_epoch = 0, 0, math.inf, -1
     if state_path.exists():
-        st = torch.load(state_path, map_location=device, weights_only=False)
+        st = safe_torch_load(state_path, "pretraining state", device)
         net.load_state_dict(st["model"])
         ema.net.load_state_dict(st["ema"])
         opt.load_state_dict(st["optimizer"])

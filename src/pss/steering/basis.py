@@ -73,11 +73,6 @@ class SteeringBasis:
             torch.as_tensor(self.Vperp.T.copy(), dtype=torch.float32, device=device),
         )
 
-    def compose(self, z: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
-        """``w [B, D] = z [B, k] V_k^T + eps [B, D-k] V_perp^T``."""
-        vk, vp = self.torch_parts(z.device)
-        return z @ vk + eps @ vp
-
     # io ---------------------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
         sp = self.spectrum

@@ -22,13 +22,20 @@ from pss.envs.vector import episode_ends, info_field
 from pss.errors import PSSError
 from pss.generators.base import Generator
 from pss.steering.basis import SteeringBasis
+from pss.utils.common import derive_seed
 
 
 class LatentMap:
-    """``action [B, k or D] -> noise w [B, D]`` with a seeded stream for the complement."""
+    """``action [B, k or D] -> noise w [B, D]`` with a seeded stream for the complement.
+
+    PSS (paper Eq. latent): ``w = V_k z + V_perp eps`` with ``eps ~ N(0, I_{D-k})`` drawn anew
+    at every call, so for ``z ~ N(0, I_k)`` the noise ``w`` is exactly the prior ``N(0, I_D)``.
+    Full latent (no basis): ``w`` is the action itself.
+    """
 
     def __init__(self, gen: Generator, basis: SteeringBasis | None, seed: int = 0) -> None:
         self.gen, self.basis = gen, basis
+        self.device = gen.device
         d = gen.noise_dim
         if basis is not None and basis.dim != d:
             raise PSSError(f"basis has D={basis.dim} but the generator's noise dimension is {d}")
@@ -60,12 +67,14 @@ class LatentVectorEnv(gym.vector.VectorWrapper):
         basis: SteeringBasis | None,
         bound: float,
         seed: int = 0,
+        latent: LatentMap | None = None,
     ) -> None:
         super().__init__(venv)
         if bound <= 0:
             raise PSSError(f"field 'bound' must be positive, got {bound}")
         self.gen, self.basis, self.bound = gen, basis, float(bound)
-        self.latent = LatentMap(gen, basis, seed)
+        # A learner passes its own map (it owns the complement's stream and checkpoints it).
+        self.latent = latent if latent is not None else LatentMap(gen, basis, seed)
         k = self.latent.action_dim
         self.single_action_space = gym.spaces.Box(-self.bound, self.bound, (k,), np.float32)
         self.action_space = gym.spaces.Box(-self.bound, self.bound, (venv.num_envs, k), np.float32)
@@ -74,7 +83,7 @@ class LatentVectorEnv(gym.vector.VectorWrapper):
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         if seed is not None:  # a seeded reset also fixes the complement's stream
-            self.latent.reseed(int(seed) + 7_777)
+            self.latent.reseed(derive_seed(int(seed), "complement-reset"))
         self._obs = obs
         return obs, info
 
@@ -126,7 +135,7 @@ class LatentActionEnv(gym.Wrapper):
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         if seed is not None:
-            self.latent.reseed(int(seed) + 7_777)
+            self.latent.reseed(derive_seed(int(seed), "complement-reset"))
         self._obs = obs
         return obs, info
 

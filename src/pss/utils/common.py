@@ -31,6 +31,18 @@ def resolve_device(name: str) -> torch.device:
     return dev
 
 
+def derive_seed(base: int, stream: str, index: int = 0) -> int:
+    """A seed for the named random ``stream`` (and its ``index``-th instance) of a run seeded
+    ``base``: independent streams from one number, instead of ad-hoc offsets like ``seed + 13``.
+
+    Values lie in ``[0, 2**31 - 2**16)`` so that a vector env may add a worker index.
+    """
+    import zlib
+
+    ss = np.random.SeedSequence([int(base) & 0xFFFFFFFF, zlib.crc32(stream.encode()), int(index)])
+    return int(ss.generate_state(1, np.uint32)[0]) % (2**31 - 2**16)
+
+
 def _default(o: Any) -> Any:
     if isinstance(o, (np.integer,)):
         return int(o)
@@ -115,11 +127,22 @@ def torch_rng_state() -> dict[str, Any]:
 
 
 def progress_bar(**kwargs: Any):
-    """A tqdm bar that redraws often on a terminal and rarely in a log file (CI, nohup)."""
+    """A tqdm bar that redraws often on a terminal and rarely in a log file (CI, nohup).
+
+    Off a terminal it redraws at most every 5 s, and a postfix change never forces a redraw
+    (tqdm's ``set_postfix`` refreshes immediately by default: one line per call in a log).
+    """
     import sys
 
     from tqdm.auto import tqdm
 
-    kwargs.setdefault("mininterval", 0.5 if sys.stderr.isatty() else 30.0)
+    class _Bar(tqdm):  # type: ignore[misc, valid-type]
+        def set_postfix(self, ordered_dict=None, refresh=False, **kw):  # noqa: D102
+            super().set_postfix(ordered_dict, refresh=refresh, **kw)
+
+        def set_postfix_str(self, s="", refresh=False):  # noqa: D102
+            super().set_postfix_str(s, refresh=refresh)
+
+    kwargs.setdefault("mininterval", 0.5 if sys.stderr.isatty() else 5.0)
     kwargs.setdefault("dynamic_ncols", True)
-    return tqdm(**kwargs)
+    return _Bar(**kwargs)

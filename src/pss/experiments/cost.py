@@ -1,0 +1,191 @@
+"""What a training run will cost, printed before it starts (``pss train``, ``--estimate-only``).
+
+Counts come from the config (env steps, vector steps, gradient steps, evaluations); times come
+from a short measurement on this machine: a few SAC updates of the run's network size on random
+data (a scratch agent: the run's own agent and streams are untouched) and a few vector steps of
+the evaluation workers with the frozen base (they are reseeded before every evaluation).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass
+
+import torch
+
+from pss.experiments.evaluate import generator_policy
+from pss.generators.policy import MLPGenerator
+from pss.rl.replay import Batch
+from pss.rl.sac import SAC
+from pss.tasks import task_spec
+
+
+@dataclass(frozen=True)
+class CostEstimate:
+    env_steps: int
+    """Env steps still to run."""
+    vector_steps: int
+    gradient_steps: int
+    evaluations: int
+    eval_episodes: int
+    update_s: float
+    """Measured seconds per gradient step."""
+    vector_step_s: float
+    """Measured seconds per vector step (decode + env workers); nan if not measured."""
+    eval_episode_s: float
+    """Upper bound of seconds per evaluation episode (the task's time limit)."""
+
+    @property
+    def learn_s(self) -> float:
+        return self.gradient_steps * self.update_s
+
+    @property
+    def env_s(self) -> float:
+        return self.vector_steps * self.vector_step_s if math.isfinite(self.vector_step_s) else 0.0
+
+    @property
+    def eval_s(self) -> float:
+        return self.evaluations * self.eval_episodes * self.eval_episode_s
+
+    @property
+    def total_s(self) -> float:
+        return self.learn_s + self.env_s + self.eval_s
+
+
+def _time_updates(cfg, act_dim: int, obs_dim: int, device: torch.device, n: int = 3) -> float:
+    sac = SAC(obs_dim, act_dim, cfg.bound, cfg.sac, device, seed=12345)
+    g = torch.Generator(device="cpu").manual_seed(0)
+    B = cfg.sac.batch_size
+
+    def batch() -> Batch:
+        return Batch(
+            torch.randn(1, B, obs_dim, generator=g).to(device),
+            (torch.rand(1, B, act_dim, generator=g) * 2 - 1).to(device) * cfg.bound,
+            torch.randn(1, B, generator=g).to(device),
+            torch.randn(1, B, obs_dim, generator=g).to(device),
+            torch.zeros(1, B, device=device),
+        )
+
+    sac.update(batch())  # first call: allocation, kernel choice
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        sac.update(batch())
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    return (time.perf_counter() - t0) / n
+
+
+def _time_vector_steps(gen: MLPGenerator, venv, n: int = 5) -> float:
+    policy = generator_policy(gen, 0)
+    obs, _ = venv.reset(seed=0)
+    obs, *_ = venv.step(policy(obs))  # the first step includes worker start-up
+    t0 = time.perf_counter()
+    for _ in range(n):
+        obs, *_ = venv.step(policy(obs))
+    return (time.perf_counter() - t0) / n
+
+
+def estimate_cost(
+    cfg,
+    gen: MLPGenerator,
+    device: torch.device,
+    venv=None,
+    done_env_steps: int = 0,
+    next_eval: int | None = None,
+) -> CostEstimate:
+    """Counts from ``cfg`` (a :class:`~pss.experiments.runner.TrainConfig`) and times measured
+    here, for the part of the run after ``done_env_steps`` whose next evaluation is due at
+    ``next_eval`` env steps. ``venv`` (evaluation workers, ``ChunkEnv``) is used for the env
+    timing when given."""
+    from pss.envs.vector import make_vector_env
+
+    spec = task_spec(cfg.task)
+    H = gen.horizon
+    remaining = max(0, cfg.total_env_steps - done_env_steps)
+    per_vector = cfg.n_envs * H  # full chunks; episodes ending inside a chunk add a few
+    vector_steps = math.ceil(remaining / per_vector)
+    done_vector = done_env_steps // per_vector
+    warm_left = max(0, cfg.warmup_steps - done_vector)
+    gradient_steps = int(max(0, vector_steps - warm_left) * cfg.gradient_steps_per_vector_step)
+    # evaluations fall due at next_eval, next_eval + eval_every, ... while below the budget
+    if next_eval is None:
+        next_eval = 0 if cfg.eval_at_start else cfg.eval_every
+    evaluations = (
+        (cfg.total_env_steps - 1 - next_eval) // cfg.eval_every + 1
+        if next_eval < cfg.total_env_steps
+        else 0
+    )
+    act_dim = cfg.k if cfg.mode == "pss" else gen.noise_dim
+    update_s = _time_updates(cfg, act_dim, spec.obs_dim, device) if gradient_steps else 0.0
+    own = venv is None
+    try:
+        if own:
+            venv = make_vector_env(cfg.task, 1, gen.normalization, chunk_horizon=H, asynchronous=False)
+        vs = _time_vector_steps(gen, venv)
+        n_eval = venv.num_envs
+    finally:
+        if own and venv is not None:
+            venv.close()
+    # vector steps of n_eval workers in parallel; training runs n_envs of them
+    vector_step_s = vs * max(1.0, cfg.n_envs / n_eval) if own else vs
+    eval_episode_s = vs * math.ceil(spec.horizon / H) / n_eval
+    return CostEstimate(
+        remaining,
+        vector_steps,
+        gradient_steps,
+        evaluations,
+        cfg.eval_episodes,
+        update_s,
+        vector_step_s,
+        eval_episode_s,
+    )
+
+
+def human(seconds: float) -> str:
+    """``93 s``, ``12 min``, ``3.4 h``, ``14.7 days``."""
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 2 * 3600:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 2 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.1f} days"
+
+
+def describe(est: CostEstimate, cfg, device: torch.device) -> list[str]:
+    """The lines ``pss train`` prints before it starts."""
+    from pss.experiments.presets import PRESETS
+
+    rate = cfg.gradient_steps_per_vector_step
+    unit = (
+        f"{cfg.updates_per_transition:g} per transition x {cfg.n_envs} envs"
+        if cfg.updates_per_transition is not None
+        else f"{rate:g} per vector step"
+    )
+    lines = [
+        f"{cfg.name}: {est.env_steps:,} env steps to go (~{est.vector_steps:,} vector steps of "
+        f"{cfg.n_envs} envs), ~{est.gradient_steps:,} gradient steps ({unit}, after "
+        f"{cfg.warmup_steps:,} warm-up vector steps), {est.evaluations} evaluations x "
+        f"{est.eval_episodes} episodes",
+        f"  measured here: {est.update_s * 1e3:.1f} ms per gradient step "
+        f"({'x'.join(str(h) for h in cfg.sac.hidden)} networks, batch {cfg.sac.batch_size}), "
+        f"{est.vector_step_s * 1e3:.0f} ms per vector step -> about {human(est.total_s)} "
+        f"(learning {human(est.learn_s)}, env {human(est.env_s)}, evaluations up to "
+        f"{human(est.eval_s)})",
+    ]
+    cpu_name = cfg.name + "-cpu"
+    if est.total_s > 86400 and cpu_name in PRESETS and device.type == "cpu":
+        lines.append(
+            f"  on a CPU this takes days; the CPU-scale variant is `pss train {cpu_name}` "
+            "(README, presets)"
+        )
+    return lines
+
+
+def print_estimate(est: CostEstimate, cfg, device: torch.device) -> None:
+    print("\n".join(describe(est, cfg, device)), file=sys.stderr, flush=True)
+
