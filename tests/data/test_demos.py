@@ -28,33 +28,64 @@ def test_ou_noise_is_stationary_with_the_given_std():
 
 
 @pytest.mark.parametrize("task", list(TASKS))
-def test_pss_demos_smoke(task, tmp_path, capsys):
+def test_pss_demos_meets_every_operators_quota(task, tmp_path, capsys):
     out = tmp_path / task
     rc = main(["demos", "--task", task, "--out", str(out), "--episodes", "2", "--no-progress"])
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["demonstrations"] == 2
-    assert {"better_1", "worse_2"} <= set(summary["operators"])
+    # 2 demos over 6 operators in order: quotas 1, 1, 0, 0, 0, 0
+    quota = {op.name: int(i < 2) for i, op in enumerate(OPERATORS)}
+    log = [json.loads(x) for x in open(out / ".parts" / "attempts.jsonl")]
+    for name, q in quota.items():
+        per = summary["operators"][name]
+        assert per["successes"] == q, name
+        assert sum(r["success"] for r in log if r["operator"] == name) == q, name
+        if q == 0:
+            assert per["attempts"] == 0, name  # a filled (or empty) quota takes no turns
+    assert summary["attempts"] == len(log)
     ds = load_dataset(out, val_split=0)
     assert ds.train.n_traj == 2 and ds.obs_dim == TASKS[task].obs_dim
-    assert (out / "demos.json").exists() and (out / "normalization.npz").exists()
+    lengths = sorted(r["length"] for r in log if r["success"])
+    assert sorted(ds.train.traj_lengths.tolist()) == lengths
 
 
-def test_demos_resume_and_reproduce(tmp_path):
-    cfg = DemosConfig(task="fetch-push", out=tmp_path / "a", episodes=6, progress=False, seed=4)
-    s1 = collect_demos(cfg)
-    s2 = collect_demos(cfg)  # rerun: nothing new to do, same result
-    assert s1 == s2
-    s3 = collect_demos(
-        DemosConfig(task="fetch-push", out=tmp_path / "b", episodes=6, progress=False, seed=4)
-    )
-    a = np.load(tmp_path / "a" / "train.npz")["actions"]
-    b = np.load(tmp_path / "b" / "train.npz")["actions"]
-    np.testing.assert_array_equal(a, b)
-    assert s3["attempts"] == s1["attempts"]
+def test_demos_killed_midway_resume_to_the_uninterrupted_result(tmp_path, monkeypatch):
+    import pss.scripted.collect as collect
+
+    cfg = dict(task="fetch-push", episodes=6, progress=False, seed=4)
+    full = collect_demos(DemosConfig(out=tmp_path / "full", **cfg))
+    real = collect.run_episode
+    calls = {"n": 0}
+
+    def dying(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(collect, "run_episode", dying)
+    with pytest.raises(KeyboardInterrupt):
+        collect_demos(DemosConfig(out=tmp_path / "part", **cfg))
+    monkeypatch.setattr(collect, "run_episode", real)
+    done_before = len(open(tmp_path / "part" / ".parts" / "attempts.jsonl").readlines())
+    assert done_before == 3
+    resumed = {"n": 0}
+
+    def counting(*a, **k):
+        resumed["n"] += 1
+        return real(*a, **k)
+
+    monkeypatch.setattr(collect, "run_episode", counting)
+    part = collect_demos(DemosConfig(out=tmp_path / "part", **cfg))
+    assert resumed["n"] == full["attempts"] - 3  # the resumed run only did what was left
+    log = [json.loads(x)["attempt"] for x in open(tmp_path / "part" / ".parts" / "attempts.jsonl")]
+    assert sorted(log) == list(range(full["attempts"]))  # no attempt counted twice
+    assert part == full
+    for key in ("states", "actions", "traj_lengths"):
+        np.testing.assert_array_equal(
+            np.load(tmp_path / "part" / "train.npz")[key], np.load(tmp_path / "full" / "train.npz")[key]
+        )
     from pss.errors import PSSError
 
     with pytest.raises(PSSError, match="different settings"):
-        collect_demos(
-            DemosConfig(task="fetch-push", out=tmp_path / "a", episodes=7, progress=False, seed=4)
-        )
+        collect_demos(DemosConfig(out=tmp_path / "full", **{**cfg, "episodes": 7}))

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pss.data.normalization import Normalization
-from pss.envs import TASKS, ChunkEnv, make_env, task_spec
+from pss.envs import TASKS, ChunkEnv, TaskEnv, TaskSpec, make_env, task_spec
 from pss.envs.vector import episode_ends, final_observations, info_field, make_vector_env
 from pss.errors import PSSError
 
@@ -53,15 +53,100 @@ def test_robomimic_observation_order_and_relative_pose_after_reset():
     env.close()
 
 
-def test_truncation_and_end_on_success():
-    env = make_env("fetch-pick-place", horizon=5)
+class Scripted(TaskEnv):
+    """A TaskEnv whose simulator succeeds from step ``success_at`` on: raw obs = [t, a_0]."""
+
+    def __init__(self, success_at=3, **kw):
+        super().__init__(TaskSpec("scripted", 2, 2, 8, "test", "none", "none"), **kw)
+        self.success_at = success_at
+
+    def _reset_raw(self, seed):
+        self.t = 0
+        return np.zeros(2)
+
+    def _step_raw(self, action):
+        self.t += 1
+        return np.array([self.t, action[0]]), self.t >= self.success_at
+
+
+def test_end_on_success_terminates_at_the_first_success():
+    env = Scripted(end_on_success=True)
     env.reset(seed=0)
-    for _t in range(5):
-        _, r, term, trunc, info = env.step(np.zeros(4))
-    assert trunc and not term and info["is_success"] in (True, False)
-    # never-ending option: a success does not terminate
-    env2 = make_env("fetch-push", end_on_success=False)
-    assert env2.end_on_success is False
+    out = [env.step(np.zeros(2))[1:4] for _ in range(3)]
+    assert out == [(0.0, False, False), (0.0, False, False), (1.0, True, False)]
+
+
+def test_without_end_on_success_the_episode_runs_to_the_time_limit():
+    """DSRL's rule, which every preset trains with: success never terminates; the reward stays
+    1 while success holds; the episode ends by truncation at the horizon (8)."""
+    env = ChunkEnv(Scripted(end_on_success=False), 4)
+    env.reset(seed=0)
+    _, r1, term1, trunc1, info1 = env.step(np.zeros((4, 2)))
+    assert (r1, term1, trunc1, info1["steps"], info1["is_success"]) == (2.0, False, False, 4, True)
+    _, r2, term2, trunc2, info2 = env.step(np.zeros((4, 2)))
+    assert (r2, term2, trunc2, info2["steps"]) == (4.0, False, True, 4)
+    fetch = make_env("fetch-pick-place", horizon=5)  # a real task: truncation, never termination
+    fetch.reset(seed=0)
+    ends = [fetch.step(np.zeros(4))[2:4] for _ in range(5)]
+    assert ends[-1] == (False, True) and not any(t for t, _ in ends)
+
+
+def test_normalized_and_raw_envs_step_identically_under_unnormalize_action():
+    n = Normalization(-np.ones(28) * 3, np.ones(28) * 2, -np.r_[0.8, 0.5, 0.6, 0.9], np.r_[0.6, 0.7, 0.2, 0.9])
+    env, raw = make_env("fetch-push", normalization=n), make_env("fetch-push")
+    obs, _ = env.reset(seed=5)
+    robs, _ = raw.reset(seed=5)
+    rng = np.random.default_rng(0)
+    for _ in range(15):
+        a = rng.uniform(-1, 1, 4)
+        obs, r, *_ = env.step(a)
+        robs, rr, *_ = raw.step(n.unnormalize_action(a))
+        np.testing.assert_allclose(obs, n.normalize_obs(robs), atol=1e-5)
+        assert r == rr
+    assert np.abs(robs[:3] - raw.reset(seed=5)[0][:3]).max() > 1e-3  # the actions moved the arm
+
+
+def _quat_to_mat(q):
+    """Rotation matrix of a quaternion in robosuite's xyzw order (numpy, independent of robosuite)."""
+    x, y, z, w = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _observations(task, seed, n=6):
+    env = make_env(task)
+    obs = [env.reset(seed=seed)[0]]
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        obs.append(env.step(np.r_[rng.uniform(-0.5, 0.5, 6), 1.0])[0])
+    env.close()
+    return obs
+
+
+def test_lift_relative_block_is_eef_minus_cube_as_in_robosuite_141():
+    """robosuite 1.4.1 (MH low_dim_v141, DPPO's checkpoints): gripper_to_cube_pos = eef - cube.
+    robosuite 1.5.2 flips it; the env must emit 1.4.1's sign."""
+    for obs in _observations("robomimic-lift", 2):
+        eef, cube, rel = obs[0:3], obs[9:12], obs[16:19]
+        np.testing.assert_allclose(rel, eef - cube, atol=1e-6)
+        assert np.abs(rel).max() > 1e-3
+
+
+@pytest.mark.parametrize("task", ["robomimic-can", "robomimic-square"])
+def test_can_and_square_relative_pose_is_the_object_in_the_gripper_frame(task):
+    """object = [pos, quat, rel_pos, rel_quat]: rel_pos = R_eef^T (p_obj - p_eef) and
+    R(rel_quat) = R_eef^T R_obj, with the eef frame at the grip site position and the hand
+    body's orientation (robot0_eef_quat), the same in robosuite 1.4.1 and 1.5.2."""
+    for obs in _observations(task, 4):
+        p_eef, R_eef = obs[0:3], _quat_to_mat(obs[3:7])
+        p_obj, R_obj = obs[9:12], _quat_to_mat(obs[12:16])
+        np.testing.assert_allclose(obs[16:19], R_eef.T @ (p_obj - p_eef), atol=1e-5)
+        np.testing.assert_allclose(_quat_to_mat(obs[19:23]), R_eef.T @ R_obj, atol=1e-5)
 
 
 def test_normalized_interface_and_bad_statistics():

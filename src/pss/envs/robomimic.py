@@ -14,7 +14,10 @@ versions' source, README "Observations"):
   object-to-gripper relative pose), because robosuite 1.5's ``object-state`` reverses it;
 - Lift's ``gripper_to_cube_pos`` is ``eef_pos - cube_pos`` as in 1.4.1; robosuite 1.5.2 computes
   ``cube_pos - eef_pos``, so the three entries are recomputed here;
-- the observation right after ``reset`` is recomputed so the relative entries are not zero.
+- Can's and Square's object-in-gripper pose is recomputed from the current object and gripper
+  poses with robosuite's own transforms, as 1.4.1 did: 1.5.2 evaluates its relative sensors
+  before the object's pose sensors, so its relative pose is one control step stale;
+- the observation right after ``reset`` is recomputed so no relative entry is zero.
 """
 
 from __future__ import annotations
@@ -85,12 +88,28 @@ class RoboMimicEnv(TaskEnv):
             **spec.kwargs,
         )
         self._keys = ROBOT_KEYS + OBJECT_KEYS[spec.sim_name]
+        from robosuite.utils import transform_utils
+
+        self._T = transform_utils
         self._od: dict[str, np.ndarray] = {}
 
     def _flat(self, od: dict[str, np.ndarray]) -> np.ndarray:
-        if "gripper_to_cube_pos" in od:  # Lift: 1.4.1's sign (robosuite 1.5.2 flips it)
-            od = dict(od)
-            od["gripper_to_cube_pos"] = np.asarray(od["robot0_eef_pos"]) - np.asarray(od["cube_pos"])
+        od = dict(od)
+        eef_pos, eef_quat = np.asarray(od["robot0_eef_pos"]), np.asarray(od["robot0_eef_quat"])
+        if self.task.sim_name == "Lift":  # 1.4.1's sign (robosuite 1.5.2 flips it)
+            od["gripper_to_cube_pos"] = eef_pos - np.asarray(od["cube_pos"])
+        else:
+            # The object's pose in the gripper frame, from this step's poses, as robosuite 1.4.1
+            # computed it. robosuite 1.5.2 evaluates the relative sensors before the object's
+            # own pose sensors, so its relative pose lags the object by one control step.
+            obj = OBJECT_KEYS[self.task.sim_name][0][: -len("_pos")]
+            rel_pos, rel_quat = self._T.mat2pose(
+                self._T.pose_in_A_to_pose_in_B(
+                    self._T.pose2mat((od[f"{obj}_pos"], od[f"{obj}_quat"])),
+                    self._T.pose_inv(self._T.pose2mat((eef_pos, eef_quat))),
+                )
+            )
+            od[f"{obj}_to_robot0_eef_pos"], od[f"{obj}_to_robot0_eef_quat"] = rel_pos, rel_quat
         self._od = od
         return np.concatenate([np.asarray(od[k], dtype=np.float64).reshape(-1) for k in self._keys])
 
