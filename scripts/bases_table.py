@@ -28,6 +28,7 @@ for ev in sorted(Path("outputs/bases").glob("*/eval.json")):
         f"`pss eval --checkpoint {run}/best.pt --task {task} --episodes {e['episodes']}` |"
     )
 
+
 def key(row: str) -> tuple[str, str]:
     cells = [c.strip() for c in row.strip("|").split("|")]
     return cells[0], cells[1]

@@ -27,10 +27,22 @@ def test_builtin_base_evaluates_with_only_the_task(family, capsys):
     ]
     if family == "flow":
         args += ["--family", "flow"]
-    assert main(args) == 0
+    assert main(args + ["--seed", "3"]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["episodes"] == 4 and 0 <= res["ci_low"] <= res["success_rate"] <= res["ci_high"] <= 1
-    assert res["family"] == family and res["env_steps"] > 0
+    # the command evaluates the shipped base of that family with its prior noise: the same
+    # numbers as evaluate() on that checkpoint with the same seeds
+    from pss.experiments.evaluate import evaluate, generator_policy
+    from pss.generators import load_generator
+    from pss.generators.checkpoint import file_hash
+
+    ck = bases_dir() / f"fetch-pick-place_{family}.pt"
+    gen = load_generator(ck)
+    ref = evaluate(
+        "fetch-pick-place", generator_policy(gen, 3), 4, gen.normalization, 4, 2, 3, progress=False
+    )
+    for key in ("successes", "env_steps", "mean_length", "ci_low", "ci_high"):
+        assert res[key] == getattr(ref, key), key
+    assert res["family"] == family and res["checkpoint_hash"] == file_hash(ck)
 
 
 def test_checkpoint_for_another_task_is_refused(capsys):
@@ -63,4 +75,8 @@ def test_dppo_checkpoint_evaluates_on_robomimic_lift(dppo_fixtures, capsys):
     ]
     assert main(args) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["task"] == "robomimic-lift" and res["episodes"] == 1 and res["env_steps"] > 0
+    assert res["task"] == "robomimic-lift" and res["env_steps"] >= 4  # at least one chunk
+    from pss.generators.checkpoint import file_hash
+
+    assert res["checkpoint_hash"] == file_hash(dppo_fixtures / "lift_state_5000.pt")
+    assert res["family"] == "diffusion"

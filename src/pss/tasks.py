@@ -106,5 +106,3 @@ def task_spec(name: str) -> TaskSpec:
     if key not in TASKS:
         raise PSSError(f"unknown task '{name}'; known tasks: {', '.join(TASKS)}")
     return TASKS[key]
-
-

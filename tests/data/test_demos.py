@@ -7,9 +7,9 @@ import pytest
 
 from pss.cli import main
 from pss.data.npz import load_dataset
+from pss.envs import TASKS
 from pss.scripted.collect import DemosConfig, collect_demos
 from pss.scripted.operators import OPERATORS, OUNoise
-from pss.envs import TASKS
 
 pytest.importorskip("robosuite", reason="needs the robomimic extra (robosuite)")
 pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")
@@ -83,7 +83,8 @@ def test_demos_killed_midway_resume_to_the_uninterrupted_result(tmp_path, monkey
     assert part == full
     for key in ("states", "actions", "traj_lengths"):
         np.testing.assert_array_equal(
-            np.load(tmp_path / "part" / "train.npz")[key], np.load(tmp_path / "full" / "train.npz")[key]
+            np.load(tmp_path / "part" / "train.npz")[key],
+            np.load(tmp_path / "full" / "train.npz")[key],
         )
     from pss.errors import PSSError
 

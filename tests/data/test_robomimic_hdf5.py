@@ -44,23 +44,58 @@ def write_robomimic(path, n_demos=5, obj_dim=10, env_name="Lift", drop=None, mas
     return path
 
 
-def test_conversion_writes_dppo_layout(tmp_path):
+def _raw_from_file(src):
+    """Observations (in RoboMimic's order) and actions of every demo, read with h5py only."""
+    with h5py.File(src) as f:
+        demos = sorted(f["data"], key=lambda n: int(n.split("_")[1]))
+        obs = [
+            np.concatenate(
+                [
+                    f[f"data/{d}/obs/{k}"][()]
+                    for k in ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
+                ],
+                1,
+            )
+            for d in demos
+        ]
+        act = [f[f"data/{d}/actions"][()] for d in demos]
+    return obs, act
+
+
+def test_conversion_keeps_every_demo_and_its_statistics_come_from_the_file(tmp_path):
     src = write_robomimic(tmp_path / "lift.hdf5")
     s = convert_robomimic(ConvertConfig(file=src, task="lift", out=tmp_path / "out"))
-    assert s["demonstrations"] == 5 and s["val_demos"] == 1
-    tr, va = load_npz(tmp_path / "out/train.npz"), load_npz(tmp_path / "out/val.npz")
-    assert tr.obs_dim == 19 and tr.action_dim == 7 and tr.n_traj == 4 and va.n_traj == 1
+    # DPPO's pipeline (and the paper's 300 MH demos): all demos train, the mask is not used
+    assert (s["demonstrations"], s["train_demos"], s["val_demos"]) == (5, 5, 0)
+    assert not (tmp_path / "out" / "val.npz").exists()
+    tr = load_npz(tmp_path / "out/train.npz")
+    obs, act = _raw_from_file(src)
+    obs_all, A = np.concatenate(obs), np.concatenate(act)
     norm = np.load(tmp_path / "out/normalization.npz")
     assert set(norm.files) == {"obs_min", "obs_max", "action_min", "action_max"}
-    # statistics from +/-inf: every observation is negative, so obs_max must be negative too
+    # min/max of all 19 columns, straight from the file (every observation is negative, so a
+    # statistic started from 0 instead of +/-inf would show here)
+    np.testing.assert_allclose(norm["obs_min"], obs_all.min(0), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(norm["obs_max"], obs_all.max(0), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(norm["action_min"], A.min(0), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(norm["action_max"], A.max(0), rtol=0, atol=1e-12)
     assert np.all(norm["obs_max"] < 0)
-    both = np.concatenate([tr.states, va.states])
-    assert both.min() >= -1 - 1e-6 and both.max() <= 1 + 1e-6
-    # observation order: eef_pos first
-    with h5py.File(src) as f:
-        raw0 = f["data/demo_0/obs/robot0_eef_pos"][0]
-    lo, hi = norm["obs_min"][:3], norm["obs_max"][:3]
-    np.testing.assert_allclose(tr.states[0, :3], 2 * (raw0 - lo) / (hi - lo + 1e-6) - 1, atol=1e-5)
+    # every column, in order, in DPPO's map 2 (x - min) / (max - min + 1e-6) - 1
+    expected = 2 * (obs_all - obs_all.min(0)) / (obs_all.max(0) - obs_all.min(0) + 1e-6) - 1
+    np.testing.assert_allclose(tr.states, expected, atol=1e-5)
+    np.testing.assert_allclose(
+        tr.actions, 2 * (A - A.min(0)) / (A.max(0) - A.min(0) + 1e-6) - 1, atol=1e-5
+    )
+    assert tr.traj_lengths.tolist() == [len(a) for a in act]
+
+
+def test_the_mask_split_is_an_option(tmp_path):
+    src = write_robomimic(tmp_path / "lift.hdf5")
+    s = convert_robomimic(ConvertConfig(file=src, task="lift", out=tmp_path / "out", use_mask=True))
+    assert (s["train_demos"], s["val_demos"]) == (4, 1)
+    va = load_npz(tmp_path / "out/val.npz")
+    _, act = _raw_from_file(src)
+    assert va.traj_lengths.tolist() == [len(act[-1])]  # mask/valid holds the last demo
 
 
 def test_missing_keys_are_listed(tmp_path):

@@ -92,7 +92,9 @@ def test_without_end_on_success_the_episode_runs_to_the_time_limit():
 
 
 def test_normalized_and_raw_envs_step_identically_under_unnormalize_action():
-    n = Normalization(-np.ones(28) * 3, np.ones(28) * 2, -np.r_[0.8, 0.5, 0.6, 0.9], np.r_[0.6, 0.7, 0.2, 0.9])
+    n = Normalization(
+        -np.ones(28) * 3, np.ones(28) * 2, -np.r_[0.8, 0.5, 0.6, 0.9], np.r_[0.6, 0.7, 0.2, 0.9]
+    )
     env, raw = make_env("fetch-push", normalization=n), make_env("fetch-push")
     obs, _ = env.reset(seed=5)
     robs, _ = raw.reset(seed=5)

@@ -99,14 +99,25 @@ def test_run_folder_layout_and_eval_run(small_run, capsys):
         assert (out / name).exists(), name
     assert (out / "tb").is_dir()
     rows = list(csv.DictReader(open(out / "evals.csv")))
-    assert rows[0].keys() >= {"env_steps", "success_rate", "n_episodes", "ci_low", "ci_high", "wall_s"}
+    assert rows[0].keys() >= {
+        "env_steps",
+        "success_rate",
+        "n_episodes",
+        "ci_low",
+        "ci_high",
+        "wall_s",
+    }
     steps = [int(r["env_steps"]) for r in rows]
-    assert steps[0] == 0 and 160 <= steps[1] < 160 + 8  # evaluated at the first vector step past 160
+    assert (
+        steps[0] == 0 and 160 <= steps[1] < 160 + 8
+    )  # evaluated at the first vector step past 160
     assert all(int(r["n_episodes"]) == 4 for r in rows)
     import json
 
     # the run's actor after 160 steps, evaluated again: the counters come from the checkpoint
-    assert main(["eval", str(out), "--episodes", "3", "--n-envs", "2", "--json", "--no-progress"]) == 0
+    assert (
+        main(["eval", str(out), "--episodes", "3", "--n-envs", "2", "--json", "--no-progress"]) == 0
+    )
     res = json.loads(capsys.readouterr().out)
     assert res["actor_env_steps"] == steps[1] and res["successes"] <= 3
     assert res["env_steps"] >= 3 * 4  # at least one chunk per episode
@@ -211,7 +222,12 @@ def test_paper_presets_state_the_papers_numbers(name):
     assert cfg.bound == (1.0 if (family, task, mode) == ("flow", "square", "pss") else 1.5)
     assert (cfg.sac.init_temperature, cfg.sac.target_entropy) == (1.0, 0.0)
     assert (cfg.sac.activation, cfg.sac.layernorm, cfg.sac.batch_size) == ("Tanh", True, 256)
-    assert (cfg.sac.actor_lr, cfg.sac.critic_lr, cfg.sac.alpha_lr, cfg.sac.tau) == (3e-4, 3e-4, 3e-4, 0.005)
+    assert (cfg.sac.actor_lr, cfg.sac.critic_lr, cfg.sac.alpha_lr, cfg.sac.tau) == (
+        3e-4,
+        3e-4,
+        3e-4,
+        0.005,
+    )
     assert cfg.end_on_success is False and cfg.updates_per_transition is None
     if cpu:
         assert cfg.sac.hidden == (256, 256, 256) and cfg.updates_per_vector_step == 8.0
@@ -248,7 +264,15 @@ def test_train_help_states_the_update_unit(capsys):
 def test_estimate_only_prints_the_cost_and_suggests_the_cpu_variant(tmp_path, capsys):
     pytest.importorskip("robosuite", reason="needs the robomimic extra (robosuite)")
     ck, _ = _tiny_checkpoint(tmp_path, "robomimic-can", "diffusion")
-    args = ["train", "diffusion-can-pss", "--checkpoint", str(ck), "--estimate-only", "--device", "cpu"]
+    args = [
+        "train",
+        "diffusion-can-pss",
+        "--checkpoint",
+        str(ck),
+        "--estimate-only",
+        "--device",
+        "cpu",
+    ]
     assert main(args + ["--run-dir", str(tmp_path / "r")]) == 0
     err = " ".join(capsys.readouterr().err.split())
     # 2M env steps / (4 envs x H 4) = 125,000 vector steps; (125,000 - 1,500) x 20 = 2,470,000
@@ -261,7 +285,13 @@ def test_estimate_only_prints_the_cost_and_suggests_the_cpu_variant(tmp_path, ca
 
 # What differs between presets in code: the task (simulator), the family (sampler), the mode
 # (latent map) and the bound; these five runs cover each value at least once.
-SMOKE = ["diffusion-lift-pss", "flow-lift-full", "diffusion-can-full", "flow-square-pss", "diffusion-square-full-cpu"]
+SMOKE = [
+    "diffusion-lift-pss",
+    "flow-lift-full",
+    "diffusion-can-full",
+    "flow-square-pss",
+    "diffusion-square-full-cpu",
+]
 
 
 @pytest.mark.slow
@@ -271,10 +301,31 @@ def test_presets_run_end_to_end(name, tmp_path):
     cfg = preset(name)
     ck, basis = _tiny_checkpoint(tmp_path, cfg.task, cfg.family)
     args = [
-        "train", name, "--checkpoint", str(ck), "--total-env-steps", "120", "--n-envs", "1",
-        "--warmup-steps", "10", "--updates-per-vector-step", "2", "--sac.hidden", "16", "16",
-        "--no-eval-at-start", "--eval-every", "1000000", "--run-dir", str(tmp_path / name),
-        "--log-every", "40", "--no-progress", "--device", "cpu",
+        "train",
+        name,
+        "--checkpoint",
+        str(ck),
+        "--total-env-steps",
+        "120",
+        "--n-envs",
+        "1",
+        "--warmup-steps",
+        "10",
+        "--updates-per-vector-step",
+        "2",
+        "--sac.hidden",
+        "16",
+        "16",
+        "--no-eval-at-start",
+        "--eval-every",
+        "1000000",
+        "--run-dir",
+        str(tmp_path / name),
+        "--log-every",
+        "40",
+        "--no-progress",
+        "--device",
+        "cpu",
     ]
     if cfg.mode == "pss":
         args += ["--basis-file", str(basis)]

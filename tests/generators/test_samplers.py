@@ -85,6 +85,28 @@ def test_euler_constant_velocity_is_exact():
     torch.testing.assert_close(out, (w + c).clamp(-1, 1), atol=1e-6, rtol=0)
 
 
+def test_euler_steps_at_every_time():
+    """x_{i+1} = x_i + dt v(x_i, tau_i) with tau_i = i / 8, checked at every step: a velocity
+    that depends on time makes the sum wrong if any step uses the wrong time or step size."""
+    c = torch.linspace(-0.5, 0.5, 12)
+    calls = []
+
+    def v(x, k, o, t):
+        calls.append((k, float(t), x.clone()))
+        return c * 2 * float(t) + 0.1 * x  # depends on the time and on the state
+
+    g = gen_of("flow", v)
+    w = torch.randn(3, 12, generator=torch.Generator().manual_seed(0)) * 0.2
+    out = g.decode(torch.zeros(3, 5), w).reshape(3, 12)
+    assert [k for k, _, _ in calls] == list(range(8))
+    assert [t for _, t, _ in calls] == pytest.approx([i / 8 for i in range(8)])
+    x = w.clone()
+    for i, (_, _, seen) in enumerate(calls):
+        torch.testing.assert_close(seen, x, atol=1e-6, rtol=0)  # the state handed to step i
+        x = x + (1 / 8) * (c * 2 * (i / 8) + 0.1 * x)
+    torch.testing.assert_close(out, x.clamp(-1, 1), atol=1e-6, rtol=0)
+
+
 def test_euler_point_mass_velocity_reaches_target():
     # On the linear path the optimal velocity (a - x_tau) / (1 - tau) is the constant a - w.
     target = torch.linspace(-0.8, 0.8, 12)

@@ -119,7 +119,9 @@ def test_replay_ring_buffer_and_save_load(tmp_path):
 def _unit_box_samples(sac, n, seed=0):
     """Actions of the actor's own ``sample()`` mapped back to the unit box, with its log pi."""
     with torch.no_grad():
-        a, logp = sac.actor.sample(torch.zeros(n, sac.obs_dim), generator=torch.Generator().manual_seed(seed))
+        a, logp = sac.actor.sample(
+            torch.zeros(n, sac.obs_dim), generator=torch.Generator().manual_seed(seed)
+        )
     return a / sac.bound, logp
 
 
@@ -144,7 +146,9 @@ def test_sample_log_prob_is_a_density_of_the_unit_box_action():
     centre = 0.5 * (edges[1:] + edges[:-1])
     u = torch.atanh(centre)
     std = math.exp(-0.3)
-    closed = torch.exp(-0.5 * ((u - 0.4) / std) ** 2) / (std * math.sqrt(2 * math.pi)) / (1 - centre**2)
+    closed = (
+        torch.exp(-0.5 * ((u - 0.4) / std) ** 2) / (std * math.sqrt(2 * math.pi)) / (1 - centre**2)
+    )
     torch.testing.assert_close(hist.float(), closed.float(), atol=0.03, rtol=0.03)
 
 

@@ -9,7 +9,7 @@ Expected layout (robomimic's)::
     data/demo_<i>/actions      [T, 7]
     data/demo_<i>/rewards      [T]         (zeros when absent)
     data/demo_<i>/dones        [T]         (optional)
-    mask/train, mask/valid     demo names  (optional; used for the validation split)
+    mask/train, mask/valid     demo names  (optional; --use-mask holds mask/valid out as val.npz)
 
 Demos are taken in increasing index order; observations are concatenated in RoboMimic's order.
 """
@@ -41,9 +41,10 @@ class ConvertConfig:
     out: Path
     """Output folder for train.npz, val.npz (when split) and normalization.npz."""
     val_split: float = 0.0
-    """Fraction of demos held out as val.npz when the file has no mask/valid (DPPO default 0)."""
-    use_mask: bool = True
-    """Use the file's mask/valid demo list for the validation split when present."""
+    """Fraction of demos held out as val.npz (DPPO's pipeline: 0, every demo trains)."""
+    use_mask: bool = False
+    """Hold out the file's mask/valid demos as val.npz (off by default: DPPO, and the paper,
+    train on all 300 MH demos; the mask would move about 30 of them out of training)."""
     max_episodes: int = 0
     """Keep only the first N demos (0 = all)."""
     seed: int = 0

@@ -15,6 +15,7 @@ from pss.tasks import ALIASES, TASKS, TaskSpec, task_spec
 
 __all__ = ["ALIASES", "TASKS", "TaskSpec", "make_env", "register_gymnasium", "task_spec"]
 
+
 def make_env(
     task: str,
     normalization: Normalization | None = None,

@@ -6,11 +6,11 @@ from pathlib import Path
 
 import torch
 
-from pss.tasks import task_spec
 from pss.errors import PSSError
 from pss.generators.checkpoint import load_generator
 from pss.generators.policy import MLPGenerator
 from pss.generators.zoo import builtin_checkpoint
+from pss.tasks import task_spec
 
 
 def load_frozen_base(

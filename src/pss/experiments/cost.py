@@ -124,7 +124,9 @@ def estimate_cost(
     own = venv is None
     try:
         if own:
-            venv = make_vector_env(cfg.task, 1, gen.normalization, chunk_horizon=H, asynchronous=False)
+            venv = make_vector_env(
+                cfg.task, 1, gen.normalization, chunk_horizon=H, asynchronous=False
+            )
         vs = _time_vector_steps(gen, venv)
         n_eval = venv.num_envs
     finally:
@@ -188,4 +190,3 @@ def describe(est: CostEstimate, cfg, device: torch.device) -> list[str]:
 
 def print_estimate(est: CostEstimate, cfg, device: torch.device) -> None:
     print("\n".join(describe(est, cfg, device)), file=sys.stderr, flush=True)
-

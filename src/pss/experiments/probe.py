@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pss.tasks import task_spec
 from pss.envs.vector import episode_ends, make_vector_env
 from pss.errors import PSSError
 from pss.experiments.plots import plot_spectrum
 from pss.generators.policy import MLPGenerator
 from pss.steering.basis import BasisKind, make_basis
 from pss.steering.probe import ResponseSpectrum, response_spectrum
+from pss.tasks import task_spec
 from pss.utils.common import progress_bar, write_json
 
 

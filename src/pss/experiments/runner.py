@@ -326,8 +326,13 @@ def _truncate_evals(path: Path, env_steps: int) -> None:
     os.replace(tmp, path)
 
 
-def make_learner(cfg: TrainConfig, gen: MLPGenerator, basis: SteeringBasis | None, out: Path,
-                 device: torch.device) -> Learner:
+def make_learner(
+    cfg: TrainConfig,
+    gen: MLPGenerator,
+    basis: SteeringBasis | None,
+    out: Path,
+    device: torch.device,
+) -> Learner:
     """The run's :class:`Learner` from its config (shared with ``pss robot train``)."""
     return Learner(
         out,
@@ -347,7 +352,9 @@ def make_learner(cfg: TrainConfig, gen: MLPGenerator, basis: SteeringBasis | Non
 def _eval_seeds(cfg: TrainConfig, index: int) -> tuple[int, int]:
     """(episode seed, policy seed) of the ``index``-th evaluation: the same episodes for every
     condition run with the same seed, so PSS and full latent are scored on identical starts."""
-    return derive_seed(cfg.seed, "eval-episodes", index), derive_seed(cfg.seed, "eval-policy", index)
+    return derive_seed(cfg.seed, "eval-episodes", index), derive_seed(
+        cfg.seed, "eval-policy", index
+    )
 
 
 # ------------------------------------------------------------------------------------ train
@@ -424,7 +431,9 @@ def train(cfg: TrainConfig) -> Path:
         )
 
         def eval_progress(done: int, total: int, successes: int) -> None:
-            bar.set_postfix_str(f"eval {done}/{total} episodes, success {successes / max(done, 1):.2f}")
+            bar.set_postfix_str(
+                f"eval {done}/{total} episodes, success {successes / max(done, 1):.2f}"
+            )
             bar.update(0)  # a redraw, rate-limited by the bar's mininterval
 
         def run_eval(policy, index: int) -> EvalResult:
@@ -456,7 +465,9 @@ def train(cfg: TrainConfig) -> Path:
                     "base",
                     {"eval/base_success_rate": read_json(out / "base_eval.json")["success_rate"]},
                 )
-            ent = learner.sac.entropy_estimate(torch.as_tensor(obs, dtype=torch.float32, device=device))
+            ent = learner.sac.entropy_estimate(
+                torch.as_tensor(obs, dtype=torch.float32, device=device)
+            )
             learner.write(
                 "init",
                 {

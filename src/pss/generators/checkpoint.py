@@ -20,11 +20,11 @@ from typing import Any
 import torch
 
 from pss.data.normalization import Normalization
-from pss.utils.checkpoint import CheckpointError, atomic_torch_save, safe_torch_load
 from pss.generators.config import BackboneConfig, GeneratorConfig, SamplerConfig
 from pss.generators.diffusion import DiffusionGenerator
 from pss.generators.flow import FlowGenerator
 from pss.generators.policy import MLPGenerator, build_network
+from pss.utils.checkpoint import CheckpointError, atomic_torch_save, safe_torch_load
 
 FORMAT = "pss-generator"
 FORMAT_VERSION = 1

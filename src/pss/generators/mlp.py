@@ -29,6 +29,7 @@ from torch import Tensor, nn
 
 from pss.utils.nn import activation
 
+
 class SinusoidalPosEmb(nn.Module):
     """``t [B] -> [B, dim]``: ``cat(sin(t f), cos(t f))``, ``f_i = exp(-i ln(10^4) / (dim/2 - 1))``."""
 

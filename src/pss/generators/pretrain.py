@@ -33,7 +33,6 @@ import pss
 from pss.data.npz import Dataset, WindowBatches, load_dataset
 from pss.errors import PSSError
 from pss.generators.checkpoint import make_generator, save_generator
-from pss.utils.checkpoint import atomic_torch_save, safe_torch_load
 from pss.generators.config import (
     BackboneConfig,
     Family,
@@ -42,6 +41,7 @@ from pss.generators.config import (
     architecture,
 )
 from pss.generators.policy import MLPGenerator
+from pss.utils.checkpoint import atomic_torch_save, safe_torch_load
 from pss.utils.common import (
     JsonlLog,
     git_revision,

@@ -315,7 +315,12 @@ class ActorPolicy:
         seed: int,
         deterministic: bool = False,
     ) -> None:
-        self.actor, self.gen, self.bound, self.deterministic = actor, gen, float(bound), deterministic
+        self.actor, self.gen, self.bound, self.deterministic = (
+            actor,
+            gen,
+            float(bound),
+            deterministic,
+        )
         self.latent = LatentMap(gen, basis, derive_seed(seed, "complement"))
         self.device = next(actor.parameters()).device
         self.g = torch.Generator(device=self.device).manual_seed(derive_seed(seed, "actor"))

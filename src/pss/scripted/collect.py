@@ -21,11 +21,11 @@ import numpy as np
 
 from pss.data.normalization import Normalization
 from pss.data.npz import Trajectories, save_npz
+from pss.envs.registry import make_env
+from pss.errors import PSSError
 from pss.scripted.base import Expert
 from pss.scripted.operators import OPERATORS, Operator, operator
-from pss.envs.registry import make_env
 from pss.tasks import task_spec
-from pss.errors import PSSError
 from pss.utils.common import progress_bar, write_json
 
 

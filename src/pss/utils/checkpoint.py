@@ -43,7 +43,9 @@ def safe_torch_load(
     if not path.is_file():
         raise CheckpointError(f"{what} '{path}' does not exist")
     if path.stat().st_size == 0:
-        raise CheckpointError(f"{what} '{path}' is empty (0 bytes); expected a file written by torch.save")
+        raise CheckpointError(
+            f"{what} '{path}' is empty (0 bytes); expected a file written by torch.save"
+        )
     try:
         obj = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as e:
@@ -57,7 +59,9 @@ def safe_torch_load(
             f"{what} '{path}' is not a torch checkpoint (expected a file written by torch.save)"
         ) from None
     except (RuntimeError, EOFError, OSError, ValueError) as e:
-        reason = "truncated or corrupt" if "zip" in str(e) or isinstance(e, EOFError) else "unreadable"
+        reason = (
+            "truncated or corrupt" if "zip" in str(e) or isinstance(e, EOFError) else "unreadable"
+        )
         raise CheckpointError(
             f"{what} '{path}' is {reason} ({type(e).__name__}); expected a complete file written "
             "by torch.save"

@@ -1,0 +1,70 @@
+"""evaluate() on scripted vector envs: exact successes, lengths and env steps, and the
+per-worker quotas that keep short (successful) episodes from biasing the estimate."""
+
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+from pss.envs.base import ChunkEnv, TaskEnv
+from pss.experiments.evaluate import evaluate
+from pss.experiments.metrics import wilson_interval
+from pss.tasks import TaskSpec
+
+
+class Fixed(TaskEnv):
+    """Succeeds at step ``success_at`` (or never, if None); time limit ``limit``."""
+
+    def __init__(self, success_at, limit=12):
+        super().__init__(
+            TaskSpec("fixed", 1, 1, limit, "test", "none", "none"), end_on_success=True
+        )
+        self.success_at = success_at
+
+    def _reset_raw(self, seed):
+        self.t = 0
+        return np.zeros(1)
+
+    def _step_raw(self, action):
+        self.t += 1
+        return np.array([self.t]), self.success_at is not None and self.t >= self.success_at
+
+
+def venv_of(*success_at):
+    fns = [lambda s=s: ChunkEnv(Fixed(s), 4) for s in success_at]
+    return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+
+
+def zero_policy(obs):
+    return np.zeros((len(obs), 4, 1), np.float32)
+
+
+def test_exact_counts_with_a_quota_per_worker():
+    # worker 0 succeeds at step 2 (one chunk per episode); worker 1 never (12 steps, 3 chunks).
+    # 5 episodes -> quotas 3 and 2. "The first 5 episodes to finish" would count worker 0's quick
+    # successes several times over (success 0.8 or more); the quota gives exactly 3 / 5.
+    res = evaluate("fixed", zero_policy, 4, None, episodes=5, venv=venv_of(2, None), progress=False)
+    assert (res.episodes, res.successes, res.success_rate) == (5, 3, 0.6)
+    assert res.env_steps == 3 * 2 + 2 * 12 and res.mean_length == pytest.approx(6.0)
+    assert (res.ci_low, res.ci_high) == pytest.approx(wilson_interval(3, 5))
+    assert res.n_envs == 2
+
+
+def test_episodes_ending_inside_a_chunk_count_only_their_steps():
+    # success at step 6: the second chunk stops after 2 of its 4 actions
+    res = evaluate("fixed", zero_policy, 4, None, episodes=4, venv=venv_of(6, 6), progress=False)
+    assert (res.successes, res.env_steps, res.mean_length) == (4, 24, 6.0)
+
+
+def test_progress_callback_sees_every_counted_episode():
+    seen = []
+    evaluate(
+        "fixed",
+        zero_policy,
+        4,
+        None,
+        episodes=5,
+        venv=venv_of(2, None),
+        progress=False,
+        on_episode=lambda done, total, succ: seen.append((done, total, succ)),
+    )
+    assert [d for d, _, _ in seen] == [1, 2, 3, 4, 5] and seen[-1] == (5, 5, 3)
