@@ -34,6 +34,128 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         "q_next = q_next",
         ["tests/rl/test_sac.py::test_critic_target_subtracts_the_entropy_term_by_default"],
     ),
+    "updates-per-transition-times-envs": (
+        "src/pss/experiments/runner.py",
+        "        return self.updates_per_vector_step\n",
+        "        return self.updates_per_vector_step * self.n_envs\n",
+        [
+            "tests/experiments/test_runner.py::test_paper_presets_state_the_papers_numbers",
+            "tests/experiments/test_runner.py::test_checkpoint_holds_the_learner_state",
+            "tests/experiments/test_runner.py::test_presets_run_end_to_end",
+            "tests/experiments/test_runner.py::test_estimate_only_prints_the_cost_and_suggests_the_cpu_variant",
+        ],
+    ),
+    "lift-relative-block-in-1.5.2-sign": (
+        "src/pss/envs/robomimic.py",
+        'od["gripper_to_cube_pos"] = eef_pos - np.asarray(od["cube_pos"])',
+        'od["gripper_to_cube_pos"] = np.asarray(od["cube_pos"]) - eef_pos',
+        ["tests/envs/test_envs.py::test_lift_relative_block_is_eef_minus_cube_as_in_robosuite_141"],
+    ),
+    "can-square-relative-pose-stale": (
+        "src/pss/envs/robomimic.py",
+        "        else:\n            # The object's pose in the gripper frame",
+        "        elif False:\n            # The object's pose in the gripper frame",
+        ["tests/envs/test_envs.py::test_can_and_square_relative_pose_is_the_object_in_the_gripper_frame"],
+    ),
+    "success-always-terminates": (
+        "src/pss/envs/base.py",
+        "terminated = self._success and self.end_on_success",
+        "terminated = self._success",
+        ["tests/envs/test_envs.py::test_without_end_on_success_the_episode_runs_to_the_time_limit"],
+    ),
+    "normalized-env-ignores-action-statistics": (
+        "src/pss/envs/base.py",
+        "a = self.normalization.unnormalize_action(np.clip(a, -1.0, 1.0))",
+        "a = np.clip(a, -1.0, 1.0)",
+        ["tests/envs/test_envs.py::test_normalized_and_raw_envs_step_identically_under_unnormalize_action"],
+    ),
+    "euler-at-the-wrong-times": (
+        "src/pss/generators/flow.py",
+        "self._times = torch.arange(k, dtype=torch.float32, device=self.device) * (\n            s.flow_time_scale / k\n        )",
+        "self._times = torch.linspace(0, s.flow_time_scale, k, device=self.device)",
+        ["tests/generators/test_samplers.py::test_euler_steps_at_every_time"],
+    ),
+    "complement-at-half-scale": (
+        "src/pss/steering/latent_env.py",
+        "return action @ self._vk + eps @ self._vp",
+        "return action @ self._vk + 0.5 * eps @ self._vp",
+        ["tests/steering/test_probe_basis.py::test_latent_map_noise_is_the_prior_and_keeps_z_on_the_controlled_directions"],
+    ),
+    "workers-get-each-others-chunks": (
+        "src/pss/steering/latent_env.py",
+        "obs, reward, term, trunc, info = self.env.step(chunk_np)",
+        "obs, reward, term, trunc, info = self.env.step(chunk_np[::-1].copy())",
+        ["tests/steering/test_latent_env.py::test_worker_i_executes_the_decode_of_its_own_observation_and_noise"],
+    ),
+    "evaluation-counts-the-first-episodes-to-finish": (
+        "src/pss/experiments/evaluate.py",
+        "        while (done < quota).any():\n",
+        "        while len(lengths) < episodes:\n            quota[:] = episodes\n",
+        ["tests/experiments/test_evaluate.py::test_exact_counts_with_a_quota_per_worker"],
+    ),
+    "probe-without-perturbation": (
+        "src/pss/steering/probe.py",
+        "eye = torch.eye(d, device=gen.device) * delta",
+        "eye = torch.eye(d, device=gen.device) * 0.0",
+        ["tests/test_cli_probe.py::test_probe_cli_finds_a_known_subspace"],
+    ),
+    "statistics-from-zero": (
+        "src/pss/data/normalization.py",
+        "            hi = np.full(a.shape[1], -np.inf)",
+        "            hi = np.zeros(a.shape[1])",
+        ["tests/data/test_robomimic_hdf5.py::test_conversion_keeps_every_demo_and_its_statistics_come_from_the_file"],
+    ),
+    "convert-uses-the-mask-by-default": (
+        "src/pss/data/robomimic_hdf5.py",
+        "    use_mask: bool = False",
+        "    use_mask: bool = True",
+        ["tests/data/test_robomimic_hdf5.py::test_conversion_keeps_every_demo_and_its_statistics_come_from_the_file"],
+    ),
+    "demos-do-not-resume": (
+        "src/pss/scripted/collect.py",
+        "    if log_path.exists():\n        for line in log_path.read_text().splitlines():",
+        "    if False:\n        for line in log_path.read_text().splitlines():",
+        ["tests/data/test_demos.py::test_demos_killed_midway_resume_to_the_uninterrupted_result"],
+    ),
+    "operators-quota-off-by-one": (
+        "src/pss/scripted/collect.py",
+        "return {op.name: base + (1 if i < extra else 0) for i, op in enumerate(ops)}",
+        "return {op.name: base + (1 if i <= extra else 0) for i, op in enumerate(ops)}",
+        ["tests/data/test_demos.py::test_pss_demos_meets_every_operators_quota"],
+    ),
+    "final-window-ignores-the-horizon": (
+        "src/pss/experiments/metrics.py",
+        "r = [x for s, x in zip(steps, r, strict=True) if s <= horizon]",
+        "r = [x for s, x in zip(steps, r, strict=True)]",
+        ["tests/experiments/test_metrics.py::test_final_window_mean_with_a_reporting_horizon"],
+    ),
+    "stable-80-at-the-first-checkpoint-of-the-run": (
+        "src/pss/experiments/metrics.py",
+        "        if count == run:\n            return int(s)",
+        "        if count == 1:\n            return int(s)",
+        ["tests/experiments/test_metrics.py::test_stable_80_is_the_third_checkpoint_of_the_first_run_of_three"],
+    ),
+    "late-std-floor-instead-of-ceil": (
+        "src/pss/experiments/metrics.py",
+        "k = max(1, int(math.ceil(fraction * r.size)))",
+        "k = max(1, int(fraction * r.size))",
+        ["tests/experiments/test_metrics.py::test_late_variability_is_the_population_std_of_the_final_20_percent"],
+    ),
+    "regressions-count-the-crossing-itself": (
+        "src/pss/experiments/metrics.py",
+        "return sum(1 for y in r[i + 1 :] if y < threshold)",
+        "return sum(1 for y in r[i:] if y <= threshold)",
+        ["tests/experiments/test_metrics.py::test_post_threshold_regressions_count_drops_after_the_first_crossing"],
+    ),
+    "checkpoints-loaded-with-pickle": (
+        "src/pss/utils/checkpoint.py",
+        "obj = torch.load(path, map_location=map_location, weights_only=True)",
+        "obj = torch.load(path, map_location=map_location, weights_only=False)",
+        [
+            "tests/test_cli_checkpoints.py::test_bad_checkpoints_give_one_line",
+            "tests/experiments/test_runner.py::test_a_run_checkpoint_with_pickled_code_is_refused",
+        ],
+    ),
 }
 
 
@@ -47,14 +169,18 @@ def run(name: str) -> tuple[str, str, float]:
     try:
         f.write_text(src.replace(old, new))
         r = subprocess.run(
-            [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests],
+            [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *tests],
             cwd=ROOT,
             capture_output=True,
             text=True,
+            timeout=600,
         )
+    except subprocess.TimeoutExpired:
+        r = subprocess.CompletedProcess([], 1, "tests hung (timeout 600 s)", "")
     finally:
         f.write_text(src)
-    verdict = "caught (tests fail)" if r.returncode != 0 else "MISSED (tests pass)"
+    tail = r.stdout.strip().splitlines()[-1] if r.stdout.strip() else ""
+    verdict = ("caught: " if r.returncode != 0 else "MISSED: ") + tail.strip("= ")
     return name, verdict, time.time() - t0
 
 
