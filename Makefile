@@ -9,7 +9,7 @@ setup:
 	@scripts/bootstrap.sh fetch
 
 setup-dev:
-	@scripts/bootstrap.sh dev,robomimic,fetch
+	@scripts/bootstrap.sh dev,robomimic,fetch,ray
 
 demo: setup
 	$(PSS) demo

@@ -55,7 +55,9 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         "src/pss/envs/robomimic.py",
         "        else:\n            # The object's pose in the gripper frame",
         "        elif False:\n            # The object's pose in the gripper frame",
-        ["tests/envs/test_envs.py::test_can_and_square_relative_pose_is_the_object_in_the_gripper_frame"],
+        [
+            "tests/envs/test_envs.py::test_can_and_square_relative_pose_is_the_object_in_the_gripper_frame"
+        ],
     ),
     "success-always-terminates": (
         "src/pss/envs/base.py",
@@ -67,7 +69,9 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         "src/pss/envs/base.py",
         "a = self.normalization.unnormalize_action(np.clip(a, -1.0, 1.0))",
         "a = np.clip(a, -1.0, 1.0)",
-        ["tests/envs/test_envs.py::test_normalized_and_raw_envs_step_identically_under_unnormalize_action"],
+        [
+            "tests/envs/test_envs.py::test_normalized_and_raw_envs_step_identically_under_unnormalize_action"
+        ],
     ),
     "euler-at-the-wrong-times": (
         "src/pss/generators/flow.py",
@@ -79,13 +83,17 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         "src/pss/steering/latent_env.py",
         "return action @ self._vk + eps @ self._vp",
         "return action @ self._vk + 0.5 * eps @ self._vp",
-        ["tests/steering/test_probe_basis.py::test_latent_map_noise_is_the_prior_and_keeps_z_on_the_controlled_directions"],
+        [
+            "tests/steering/test_probe_basis.py::test_latent_map_noise_is_the_prior_and_keeps_z_on_the_controlled_directions"
+        ],
     ),
     "workers-get-each-others-chunks": (
         "src/pss/steering/latent_env.py",
         "obs, reward, term, trunc, info = self.env.step(chunk_np)",
         "obs, reward, term, trunc, info = self.env.step(chunk_np[::-1].copy())",
-        ["tests/steering/test_latent_env.py::test_worker_i_executes_the_decode_of_its_own_observation_and_noise"],
+        [
+            "tests/steering/test_latent_env.py::test_worker_i_executes_the_decode_of_its_own_observation_and_noise"
+        ],
     ),
     "evaluation-counts-the-first-episodes-to-finish": (
         "src/pss/experiments/evaluate.py",
@@ -103,13 +111,17 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         "src/pss/data/normalization.py",
         "            hi = np.full(a.shape[1], -np.inf)",
         "            hi = np.zeros(a.shape[1])",
-        ["tests/data/test_robomimic_hdf5.py::test_conversion_keeps_every_demo_and_its_statistics_come_from_the_file"],
+        [
+            "tests/data/test_robomimic_hdf5.py::test_conversion_keeps_every_demo_and_its_statistics_come_from_the_file"
+        ],
     ),
     "convert-uses-the-mask-by-default": (
         "src/pss/data/robomimic_hdf5.py",
         "    use_mask: bool = False",
         "    use_mask: bool = True",
-        ["tests/data/test_robomimic_hdf5.py::test_conversion_keeps_every_demo_and_its_statistics_come_from_the_file"],
+        [
+            "tests/data/test_robomimic_hdf5.py::test_conversion_keeps_every_demo_and_its_statistics_come_from_the_file"
+        ],
     ),
     "demos-do-not-resume": (
         "src/pss/scripted/collect.py",
@@ -133,19 +145,25 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         "src/pss/experiments/metrics.py",
         "        if count == run:\n            return int(s)",
         "        if count == 1:\n            return int(s)",
-        ["tests/experiments/test_metrics.py::test_stable_80_is_the_third_checkpoint_of_the_first_run_of_three"],
+        [
+            "tests/experiments/test_metrics.py::test_stable_80_is_the_third_checkpoint_of_the_first_run_of_three"
+        ],
     ),
     "late-std-floor-instead-of-ceil": (
         "src/pss/experiments/metrics.py",
         "k = max(1, int(math.ceil(fraction * r.size)))",
         "k = max(1, int(fraction * r.size))",
-        ["tests/experiments/test_metrics.py::test_late_variability_is_the_population_std_of_the_final_20_percent"],
+        [
+            "tests/experiments/test_metrics.py::test_late_variability_is_the_population_std_of_the_final_20_percent"
+        ],
     ),
     "regressions-count-the-crossing-itself": (
         "src/pss/experiments/metrics.py",
         "return sum(1 for y in r[i + 1 :] if y < threshold)",
         "return sum(1 for y in r[i:] if y <= threshold)",
-        ["tests/experiments/test_metrics.py::test_post_threshold_regressions_count_drops_after_the_first_crossing"],
+        [
+            "tests/experiments/test_metrics.py::test_post_threshold_regressions_count_drops_after_the_first_crossing"
+        ],
     ),
     "checkpoints-loaded-with-pickle": (
         "src/pss/utils/checkpoint.py",

@@ -83,6 +83,28 @@ def run_pretrain(cfg: Any) -> None:
     print(f"best checkpoint: {best}")
 
 
+# ---------------------------------------------------------------------------------- sweep
+def _sweep_cls() -> type:
+    from pss.experiments.sweep import SweepArgs
+
+    return SweepArgs
+
+
+def run_sweep_cmd(args: Any) -> int:
+    from pss.experiments.sweep import run_sweep, summary_lines
+
+    status = run_sweep(args)
+    print("\n".join(summary_lines(status)))
+    failed = [rid for rid, st in status.items() if st["state"] == "failed"]
+    if failed:
+        print(
+            f"pss: {len(failed)} run(s) failed: {', '.join(failed)}; rerun to retry",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
 # ---------------------------------------------------------------------------------- demos
 def _demos_cls() -> type:
     from pss.scripted.collect import DemosConfig
@@ -260,6 +282,28 @@ def _train_union() -> Any:
     ]
 
 
+# ---------------------------------------------------------------------------------- sweep
+def _sweep_cls() -> type:
+    from pss.experiments.sweep import SweepArgs
+
+    return SweepArgs
+
+
+def run_sweep_cmd(args: Any) -> int:
+    from pss.experiments.sweep import run_sweep, summary_lines
+
+    status = run_sweep(args)
+    print("\n".join(summary_lines(status)))
+    failed = [rid for rid, st in status.items() if st["state"] == "failed"]
+    if failed:
+        print(
+            f"pss: {len(failed)} run(s) failed: {', '.join(failed)}; rerun to retry",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
 # ---------------------------------------------------------------------------------- demo
 def _demo_cls() -> type:
     from pss.experiments.demo import DemoConfig
@@ -308,6 +352,11 @@ def commands() -> dict[str, tuple[Any, Callable[[Any], None], str]]:
             run_train,
             "Online SAC on the latent (PSS or full) from a named preset.",
         ),
+        "sweep": (
+            _sweep_cls(),
+            run_sweep_cmd,
+            "Run a named sweep (presets x seeds x overrides) locally or on Ray; resumable.",
+        ),
     }
 
 
@@ -339,14 +388,14 @@ def main(argv: list[str] | None = None) -> int:
             h for name, (t, h, _) in cmds.items() if name != "train" and isinstance(cfg, t)
         )
     try:
-        handler(cfg)
+        rc = handler(cfg)
     except PSSError as e:
         print(f"pss: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("pss: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130
-    return 0
+    return int(rc or 0)
 
 
 if __name__ == "__main__":

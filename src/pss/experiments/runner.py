@@ -387,9 +387,10 @@ def train(cfg: TrainConfig) -> Path:
         "wall": 0.0,
     }
     extra = learner.resume()
+    c = learner.counters
     if extra is not None:
         schedule.update(extra["schedule"])
-    c = learner.counters
+        learner.write("resume", {"time/resumed_at_env_steps": c.env_steps})
     _truncate_evals(out / "evals.csv", c.env_steps)
 
     venv = make_vector_env(
@@ -568,27 +569,26 @@ def train(cfg: TrainConfig) -> Path:
 
 
 # ------------------------------------------------------------------------------------ eval
+def config_from_record(rec: dict[str, Any], run_dir: Path | None = None) -> TrainConfig:
+    """A :class:`TrainConfig` from its JSON form (``config.json``'s ``train``, a sweep entry)."""
+    rec = dict(rec)
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(rec) - known)
+    if unknown:
+        raise PSSError(f"a run configuration has fields this PSS does not know: {unknown}")
+    sac_cfg = SACConfig(**{**rec["sac"], "hidden": tuple(rec["sac"]["hidden"])})
+    paths = {k: rec.get(k) and Path(rec[k]) for k in ("checkpoint", "normalization", "basis_file")}
+    where = run_dir if run_dir is not None else rec.get("run_dir")
+    return TrainConfig(**{**rec, **paths, "sac": sac_cfg, "run_dir": where and Path(where)})
+
+
 def load_run_config(run_dir: Path) -> TrainConfig:
     """The :class:`TrainConfig` recorded in a run folder's ``config.json``."""
     run_dir = Path(run_dir)
     if not (run_dir / "config.json").exists():
         raise PSSError(f"'{run_dir}' is not a training run folder (no config.json)")
-    rec = dict(read_json(run_dir / "config.json")["train"])
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    unknown = sorted(set(rec) - known)
-    if unknown:
-        raise PSSError(f"'{run_dir}/config.json' has fields this PSS does not know: {unknown}")
-    sac_cfg = SACConfig(**{**rec["sac"], "hidden": tuple(rec["sac"]["hidden"])})
-    return TrainConfig(
-        **{
-            **rec,
-            "sac": sac_cfg,
-            "checkpoint": rec["checkpoint"] and Path(rec["checkpoint"]),
-            "normalization": rec["normalization"] and Path(rec["normalization"]),
-            "basis_file": None,
-            "run_dir": run_dir,
-        }
-    )
+    cfg = config_from_record(read_json(run_dir / "config.json")["train"], run_dir)
+    return dataclasses.replace(cfg, basis_file=None)
 
 
 def evaluate_run(

@@ -1,0 +1,240 @@
+"""Named sweeps as code, like the presets: which runs make up each experiment of the paper.
+
+A sweep is a list of :class:`SweepRun` entries (a preset plus field overrides) crossed with
+seeds. ``paper-*`` sweeps are the paper's experiments at its own scale (SPEC sections 4-6);
+``fetch-*`` and ``can-main`` are the same designs at a stated CPU scale; ``fetch-smoke`` is a
+seconds-long sweep for tests and for trying the machinery.
+
+CPU scale (``fetch-*``): the built-in Fetch pick-and-place diffusion base, preset
+``diffusion-fetch-pick-place-*`` (256 x 3 LayerNorm + Tanh, 8 gradient steps per vector step,
+4 envs), 30k env steps per run with a 100-episode evaluation every 3k (11 points per curve, so
+the final-five window, stable-80 and late-training spread mean something), plus the frozen base
+on the first evaluation's episodes. ``can-main``: presets ``diffusion-can-{pss,full}-cpu``
+(150k env steps) with a 100-episode evaluation every 15k (11 points).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+from pss.errors import PSSError
+from pss.experiments.presets import preset
+from pss.experiments.runner import TrainConfig
+from pss.utils.common import dumps
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    """One cell of a sweep: a preset and the fields it overrides (``sac`` as a nested dict)."""
+
+    name: str
+    """Run name inside the sweep (the run folder is ``<name>-s<seed>``)."""
+    preset: str
+    overrides: dict[str, Any] = field(default_factory=dict)
+    label: str = ""
+    """How the report names this condition (default: the run name)."""
+
+
+@dataclass(frozen=True)
+class Sweep:
+    name: str
+    description: str
+    runs: tuple[SweepRun, ...]
+    kind: str
+    """main (full vs PSS), basis (top / random / least), k (dimension sweep) or smoke."""
+    seeds: tuple[int, ...] = (0,)
+    """Default seeds (``pss sweep NAME --seeds ...`` overrides them)."""
+    scale: str = "paper"
+    """paper or cpu (what the report says next to its numbers)."""
+
+    def configs(
+        self, seeds: tuple[int, ...] | None = None
+    ) -> list[tuple[str, SweepRun, int, TrainConfig]]:
+        """``(run id, run, seed, config)`` for every run and seed, in a fixed order."""
+        out = []
+        for seed in seeds if seeds is not None else self.seeds:
+            for run in self.runs:
+                cfg = apply_overrides(preset(run.preset), {**run.overrides, "seed": seed})
+                out.append((f"{run.name}-s{seed}", run, seed, cfg))
+        return out
+
+    def definition(self, seeds: tuple[int, ...]) -> dict[str, Any]:
+        """What ``sweep.json`` records; two sweeps in one folder must agree on it."""
+        return json.loads(
+            dumps(
+                {
+                    "sweep": self.name,
+                    "kind": self.kind,
+                    "scale": self.scale,
+                    "seeds": list(seeds),
+                    "runs": [
+                        {
+                            "id": rid,
+                            "name": run.name,
+                            "label": run.label or run.name,
+                            "preset": run.preset,
+                            "seed": seed,
+                            "overrides": run.overrides,
+                            "train": {
+                                k: v
+                                for k, v in dataclasses.asdict(cfg).items()
+                                if k not in ("run_dir", "progress")
+                            },
+                        }
+                        for rid, run, seed, cfg in self.configs(seeds)
+                    ],
+                }
+            )
+        )
+
+
+def apply_overrides(cfg: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
+    """``cfg`` with ``overrides`` applied (``{"sac": {...}}`` merges into the SAC config)."""
+    over = dict(overrides)
+    sac = over.pop("sac", None)
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    bad = sorted(set(over) - known)
+    if bad:
+        raise PSSError(f"sweep overrides name unknown TrainConfig fields {bad}")
+    if sac:
+        cfg = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, **sac))
+    return dataclasses.replace(cfg, **over)
+
+
+# ------------------------------------------------------------------------------ definitions
+_FETCH = {
+    "total_env_steps": 30_000,
+    "eval_every": 3_000,
+    "eval_episodes": 100,
+    "eval_base": True,
+}
+_FETCH_PSS = "diffusion-fetch-pick-place-pss"
+
+
+def _paper_main() -> Sweep:
+    runs = tuple(
+        SweepRun(f"{f}-{t}-{m}", f"{f}-{t}-{m}", label=("PSS" if m == "pss" else "full latent"))
+        for f in ("diffusion", "flow")
+        for t in ("lift", "can", "square")
+        for m in ("full", "pss")
+    )
+    return Sweep(
+        "paper-main",
+        "Table II: 6 generator/task pairs x {full latent, PSS k=8} at the paper's settings",
+        runs,
+        "main",
+    )
+
+
+def _registry() -> dict[str, Sweep]:
+    sq = "diffusion-square-pss"
+    sweeps = [
+        _paper_main(),
+        Sweep(
+            "paper-basis",
+            "Table III (basis): Diffusion-Square, top / Haar-random / least at k = 8, 4e6 steps",
+            tuple(
+                SweepRun(f"{b}-k8", sq, {"basis": b}, label=b) for b in ("top", "random", "least")
+            ),
+            "basis",
+        ),
+        Sweep(
+            "paper-k",
+            "Table III (dimension): Diffusion-Square PSS, k in {2, 4, 8, 16, 28}, 4e6 steps",
+            tuple(SweepRun(f"k{k}", sq, {"k": k}, label=f"k={k}") for k in (2, 4, 8, 16, 28)),
+            "k",
+        ),
+        Sweep(
+            "fetch-main",
+            "CPU scale: full latent vs PSS k = 8 on the built-in Fetch diffusion base (30k env steps, 11 evaluations)",
+            (
+                SweepRun("full", "diffusion-fetch-pick-place-full", _FETCH, label="full latent"),
+                SweepRun("pss-top-k8", _FETCH_PSS, _FETCH, label="PSS"),
+            ),
+            "main",
+            seeds=(0, 1, 2),
+            scale="cpu",
+        ),
+        Sweep(
+            "fetch-basis",
+            "CPU scale: top / Haar-random / least at k = 8 on the built-in Fetch diffusion base",
+            tuple(
+                SweepRun(f"pss-{b}-k8", _FETCH_PSS, {**_FETCH, "basis": b}, label=b)
+                for b in ("top", "random", "least")
+            ),
+            "basis",
+            seeds=(0, 1, 2),
+            scale="cpu",
+        ),
+        Sweep(
+            "fetch-k",
+            "CPU scale: PSS k in {2, 4, 8, 16} (D = 16) on the built-in Fetch diffusion base",
+            tuple(
+                SweepRun(f"pss-top-k{k}", _FETCH_PSS, {**_FETCH, "k": k}, label=f"k={k}")
+                for k in (2, 4, 8, 16)
+            ),
+            "k",
+            seeds=(0, 1, 2),
+            scale="cpu",
+        ),
+        Sweep(
+            "can-main",
+            "CPU scale: full latent vs PSS k = 8 on the shipped Can diffusion base (150k env steps, 11 evaluations)",
+            tuple(
+                SweepRun(
+                    m,
+                    f"diffusion-can-{m}-cpu",
+                    {"eval_every": 15_000, "eval_base": True},
+                    label="PSS" if m == "pss" else "full latent",
+                )
+                for m in ("full", "pss")
+            ),
+            "main",
+            seeds=(0, 1, 2),
+            scale="cpu",
+        ),
+        Sweep(
+            "fetch-smoke",
+            "Seconds-long sweep for tests: full latent vs PSS, tiny networks, 160 env steps",
+            tuple(
+                SweepRun(
+                    name,
+                    p,
+                    {
+                        "total_env_steps": 160,
+                        "eval_every": 80,
+                        "eval_episodes": 4,
+                        "eval_n_envs": 2,
+                        "n_envs": 2,
+                        "warmup_steps": 5,
+                        "updates_per_vector_step": 1.0,
+                        "probe_n": 8,
+                        "log_every": 40,
+                        "replay_capacity": 5000,
+                        "sac": {"hidden": (16, 16), "batch_size": 16},
+                        "device": "cpu",
+                    },
+                    label=label,
+                )
+                for name, p, label in (
+                    ("full", "diffusion-fetch-pick-place-full", "full latent"),
+                    ("pss-top-k8", _FETCH_PSS, "PSS"),
+                )
+            ),
+            "smoke",
+            scale="cpu",
+        ),
+    ]
+    return {s.name: s for s in sweeps}
+
+
+SWEEPS = _registry()
+
+
+def sweep(name: str) -> Sweep:
+    if name not in SWEEPS:
+        raise PSSError(f"unknown sweep '{name}'; known sweeps: {', '.join(SWEEPS)}")
+    return SWEEPS[name]

@@ -1,0 +1,242 @@
+"""`pss sweep`: named sweeps, a local pool that survives a kill, a local Ray instance, reuse of
+identical runs, and one-line errors for bad input."""
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from pss.cli import main
+from pss.errors import PSSError
+from pss.experiments.sweep import SweepArgs, run_sweep
+from pss.experiments.sweeps import SWEEPS, sweep
+
+pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_named_sweeps_list_the_papers_experiments():
+    main_runs = {r.preset for r in sweep("paper-main").runs}
+    assert (
+        len(main_runs) == 12
+        and "flow-square-pss" in main_runs
+        and "diffusion-lift-full" in main_runs
+    )
+    assert [r.overrides["basis"] for r in sweep("paper-basis").runs] == ["top", "random", "least"]
+    assert [r.overrides["k"] for r in sweep("paper-k").runs] == [2, 4, 8, 16, 28]
+    assert [r.overrides["k"] for r in sweep("fetch-k").runs] == [2, 4, 8, 16]
+    for name in ("fetch-main", "fetch-basis", "fetch-k", "can-main"):
+        for rid, _, seed, cfg in SWEEPS[name].configs():
+            # at least 10 evaluations after the first, so the curve metrics mean something
+            assert cfg.total_env_steps // cfg.eval_every >= 10, rid
+            assert cfg.seed == seed and cfg.eval_base
+    ids = [rid for rid, *_ in sweep("fetch-main").configs((0, 1, 2))]
+    assert ids == [
+        "full-s0",
+        "pss-top-k8-s0",
+        "full-s1",
+        "pss-top-k8-s1",
+        "full-s2",
+        "pss-top-k8-s2",
+    ]
+
+
+def test_unknown_sweep_and_conflicting_definitions_give_one_line(tmp_path, capsys):
+    assert main(["sweep", "fetch-mian", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown sweep 'fetch-mian'; known sweeps: paper-main" in err
+    out = tmp_path / "s"
+    from pss.experiments.sweep import prepare_folder
+
+    prepare_folder(sweep("fetch-main"), (0,), out)
+    with pytest.raises(PSSError, match="holds sweep 'fetch-main', not 'fetch-k'"):
+        prepare_folder(sweep("fetch-k"), (0,), out)
+    defn = json.loads((out / "sweep.json").read_text())
+    defn["runs"][0]["train"]["k"] = 3  # the same sweep name, another definition
+    (out / "sweep.json").write_text(json.dumps(defn))
+    with pytest.raises(PSSError, match=r"different definition of \['full-s0'\]"):
+        prepare_folder(sweep("fetch-main"), (0,), out)
+    # the same sweep with more seeds extends the folder
+    prepare_folder(sweep("fetch-basis"), (0,), tmp_path / "b")
+    prepare_folder(sweep("fetch-basis"), (1,), tmp_path / "b")
+    assert json.loads((tmp_path / "b" / "sweep.json").read_text())["seeds"] == [0, 1]
+
+
+def _evals(path):
+    return [int(r["env_steps"]) for r in csv.DictReader(open(path))]
+
+
+def test_a_killed_sweep_resumes_without_redoing_finished_runs(tmp_path):
+    out = tmp_path / "smoke"
+    cmd = [
+        sys.executable,
+        "-m",
+        "pss.cli",
+        "sweep",
+        "fetch-smoke",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    p = subprocess.Popen(
+        cmd,
+        cwd=tmp_path,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    second = out / "pss-top-k8-s0"
+    deadline = time.time() + 240
+    while time.time() < deadline:  # kill once the second run has a checkpoint but is not done
+        if (second / "checkpoints" / "latest.pt").exists() and not (second / "done.json").exists():
+            break
+        if p.poll() is not None:
+            pytest.fail("the sweep finished before it could be killed")
+        time.sleep(0.05)
+    os.killpg(p.pid, signal.SIGKILL)  # the sweep dies abruptly; its run follows it (PDEATHSIG)
+    p.wait()
+    time.sleep(1.0)
+    first_done = (out / "full-s0" / "done.json").stat().st_mtime
+    status = json.loads((out / "status.json").read_text())
+    assert status["full-s0"]["state"] == "done" and status["pss-top-k8-s0"]["state"] == "running"
+    rows_before = _evals(second / "evals.csv")
+    assert 1 <= len(rows_before) < 3
+    final = run_sweep(SweepArgs("fetch-smoke", workers=1, out=out, progress=False))
+    assert {k: v["state"] for k, v in final.items()} == {"full-s0": "done", "pss-top-k8-s0": "done"}
+    assert (out / "full-s0" / "done.json").stat().st_mtime == first_done  # not redone
+    assert final["full-s0"]["attempts"] == 1 and final["pss-top-k8-s0"]["attempts"] == 2
+    assert _evals(second / "evals.csv")[: len(rows_before)] == rows_before
+    assert len(_evals(second / "evals.csv")) == 3
+    events = [json.loads(x)["event"] for x in open(second / "metrics.jsonl")]
+    assert "resume" in events  # it continued from its checkpoint, not from scratch
+    # a third run of the command has nothing left to do
+    again = run_sweep(SweepArgs("fetch-smoke", workers=1, out=out, progress=False))
+    assert again["pss-top-k8-s0"]["attempts"] == 2
+
+
+def test_identical_runs_are_reused_from_a_sibling_sweep(tmp_path, monkeypatch):
+    import dataclasses
+
+    import pss.experiments.sweeps as sweeps
+
+    base = sweep("fetch-smoke")
+    wider = dataclasses.replace(
+        base,
+        name="fetch-smoke-wider",
+        runs=base.runs[1:]
+        + (
+            dataclasses.replace(
+                base.runs[1], name="pss-top-k4", overrides={**base.runs[1].overrides, "k": 4}
+            ),
+        ),
+    )
+    monkeypatch.setitem(sweeps.SWEEPS, wider.name, wider)
+    run_sweep(SweepArgs("fetch-smoke", workers=2, out=tmp_path / "a", progress=False))
+    st = run_sweep(SweepArgs("fetch-smoke-wider", workers=2, out=tmp_path / "b", progress=False))
+    assert st["pss-top-k8-s0"]["reused_from"] == str(tmp_path / "a" / "pss-top-k8-s0")
+    assert "reused_from" not in st["pss-top-k4-s0"] and st["pss-top-k4-s0"]["state"] == "done"
+    assert (tmp_path / "b" / "pss-top-k8-s0" / "evals.csv").read_text() == (
+        tmp_path / "a" / "pss-top-k8-s0" / "evals.csv"
+    ).read_text()
+
+
+def test_a_failing_run_is_reported_and_the_rest_go_on(tmp_path, monkeypatch):
+    import dataclasses
+
+    import pss.experiments.sweeps as sweeps
+
+    base = sweep("fetch-smoke")
+    broken = dataclasses.replace(
+        base,
+        name="fetch-smoke-broken",
+        runs=(
+            dataclasses.replace(
+                base.runs[0], overrides={**base.runs[0].overrides, "checkpoint": "/nonexistent.pt"}
+            ),
+            base.runs[1],
+        ),
+    )
+    monkeypatch.setitem(sweeps.SWEEPS, broken.name, broken)
+    st = run_sweep(SweepArgs("fetch-smoke-broken", workers=2, out=tmp_path / "s", progress=False))
+    assert st["full-s0"]["state"] == "failed" and "nonexistent.pt" in st["full-s0"]["error"]
+    assert st["pss-top-k8-s0"]["state"] == "done"
+
+
+def test_an_unreachable_ray_address_gives_one_line(tmp_path, capsys):
+    pytest.importorskip("ray", reason="needs the ray extra")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # nothing listens here once the socket closes
+    t0 = time.time()
+    rc = main(
+        [
+            "sweep",
+            "fetch-smoke",
+            "--ray-address",
+            f"127.0.0.1:{port}",
+            "--out",
+            str(tmp_path / "r"),
+            "--no-progress",
+        ]
+    )
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "cannot reach a Ray cluster at" in err
+    assert time.time() - t0 < 30
+
+
+@pytest.mark.slow
+def test_the_sweep_runs_on_a_local_ray_instance(tmp_path, monkeypatch):
+    pytest.importorskip("ray", reason="needs the ray extra")
+    ray_bin = Path(sys.executable).with_name("ray")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    # a cluster as Ray starts it by default: token authentication on, the token shared with
+    # the driver through the environment
+    token = os.urandom(16).hex()
+    monkeypatch.setenv("RAY_AUTH_TOKEN", token)
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_TOKEN": token}
+    start = [
+        str(ray_bin),
+        "start",
+        "--head",
+        f"--port={port}",
+        "--num-cpus=2",
+        "--include-dashboard=false",
+        "--disable-usage-stats",
+    ]
+    r = subprocess.run(start, capture_output=True, text=True, env=env, timeout=180)
+    if r.returncode != 0:
+        pytest.fail(f"ray start failed: {r.stderr[-500:]}")
+    try:
+        st = run_sweep(
+            SweepArgs(
+                "fetch-smoke",
+                ray_address=f"127.0.0.1:{port}",
+                cpus_per_run=1,
+                out=tmp_path / "r",
+                progress=False,
+            )
+        )
+        assert {k: v["state"] for k, v in st.items()} == {
+            "full-s0": "done",
+            "pss-top-k8-s0": "done",
+        }
+        for rid in st:
+            assert _evals(tmp_path / "r" / rid / "evals.csv") == [0, 80, 160]
+            assert (tmp_path / "r" / rid / "done.json").exists()
+    finally:
+        import ray
+
+        ray.shutdown()
+        subprocess.run([str(ray_bin), "stop", "--force"], capture_output=True, env=env, timeout=120)
