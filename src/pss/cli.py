@@ -83,28 +83,6 @@ def run_pretrain(cfg: Any) -> None:
     print(f"best checkpoint: {best}")
 
 
-# ---------------------------------------------------------------------------------- sweep
-def _sweep_cls() -> type:
-    from pss.experiments.sweep import SweepArgs
-
-    return SweepArgs
-
-
-def run_sweep_cmd(args: Any) -> int:
-    from pss.experiments.sweep import run_sweep, summary_lines
-
-    status = run_sweep(args)
-    print("\n".join(summary_lines(status)))
-    failed = [rid for rid, st in status.items() if st["state"] == "failed"]
-    if failed:
-        print(
-            f"pss: {len(failed)} run(s) failed: {', '.join(failed)}; rerun to retry",
-            file=sys.stderr,
-        )
-        return 1
-    return 0
-
-
 # ---------------------------------------------------------------------------------- demos
 def _demos_cls() -> type:
     from pss.scripted.collect import DemosConfig
