@@ -282,6 +282,20 @@ def run_sweep_cmd(args: Any) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------- report
+def _report_cls() -> type:
+    from pss.experiments.report import ReportArgs
+
+    return ReportArgs
+
+
+def run_report_cmd(args: Any) -> None:
+    from pss.experiments.report import build_report
+
+    out = build_report(args)
+    print(f"report: {out}/report.md, {out}/report.html")
+
+
 # ---------------------------------------------------------------------------------- demo
 def _demo_cls() -> type:
     from pss.experiments.demo import DemoConfig
@@ -334,6 +348,11 @@ def commands() -> dict[str, tuple[Any, Callable[[Any], None], str]]:
             _sweep_cls(),
             run_sweep_cmd,
             "Run a named sweep (presets x seeds x overrides) locally or on Ray; resumable.",
+        ),
+        "report": (
+            _report_cls(),
+            run_report_cmd,
+            "The paper's tables and figures (report.md, report.html) from run or sweep folders.",
         ),
     }
 

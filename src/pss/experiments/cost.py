@@ -54,6 +54,11 @@ class CostEstimate:
         return self.learn_s + self.env_s + self.eval_s
 
 
+def scheduled_evaluations(total: int, every: int, first: int) -> int:
+    """Evaluations of a run at ``first, first + every, ...`` that are at or below ``total``."""
+    return (total - first) // every + 1 if first <= total else 0
+
+
 def _time_updates(cfg, act_dim: int, obs_dim: int, device: torch.device, n: int = 3) -> float:
     sac = SAC(obs_dim, act_dim, cfg.bound, cfg.sac, device, seed=12345)
     g = torch.Generator(device="cpu").manual_seed(0)
@@ -111,14 +116,11 @@ def estimate_cost(
     done_vector = done_env_steps // per_vector
     warm_left = max(0, cfg.warmup_steps - done_vector)
     gradient_steps = int(max(0, vector_steps - warm_left) * cfg.gradient_steps_per_vector_step)
-    # evaluations fall due at next_eval, next_eval + eval_every, ... while below the budget
+    # evaluations fall due at next_eval, next_eval + eval_every, ... up to the budget (the run
+    # evaluates once more when its last vector step reaches a due point)
     if next_eval is None:
         next_eval = 0 if cfg.eval_at_start else cfg.eval_every
-    evaluations = (
-        (cfg.total_env_steps - 1 - next_eval) // cfg.eval_every + 1
-        if next_eval < cfg.total_env_steps
-        else 0
-    )
+    evaluations = scheduled_evaluations(cfg.total_env_steps, cfg.eval_every, next_eval)
     act_dim = cfg.k if cfg.mode == "pss" else gen.noise_dim
     update_s = _time_updates(cfg, act_dim, spec.obs_dim, device) if gradient_steps else 0.0
     own = venv is None

@@ -1,0 +1,202 @@
+"""`pss report` on hand-made run and sweep folders: the tables hold the closed-form metrics of the
+curves, missing and partial runs are marked, a single run gets its metrics and curve, and a
+folder without runs gives one line."""
+
+import csv
+import json
+import re
+
+import numpy as np
+import pytest
+
+from pss.cli import main
+from pss.experiments.report import ReportArgs, build_report
+from pss.utils.common import write_json
+
+pytest.importorskip("rliable", reason="needs the report extra (rliable)")
+
+STEPS = [0, 3000, 6000, 9000, 12000, 15000, 18000, 21000, 24000, 27000, 30000]
+
+
+def write_run(
+    folder, seed, mode, rates, k=8, basis="top", sweep=None, done=True, base=0.45, total=30_000
+):
+    folder.mkdir(parents=True, exist_ok=True)
+    train = {
+        "task": "fetch-pick-place",
+        "family": "diffusion",
+        "mode": mode,
+        "k": k,
+        "basis": basis,
+        "seed": seed,
+        "total_env_steps": total,
+        "eval_every": 3000,
+        "eval_at_start": True,
+        "name": f"diffusion-fetch-pick-place-{mode}",
+    }
+    write_json(
+        folder / "config.json", {"train": train, "checkpoint_hash": "abc123", "command": None}
+    )
+    with open(folder / "evals.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(
+            [
+                "env_steps",
+                "success_rate",
+                "n_episodes",
+                "ci_low",
+                "ci_high",
+                "wall_s",
+                "mean_length",
+            ]
+        )
+        for s, r in zip(STEPS, rates, strict=False):
+            w.writerow([s, r, 100, max(0, r - 0.1), min(1, r + 0.1), 1.0, 30])
+    write_json(folder / "base_eval.json", {"success_rate": base})
+    if mode == "pss":
+        e = np.cumsum(np.r_[0.6, 0.2, 0.1, 0.05, np.full(12, 0.05 / 12)])
+        write_json(
+            folder / "spectrum.json",
+            {
+                "energy": e.tolist(),
+                "task": "fetch-pick-place",
+                "family": "diffusion",
+                "checkpoint_hash": "abc123",
+                "N": 64,
+            },
+        )
+    if done:
+        write_json(folder / "done.json", {"run": folder.name})
+
+
+PSS = [
+    [0.4, 0.6, 0.8, 0.85, 0.9, 0.9, 0.92, 0.9, 0.95, 0.9, 0.93],
+    [0.4, 0.5, 0.7, 0.82, 0.86, 0.88, 0.9, 0.91, 0.9, 0.92, 0.94],
+    [0.45, 0.7, 0.85, 0.8, 0.9, 0.92, 0.7, 0.93, 0.95, 0.96, 0.9],
+]
+FULL = [
+    [0.4, 0.5, 0.6, 0.7, 0.8, 0.82, 0.84, 0.86, 0.8, 0.85, 0.87],
+    [0.45, 0.45, 0.55, 0.6, 0.7, 0.75, 0.8, 0.81, 0.83, 0.86, 0.88],
+    [0.4, 0.5, 0.55, 0.65, 0.7, 0.72, 0.74, 0.78, 0.8, 0.79, 0.81],
+]
+
+
+@pytest.fixture()
+def campaign(tmp_path):
+    sw = tmp_path / "campaign" / "fetch-main"
+    runs = []
+    for seed in range(3):
+        for mode, curves in (("full", FULL), ("pss", PSS)):
+            rid = f"{'pss-top-k8' if mode == 'pss' else 'full'}-s{seed}"
+            write_run(sw / rid, seed, mode, curves[seed], done=not (mode == "full" and seed == 2))
+            runs.append({"id": rid, "label": "PSS" if mode == "pss" else "full latent"})
+    runs.append({"id": "pss-top-k8-s3", "label": "PSS"})  # listed, never run
+    write_json(
+        sw / "sweep.json",
+        {"sweep": "fetch-main", "kind": "main", "seeds": [0, 1, 2, 3], "runs": runs},
+    )
+    return tmp_path / "campaign"
+
+
+def _row(md, *starts):
+    for line in md.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if cells[: len(starts)] == list(starts):
+            return cells
+    raise AssertionError(f"no row {starts}")
+
+
+def test_tables_hold_the_closed_form_metrics(campaign, tmp_path):
+    out = build_report(ReportArgs((campaign,), out=tmp_path / "rep", reps=500))
+    md = (out / "report.md").read_text()
+    pss_final = [np.mean(c[-5:]) for c in PSS]
+    full_final = [np.mean(c[-5:]) for c in FULL]
+    row = _row(md, "diffusion", "fetch-pick-place")
+    # Table II: the mean over seeds of the last-five means, with a bootstrap interval around it
+    m = re.match(r"([\d.]+) \[([\d.]+), ([\d.]+)\]", row[3])
+    assert float(m.group(1)) == pytest.approx(np.mean(pss_final), abs=5e-4)
+    assert float(m.group(2)) <= float(m.group(1)) <= float(m.group(3))
+    assert float(m.group(2)) >= min(pss_final) - 1e-9 and float(m.group(3)) <= max(pss_final) + 1e-9
+    assert row[2].startswith(f"{np.mean(full_final):.3f}") and row[2].endswith(
+        "*"
+    )  # full s2 partial
+    assert row[4] == "— (no paper run)" and row[7] == "0.450"
+    # claims: stable-80 per seed (the third of three consecutive >= 0.8)
+    claim = _row(md, "diffusion", "fetch-pick-place", "PSS k=8")
+    assert claim[3] == "12,000, 15,000, 12,000"
+    full_claim = _row(md, "diffusion", "fetch-pick-place", "full latent")
+    assert full_claim[3] == "18,000, 24,000, never"
+    assert full_claim[5] == "1"  # only full s2 falls below 0.8 (0.79) after reaching it
+    assert claim[6] == "3 of 3 seeds"
+    # every run: its own final window and regressions (PSS s2 falls to 0.7 once after 0.85)
+    r = _row(md, "pss-top-k8-s2")
+    assert float(r[8]) == pytest.approx(pss_final[2], abs=5e-4) and r[11] == "1"
+    # missing and partial runs are marked
+    assert "| pss-top-k8-s3 | missing (sweep fetch-main) | 0 |" in md
+    assert re.search(r"\| full-s2 \| partial \(partial\) \| 11 of 11 \|", md)
+    # provenance: runs, seeds, checkpoint hash and the command
+    assert (
+        "seeds [0, 1, 2]; checkpoint abc123; command `pss sweep fetch-main --seeds 0 1 2 3 --out"
+        in md
+    )
+    agg = json.loads((out / "aggregates.json").read_text())
+    poi = agg["probability_of_improvement"]["poi diffusion fetch-pick-place"]
+    assert poi[0] == pytest.approx(
+        np.mean([[float(a > b) + 0.5 * float(a == b) for b in full_final] for a in pss_final]),
+        abs=1e-6,
+    )
+
+
+def test_html_is_self_contained(campaign, tmp_path):
+    out = build_report(ReportArgs((campaign,), out=tmp_path / "rep", reps=200))
+    html = (out / "report.html").read_text()
+    srcs = re.findall(r'src="([^"]+)"', html)
+    assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert len(srcs) == len(re.findall(r"!\[", (out / "report.md").read_text()))
+    assert "<table>" in html and "http" not in html.replace("https://", "").split("<body>")[0]
+
+
+def test_basis_and_k_ablations_beside_the_papers_numbers(tmp_path):
+    root = tmp_path / "c"
+    for seed in range(2):
+        for basis, level in (("top", 0.9), ("random", 0.5), ("least", 0.6)):
+            write_run(
+                root / "fetch-basis" / f"pss-{basis}-k8-s{seed}",
+                seed,
+                "pss",
+                [level] * 11,
+                basis=basis,
+            )
+        for k, level in ((2, 0.6), (4, 0.7), (16, 0.3)):
+            write_run(root / "fetch-k" / f"pss-top-k{k}-s{seed}", seed, "pss", [level] * 11, k=k)
+    out = build_report(ReportArgs((root,), out=tmp_path / "rep", reps=200))
+    md = (out / "report.md").read_text()
+    assert _row(md, "top")[1].startswith("0.900") and _row(md, "top")[5] == "0.838"
+    assert _row(md, "random")[1].startswith("0.500") and _row(md, "least")[5] == "0.498"
+    assert _row(md, "16")[1].startswith("0.300") and _row(md, "16")[5] == "0.129"
+    assert _row(md, "8")[1].startswith("0.900")  # k = 8 top comes from the basis sweep's runs
+
+
+def test_a_single_run_gets_its_metrics_and_curve(tmp_path, capsys):
+    write_run(tmp_path / "one", 0, "pss", PSS[0])
+    assert (
+        main(["report", str(tmp_path / "one"), "--out", str(tmp_path / "rep"), "--reps", "100"])
+        == 0
+    )
+    md = (tmp_path / "rep" / "report.md").read_text()
+    r = _row(md, "one")
+    assert float(r[8]) == pytest.approx(np.mean(PSS[0][-5:]), abs=5e-4) and r[9] == "12,000"
+    assert (tmp_path / "rep" / "curve.png").stat().st_size > 0
+
+
+def test_a_folder_without_runs_gives_one_line(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    assert main(["report", str(tmp_path / "empty"), "--out", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err
+    assert (
+        err.count("\n") == 1
+        and "no training runs under" in err
+        and "config.json and evals.csv" in err
+    )
+    assert main(["report", str(tmp_path / "nope"), "--out", str(tmp_path / "rep")]) == 2
+    assert "does not exist" in capsys.readouterr().err
