@@ -296,6 +296,50 @@ def run_report_cmd(args: Any) -> None:
     print(f"report: {out}/report.md, {out}/report.html")
 
 
+# ---------------------------------------------------------------------------------- robot
+def _robot_union() -> Any:
+    from typing import Annotated, Union
+
+    from pss.robot.commands import RobotDeployArgs, RobotTrainArgs
+    from pss.robot.timing import RobotReportArgs
+
+    return Union[  # noqa: UP007
+        Annotated[RobotTrainArgs, tyro.conf.subcommand("train")],
+        Annotated[RobotDeployArgs, tyro.conf.subcommand("deploy")],
+        Annotated[RobotReportArgs, tyro.conf.subcommand("report")],
+    ]
+
+
+def run_robot_cmd(args: Any) -> None:
+    from pss.robot.commands import RobotDeployArgs, RobotTrainArgs, run_robot_deploy, run_robot_train
+    from pss.robot.timing import run_robot_report
+
+    if isinstance(args, RobotTrainArgs):
+        run_robot_train(args)
+    elif isinstance(args, RobotDeployArgs):
+        run_robot_deploy(args)
+    else:
+        prof = run_robot_report(args)
+        out = args.out or args.session_dir
+        print(
+            f"{prof['episodes']} episodes: interaction {prof['interaction_s'] / 60:.1f} min, reset + learning "
+            f"{prof['reset_and_learning_s'] / 60:.1f} min, SAC update {1e3 * prof['mean_update_s_per_reset']:.0f} ms "
+            f"per reset, added wait {prof['added_wait_s']:.1f} s -> {out}/timing.png, {out}/timing.json"
+        )
+
+
+def _serve_cls() -> type:
+    from pss.robot.server import ServeArgs
+
+    return ServeArgs
+
+
+def run_serve_cmd(args: Any) -> None:
+    from pss.robot.server import run_serve
+
+    run_serve(args)
+
+
 # ---------------------------------------------------------------------------------- demo
 def _demo_cls() -> type:
     from pss.experiments.demo import DemoConfig
@@ -349,6 +393,16 @@ def commands() -> dict[str, tuple[Any, Callable[[Any], None], str]]:
             run_sweep_cmd,
             "Run a named sweep (presets x seeds x overrides) locally or on Ray; resumable.",
         ),
+        "robot": (
+            _robot_union(),
+            run_robot_cmd,
+            "The robot learning system on a simulated robot: train, deploy (async), report (timing).",
+        ),
+        "serve": (
+            _serve_cls(),
+            run_serve_cmd,
+            "Serve a frozen generator over websockets (msgpack) for robots and remote clients.",
+        ),
         "report": (
             _report_cls(),
             run_report_cmd,
@@ -380,9 +434,13 @@ def main(argv: list[str] | None = None) -> int:
 
     if isinstance(cfg, TrainConfig):
         handler = run_train
+    elif type(cfg).__module__ in ("pss.robot.commands", "pss.robot.timing"):
+        handler = run_robot_cmd
     else:
         handler = next(
-            h for name, (t, h, _) in cmds.items() if name != "train" and isinstance(cfg, t)
+            h
+            for name, (t, h, _) in cmds.items()
+            if name not in ("train", "robot") and isinstance(cfg, t)
         )
     try:
         rc = handler(cfg)

@@ -186,7 +186,7 @@ class Learner:
         return int(self.counters.update_debt) if len(self.replay) else 0
 
     def update(
-        self, max_steps: int | None = None, max_seconds: float | None = None, chunk: int = 32
+        self, max_steps: int | None = None, max_seconds: float | None = None, chunk: int = 8
     ) -> int:
         """Pay the update debt: up to ``max_steps`` gradient steps and, when ``max_seconds`` is
         given, stopping at the first chunk boundary past it. Returns the steps made.

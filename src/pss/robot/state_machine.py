@@ -1,0 +1,288 @@
+"""The robot learning loop of the paper (Sec. IV, SPEC section 7) around the shared learner.
+
+Phases, in order, for every episode::
+
+    RESET  (the operator resets the scene)  ||  UPDATE (SAC pays its update debt, bounded)
+      \\__ join barrier (with a timeout) __/
+    READY  (the updated actor is swapped in, atomically)
+    INFER  (robot stationary: z -> w = V_k z + V_perp eps -> chunk)  ⇄  EXECUTE (waypoints,
+           then settle before s' is recorded)  ... until the operator labels the episode
+    LABEL  (success / failure / abort, only at the boundary; the episode's blocks enter the
+           replay now, or not at all when aborted)
+
+One replay entry is one completed query block and stores the z that executed. UPDATE runs on a
+thread concurrently with RESET; READY waits for both, so an episode never starts with a
+half-updated actor. Any fault -- a learner that raises or outlasts the barrier, a policy that
+dies or times out, a robot that cannot give a fresh observation -- puts the robot in HOLD, is
+logged, and ends the session with :class:`SessionFault`; the run folder then resumes cleanly
+from its last checkpoint (written after every LABEL and after every UPDATE).
+
+Session log ``session.jsonl``: one JSON line per phase event (clock time, phase, episode,
+duration, and what each phase measured); ``pss robot report`` draws the timing profile from it.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pss.errors import PSSError
+from pss.rl.learner import Learner
+from pss.robot.clock import Clock
+from pss.robot.interface import Operator, Outcome, Robot
+from pss.robot.policy import TimedPolicy
+from pss.utils.common import JsonlLog, derive_seed
+
+
+class SessionFault(PSSError):
+    """The session stopped with the robot in HOLD; the message says why."""
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    episodes: int = 100
+    """Episodes to run in this session (counted over resumes)."""
+    waypoints_per_block: int | None = None
+    """Waypoints executed per training query (default: the whole chunk, H)."""
+    max_updates_per_reset: int | None = None
+    """Upper bound on gradient steps in one UPDATE (default: the whole debt)."""
+    max_update_s: float = 30.0
+    """Upper bound on the wall time of one UPDATE."""
+    barrier_timeout_s: float = 60.0
+    """The longest READY waits for the learner after the reset; beyond it the robot holds."""
+    fresh_obs_retries: int = 3
+    """A stale observation is asked again this many times (waiting one waypoint each)."""
+    reward_offset: float = -1.0
+    """Reward per executed waypoint; success adds +1 per waypoint of its last block (DSRL's
+    success - 1)."""
+    seed: int = 0
+
+
+@dataclass
+class Block:
+    obs: np.ndarray
+    z: np.ndarray
+    reward: float
+    next_obs: np.ndarray
+    waypoints: int
+
+
+class TrainingSession:
+    """Drive ``robot`` with the ``learner``'s actor through ``policy`` (the frozen decoder)."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        operator: Operator,
+        clock: Clock,
+        learner: Learner,
+        policy: TimedPolicy,
+        cfg: SessionConfig,
+        run_dir: str | Path,
+    ) -> None:
+        self.robot, self.operator, self.clock = robot, operator, clock
+        self.learner, self.policy, self.cfg = learner, policy, cfg
+        self.run_dir = Path(run_dir)
+        self.log = JsonlLog(self.run_dir / "session.jsonl")
+        self.phase = "IDLE"
+        self.episode = 0
+        """Labelled episodes (an aborted one does not count and is redone)."""
+        self.attempt = 0
+        """Episodes started, aborted ones included (what the operator resets for)."""
+        self.successes = 0
+        self.outcomes: list[str] = []
+        self.last_latency = 0.0
+        self.acting = learner.actor_snapshot()
+        self.act_rng = torch.Generator(device=learner.device).manual_seed(derive_seed(cfg.seed, "robot-actor"))
+        self._learn_thread: threading.Thread | None = None
+        self._learn_error: BaseException | None = None
+        self._learn_result: dict[str, float] = {}
+
+    # ---------------------------------------------------------------------------- logging
+    def event(self, phase: str, **values: Any) -> None:
+        self.phase = phase
+        self.log.write(
+            event="phase", phase=phase, t=self.clock.now(), episode=self.episode, attempt=self.attempt, **values
+        )
+
+    def fault(self, why: str) -> SessionFault:
+        self.robot.hold()
+        self.event("HOLD", reason=why)
+        return SessionFault(f"robot holding after a fault in episode {self.episode}: {why}")
+
+    # ---------------------------------------------------------------------------- resume
+    def resume(self) -> None:
+        extra = self.learner.resume()
+        if extra:
+            s = extra.get("session", {})
+            self.episode, self.successes = int(s.get("episode", 0)), int(s.get("successes", 0))
+            self.attempt = int(s.get("attempt", self.episode))
+            self.outcomes = list(s.get("outcomes", []))
+            if "act_rng" in s:
+                self.act_rng.set_state(s["act_rng"])
+            self.acting = self.learner.actor_snapshot()
+            self.log.truncate("episode", self.episode)
+            self.event("RESUME", from_episode=self.episode, owed_updates=self.learner.owed)
+
+    def checkpoint(self) -> None:
+        self.learner.checkpoint(
+            {
+                "session": {
+                    "episode": self.episode,
+                    "attempt": self.attempt,
+                    "successes": self.successes,
+                    "outcomes": self.outcomes,
+                    "act_rng": self.act_rng.get_state(),
+                }
+            }
+        )
+
+    # ---------------------------------------------------------------------------- learning
+    def _learn(self) -> None:
+        t0 = time.perf_counter()
+        try:
+            n = self.learner.update(self.cfg.max_updates_per_reset, self.cfg.max_update_s)
+            self._learn_result = {"updates": n, "update_s": time.perf_counter() - t0}
+        except BaseException as e:  # surfaced at the barrier
+            self._learn_error = e
+
+    def _start_update(self) -> float:
+        self._learn_error, self._learn_result = None, {}
+        self._learn_thread = threading.Thread(target=self._learn, name="pss-learner", daemon=True)
+        t0 = time.perf_counter()
+        self._learn_thread.start()
+        return t0
+
+    def _barrier(self, t_real0: float, t_clock0: float, phase: str = "UPDATE") -> None:
+        """READY only after both the reset and the update are done (or a fault)."""
+        th = self._learn_thread
+        assert th is not None
+        th.join(timeout=max(0.0, self.cfg.barrier_timeout_s - (time.perf_counter() - t_real0)))
+        if th.is_alive():
+            raise self.fault(
+                f"the learner did not finish within the {self.cfg.barrier_timeout_s:.1f} s barrier timeout"
+            )
+        if self._learn_error is not None:
+            e = self._learn_error
+            if isinstance(e, KeyboardInterrupt):
+                raise e
+            raise self.fault(f"the learner raised {type(e).__name__}: {e}") from e
+        res = self._learn_result
+        wait = 0.0
+        if self.clock.virtual:  # the update's real duration, counted from the start of RESET
+            wait = max(0.0, t_clock0 + res.get("update_s", 0.0) - self.clock.now())
+            self.clock.sleep(wait)
+        self.event(phase, **res, barrier_wait_s=wait, owed_after=self.learner.owed)
+
+    # ---------------------------------------------------------------------------- acting
+    def _fresh_observation(self, last_seq: int | None):
+        for _ in range(self.cfg.fresh_obs_retries + 1):
+            ob = self.robot.observe()
+            if last_seq is None or ob.seq > last_seq:
+                return ob
+            self.event("STALE_OBS", seq=ob.seq)
+            self.clock.sleep(self.robot.spec.waypoint_s)
+        raise self.fault(f"no fresh observation after {self.cfg.fresh_obs_retries} retries (seq {last_seq})")
+
+    @torch.no_grad()
+    def _latent(self, state: np.ndarray) -> np.ndarray:
+        if self.learner.warming_up:
+            return self.learner.act(state[None])[0]
+        o = torch.as_tensor(state[None], dtype=torch.float32, device=self.learner.device)
+        a, _ = self.acting.sample(o, generator=self.act_rng)
+        return a[0].cpu().numpy()
+
+    def _episode(self) -> tuple[Outcome, list[Block], bool]:
+        """INFER ⇄ EXECUTE until the operator labels the episode; returns its blocks."""
+        blocks: list[Block] = []
+        waypoints, last_seq = 0, None
+        spec = self.robot.spec
+        per_block = self.cfg.waypoints_per_block or self.policy.horizon
+        ob = self._fresh_observation(None)
+        while True:
+            if not self.robot.is_stationary():
+                raise self.fault("a training query needs a stationary robot")
+            t0 = self.clock.now()
+            z = self._latent(ob.state)
+            w = self.learner.noise(z[None])[0]
+            try:
+                chunk, latency = self.policy.query(ob.state, w)
+            except PSSError as e:
+                raise self.fault(f"inference failed: {e}") from e
+            self.last_latency = latency
+            self.event("INFER", dt=self.clock.now() - t0, latency_s=latency, obs_seq=ob.seq)
+            t0 = self.clock.now()
+            n = min(per_block, len(chunk), spec.max_waypoints - waypoints)
+            for a in chunk[:n]:
+                self.robot.execute(a)
+            motion = self.clock.now() - t0
+            t1 = self.clock.now()
+            self.robot.settle()
+            waypoints += n
+            self.event("EXECUTE", dt=self.clock.now() - t0, motion_s=motion, settle_s=self.clock.now() - t1, waypoints=n)
+            t0 = self.clock.now()
+            last_seq = ob.seq
+            nxt = self._fresh_observation(last_seq)
+            outcome = self.operator.label(self.robot, self.attempt, waypoints)
+            truncated = outcome is None and waypoints >= spec.max_waypoints
+            reward = self.cfg.reward_offset * n + (n if outcome is Outcome.SUCCESS else 0.0)
+            blocks.append(Block(ob.state, z, reward, nxt.state, n))
+            self.event("OBSERVE", dt=self.clock.now() - t0, obs_seq=nxt.seq)
+            if outcome is not None or truncated:
+                return (outcome or Outcome.FAILURE), blocks, truncated
+            ob = nxt
+
+    # ---------------------------------------------------------------------------- the loop
+    def run(self) -> dict[str, Any]:
+        """Run (or continue) the session until ``cfg.episodes`` episodes are labelled."""
+        self.resume()
+        with self.robot:
+            while self.episode < self.cfg.episodes:
+                # RESET || UPDATE, then the barrier, then READY
+                t_real0, t_clock0 = self._start_update(), self.clock.now()
+                self.event("RESET_START", owed_updates=self.learner.owed)
+                self.operator.reset(self.robot, self.attempt)
+                self.event("RESET", dt=self.clock.now() - t_clock0)
+                self._barrier(t_real0, t_clock0)
+                self.checkpoint()
+                self.acting = self.learner.actor_snapshot()  # the swap: one reference assignment
+                self.event("READY", updates=self.learner.sac.updates)
+                outcome, blocks, truncated = self._episode()
+                self.robot.hold()
+                self.attempt += 1
+                self._label(outcome, blocks, truncated)
+            # pay what the last episode owes, so the saved actor has learned from it
+            t_real0, t_clock0 = self._start_update(), self.clock.now()
+            self._barrier(t_real0, t_clock0, phase="FINAL_UPDATE")
+            self.checkpoint()
+        self.event("DONE", successes=self.successes)
+        return {"episodes": self.episode, "successes": self.successes, "outcomes": self.outcomes}
+
+    def _label(self, outcome: Outcome, blocks: list[Block], truncated: bool) -> None:
+        t0 = self.clock.now()
+        if outcome is Outcome.ABORT:
+            self.event("LABEL", outcome="abort", blocks=len(blocks), stored=0, dt=0.0)
+            return  # the partial episode never reaches the replay; another episode replaces it
+        for i, b in enumerate(blocks):
+            last = i == len(blocks) - 1
+            terminal = last and not truncated  # success, or a failure the operator declared
+            self.learner.observe(
+                b.obs[None], b.z[None], np.array([b.reward]), b.next_obs[None],
+                np.array([float(terminal)]), env_steps=b.waypoints, episodes_ended=int(last),
+            )
+        self.successes += int(outcome is Outcome.SUCCESS)
+        self.outcomes.append(outcome.value)
+        self.event(
+            "LABEL", outcome=outcome.value, truncated=truncated, blocks=len(blocks), stored=len(blocks),
+            waypoints=sum(b.waypoints for b in blocks), dt=self.clock.now() - t0,
+        )
+        self.episode += 1
+        self.learner.write("robot", {"robot/success": float(outcome is Outcome.SUCCESS), "robot/episode": self.episode})
+        self.checkpoint()
+
