@@ -311,7 +311,12 @@ def _robot_union() -> Any:
 
 
 def run_robot_cmd(args: Any) -> None:
-    from pss.robot.commands import RobotDeployArgs, RobotTrainArgs, run_robot_deploy, run_robot_train
+    from pss.robot.commands import (
+        RobotDeployArgs,
+        RobotTrainArgs,
+        run_robot_deploy,
+        run_robot_train,
+    )
     from pss.robot.timing import run_robot_report
 
     if isinstance(args, RobotTrainArgs):

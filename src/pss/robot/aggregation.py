@@ -30,7 +30,9 @@ class Command:
     """Effective sample size of the aggregation weights (1 when one prediction)."""
 
 
-def aggregation_weights(preds: np.ndarray, newest: np.ndarray, keep: np.ndarray, temperature: float = 5.0) -> np.ndarray:
+def aggregation_weights(
+    preds: np.ndarray, newest: np.ndarray, keep: np.ndarray, temperature: float = 5.0
+) -> np.ndarray:
     """``exp(temperature * cos(a_i, a_new))`` over the kept (non-gripper) dimensions, ``[n]``."""
     a = preds[:, keep]
     b = newest[keep]
@@ -41,7 +43,13 @@ def aggregation_weights(preds: np.ndarray, newest: np.ndarray, keep: np.ndarray,
 
 
 class TemporalAggregator:
-    def __init__(self, action_dim: int, period_s: float, gripper_dims: tuple[int, ...] | None = None, temperature: float = 5.0) -> None:
+    def __init__(
+        self,
+        action_dim: int,
+        period_s: float,
+        gripper_dims: tuple[int, ...] | None = None,
+        temperature: float = 5.0,
+    ) -> None:
         self.action_dim, self.period = int(action_dim), float(period_s)
         g = (action_dim - 1,) if gripper_dims is None else tuple(gripper_dims)
         self.gripper = np.zeros(action_dim, bool)
@@ -61,7 +69,9 @@ class TemporalAggregator:
     def step_of(self, t: float) -> float:
         return (t - self.t0) / self.period
 
-    def add_chunk(self, chunk: np.ndarray, t_obs: float, epoch: int, chunk_id: int, current_step: int) -> dict[str, int]:
+    def add_chunk(
+        self, chunk: np.ndarray, t_obs: float, epoch: int, chunk_id: int, current_step: int
+    ) -> dict[str, int]:
         """Insert a chunk ``[H, A]`` computed from an observation at clock time ``t_obs``.
 
         Returns what happened to its points: ``added`` grid steps, ``passed`` (intended before
@@ -78,7 +88,11 @@ class TemporalAggregator:
             x = n - s0  # position in chunk indices, in [0, H - 1]
             i = min(int(math.floor(x + 1e-9)), len(chunk) - 1)
             frac = x - i
-            a = chunk[i] if frac < 1e-9 or i + 1 >= len(chunk) else (1 - frac) * chunk[i] + frac * chunk[i + 1]
+            a = (
+                chunk[i]
+                if frac < 1e-9 or i + 1 >= len(chunk)
+                else (1 - frac) * chunk[i] + frac * chunk[i + 1]
+            )
             if n < current_step:
                 passed += 1
                 continue

@@ -157,12 +157,18 @@ class ConsoleOperator:
 # ---------------------------------------------------------------------------------- builders
 def _default_preset(task: str) -> str:
     name = task_spec(task).name
-    return "diffusion-fetch-pick-place-pss" if name == "fetch-pick-place" else f"diffusion-{name.split('-', 1)[1]}-pss-cpu"
+    return (
+        "diffusion-fetch-pick-place-pss"
+        if name == "fetch-pick-place"
+        else f"diffusion-{name.split('-', 1)[1]}-pss-cpu"
+    )
 
 
 def _parts(args: SimArgs, clock, gen, seed: int):
     robot = SimRobot(
-        args.sim, gen.normalization, clock,
+        args.sim,
+        gen.normalization,
+        clock,
         SimRobotConfig(args.waypoint_s, args.settle_s, args.obs_dropout, args.obs_delay_s, seed),
         args.max_waypoints,
     )
@@ -178,8 +184,13 @@ def _generator(args, device):
 
         remote = RemoteGenerator(
             args.server,
-            expect={"obs_dim": gen.obs_dim, "noise_dim": gen.noise_dim, "horizon": gen.horizon,
-                    "action_dim": gen.action_dim, "normalization_hash": normalization_hash(gen.normalization)},
+            expect={
+                "obs_dim": gen.obs_dim,
+                "noise_dim": gen.noise_dim,
+                "horizon": gen.horizon,
+                "action_dim": gen.action_dim,
+                "normalization_hash": normalization_hash(gen.normalization),
+            },
             timeout_s=args.inference_timeout_s,
         )
         remote.normalization = gen.normalization
@@ -205,36 +216,66 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
         cfg = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, hidden=tuple(args.hidden)))
     out = Path(args.run_dir or Path("runs") / "robot" / f"{task_spec(args.sim).name}-s{args.seed}")
     out.mkdir(parents=True, exist_ok=True)
-    record = {"robot": json.loads(json.dumps(dataclasses.asdict(args), default=str)), "preset": cfg.name}
+    record = {
+        "robot": json.loads(json.dumps(dataclasses.asdict(args), default=str)),
+        "preset": cfg.name,
+    }
     if (out / "robot.json").exists():
         old = read_json(out / "robot.json")
         keep = {"episodes", "virtual_clock", "operator", "run_dir", "device", "threads"}
-        diff = sorted(k for k in set(old["robot"]) | set(record["robot"]) if k not in keep and old["robot"].get(k) != record["robot"].get(k))
+        diff = sorted(
+            k
+            for k in set(old["robot"]) | set(record["robot"])
+            if k not in keep and old["robot"].get(k) != record["robot"].get(k)
+        )
         if diff:
-            raise PSSError(f"session folder '{out}' holds a session with different {diff}; use a new --run-dir")
+            raise PSSError(
+                f"session folder '{out}' holds a session with different {diff}; use a new --run-dir"
+            )
     write_json(out / "robot.json", record)
     gen, ck = _generator(args, device)
     basis = prepare_basis(cfg, gen, out)
-    per_block = args.updates_per_block if args.updates_per_block is not None else cfg.gradient_steps_per_vector_step / cfg.n_envs
+    per_block = (
+        args.updates_per_block
+        if args.updates_per_block is not None
+        else cfg.gradient_steps_per_vector_step / cfg.n_envs
+    )
     learner = Learner(
-        out, task_spec(args.sim).obs_dim, gen, basis, cfg.bound, cfg.sac,
+        out,
+        task_spec(args.sim).obs_dim,
+        gen,
+        basis,
+        cfg.bound,
+        cfg.sac,
         updates_per_step=per_block,
         warmup_steps=args.warmup_blocks if args.warmup_blocks is not None else cfg.warmup_steps,
-        replay_capacity=cfg.replay_capacity, device=device, seed=args.seed,
+        replay_capacity=cfg.replay_capacity,
+        device=device,
+        seed=args.seed,
     )
     clock = VirtualClock() if args.virtual_clock else RealClock()
     robot = _parts(args, clock, gen, args.seed)
     if args.operator == "console":
         operator = ConsoleOperator()
     else:
-        operator = SimOperator(clock, args.reset_s, args.reset_jitter_s, {a: 8 for a in args.abort}, seed=args.seed)
+        operator = SimOperator(
+            clock, args.reset_s, args.reset_jitter_s, {a: 8 for a in args.abort}, seed=args.seed
+        )
     policy = TimedPolicy(
-        gen, clock, LatencyModel(args.latency_s, args.latency_jitter_s, args.spike_p, args.spike_s),
-        PolicyFaults(die_at=args.die_at_query), args.inference_timeout_s, seed=args.seed,
+        gen,
+        clock,
+        LatencyModel(args.latency_s, args.latency_jitter_s, args.spike_p, args.spike_s),
+        PolicyFaults(die_at=args.die_at_query),
+        args.inference_timeout_s,
+        seed=args.seed,
     )
     scfg = SessionConfig(
-        episodes=args.episodes, max_updates_per_reset=args.max_updates_per_reset, max_update_s=args.max_update_s,
-        barrier_timeout_s=args.barrier_timeout_s, reward_offset=cfg.reward_offset, seed=args.seed,
+        episodes=args.episodes,
+        max_updates_per_reset=args.max_updates_per_reset,
+        max_update_s=args.max_update_s,
+        barrier_timeout_s=args.barrier_timeout_s,
+        reward_offset=cfg.reward_offset,
+        seed=args.seed,
     )
     session = TrainingSession(robot, operator, clock, learner, policy, scfg, out)
     if isinstance(operator, ConsoleOperator):
@@ -252,7 +293,9 @@ def run_robot_train(args: RobotTrainArgs) -> None:
     from pss.experiments.metrics import wilson_interval
 
     lo, hi = wilson_interval(s, n)
-    print(f"session {session.run_dir}: {n} episodes, {s} successes ({s / max(n, 1):.2f} [{lo:.2f}, {hi:.2f}]); timing: pss robot report {session.run_dir}")
+    print(
+        f"session {session.run_dir}: {n} episodes, {s} successes ({s / max(n, 1):.2f} [{lo:.2f}, {hi:.2f}]); timing: pss robot report {session.run_dir}"
+    )
 
 
 def run_robot_deploy(args: RobotDeployArgs) -> dict:
@@ -260,7 +303,9 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
 
     device = resolve_device("cpu")
     if args.run_dir is None and not args.base:
-        raise PSSError("give a session folder RUN_DIR to deploy its actor, or --base for the frozen base")
+        raise PSSError(
+            "give a session folder RUN_DIR to deploy its actor, or --base for the frozen base"
+        )
     clock = VirtualClock() if args.virtual_clock else RealClock()
     if args.base:
         gen, _ = _generator(args, device)
@@ -276,26 +321,78 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
         if not (run / "robot.json").exists():
             raise PSSError(f"'{run}' is not a robot session folder (no robot.json)")
         rec = read_json(run / "robot.json")["robot"]
-        args = dataclasses.replace(args, checkpoint=args.checkpoint or (Path(rec["checkpoint"]) if rec.get("checkpoint") else None), family=rec.get("family", args.family))
+        args = dataclasses.replace(
+            args,
+            checkpoint=args.checkpoint
+            or (Path(rec["checkpoint"]) if rec.get("checkpoint") else None),
+            family=rec.get("family", args.family),
+        )
         gen, _ = _generator(args, device)
         st = load_run_checkpoint(run / "checkpoints" / "latest.pt")
-        sac_cfg = SACConfig(**{**st["sac"]["config"], "hidden": tuple(st["sac"]["config"]["hidden"])})
-        basis = SteeringBasis.load(run / "basis.npz", gen.metadata.get("checkpoint_hash"), gen.noise_dim) if (run / "basis.npz").exists() else None
+        sac_cfg = SACConfig(
+            **{**st["sac"]["config"], "hidden": tuple(st["sac"]["config"]["hidden"])}
+        )
+        basis = (
+            SteeringBasis.load(
+                run / "basis.npz", gen.metadata.get("checkpoint_hash"), gen.noise_dim
+            )
+            if (run / "basis.npz").exists()
+            else None
+        )
         obs_dim, act_dim, bound = st["sac"]["dims"]
-        learner = Learner(run / "deploy" / "_scratch", obs_dim, gen, basis, bound, sac_cfg, updates_per_step=0, warmup_steps=0,
-                          replay_capacity=1, device=device, seed=args.seed, tensorboard=False)
+        learner = Learner(
+            run / "deploy" / "_scratch",
+            obs_dim,
+            gen,
+            basis,
+            bound,
+            sac_cfg,
+            updates_per_step=0,
+            warmup_steps=0,
+            replay_capacity=1,
+            device=device,
+            seed=args.seed,
+            tensorboard=False,
+        )
         learner.sac.actor.load_state_dict(st["sac"]["actor"])
-        noise = steering_noise(learner.actor_snapshot(), LatentMap(gen, basis, args.seed + 7), args.seed, args.deterministic)
+        noise = steering_noise(
+            learner.actor_snapshot(),
+            LatentMap(gen, basis, args.seed + 7),
+            args.seed,
+            args.deterministic,
+        )
         out = Path(args.out or run / "deploy")
     robot = _parts(args, clock, gen, args.seed + 99)
-    operator = SimOperator(clock, args.reset_s, args.reset_jitter_s, seed=args.seed + 1000) if args.operator == "sim" else ConsoleOperator()
-    policy = TimedPolicy(gen, clock, LatencyModel(args.latency_s, args.latency_jitter_s, args.spike_p, args.spike_s),
-                         timeout_s=args.inference_timeout_s, seed=args.seed)
+    operator = (
+        SimOperator(clock, args.reset_s, args.reset_jitter_s, seed=args.seed + 1000)
+        if args.operator == "sim"
+        else ConsoleOperator()
+    )
+    policy = TimedPolicy(
+        gen,
+        clock,
+        LatencyModel(args.latency_s, args.latency_jitter_s, args.spike_p, args.spike_s),
+        timeout_s=args.inference_timeout_s,
+        seed=args.seed,
+    )
     out.mkdir(parents=True, exist_ok=True)
-    stats = run_deployment(robot, operator, clock, policy, noise,
-                           DeployConfig(args.episodes, args.max_in_flight, args.temperature), out / "deploy.jsonl")
-    summary = {**stats.summary(), "latency_s": args.latency_s, "waypoint_s": args.waypoint_s, "max_in_flight": args.max_in_flight,
-               "policy": "frozen base" if args.base else f"actor of {args.run_dir}", "clock": "virtual" if args.virtual_clock else "real"}
+    stats = run_deployment(
+        robot,
+        operator,
+        clock,
+        policy,
+        noise,
+        DeployConfig(args.episodes, args.max_in_flight, args.temperature),
+        out / "deploy.jsonl",
+    )
+    summary = {
+        **stats.summary(),
+        "latency_s": args.latency_s,
+        "waypoint_s": args.waypoint_s,
+        "max_in_flight": args.max_in_flight,
+        "policy": "frozen base" if args.base else f"actor of {args.run_dir}",
+        "clock": "virtual" if args.virtual_clock else "real",
+    }
     write_json(out / "deploy.json", summary)
     print(
         f"{summary['policy']}: success {summary['successes']}/{summary['episodes']} = {summary['success_rate']:.2f} "
@@ -303,4 +400,3 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
         f"{summary['largest_gap_steps']} steps), mean ESS {summary['mean_ess']:.2f} -> {out}/deploy.json"
     )
     return summary
-

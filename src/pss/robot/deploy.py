@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import threading
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -55,7 +56,9 @@ class VirtualWorker:
         self.pending: list[Result] = []
         self.error: BaseException | None = None
 
-    def submit(self, state: np.ndarray, w: torch.Tensor, t_obs: float, epoch: int, chunk_id: int) -> None:
+    def submit(
+        self, state: np.ndarray, w: torch.Tensor, t_obs: float, epoch: int, chunk_id: int
+    ) -> None:
         now = self.clock.now()
         try:
             chunk, lat = self.policy.compute(state, w)
@@ -88,7 +91,9 @@ class ThreadWorker:
         self._threads: list[threading.Thread] = []
         self.error: BaseException | None = None
 
-    def submit(self, state: np.ndarray, w: torch.Tensor, t_obs: float, epoch: int, chunk_id: int) -> None:
+    def submit(
+        self, state: np.ndarray, w: torch.Tensor, t_obs: float, epoch: int, chunk_id: int
+    ) -> None:
         t_submit = self.clock.now()
 
         def go() -> None:
@@ -184,7 +189,9 @@ def run_deployment(
 ) -> DeployStats:
     """Run ``cfg.episodes`` episodes of asynchronous deployment; returns the statistics."""
     log = JsonlLog(log_path)
-    worker = worker or (VirtualWorker(policy, clock) if clock.virtual else ThreadWorker(policy, clock))
+    worker = worker or (
+        VirtualWorker(policy, clock) if clock.virtual else ThreadWorker(policy, clock)
+    )
     spec = robot.spec
     agg = TemporalAggregator(spec.action_dim, spec.waypoint_s, cfg.gripper_dims, cfg.temperature)
     stats = DeployStats()
@@ -211,15 +218,27 @@ def run_deployment(
                     stats.passed_points += res["passed"]
                     stats.stale_chunks += res["stale_epoch"]
                     if res["stale_epoch"]:
-                        ev(event="drop_chunk", reason="computed before the reset", chunk=r.chunk_id, epoch=r.epoch)
+                        ev(
+                            event="drop_chunk",
+                            reason="computed before the reset",
+                            chunk=r.chunk_id,
+                            epoch=r.epoch,
+                        )
                     elif res["passed"]:
-                        ev(event="drop_points", reason="intended time passed", chunk=r.chunk_id, n=res["passed"])
+                        ev(
+                            event="drop_points",
+                            reason="intended time passed",
+                            chunk=r.chunk_id,
+                            n=res["passed"],
+                        )
                     if res["added"]:
                         last_fresh = clock.now()
                 if worker.error is not None:
                     robot.hold()
                     ev(event="fault", reason=str(worker.error))
-                    raise SessionFault(f"robot holding: deployment inference failed in episode {episode}: {worker.error}")
+                    raise SessionFault(
+                        f"robot holding: deployment inference failed in episode {episode}: {worker.error}"
+                    )
                 if worker.in_flight < cfg.max_in_flight:
                     ob = robot.observe()
                     if last_seq is not None and ob.seq == last_seq and worker.in_flight > 0:
@@ -253,8 +272,13 @@ def run_deployment(
             if gap:
                 stats.gaps.append(gap)
             stats.outcomes.append(outcome.value)
-            ev(event="label", episode=episode, outcome=outcome.value, waypoints=waypoints,
-               latency_window_s=float(np.mean(window)) if window else None)
+            ev(
+                event="label",
+                episode=episode,
+                outcome=outcome.value,
+                waypoints=waypoints,
+                latency_window_s=float(np.mean(window)) if window else None,
+            )
     worker.close()
     return stats
 
@@ -271,7 +295,9 @@ def steering_noise(actor, latent, seed: int, deterministic: bool = False) -> Noi
 
     @torch.no_grad()
     def fn(state: np.ndarray) -> torch.Tensor:
-        o = torch.as_tensor(np.asarray(state, np.float32)[None], device=next(actor.parameters()).device)
+        o = torch.as_tensor(
+            np.asarray(state, np.float32)[None], device=next(actor.parameters()).device
+        )
         z, _ = actor.sample(o, deterministic, g)
         return latent(z.to(latent.device))[0]
 

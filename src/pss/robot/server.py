@@ -75,7 +75,9 @@ def metadata_of(gen) -> dict[str, Any]:
 class PolicyServer:
     """Serve ``gen`` on ``host:port`` (port 0: any free port; see :attr:`port`)."""
 
-    def __init__(self, gen, host: str = "127.0.0.1", port: int = 8765, max_bytes: int = MAX_BYTES) -> None:
+    def __init__(
+        self, gen, host: str = "127.0.0.1", port: int = 8765, max_bytes: int = MAX_BYTES
+    ) -> None:
         _, server, self._Closed = _websockets()
         self.gen, self.max_bytes = gen, max_bytes
         # warm-up before the handshake: the first decode allocates and picks kernels
@@ -86,8 +88,13 @@ class PolicyServer:
         self.served = 0
         self._lock = threading.Lock()
         self._srv = server.serve(
-            self._handle, host, port, max_size=max_bytes, process_request=self._http,
-            ping_interval=None, compression=None,
+            self._handle,
+            host,
+            port,
+            max_size=max_bytes,
+            process_request=self._http,
+            ping_interval=None,
+            compression=None,
         )
         self.host, self.port = self._srv.socket.getsockname()[:2]
         self._thread: threading.Thread | None = None
@@ -100,18 +107,36 @@ class PolicyServer:
     def _reply(self, msg: dict) -> dict:
         kind = msg.get("type")
         if kind == "health":
-            return {"type": "health", "ok": True, "uptime_s": time.time() - self.started, "served": self.served}
+            return {
+                "type": "health",
+                "ok": True,
+                "uptime_s": time.time() - self.started,
+                "served": self.served,
+            }
         if kind != "infer":
-            return {"type": "error", "message": f"unknown request type {kind!r}; expected infer or health"}
+            return {
+                "type": "error",
+                "message": f"unknown request type {kind!r}; expected infer or health",
+            }
         t0 = time.perf_counter()
         try:
-            obs, noise = check_decode_inputs(self.gen, msg.get("obs"), msg.get("noise"))
+            # the unpacked arrays are read-only views of the frame: copy, never change in place
+            obs, noise = (
+                np.array(msg[k]) if isinstance(msg.get(k), np.ndarray) else msg.get(k)
+                for k in ("obs", "noise")
+            )
+            obs, noise = check_decode_inputs(self.gen, obs, noise)
             with torch.no_grad(), self._lock:  # one decode at a time on this generator
                 chunk = self.gen.decode(obs, noise).cpu().numpy().astype(np.float32)
         except PSSError as e:
             return {"type": "error", "id": msg.get("id"), "message": str(e)}
         self.served += 1
-        return {"type": "result", "id": msg.get("id"), "chunk": chunk, "timing": {"server_ms": 1e3 * (time.perf_counter() - t0)}}
+        return {
+            "type": "result",
+            "id": msg.get("id"),
+            "chunk": chunk,
+            "timing": {"server_ms": 1e3 * (time.perf_counter() - t0)},
+        }
 
     def _handle(self, ws) -> None:
         ws.send(pack(self.meta))
@@ -130,7 +155,9 @@ class PolicyServer:
 
     def start(self) -> PolicyServer:
         """Serve on a background thread (tests, notebooks)."""
-        self._thread = threading.Thread(target=self._srv.serve_forever, name="pss-serve", daemon=True)
+        self._thread = threading.Thread(
+            target=self._srv.serve_forever, name="pss-serve", daemon=True
+        )
         self._thread.start()
         return self
 
@@ -162,19 +189,29 @@ class RemoteGenerator:
         deadline, delay, last = time.monotonic() + connect_timeout_s, 0.1, None
         while True:  # a connect deadline with backoff (the server may still be warming up)
             try:
-                self._ws = client.connect(url, max_size=max_bytes, open_timeout=max(0.5, deadline - time.monotonic()),
-                                          ping_interval=None, compression=None, proxy=None)
+                self._ws = client.connect(
+                    url,
+                    max_size=max_bytes,
+                    open_timeout=max(0.5, deadline - time.monotonic()),
+                    ping_interval=None,
+                    compression=None,
+                    proxy=None,
+                )
                 break
             except (OSError, TimeoutError) as e:
                 last = e
                 if time.monotonic() + delay > deadline:
-                    raise PolicyDied(f"no policy server at {url} within {connect_timeout_s:.0f} s ({type(last).__name__}: {last})") from None
+                    raise PolicyDied(
+                        f"no policy server at {url} within {connect_timeout_s:.0f} s ({type(last).__name__}: {last})"
+                    ) from None
                 time.sleep(delay)
                 delay = min(2 * delay, 1.0)
         try:
             meta = unpack(self._ws.recv(timeout=connect_timeout_s))
         except TimeoutError:
-            raise PolicyDied(f"policy server at {url} sent no metadata within {connect_timeout_s:.0f} s") from None
+            raise PolicyDied(
+                f"policy server at {url} sent no metadata within {connect_timeout_s:.0f} s"
+            ) from None
         if meta.get("type") != "metadata":
             raise PSSError(f"policy server at {url} did not start with its metadata frame")
         self.meta = meta
@@ -197,9 +234,13 @@ class RemoteGenerator:
             self._ws.send(pack(msg))
             reply = unpack(self._ws.recv(timeout=self.timeout_s))
         except TimeoutError:
-            raise InferenceTimeout(f"policy server at {self.url} did not answer within {self.timeout_s:.2f} s") from None
+            raise InferenceTimeout(
+                f"policy server at {self.url} did not answer within {self.timeout_s:.2f} s"
+            ) from None
         except (self._Closed, OSError) as e:
-            raise PolicyDied(f"policy server at {self.url} closed the connection ({type(e).__name__})") from None
+            raise PolicyDied(
+                f"policy server at {self.url} closed the connection ({type(e).__name__})"
+            ) from None
         if reply.get("type") == "error":
             raise PSSError(f"policy server at {self.url}: {reply.get('message')}")
         return reply
@@ -210,9 +251,13 @@ class RemoteGenerator:
     def decode(self, obs, noise) -> torch.Tensor:
         o, w = check_decode_inputs(self, obs, noise)
         self._id += 1
-        reply = self._call({"type": "infer", "id": self._id, "obs": o.cpu().numpy(), "noise": w.cpu().numpy()})
+        reply = self._call(
+            {"type": "infer", "id": self._id, "obs": o.cpu().numpy(), "noise": w.cpu().numpy()}
+        )
         if reply.get("id") != self._id:
-            raise PSSError(f"policy server at {self.url} answered request {reply.get('id')}, not {self._id}")
+            raise PSSError(
+                f"policy server at {self.url} answered request {reply.get('id')}, not {self._id}"
+            )
         self.last_timing = reply.get("timing", {})
         return torch.from_numpy(np.array(reply["chunk"], np.float32))
 
@@ -244,7 +289,9 @@ def run_serve(args: ServeArgs) -> None:
     from pss.experiments.bases import load_frozen_base
     from pss.utils.common import resolve_device
 
-    gen, ck, task = load_frozen_base(args.task, args.checkpoint, args.family, None, resolve_device(args.device))
+    gen, ck, task = load_frozen_base(
+        args.task, args.checkpoint, args.family, None, resolve_device(args.device)
+    )
     srv = PolicyServer(gen, args.host, args.port, args.max_bytes)
     m = srv.meta
     print(

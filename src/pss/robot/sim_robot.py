@@ -54,7 +54,9 @@ class SimRobot:
         self.task = spec.name
         self.clock, self.cfg = clock, cfg
         # the robot never ends an episode itself: the operator labels it at the boundary
-        self.env = make_env(spec.name, normalization=normalization, end_on_success=False, horizon=10**9)
+        self.env = make_env(
+            spec.name, normalization=normalization, end_on_success=False, horizon=10**9
+        )
         self.spec = RobotSpec(
             name=f"sim:{spec.name}",
             obs_dim=spec.obs_dim,
@@ -98,13 +100,21 @@ class SimRobot:
         if self._last is not None and self.rng.random() < self.cfg.obs_dropout:
             self.dropped += 1
             return self._last  # dropped: the previous measurement again (same seq)
-        self._last = Observation(self._state.copy(), self.clock.now() - self.cfg.obs_delay_s, self._seq)
+        self._last = Observation(
+            self._state.copy(), self.clock.now() - self.cfg.obs_delay_s, self._seq
+        )
         return self._last
 
     def execute(self, waypoint: np.ndarray) -> np.ndarray:
-        a = np.clip(np.asarray(waypoint, np.float64).reshape(-1), self.spec.action_low, self.spec.action_high)
+        a = np.clip(
+            np.asarray(waypoint, np.float64).reshape(-1),
+            self.spec.action_low,
+            self.spec.action_high,
+        )
         if a.shape != (self.spec.action_dim,):
-            raise PSSError(f"waypoint must have shape [{self.spec.action_dim}], got {list(np.shape(waypoint))}")
+            raise PSSError(
+                f"waypoint must have shape [{self.spec.action_dim}], got {list(np.shape(waypoint))}"
+            )
         self._moving = True
         obs, _, _, _, info = self.env.step(a)
         self.clock.sleep(self.cfg.waypoint_s)

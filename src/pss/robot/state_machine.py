@@ -99,7 +99,9 @@ class TrainingSession:
         self.outcomes: list[str] = []
         self.last_latency = 0.0
         self.acting = learner.actor_snapshot()
-        self.act_rng = torch.Generator(device=learner.device).manual_seed(derive_seed(cfg.seed, "robot-actor"))
+        self.act_rng = torch.Generator(device=learner.device).manual_seed(
+            derive_seed(cfg.seed, "robot-actor")
+        )
         self._learn_thread: threading.Thread | None = None
         self._learn_error: BaseException | None = None
         self._learn_result: dict[str, float] = {}
@@ -108,7 +110,12 @@ class TrainingSession:
     def event(self, phase: str, **values: Any) -> None:
         self.phase = phase
         self.log.write(
-            event="phase", phase=phase, t=self.clock.now(), episode=self.episode, attempt=self.attempt, **values
+            event="phase",
+            phase=phase,
+            t=self.clock.now(),
+            episode=self.episode,
+            attempt=self.attempt,
+            **values,
         )
 
     def fault(self, why: str) -> SessionFault:
@@ -188,7 +195,9 @@ class TrainingSession:
                 return ob
             self.event("STALE_OBS", seq=ob.seq)
             self.clock.sleep(self.robot.spec.waypoint_s)
-        raise self.fault(f"no fresh observation after {self.cfg.fresh_obs_retries} retries (seq {last_seq})")
+        raise self.fault(
+            f"no fresh observation after {self.cfg.fresh_obs_retries} retries (seq {last_seq})"
+        )
 
     @torch.no_grad()
     def _latent(self, state: np.ndarray) -> np.ndarray:
@@ -225,7 +234,13 @@ class TrainingSession:
             t1 = self.clock.now()
             self.robot.settle()
             waypoints += n
-            self.event("EXECUTE", dt=self.clock.now() - t0, motion_s=motion, settle_s=self.clock.now() - t1, waypoints=n)
+            self.event(
+                "EXECUTE",
+                dt=self.clock.now() - t0,
+                motion_s=motion,
+                settle_s=self.clock.now() - t1,
+                waypoints=n,
+            )
             t0 = self.clock.now()
             last_seq = ob.seq
             nxt = self._fresh_observation(last_seq)
@@ -273,16 +288,28 @@ class TrainingSession:
             last = i == len(blocks) - 1
             terminal = last and not truncated  # success, or a failure the operator declared
             self.learner.observe(
-                b.obs[None], b.z[None], np.array([b.reward]), b.next_obs[None],
-                np.array([float(terminal)]), env_steps=b.waypoints, episodes_ended=int(last),
+                b.obs[None],
+                b.z[None],
+                np.array([b.reward]),
+                b.next_obs[None],
+                np.array([float(terminal)]),
+                env_steps=b.waypoints,
+                episodes_ended=int(last),
             )
         self.successes += int(outcome is Outcome.SUCCESS)
         self.outcomes.append(outcome.value)
         self.event(
-            "LABEL", outcome=outcome.value, truncated=truncated, blocks=len(blocks), stored=len(blocks),
-            waypoints=sum(b.waypoints for b in blocks), dt=self.clock.now() - t0,
+            "LABEL",
+            outcome=outcome.value,
+            truncated=truncated,
+            blocks=len(blocks),
+            stored=len(blocks),
+            waypoints=sum(b.waypoints for b in blocks),
+            dt=self.clock.now() - t0,
         )
         self.episode += 1
-        self.learner.write("robot", {"robot/success": float(outcome is Outcome.SUCCESS), "robot/episode": self.episode})
+        self.learner.write(
+            "robot",
+            {"robot/success": float(outcome is Outcome.SUCCESS), "robot/episode": self.episode},
+        )
         self.checkpoint()
-

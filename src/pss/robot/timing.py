@@ -65,7 +65,12 @@ def timing_profile(session_dir: Path) -> dict:
         "interaction_s": interaction,
         "reset_and_learning_s": reset_window,
         "other_s": other,
-        "interaction": {"motion_s": motion, "settling_s": settle, "inference_s": infer, "env_io_s": observe},
+        "interaction": {
+            "motion_s": motion,
+            "settling_s": settle,
+            "inference_s": infer,
+            "env_io_s": observe,
+        },
         "episodes": sum(1 for e in labels if e.get("outcome") != "abort"),
         "aborted": sum(1 for e in labels if e.get("outcome") == "abort"),
         "successes": sum(1 for e in labels if e.get("outcome") == "success"),
@@ -93,41 +98,79 @@ def plot_timing(prof: dict, path: Path, title: str = "") -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4), dpi=120)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.0), dpi=120)
     ax = axes[0]
-    parts = [("online interaction", prof["interaction_s"], "#0072B2"), ("reset + learning", prof["reset_and_learning_s"], "#009E73"), ("other", prof["other_s"], "#BBBBBB")]
+    parts = [
+        ("online interaction", prof["interaction_s"], "#0072B2"),
+        ("reset + learning", prof["reset_and_learning_s"], "#009E73"),
+        ("other", prof["other_s"], "#BBBBBB"),
+    ]
     left = 0.0
     for name, v, c in parts:
         ax.barh([1], [v / 3600], left=[left / 3600], color=c, label=f"{name} {v / 3600:.2f} h")
         left += v
     inter = prof["interaction"]
     left = 0.0
-    for (name, key), c in zip((("motion", "motion_s"), ("settling", "settling_s"), ("inference", "inference_s"), ("env / I/O", "env_io_s")), ("#56B4E9", "#E69F00", "#CC79A7", "#999999"), strict=True):
-        ax.barh([0], [inter[key] / 3600], left=[left / 3600], color=c, label=f"{name} {inter[key] / max(prof['interaction_s'], 1e-9):.0%}")
+    for (name, key), c in zip(
+        (
+            ("motion", "motion_s"),
+            ("settling", "settling_s"),
+            ("inference", "inference_s"),
+            ("env / I/O", "env_io_s"),
+        ),
+        ("#56B4E9", "#E69F00", "#CC79A7", "#999999"),
+        strict=True,
+    ):
+        ax.barh(
+            [0],
+            [inter[key] / 3600],
+            left=[left / 3600],
+            color=c,
+            label=f"{name} {inter[key] / max(prof['interaction_s'], 1e-9):.0%}",
+        )
         left += inter[key]
     ax.set_yticks([0, 1], ["interaction", "wall clock"])
     ax.set_xlabel("hours")
-    ax.legend(fontsize=6, loc="upper right")
+    ax.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
     ax.set_title("where the session's time went", fontsize=9)
     ax = axes[1]
     u = np.asarray(prof["update_s_per_reset"], float)
     r = np.asarray(prof["reset_s"][: len(u)], float)
     ax.plot(r, color="#009E73", lw=1, label="reset duration")
-    ax.plot(u, color="#D55E00", lw=1, label=f"SAC update time (mean {u.mean() * 1e3 if u.size else 0:.0f} ms)")
+    ax.plot(
+        u,
+        color="#D55E00",
+        lw=1,
+        label=f"SAC update time (mean {u.mean() * 1e3 if u.size else 0:.0f} ms)",
+    )
     ax.set_yscale("log")
     ax.set_xlabel("reset")
     ax.set_ylabel("seconds")
     ax.legend(fontsize=6)
-    ax.set_title(f"learning hides in the reset (added wait {prof['added_wait_s']:.1f} s)", fontsize=9)
+    ax.set_title(
+        f"learning hides in the reset (added wait {prof['added_wait_s']:.1f} s)", fontsize=9
+    )
     ax = axes[2]
     dep = prof.get("deployment")
     if dep and dep.get("ess_hist"):
         h = dep["ess_hist"]
-        ax.bar(h["edges"][:-1], h["counts"], width=np.diff(h["edges"]), align="edge", color="#0072B2")
+        ax.bar(
+            h["edges"][:-1], h["counts"], width=np.diff(h["edges"]), align="edge", color="#0072B2"
+        )
         ax.set_xlabel("effective sample size of the aggregation weights")
-        ax.set_title(f"deployment: {dep['commands']} commands, {dep['idle_gaps']} idle gaps, {dep['passed_points']} late points dropped", fontsize=8)
+        ax.set_title(
+            f"deployment: {dep['commands']} commands, {dep['idle_gaps']} idle gaps, {dep['passed_points']} late points dropped",
+            fontsize=8,
+        )
     else:
-        ax.text(0.5, 0.5, "no deployment in this session\n(pss robot deploy)", ha="center", va="center", fontsize=8)
+        ax.text(
+            0.5,
+            0.5,
+            "no deployment in this session\n(pss robot deploy)",
+            ha="center",
+            va="center",
+            fontsize=8,
+        )
         ax.set_axis_off()
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()

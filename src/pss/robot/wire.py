@@ -26,8 +26,15 @@ class WireError(PSSError):
 def _encode(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         if obj.dtype.kind not in _KINDS:
-            raise WireError(f"arrays of dtype {obj.dtype} cannot be sent (numbers and booleans only)")
-        return {"__ndarray__": True, "dtype": obj.dtype.str, "shape": list(obj.shape), "data": np.ascontiguousarray(obj).tobytes()}
+            raise WireError(
+                f"arrays of dtype {obj.dtype} cannot be sent (numbers and booleans only)"
+            )
+        return {
+            "__ndarray__": True,
+            "dtype": obj.dtype.str,
+            "shape": list(obj.shape),
+            "data": np.ascontiguousarray(obj).tobytes(),
+        }
     if isinstance(obj, np.generic):
         return obj.item()
     raise WireError(f"cannot send a {type(obj).__name__}")
@@ -44,7 +51,9 @@ def _decode(obj: dict) -> Any:
         shape = tuple(int(s) for s in obj["shape"])
         arr = np.frombuffer(obj["data"], dtype=dt)
         if arr.size != int(np.prod(shape)):
-            raise WireError(f"array data holds {arr.size} values, shape {list(shape)} needs {int(np.prod(shape))}")
+            raise WireError(
+                f"array data holds {arr.size} values, shape {list(shape)} needs {int(np.prod(shape))}"
+            )
         return arr.reshape(shape)
     return obj
 

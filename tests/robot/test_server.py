@@ -1,0 +1,135 @@
+"""`pss serve` on the loopback address: handshake, decode equal to the local one, health, and
+one clear error for a mismatch, a timeout and a dead server; the wire never unpickles."""
+
+import pickle
+import time
+import urllib.request
+
+import numpy as np
+import pytest
+import torch
+
+from pss.errors import PSSError
+from pss.robot.policy import InferenceTimeout
+from pss.robot.sim_robot import PolicyDied
+from pss.robot.wire import WireError, pack, unpack
+
+pytest.importorskip("websockets", reason="needs the robot extra (websockets)")
+
+
+@pytest.fixture()
+def base():
+    from pss.generators import load_generator
+    from pss.generators.zoo import builtin_checkpoint
+
+    return load_generator(builtin_checkpoint("fetch-pick-place", "diffusion"))
+
+
+@pytest.fixture()
+def server(base):
+    from pss.robot.server import PolicyServer
+
+    srv = PolicyServer(base, "127.0.0.1", 0).start()
+    yield srv
+    srv.stop()
+
+
+def test_remote_decode_equals_local_and_the_handshake_carries_metadata(server, base):
+    from pss.robot.server import RemoteGenerator, normalization_hash
+
+    r = RemoteGenerator(
+        f"ws://127.0.0.1:{server.port}",
+        expect={
+            "obs_dim": 28,
+            "noise_dim": 16,
+            "normalization_hash": normalization_hash(base.normalization),
+        },
+    )
+    assert (r.obs_dim, r.noise_dim, r.horizon, r.action_dim) == (28, 16, 4, 4)
+    assert r.meta["nfe"] == 8 and r.meta["family"] == "diffusion"
+    assert r.meta["checkpoint_hash"] == base.metadata["checkpoint_hash"]
+    obs = torch.randn(3, 28, generator=torch.Generator().manual_seed(0))
+    w = torch.randn(3, 16, generator=torch.Generator().manual_seed(1))
+    torch.testing.assert_close(r.decode(obs, w), base.decode(obs, w), atol=1e-6, rtol=0)
+    assert r.last_timing["server_ms"] > 0
+    h = r.health()
+    assert h["ok"] and h["served"] == 1
+    with urllib.request.urlopen(f"http://127.0.0.1:{server.port}/healthz", timeout=5) as resp:
+        assert resp.status == 200 and resp.read() == b"ok\n"
+    # the caller supplies the noise: the steering stays on this side of the wire
+    assert not torch.equal(r.decode(obs, w), r.decode(obs, -w))
+    r.close()
+
+
+def test_a_mismatch_a_bad_request_a_timeout_and_a_dead_server_each_give_one_error(server, base):
+    from pss.robot.server import PolicyServer, RemoteGenerator
+
+    url = f"ws://127.0.0.1:{server.port}"
+    with pytest.raises(PSSError, match="does not match: obs_dim expected 19, server has 28"):
+        RemoteGenerator(url, expect={"obs_dim": 19})
+    r = RemoteGenerator(url)
+    with pytest.raises(PSSError, match=r"noise"):
+        r.decode(torch.zeros(1, 28), torch.zeros(1, 5))  # the server's own input check, one line
+    assert r.decode(torch.zeros(1, 28), torch.zeros(1, 16)).shape == (1, 4, 4)  # still connected
+
+    class Slow:
+        obs_dim, noise_dim, horizon, action_dim, nfe, family = 28, 16, 4, 4, 8, "slow"
+        metadata, normalization = {}, None
+        device = torch.device("cpu")
+
+        def decode(self, obs, noise):
+            time.sleep(0.05 if obs.shape[0] == 1 and float(obs.abs().sum()) == 0 else 1.5)
+            return torch.zeros(obs.shape[0], 4, 4)
+
+    slow = PolicyServer(Slow(), "127.0.0.1", 0).start()
+    try:
+        rs = RemoteGenerator(f"ws://127.0.0.1:{slow.port}", timeout_s=0.3)
+        with pytest.raises(InferenceTimeout, match="did not answer within 0.30 s"):
+            rs.decode(torch.ones(1, 28), torch.zeros(1, 16))
+    finally:
+        slow.stop()
+    server.stop()
+    with pytest.raises(PolicyDied, match="closed the connection"):
+        r.decode(torch.zeros(1, 28), torch.zeros(1, 16))
+    t0 = time.time()
+    with pytest.raises(PolicyDied, match="no policy server at"):
+        RemoteGenerator(url, connect_timeout_s=1.0)
+    assert time.time() - t0 < 10
+
+
+def test_the_wire_tags_arrays_refuses_objects_and_never_unpickles():
+    a = np.arange(6, dtype=np.float32).reshape(2, 3)
+    back = unpack(pack({"x": a, "n": np.int64(3)}))
+    np.testing.assert_array_equal(back["x"], a)
+    assert back["x"].dtype == np.float32 and not back["x"].flags.writeable  # read-only view
+    with pytest.raises(WireError, match="dtype object cannot be sent"):
+        pack({"x": np.array([object()])})
+    forged = pack(
+        {"x": {"__ndarray__": True, "dtype": "|O", "shape": [1], "data": pickle.dumps([1])}}
+    )
+    with pytest.raises(WireError, match="refused an array of dtype object"):
+        unpack(forged)
+    with pytest.raises(WireError, match="malformed message"):
+        unpack(pickle.dumps({"a": 1}))  # a pickle is not a message
+    with pytest.raises(WireError, match="exceeds"):
+        unpack(b"\x00" * 100, max_bytes=10)
+
+
+def test_a_training_session_can_decode_through_the_server(server, tmp_path):
+    pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra")
+    from pss.robot.commands import RobotTrainArgs, build_training_session
+
+    s = build_training_session(
+        RobotTrainArgs(
+            sim="fetch-pick-place",
+            virtual_clock=True,
+            episodes=2,
+            hidden=(16, 16),
+            warmup_blocks=4,
+            run_dir=tmp_path / "remote",
+            max_waypoints=12,
+            server=f"ws://127.0.0.1:{server.port}",
+        )
+    )
+    res = s.run()
+    assert res["episodes"] == 2 and server.served >= 6

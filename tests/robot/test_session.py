@@ -1,0 +1,267 @@
+"""The robot training session on a simulated robot and a virtual clock: phase order, synchronous
+queries, reset-time learning behind a barrier, atomic weight swaps, and every fault ending in
+HOLD or a clean resume with no corrupted transition."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from pss.cli import main
+from pss.rl.learner import Learner
+from pss.robot.commands import RobotTrainArgs, build_training_session
+from pss.robot.state_machine import SessionFault
+
+pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")
+
+
+def args(tmp_path, **kw):
+    base = dict(
+        sim="fetch-pick-place",
+        virtual_clock=True,
+        episodes=4,
+        hidden=(32, 32),
+        warmup_blocks=10,
+        run_dir=tmp_path / "s",
+        max_waypoints=24,
+        reset_s=5.0,
+        reset_jitter_s=1.0,
+    )
+    base.update(kw)
+    return RobotTrainArgs(**base)
+
+
+def phases(run_dir):
+    return [json.loads(x) for x in open(run_dir / "session.jsonl") if '"phase"' in x]
+
+
+def test_virtual_clock_session_of_the_cli_finishes_in_seconds(tmp_path, capsys):
+    t0 = time.time()
+    rc = main(
+        [
+            "robot",
+            "train",
+            "--sim",
+            "fetch-pick-place",
+            "--virtual-clock",
+            "--episodes",
+            "20",
+            "--hidden",
+            "32",
+            "32",
+            "--run-dir",
+            str(tmp_path / "cli"),
+            "--warmup-blocks",
+            "40",
+        ]
+    )
+    assert rc == 0 and time.time() - t0 < 60
+    ev = phases(tmp_path / "cli")
+    labels = [e for e in ev if e["phase"] == "LABEL"]
+    assert len(labels) == 20
+    assert ev[-1]["t"] > 20 * 15 * 0.8  # 20 resets of ~15 s each went by on the virtual clock
+
+
+def test_phases_come_in_the_papers_order_and_blocks_take_their_time(tmp_path):
+    s = build_training_session(args(tmp_path))
+    s.run()
+    ev = phases(tmp_path / "s")
+    order = [e["phase"] for e in ev if e["phase"] not in ("OBSERVE", "STALE_OBS")]
+    # per episode: RESET_START RESET UPDATE READY (INFER EXECUTE)+ LABEL
+    i = 0
+    for _ in range(4):
+        assert order[i : i + 4] == ["RESET_START", "RESET", "UPDATE", "READY"], order[i : i + 6]
+        i += 4
+        n = 0
+        while order[i] == "INFER":
+            assert order[i + 1] == "EXECUTE"
+            i += 2
+            n += 1
+        assert order[i] == "LABEL" and n >= 1
+        i += 1
+    assert order[i:] == ["FINAL_UPDATE", "DONE"]
+    for e in ev:
+        if e["phase"] == "INFER":  # the robot stands still for the model's latency
+            assert 0.25 <= e["dt"] <= 0.35 and e["dt"] == pytest.approx(e["latency_s"])
+        if e["phase"] == "EXECUTE":  # 4 waypoints of 200 ms, then 500 ms of settling
+            assert e["motion_s"] == pytest.approx(0.2 * e["waypoints"]) and e[
+                "settle_s"
+            ] == pytest.approx(0.5)
+    # one replay entry per completed block, storing the z that executed
+    stored = sum(e["stored"] for e in ev if e["phase"] == "LABEL")
+    assert len(s.learner.replay) == stored == sum(1 for e in ev if e["phase"] == "INFER")
+
+
+def test_reset_time_learning_swaps_the_updated_actor_in_at_ready(tmp_path, monkeypatch):
+    seen = []
+    real = Learner.update
+
+    def spy(self, *a, **k):
+        before = {k: v.clone() for k, v in self.sac.actor.state_dict().items()}
+        n = real(self, *a, **k)
+        seen.append((n, before))
+        return n
+
+    monkeypatch.setattr(Learner, "update", spy)
+    s = build_training_session(args(tmp_path, episodes=5, warmup_blocks=5))
+    snapshots = []
+    orig_episode = s._episode
+
+    def episode():
+        snapshots.append({k: v.clone() for k, v in s.acting.state_dict().items()})
+        return orig_episode()
+
+    s._episode = episode
+    s.run()
+    ups = [e for e in phases(tmp_path / "s") if e["phase"] == "UPDATE"]
+    assert any(e["updates"] > 0 for e in ups)
+    for snap, up in zip(snapshots, ups, strict=False):
+        assert up["owed_after"] == 0  # the whole debt was paid before READY
+    # the actor that acts in episode e is the learner's actor after the e-th update
+    changed = [n for n, _ in seen[: len(snapshots)]]
+    assert changed[-1] > 0
+    final_actor = s.learner.sac.actor.state_dict()
+    assert not all(
+        torch.equal(snapshots[-1][k], final_actor[k]) for k in final_actor
+    )  # FINAL_UPDATE moved on
+    assert any(not torch.equal(snapshots[0][k], snapshots[-1][k]) for k in final_actor)
+    # no added wait: the reset (5 +/- 1 s) outlasts the small updates
+    assert all(e["barrier_wait_s"] == 0.0 for e in ups)
+
+
+def _replay_rows(learner):
+    n = len(learner.replay)
+    return torch.cat(
+        [learner.replay.obs[:n], learner.replay.action[:n], learner.replay.reward[:n, None]], 1
+    )
+
+
+def test_a_learner_that_raises_ends_in_hold(tmp_path, monkeypatch):
+    s = build_training_session(args(tmp_path, episodes=3, warmup_blocks=0))
+    calls = {"n": 0}
+    real = Learner.update
+
+    def boom(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise RuntimeError("CUDA error: an illegal memory access")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Learner, "update", boom)
+    with pytest.raises(SessionFault, match="learner raised RuntimeError: CUDA error"):
+        s.run()
+    ev = phases(tmp_path / "s")
+    assert ev[-1]["phase"] == "HOLD" and s.robot.is_stationary()
+    labelled = sum(e["stored"] for e in ev if e["phase"] == "LABEL")
+    assert len(s.learner.replay) == labelled  # only labelled episodes, nothing half-written
+
+
+def test_a_learner_slower_than_the_barrier_holds_the_robot(tmp_path, monkeypatch):
+    s = build_training_session(args(tmp_path, episodes=3, warmup_blocks=0, barrier_timeout_s=0.3))
+    real = Learner.update
+
+    def slow(self, *a, **k):
+        if self.owed:
+            time.sleep(1.0)
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Learner, "update", slow)
+    t0 = time.time()
+    with pytest.raises(SessionFault, match="did not finish within the 0.3 s barrier timeout"):
+        s.run()
+    assert time.time() - t0 < 30
+    ev = phases(tmp_path / "s")
+    assert ev[-1]["phase"] == "HOLD" and [e["phase"] for e in ev].count("READY") == 1
+
+
+def test_a_dying_policy_mid_episode_holds_and_keeps_the_replay_clean(tmp_path):
+    s = build_training_session(args(tmp_path, episodes=4, die_at_query=9))
+    with pytest.raises(
+        SessionFault, match="inference failed: the policy stopped answering at query 9"
+    ):
+        s.run()
+    ev = phases(tmp_path / "s")
+    assert ev[-1]["phase"] == "HOLD"
+    labelled = sum(e["stored"] for e in ev if e["phase"] == "LABEL")
+    assert len(s.learner.replay) == labelled < 9  # the interrupted episode's blocks are not stored
+
+
+def test_stale_observations_are_asked_again_then_hold(tmp_path):
+    s = build_training_session(args(tmp_path, episodes=2, obs_dropout=0.3))
+    s.run()  # dropped observations come back stale and are asked for again
+    ev = phases(tmp_path / "s")
+    assert any(e["phase"] == "STALE_OBS" for e in ev)
+    seqs = [e["obs_seq"] for e in ev if e["phase"] == "INFER"]
+    nxt = [e["obs_seq"] for e in ev if e["phase"] == "OBSERVE"]
+    assert all(b > a for a, b in zip(seqs, nxt, strict=False))  # every s' is a new measurement
+    dead = build_training_session(
+        args(tmp_path, episodes=2, obs_dropout=1.0, run_dir=tmp_path / "d")
+    )
+    with pytest.raises(SessionFault, match="no fresh observation after 3 retries"):
+        dead.run()
+
+
+def test_an_abort_during_execute_leaves_nothing_in_replay(tmp_path):
+    s = build_training_session(args(tmp_path, episodes=3, abort=(1,)))
+    s.run()
+    ev = phases(tmp_path / "s")
+    labels = [e for e in ev if e["phase"] == "LABEL"]
+    assert [e["outcome"] for e in labels].count("abort") == 1
+    aborted = next(e for e in labels if e["outcome"] == "abort")
+    assert aborted["blocks"] >= 1 and aborted["stored"] == 0
+    assert len(s.learner.replay) == sum(e["stored"] for e in labels)
+    assert s.episode == 3 and s.attempt == 4  # the aborted attempt was replaced
+
+
+def test_a_kill_during_update_resumes_cleanly(tmp_path, monkeypatch):
+    a = args(tmp_path, episodes=5, warmup_blocks=0)
+    s = build_training_session(a)
+    real = Learner.update
+    calls = {"n": 0}
+
+    def killed(self, *x, **k):
+        calls["n"] += 1
+        if calls["n"] == 4 and self.owed:
+            raise KeyboardInterrupt  # the process dies inside UPDATE
+        return real(self, *x, **k)
+
+    monkeypatch.setattr(Learner, "update", killed)
+    with pytest.raises(KeyboardInterrupt):
+        s.run()
+    done = s.episode
+    rows = _replay_rows(s.learner).clone()
+    monkeypatch.setattr(Learner, "update", real)
+    r = build_training_session(a)
+    res = r.run()
+    assert res["episodes"] == 5
+    ev = phases(tmp_path / "s")
+    resume = next(e for e in ev if e["phase"] == "RESUME")
+    assert resume["from_episode"] == done and resume["owed_updates"] > 0
+    # the replay continues the killed session's: the same first rows, then the new episodes
+    after = _replay_rows(r.learner)
+    torch.testing.assert_close(after[: len(rows)], rows, atol=0, rtol=0)
+    assert len(r.learner.replay) == sum(
+        e["stored"] for e in ev if e["phase"] == "LABEL" and e["episode"] >= 0
+    )
+
+
+def test_robomimic_lift_runs_on_the_simulated_robot(tmp_path):
+    pytest.importorskip("robosuite", reason="needs the robomimic extra (robosuite)")
+    from tests.experiments.test_runner import _tiny_checkpoint
+
+    ck, basis = _tiny_checkpoint(tmp_path, "robomimic-lift", "diffusion")
+    s = build_training_session(
+        args(
+            tmp_path,
+            sim="robomimic-lift",
+            checkpoint=ck,
+            episodes=2,
+            max_waypoints=12,
+            preset="diffusion-lift-pss-cpu",
+        )
+    )
+    res = s.run()
+    assert res["episodes"] == 2 and len(s.learner.replay) == 2 * 3  # 12 waypoints = 3 blocks of 4
+    assert s.robot.spec.obs_dim == 19 and np.all(np.abs(s.learner.replay.action[:6].numpy()) <= 1.5)
