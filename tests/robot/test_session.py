@@ -95,38 +95,34 @@ def test_phases_come_in_the_papers_order_and_blocks_take_their_time(tmp_path):
 
 
 def test_reset_time_learning_swaps_the_updated_actor_in_at_ready(tmp_path, monkeypatch):
-    seen = []
+    after_update = []
     real = Learner.update
 
     def spy(self, *a, **k):
-        before = {k: v.clone() for k, v in self.sac.actor.state_dict().items()}
         n = real(self, *a, **k)
-        seen.append((n, before))
+        after_update.append((n, {k: v.clone() for k, v in self.sac.actor.state_dict().items()}))
         return n
 
     monkeypatch.setattr(Learner, "update", spy)
     s = build_training_session(args(tmp_path, episodes=5, warmup_blocks=5))
-    snapshots = []
+    acting = []
     orig_episode = s._episode
 
     def episode():
-        snapshots.append({k: v.clone() for k, v in s.acting.state_dict().items()})
+        acting.append(({k: v.clone() for k, v in s.acting.state_dict().items()}, len(after_update)))
         return orig_episode()
 
     s._episode = episode
     s.run()
     ups = [e for e in phases(tmp_path / "s") if e["phase"] == "UPDATE"]
-    assert any(e["updates"] > 0 for e in ups)
-    for snap, up in zip(snapshots, ups, strict=False):
-        assert up["owed_after"] == 0  # the whole debt was paid before READY
-    # the actor that acts in episode e is the learner's actor after the e-th update
-    changed = [n for n, _ in seen[: len(snapshots)]]
-    assert changed[-1] > 0
-    final_actor = s.learner.sac.actor.state_dict()
-    assert not all(
-        torch.equal(snapshots[-1][k], final_actor[k]) for k in final_actor
-    )  # FINAL_UPDATE moved on
-    assert any(not torch.equal(snapshots[0][k], snapshots[-1][k]) for k in final_actor)
+    assert sum(e["updates"] for e in ups) > 0 and all(e["owed_after"] == 0 for e in ups)
+    # each episode acts with exactly the actor the UPDATE before it produced, never a mix
+    for weights, n_updates_done in acting:
+        _, latest = after_update[n_updates_done - 1]
+        for k in latest:
+            torch.testing.assert_close(weights[k], latest[k], atol=0, rtol=0)
+    changed = [i for i in range(1, len(acting)) if any(not torch.equal(acting[i][0][k], acting[i - 1][0][k]) for k in acting[i][0])]
+    assert changed  # and the actor did change between episodes
     # no added wait: the reset (5 +/- 1 s) outlasts the small updates
     assert all(e["barrier_wait_s"] == 0.0 for e in ups)
 
