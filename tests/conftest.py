@@ -7,6 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
+
+# One intra-op thread, as the runner uses: on a 2-core machine with env workers (or other jobs)
+# beside it, two OpenMP threads spin against each other and run 10-30x slower.
+torch.set_num_threads(1)
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -20,7 +20,7 @@ def _files(tmp_path):
     files = {
         "empty": (b"", "is empty (0 bytes); expected a file written by torch.save"),
         "truncated": (good[: len(good) // 2], "is truncated or corrupt"),
-        "garbage": (os.urandom(300), "is not a torch checkpoint"),
+        "garbage": (b"this is not a checkpoint\n" * 20, "is not a torch checkpoint"),
     }
     out = {}
     for name, (data, msg) in files.items():
@@ -65,3 +65,29 @@ def test_bad_checkpoints_give_one_line(command, tmp_path, capsys, monkeypatch):
         for leak in ("weights_only", "Traceback", "PytorchStreamReader", "WeightsUnpickler"):
             assert leak not in err, (name, err)
     assert not (tmp_path / "pwned.txt").exists()  # the pickled command never ran
+
+
+def test_any_damaged_bytes_give_one_line(tmp_path):
+    """Whatever a damaged file holds, the loader answers with one CheckpointError line."""
+    import numpy as np
+
+    from pss.utils.checkpoint import CheckpointError, safe_torch_load
+
+    rng = np.random.default_rng(0)
+    good = (bases_dir() / "fetch-pick-place_diffusion.pt").read_bytes()
+    for i in range(150):
+        p = tmp_path / f"bad{i}.pt"
+        if i % 3 == 0:
+            data = rng.bytes(int(rng.integers(1, 2000)))
+        elif i % 3 == 1:
+            data = good[: int(rng.integers(1, len(good) - 1))]
+        else:  # a flipped region inside a real checkpoint
+            b = bytearray(good)
+            j = int(rng.integers(0, len(b) - 64))
+            b[j : j + 64] = rng.bytes(64)
+            data = bytes(b)
+        p.write_bytes(data)
+        try:
+            safe_torch_load(p)
+        except CheckpointError as e:
+            assert "\n" not in str(e)

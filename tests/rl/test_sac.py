@@ -35,11 +35,13 @@ def test_critic_target_subtracts_the_entropy_term_by_default():
         torch.randn(4, 3, generator=torch.Generator().manual_seed(0)),
         torch.tensor([0.0, 0.0, 1.0, 1.0]),
     )
-    # the update draws a' from sac.rng first: replay that draw on a copy of the stream
+    # the update draws all its actor noise from sac.rng at once, [U, 2, B, a], a' first:
+    # replay that draw on a copy of the stream
     g = torch.Generator().manual_seed(0)
     g.set_state(sac.rng.get_state())
     with torch.no_grad():
-        _, logp2 = sac.actor.sample(b.next_obs, generator=g)
+        eps = torch.randn((1, 2, 4, 2), generator=g)
+        _, logp2 = sac.actor.sample(b.next_obs, eps=eps[0, 0])
     y = b.reward + 0.9 * (1 - b.done) * (5.0 - 0.5 * logp2)
     assert float(logp2.abs().min()) > 0.05  # the entropy term matters here
     m = sac.update(b)
@@ -196,3 +198,66 @@ def test_entropy_per_coordinate_is_the_same_at_every_width_and_bound(bound):
         # the temperature loss sees (log pi + target): its gradient in log(alpha) is H - target
         logp = -h
         assert (-(logp + sac.target_entropy)) / width == pytest.approx(expected, abs=0.01)
+
+
+@pytest.mark.slow
+def test_compiled_update_matches_the_eager_one_over_50_steps():
+    """torch.compile of the gradient step computes the same losses (float tolerance) as the eager
+    step from the same state and the same batches, step after step for 50 updates."""
+    import dataclasses
+
+    cfg = SACConfig(hidden=(64, 64), batch_size=64)
+    eager = SAC(10, 3, 1.5, dataclasses.replace(cfg, compile="off"), seed=0)
+    comp = SAC(10, 3, 1.5, dataclasses.replace(cfg, compile="on"), seed=0)
+    assert comp.compiled and not eager.compiled
+    rb = ReplayBuffer(5000, 10, 3)
+    rng = np.random.default_rng(0)
+    rb.add(
+        rng.normal(size=(5000, 10)),
+        rng.uniform(-1.5, 1.5, (5000, 3)),
+        rng.normal(size=5000),
+        rng.normal(size=(5000, 10)),
+        rng.random(5000) < 0.05,
+    )
+    batches = rb.sample(50, 64, torch.Generator().manual_seed(3))
+    for i in range(50):
+        me, mc = eager.update(batches[i]), comp.update(batches[i])
+        for k in me:
+            assert mc[k] == pytest.approx(me[k], rel=1e-4, abs=1e-5), (i, k)
+    for k, v in eager.actor.state_dict().items():
+        torch.testing.assert_close(comp.actor.state_dict()[k], v, atol=1e-4, rtol=1e-4)
+
+
+def test_update_reads_the_metrics_back_once_per_call(monkeypatch):
+    """No host synchronisation inside update(U batches): one .tolist() at the end, no .item()
+    or float() of a tensor per gradient step."""
+    sac = SAC(3, 2, 1.0, SMALL, seed=0)
+    rb = ReplayBuffer(1000, 3, 2)
+    rng = np.random.default_rng(1)
+    rb.add(
+        rng.normal(size=(500, 3)),
+        rng.uniform(-1, 1, (500, 2)),
+        rng.normal(size=500),
+        rng.normal(size=(500, 3)),
+        np.zeros(500),
+    )
+    calls = {"item": 0, "tolist": 0, "float": 0}
+    real_item, real_tolist, real_float = (
+        torch.Tensor.item,
+        torch.Tensor.tolist,
+        torch.Tensor.__float__,
+    )
+
+    def count(name, fn):
+        def f(self, *a, **k):
+            calls[name] += 1
+            return fn(self, *a, **k)
+
+        return f
+
+    monkeypatch.setattr(torch.Tensor, "item", count("item", real_item))
+    monkeypatch.setattr(torch.Tensor, "tolist", count("tolist", real_tolist))
+    monkeypatch.setattr(torch.Tensor, "__float__", count("float", real_float))
+    m = sac.update(rb.sample(25, 32, sac.rng))
+    assert calls == {"item": 0, "tolist": 1, "float": 0} and sac.updates == 25
+    assert set(m) == set(SAC.METRICS)

@@ -121,7 +121,11 @@ def test_reset_time_learning_swaps_the_updated_actor_in_at_ready(tmp_path, monke
         _, latest = after_update[n_updates_done - 1]
         for k in latest:
             torch.testing.assert_close(weights[k], latest[k], atol=0, rtol=0)
-    changed = [i for i in range(1, len(acting)) if any(not torch.equal(acting[i][0][k], acting[i - 1][0][k]) for k in acting[i][0])]
+    changed = [
+        i
+        for i in range(1, len(acting))
+        if any(not torch.equal(acting[i][0][k], acting[i - 1][0][k]) for k in acting[i][0])
+    ]
     assert changed  # and the actor did change between episodes
     # no added wait: the reset (5 +/- 1 s) outlasts the small updates
     assert all(e["barrier_wait_s"] == 0.0 for e in ups)

@@ -126,7 +126,11 @@ class SquashedGaussianActor(nn.Module):
         return mean, log_std
 
     def sample(
-        self, obs: Tensor, deterministic: bool = False, generator: torch.Generator | None = None
+        self,
+        obs: Tensor,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
+        eps: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """``(action [B, a] in [-bound, bound], log_prob [B])``.
 
@@ -135,12 +139,18 @@ class SquashedGaussianActor(nn.Module):
         afterwards. Adding the scale's Jacobian ``a log(bound)`` would move "target entropy 0" by
         ``a log(bound)`` nats, 11.4 for full latent (a = 28) but 3.2 for PSS (a = 8) at bound 1.5,
         and tilt the comparison (SPEC section 4).
+
+        ``eps`` (standard normal, ``[B, a]``) may be drawn by the caller: the learner draws all of
+        an update call's noise at once, which keeps the compiled update free of RNG state.
         """
         mean, log_std = self.dist_params(obs)
         if deterministic:
             u = mean
         else:
-            eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+            if eps is None:
+                eps = torch.randn(
+                    mean.shape, generator=generator, device=mean.device, dtype=mean.dtype
+                )
             u = mean + log_std.exp() * eps
         # log N(u; mean, std), then the change of variables x = tanh(u) into the unit box
         logp = (

@@ -18,6 +18,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import asdict, dataclass
+from typing import Literal
 
 import numpy as np
 import torch
@@ -54,6 +55,9 @@ class SACConfig:
     log_std_max: float = 2.0
     init_log_std: float = 0.0
     """Initial log std of the actor's Gaussian (0: unit std, the prior's spread before squashing)."""
+    compile: Literal["auto", "on", "off"] = "auto"
+    """torch.compile the gradient step (with CUDA-graph capture on a GPU). auto: on for CUDA,
+    off on the CPU, where it measured no faster (benchmarks/sac.py)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -109,9 +113,13 @@ class SAC:
         self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
         self.actor_opt = _adam(self.actor.parameters(), cfg.actor_lr)
         self.critic_opt = _adam(self.critic.parameters(), cfg.critic_lr)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr)
+        self.alpha_opt = _adam([self.log_alpha], cfg.alpha_lr)
         self.rng = torch.Generator(device=self.device).manual_seed(seed + 1)
         self.updates = 0
+        self._critic_params = list(self.critic.parameters())
+        self._actor_params = list(self.actor.parameters())
+        self._target_params = list(self.critic_target.parameters())
+        self._compiled = None
 
     @property
     def alpha(self) -> float:
@@ -137,8 +145,19 @@ class SAC:
         return float(-logp.mean())
 
     # learning ---------------------------------------------------------------------------------
+    METRICS = ("critic_loss", "actor_loss", "alpha", "entropy", "q", "target_q")
+
+    @property
+    def compiled(self) -> bool:
+        c = self.cfg.compile
+        return c == "on" or (c == "auto" and self.device.type == "cuda")
+
     def update(self, batches: Batch) -> dict[str, float]:
-        """U gradient steps on ``batches`` (tensors ``[U, B, ...]``); returns mean metrics."""
+        """U gradient steps on ``batches`` (tensors ``[U, B, ...]``); returns mean metrics.
+
+        No host synchronisation inside the call: the actor noise of all U steps is drawn in one
+        ``randn``, metrics accumulate on the device, and they are read back once at the end.
+        """
         if batches.obs.ndim == 2:
             batches = Batch(
                 *(
@@ -152,55 +171,83 @@ class SAC:
                     )
                 )
             )
-        sums: dict[str, float] = {}
-        n = batches.obs.shape[0]
+        n, b = batches.obs.shape[:2]
+        eps = torch.randn((n, 2, b, self.act_dim), generator=self.rng, device=self.device)
+        step = self._compiled_step() if self.compiled else self._step
+        total = torch.zeros(len(self.METRICS), device=self.device)
         for u in range(n):
-            m = self._update_one(batches[u])
-            for k, v in m.items():
-                sums[k] = sums.get(k, 0.0) + v
-        return {k: v / n for k, v in sums.items()}
+            total += step(
+                batches.obs[u],
+                batches.action[u],
+                batches.reward[u],
+                batches.next_obs[u],
+                batches.done[u],
+                eps[u, 0],
+                eps[u, 1],
+            )
+        self.updates += n
+        return dict(zip(self.METRICS, (total / n).tolist(), strict=True))
 
-    def _update_one(self, b: Batch) -> dict[str, float]:
+    def _compiled_step(self):
+        if self._compiled is None:
+            mode = "reduce-overhead" if self.device.type == "cuda" else None  # CUDA graphs
+            self._compiled = torch.compile(self._step, mode=mode, fullgraph=False)
+        return self._compiled
+
+    def _step(
+        self,
+        obs: Tensor,
+        action: Tensor,
+        reward: Tensor,
+        next_obs: Tensor,
+        done: Tensor,
+        eps_next: Tensor,
+        eps_cur: Tensor,
+    ) -> Tensor:
+        """One gradient step of critics, actor and temperature; returns the metrics ``[6]``."""
         cfg = self.cfg
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():
-            a2, logp2 = self.actor.sample(b.next_obs, generator=self.rng)
-            q_next = self.critic_target(b.next_obs, a2).min(0).values
+            a2, logp2 = self.actor.sample(next_obs, eps=eps_next)
+            q_next = self.critic_target(next_obs, a2).min(0).values
             if cfg.backup_entropy:
                 q_next = q_next - alpha * logp2
-            y = b.reward + cfg.gamma * (1.0 - b.done) * q_next
-        q = self.critic(b.obs, b.action)
+            y = reward + cfg.gamma * (1.0 - done) * q_next
+        q = self.critic(obs, action)
         critic_loss = ((q - y) ** 2).mean(-1).sum()
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
+        grads = torch.autograd.grad(critic_loss, self._critic_params)
+        for p, g in zip(self._critic_params, grads, strict=True):
+            p.grad = g
         self.critic_opt.step()
 
-        self.critic.requires_grad_(False)
-        a, logp = self.actor.sample(b.obs, generator=self.rng)
-        q_pi = self.critic(b.obs, a).min(0).values
+        # the actor's gradient flows through the critic to the action only: asking autograd for
+        # the actor's parameters alone spares the critic's weight gradients (no requires_grad
+        # toggles, which would break a captured graph)
+        a, logp = self.actor.sample(obs, eps=eps_cur)
+        q_pi = self.critic(obs, a).min(0).values
         actor_loss = (alpha * logp - q_pi).mean()
-        self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
+        grads = torch.autograd.grad(actor_loss, self._actor_params)
+        for p, g in zip(self._actor_params, grads, strict=True):
+            p.grad = g
         self.actor_opt.step()
-        self.critic.requires_grad_(True)
 
         alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
-        self.alpha_opt.zero_grad(set_to_none=True)
-        alpha_loss.backward()
+        (g,) = torch.autograd.grad(alpha_loss, [self.log_alpha])
+        self.log_alpha.grad = g
         self.alpha_opt.step()
 
         with torch.no_grad():
-            tgt = list(self.critic_target.parameters())
-            torch._foreach_lerp_(tgt, list(self.critic.parameters()), cfg.tau)
-        self.updates += 1
-        return {
-            "critic_loss": float(critic_loss.detach()),
-            "actor_loss": float(actor_loss.detach()),
-            "alpha": float(alpha),
-            "entropy": float(-logp.detach().mean()),
-            "q": float(q.detach().mean()),
-            "target_q": float(y.mean()),
-        }
+            torch._foreach_lerp_(self._target_params, self._critic_params, cfg.tau)
+            return torch.stack(
+                [
+                    critic_loss.detach(),
+                    actor_loss.detach(),
+                    alpha,
+                    -logp.detach().mean(),
+                    q.detach().mean(),
+                    y.mean(),
+                ]
+            )
 
     # checkpointing ----------------------------------------------------------------------------
     def state_dict(self) -> dict:

@@ -48,23 +48,23 @@ def safe_torch_load(
         )
     try:
         obj = torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError as e:
-        found = re.search(r"GLOBAL ([\w.]+)", str(e))
+    except Exception as e:  # noqa: BLE001 - torch raises many kinds on damaged files
+        found = (
+            re.search(r"GLOBAL ([\w.]+)", str(e)) if isinstance(e, pickle.UnpicklingError) else None
+        )
         if found:
             raise CheckpointError(
                 f"{what} '{path}' holds pickled Python objects ({found.group(1)}), not only "
                 "tensors and plain containers; refused: PSS never runs code from a file"
             ) from None
+        if isinstance(e, EOFError) or "zip" in str(e) or "central directory" in str(e):
+            raise CheckpointError(
+                f"{what} '{path}' is truncated or corrupt ({type(e).__name__}); expected a complete "
+                "file written by torch.save"
+            ) from None
         raise CheckpointError(
-            f"{what} '{path}' is not a torch checkpoint (expected a file written by torch.save)"
-        ) from None
-    except (RuntimeError, EOFError, OSError, ValueError) as e:
-        reason = (
-            "truncated or corrupt" if "zip" in str(e) or isinstance(e, EOFError) else "unreadable"
-        )
-        raise CheckpointError(
-            f"{what} '{path}' is {reason} ({type(e).__name__}); expected a complete file written "
-            "by torch.save"
+            f"{what} '{path}' is not a torch checkpoint or is damaged ({type(e).__name__}); "
+            "expected a file written by torch.save"
         ) from None
     if not isinstance(obj, dict):
         raise CheckpointError(f"{what} '{path}' holds a {type(obj).__name__}, expected a dict")
