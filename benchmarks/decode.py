@@ -6,6 +6,8 @@ at every step (time embedding and observation encoder recomputed, input concaten
 what DPPO's ``DiffusionModel`` does. PSS's sampler computes the step-invariant parts once.
 
     python benchmarks/decode.py [--device cpu|cuda] [--repeats 30] [--json out.json]
+    python benchmarks/decode.py --device cuda --batches 1 4 16 64 256 1024 4096   # rows/s, with
+        a column for the decode captured as one CUDA graph per batch size
 """
 
 from __future__ import annotations
@@ -91,6 +93,15 @@ def main() -> None:
                 obs = torch.randn(b, obs_dim, device=dev).clamp(-1, 1)
                 w = torch.randn(b, 28, device=dev)
                 ours = timeit(lambda g=gen, o=obs, x=w: g.decode(o, x), args.repeats, sync)
+                graphed = float("nan")
+                if dev.type == "cuda":
+                    gen.cuda_graphs = True
+                    graphed = timeit(lambda g=gen, o=obs, x=w: g.decode(o, x), args.repeats, sync)
+                    gdiff = float(
+                        (gen.decode(obs, w) - (gen.__class__._decode(gen, obs, w))).abs().max()
+                    )
+                    assert gdiff < 1e-5, gdiff
+                    gen.cuda_graphs = False
                 ref = timeit(
                     lambda g=gen, o=obs, x=w: dppo_style_decode(g, o, x), args.repeats, sync
                 )
@@ -110,6 +121,8 @@ def main() -> None:
                         pss_ms=ours * 1e3,
                         dppo_ms=ref * 1e3,
                         rows_per_s=b / ours,
+                        graph_ms=graphed * 1e3,
+                        graph_rows_per_s=b / graphed,
                         speedup=ref / ours,
                         max_abs_diff=err,
                     )
@@ -118,14 +131,20 @@ def main() -> None:
         f"device: {dev} ({torch.cuda.get_device_name(dev) if dev.type == 'cuda' else 'CPU'}), "
         f"torch {torch.__version__}, threads {torch.get_num_threads()}, 8 NFE, median of {args.repeats}"
     )
+    graphs = dev.type == "cuda"
     hdr = "| arch | family | batch | PSS ms | DPPO-loop ms | PSS rows/s | speed-up | max |diff| |"
+    if graphs:
+        hdr += " CUDA graph ms | CUDA graph rows/s |"
     print(hdr)
-    print("|" + "---|" * 8)
+    print("|" + "---|" * (10 if graphs else 8))
     for r in rows:
-        print(
+        line = (
             f"| {r['arch']} | {r['family']} | {r['batch']} | {r['pss_ms']:.3f} | {r['dppo_ms']:.3f} | "
             f"{r['rows_per_s']:,.0f} | {r['speedup']:.2f}x | {r['max_abs_diff']:.1e} |"
         )
+        if graphs:
+            line += f" {r['graph_ms']:.3f} | {r['graph_rows_per_s']:,.0f} |"
+        print(line)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

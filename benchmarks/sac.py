@@ -1,74 +1,136 @@
-"""SAC update throughput: PSS's SAC against Stable-Baselines3's SAC at identical settings.
+"""SAC update throughput: PSS's learner against Stable-Baselines3's SAC at identical networks,
+and against the device's own matmul rate, all measured in one run.
 
-Both: observation 28, action 8 (a PSS z for k = 8), batch 256, 256 x 3 ReLU networks, twin
-critics, automatic temperature, the same replay contents; measured in the same run. PSS's
-default trunk (LayerNorm + Tanh, DSRL's) is timed as an extra row.
+Rows, for each network width (256 x 3 and 2048 x 3 by default):
+- SB3 SAC with ReLU, and with Tanh (SB3 has no LayerNorm);
+- ours, eager and compiled (torch.compile of the gradient step; CUDA graphs on a GPU), with
+  ReLU and with Tanh (identical networks to SB3's), and with the default LayerNorm + Tanh trunk;
+- a plain matmul of the update's shapes, so each row reports the share of the measured matmul
+  rate that its update's matmuls reach (matmul FLOPs per update / update time / matmul rate).
 
-    python benchmarks/sac.py [--updates 300] [--threads 1] [--device cpu]
+Everything: observation 28, action 8 (a PSS z for k = 8), batch 256, twin critics, automatic
+temperature, the same replay contents. On the CPU the rates are also measured in CPU time of the
+one learner thread (``time.thread_time``), which a busy shared machine disturbs far less than
+the wall clock; the ratios use the CPU-time rates there.
+
+    python benchmarks/sac.py [--device cpu|cuda] [--widths 256 2048] [--updates 300] [--threads 1]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 import numpy as np
 import torch
 
+OBS, ACT, BATCH = 28, 8, 256
 
-def bench_ours(updates: int, device: str, hidden, activation: str, layernorm: bool, data) -> float:
+
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+class Timer:
+    """Wall seconds and CPU seconds of this thread."""
+
+    def __init__(self, device: str) -> None:
+        self.device = device
+
+    def __enter__(self):
+        _sync(self.device)
+        self.w, self.c = time.perf_counter(), time.thread_time()
+        return self
+
+    def __exit__(self, *exc):
+        _sync(self.device)
+        self.wall, self.cpu = time.perf_counter() - self.w, time.thread_time() - self.c
+
+
+def update_matmul_flops(hidden: tuple[int, ...]) -> float:
+    """Matmul FLOPs of one SAC gradient step (twin critics), counted from the layer shapes:
+    actor forward for s' and s, its backward (2x forward); target critics forward; critics
+    forward + backward (3x); critics forward + input-gradient backward for the actor loss (2x)."""
+
+    def fwd(dims: list[int]) -> float:
+        return sum(2.0 * BATCH * a * b for a, b in zip(dims[:-1], dims[1:], strict=True))
+
+    actor = fwd([OBS, *hidden, 2 * ACT])
+    critic = 2 * fwd([OBS + ACT, *hidden, 1])
+    return 4 * actor + 6 * critic
+
+
+def matmul_rate(hidden: tuple[int, ...], device: str, reps: int = 30) -> float:
+    """FLOP/s of plain [B, h] x [h, h] matmuls (the update's dominant shape) on this device."""
+    h = hidden[0]
+    a = torch.randn(2, BATCH, h, device=device)
+    b = torch.randn(2, h, h, device=device)
+    for _ in range(3):
+        torch.bmm(a, b)
+    with Timer(device) as t:
+        for _ in range(reps):
+            torch.bmm(a, b)
+    secs = t.cpu if device == "cpu" else t.wall
+    return reps * 2 * 2 * BATCH * h * h / secs
+
+
+def bench_ours(
+    updates: int, device: str, hidden, activation: str, layernorm: bool, compile_: bool, data
+) -> tuple[float, float]:
     from pss.rl import SAC, ReplayBuffer, SACConfig
 
     sac = SAC(
-        28,
-        8,
+        OBS,
+        ACT,
         1.0,
         SACConfig(
             hidden=hidden,
             activation=activation,
             layernorm=layernorm,
-            batch_size=256,
+            batch_size=BATCH,
             target_entropy=None,
+            compile="on" if compile_ else "off",
         ),
         device=device,
     )
-    rb = ReplayBuffer(len(data[0]), 28, 8, device)
+    rb = ReplayBuffer(len(data[0]), OBS, ACT, device)
     rb.add(*data)
-    sac.update(rb.sample(5, 256, sac.rng))  # warm-up
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
-    t = time.perf_counter()
-    done = 0
-    while done < updates:
-        n = min(50, updates - done)
-        sac.update(rb.sample(n, 256, sac.rng))
-        done += n
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
-    return updates / (time.perf_counter() - t)
+    for _ in range(2):  # warm-up (and compilation)
+        sac.update(rb.sample(5, BATCH, sac.rng))
+    chunk = 50
+    with Timer(device) as t:
+        done = 0
+        while done < updates:
+            n = min(chunk, updates - done)
+            sac.update(rb.sample(n, BATCH, sac.rng))
+            done += n
+    return updates / t.wall, updates / t.cpu
 
 
-def bench_sb3(updates: int, device: str, hidden, data) -> float:
+def bench_sb3(updates: int, device: str, hidden, activation: str, data) -> tuple[float, float]:
     import gymnasium as gym
     from stable_baselines3 import SAC as SB3SAC
 
     class Dummy(gym.Env):
-        observation_space = gym.spaces.Box(-np.inf, np.inf, (28,), np.float32)
-        action_space = gym.spaces.Box(-1, 1, (8,), np.float32)
+        observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS,), np.float32)
+        action_space = gym.spaces.Box(-1, 1, (ACT,), np.float32)
 
         def reset(self, *, seed=None, options=None):
-            return np.zeros(28, np.float32), {}
+            return np.zeros(OBS, np.float32), {}
 
         def step(self, a):
-            return np.zeros(28, np.float32), 0.0, False, False, {}
+            return np.zeros(OBS, np.float32), 0.0, False, False, {}
 
+    act_fn = {"ReLU": torch.nn.ReLU, "Tanh": torch.nn.Tanh}[activation]
     model = SB3SAC(
         "MlpPolicy",
         Dummy(),
-        batch_size=256,
+        batch_size=BATCH,
         buffer_size=len(data[0]),
         learning_starts=0,
-        policy_kwargs={"net_arch": list(hidden)},
+        policy_kwargs={"net_arch": list(hidden), "activation_fn": act_fn},
         device=device,
         seed=0,
         verbose=0,
@@ -79,50 +141,87 @@ def bench_sb3(updates: int, device: str, hidden, data) -> float:
             obs[i : i + 1], nxt[i : i + 1], act[i : i + 1], rew[i : i + 1], done[i : i + 1], [{}]
         )
     model._setup_learn(total_timesteps=1)
-    model.train(gradient_steps=5, batch_size=256)
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
-    t = time.perf_counter()
-    model.train(gradient_steps=updates, batch_size=256)
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
-    return updates / (time.perf_counter() - t)
+    model.train(gradient_steps=5, batch_size=BATCH)
+    with Timer(device) as t:
+        model.train(gradient_steps=updates, batch_size=BATCH)
+    return updates / t.wall, updates / t.cpu
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--updates", type=int, default=300)
+    ap.add_argument(
+        "--updates",
+        type=int,
+        default=300,
+        help="gradient steps timed per row (2048 x 3 on a CPU: a tenth)",
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256, 256])
+    ap.add_argument("--widths", type=int, nargs="+", default=[256, 2048])
+    ap.add_argument("--depth", type=int, default=3)
+    ap.add_argument("--no-compile", action="store_true", help="skip the compiled rows")
+    ap.add_argument("--no-sb3", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
     n = 20_000
     data = (
-        rng.normal(size=(n, 28)).astype(np.float32),
-        rng.uniform(-1, 1, (n, 8)).astype(np.float32),
+        rng.normal(size=(n, OBS)).astype(np.float32),
+        rng.uniform(-1, 1, (n, ACT)).astype(np.float32),
         rng.normal(size=n).astype(np.float32),
-        rng.normal(size=(n, 28)).astype(np.float32),
+        rng.normal(size=(n, OBS)).astype(np.float32),
         (rng.random(n) < 0.02).astype(np.float32),
     )
-    hidden = tuple(args.hidden)
-    sb3 = bench_sb3(args.updates, args.device, hidden, data)
-    ours = bench_ours(args.updates, args.device, hidden, "ReLU", False, data)
-    ours_ln = bench_ours(args.updates, args.device, hidden, "Tanh", True, data)
+    cpu = args.device == "cpu"
+    name = torch.cuda.get_device_name() if args.device.startswith("cuda") else "CPU"
     print(
-        f"device {args.device}, torch {torch.__version__}, {args.threads} thread(s), batch 256, "
-        f"{'x'.join(map(str, hidden))} networks, twin critics, {args.updates} updates"
+        f"device {args.device} ({name}), torch {torch.__version__}, {args.threads} thread(s), batch {BATCH}, twin critics; "
+        f"rates in updates/s of {'CPU time of the learner thread (wall in brackets)' if cpu else 'wall time'}"
     )
-    print("| implementation | network | updates/s | ratio vs SB3 |")
-    print("|---|---|---|---|")
-    print(f"| Stable-Baselines3 SAC | ReLU | {sb3:.1f} | 1.00x |")
-    print(f"| PSS SAC (stacked critics, fused Adam) | ReLU | {ours:.1f} | {ours / sb3:.2f}x |")
+    print()
     print(
-        f"| PSS SAC (stacked critics, fused Adam) | LayerNorm + Tanh (default) | {ours_ln:.1f} | {ours_ln / sb3:.2f}x |"
+        "| network | implementation | activation | updates/s | vs SB3, same network | share of matmul rate |"
     )
+    print("|---|---|---|---|---|---|")
+    for w in args.widths:
+        hidden = (w,) * args.depth
+        ups = args.updates if (w <= 512 or not cpu) else max(10, args.updates // 10)
+        flops = update_matmul_flops(hidden)
+        rate = matmul_rate(hidden, args.device)
+        sb3 = {}
+        rows = []
+        if not args.no_sb3:
+            for act in ("ReLU", "Tanh"):
+                sb3[act] = bench_sb3(ups, args.device, hidden, act, data)
+                rows.append(("Stable-Baselines3 SAC", act, sb3[act], act))
+        variants = [
+            ("ours, eager", "ReLU", False, False),
+            ("ours, eager", "Tanh", False, False),
+            ("ours, eager", "LayerNorm + Tanh (default)", True, False),
+        ]
+        if not args.no_compile:
+            variants += [
+                ("ours, compiled", "ReLU", False, True),
+                ("ours, compiled", "Tanh", False, True),
+                ("ours, compiled", "LayerNorm + Tanh (default)", True, True),
+            ]
+        for label, act, ln, comp in variants:
+            base_act = "Tanh" if "Tanh" in act else "ReLU"
+            r = bench_ours(ups, args.device, hidden, base_act, ln, comp, data)
+            rows.append((label, act, r, base_act))
+        for label, act, (wall, cpu_r), ref in rows:
+            r = cpu_r if cpu else wall
+            ref_r = (sb3[ref][1] if cpu else sb3[ref][0]) if ref in sb3 else math.nan
+            share = r * flops / rate
+            shown = f"{r:.1f} ({wall:.1f})" if cpu else f"{r:.1f}"
+            print(
+                f"| {w}x{args.depth} | {label} | {act} | {shown} | {r / ref_r:.2f}x | {share:.0%} |"
+            )
+        print(
+            f"| {w}x{args.depth} | plain matmul [2, {BATCH}, {w}] x [2, {w}, {w}] | — | {rate / 1e9:.1f} GFLOP/s | — | 100% |"
+        )
 
 
 if __name__ == "__main__":

@@ -42,7 +42,8 @@ class ProbeConfig:
     seed: int = 0
     n_envs: int = 4
     max_batch: int = 8192
-    """Largest decode batch (bounds memory); N (D + 1) rows are split into such chunks."""
+    """Largest decode batch (bounds memory); N (D + 1) rows are split into such chunks. On a
+    GPU the probe raises it to what the device's free memory holds."""
     device: str = "cpu"
     json: bool = False
     """Print spectrum.json."""
@@ -91,6 +92,16 @@ def probe_states(
     return pool[np.sort(idx)]
 
 
+def device_batch(gen: MLPGenerator, max_batch: int) -> int:
+    """On a GPU, as many decode rows at once as a quarter of the free memory holds (all N(D+1)
+    rows in one batch for the paper's probe); on the CPU, ``max_batch`` as given."""
+    if gen.device.type != "cuda":
+        return max_batch
+    free, _ = torch.cuda.mem_get_info(gen.device)
+    width = max(gen.config.backbone.mlp_dims or (1024,)) * 4  # activations per row, bytes
+    return max(max_batch, int(free // 4 // max(width * 8, 1)))
+
+
 def run_probe(
     gen: MLPGenerator,
     task: str,
@@ -107,6 +118,7 @@ def run_probe(
 ) -> ResponseSpectrum:
     """Probe ``gen`` on ``task``; writes spectrum.json / spectrum.png / basis.npz into ``out``."""
     task = task_spec(task).name
+    max_batch = device_batch(gen, max_batch)
     states = probe_states(gen, task, n, seed, n_envs, progress=progress)
     w = torch.randn(n, gen.noise_dim, generator=torch.Generator().manual_seed(seed + 23))
     spec = response_spectrum(

@@ -158,9 +158,17 @@ def _base_rate(run_dir: Path) -> float | None:
     return None
 
 
+def _shown(path: Path) -> str:
+    """A path as the user would type it: relative to the working folder when inside it."""
+    import os
+
+    rel = os.path.relpath(path)
+    return rel if not rel.startswith("..") else str(path)
+
+
 def _sweep_command(sweep_dir: Path, defn: dict) -> str:
     seeds = " ".join(str(s) for s in defn["seeds"])
-    return f"pss sweep {defn['sweep']} --seeds {seeds} --out {sweep_dir}"
+    return f"pss sweep {defn['sweep']} --seeds {seeds} --out {_shown(sweep_dir)}"
 
 
 def load_runs(dirs: tuple[Path, ...]) -> tuple[list[Run], list[dict]]:
@@ -504,7 +512,9 @@ def build_report(args: ReportArgs) -> Path:
                 f"| {r.name()} | partial ({r.status}) | {len(r.steps)} of {r.expected_evals} | `{r.path}` |"
             )
         for m in missing:
-            md.append(f"| {m['run']} | missing (sweep {m['sweep']}) | 0 | `{m['folder']}` |")
+            md.append(
+                f"| {m['run']} | missing (sweep {m['sweep']}) | 0 | `{_shown(Path(m['folder']))}` |"
+            )
         md.append("")
         md.append(
             "Partial runs are included in the tables below with their evaluations so far and marked `*`."

@@ -59,6 +59,9 @@ class MLPGenerator:
         self.horizon = b.horizon
         self.action_dim = b.action_dim
         self.noise_dim = b.noise_dim
+        self.cuda_graphs = False
+        """Capture the whole K-step decode as one CUDA graph per batch size (GPU only)."""
+        self._graphs: dict[int, tuple] = {}
         self._setup()
 
     # subclasses ---------------------------------------------------------------------------
@@ -84,7 +87,31 @@ class MLPGenerator:
         """``obs [B, obs_dim], noise [B, D] -> chunk [B, H, A]`` in [-clip, clip], no autograd."""
         o, w = check_decode_inputs(self, obs, noise)
         with torch.no_grad():
+            if self.cuda_graphs and self.device.type == "cuda":
+                return self._graph_decode(o, w)
             return self._decode(o, w)
+
+    def _graph_decode(self, o: Tensor, w: Tensor) -> Tensor:
+        """The decode replayed from a CUDA graph captured for this batch size (one launch for
+        all K steps instead of a few dozen kernels per step). Same arithmetic as ``_decode``."""
+        b = o.shape[0]
+        if b not in self._graphs:
+            so, sw = o.clone(), w.clone()
+            side = torch.cuda.Stream()
+            side.wait_stream(torch.cuda.current_stream())
+            with torch.cuda.stream(side):  # warm-up outside the capture (allocator, kernels)
+                for _ in range(2):
+                    self._decode(so, sw)
+            torch.cuda.current_stream().wait_stream(side)
+            graph = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(graph):
+                out = self._decode(so, sw)
+            self._graphs[b] = (graph, so, sw, out)
+        graph, so, sw, out = self._graphs[b]
+        so.copy_(o)
+        sw.copy_(w)
+        graph.replay()
+        return out.clone()
 
     def sample(
         self, obs: ArrayLike, generator: torch.Generator | None = None, return_noise: bool = False
@@ -98,6 +125,7 @@ class MLPGenerator:
     def to(self, device: str | torch.device) -> MLPGenerator:
         self.device = torch.device(device)
         self.network.to(self.device)
+        self._graphs.clear()
         self._setup()
         return self
 
