@@ -117,6 +117,7 @@ class SAC:
         self.rng = torch.Generator(device=self.device).manual_seed(seed + 1)
         self.updates = 0
         self._critic_params = list(self.critic.parameters())
+        self._critic_named = list(self.critic.named_parameters())
         self._actor_params = list(self.actor.parameters())
         self._target_params = list(self.critic_target.parameters())
         self._compiled = None
@@ -224,7 +225,8 @@ class SAC:
         # the actor's parameters alone spares the critic's weight gradients (no requires_grad
         # toggles, which would break a captured graph)
         a, logp = self.actor.sample(obs, eps=eps_cur)
-        q_pi = self.critic(obs, a).min(0).values
+        frozen = {k: v.detach() for k, v in self._critic_named}  # views: no copy, no grads
+        q_pi = torch.func.functional_call(self.critic, frozen, (obs, a)).min(0).values
         actor_loss = (alpha * logp - q_pi).mean()
         grads = torch.autograd.grad(actor_loss, self._actor_params)
         for p, g in zip(self._actor_params, grads, strict=True):
