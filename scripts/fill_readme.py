@@ -8,7 +8,7 @@ readme = Path("README.md")
 text = readme.read_text()
 for m in re.finditer(r"<!-- BEGIN (\S+) -->", text):
     name = m.group(1)
-    src = Path("docs") / f"{name}.md"
+    src = Path("docs") / f"{name}.md"  # "robot/session" -> docs/robot/session.md
     if not src.exists():
         continue
     body = src.read_text().strip()
