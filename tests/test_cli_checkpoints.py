@@ -87,7 +87,12 @@ def test_any_damaged_bytes_give_one_line(tmp_path):
             b[j : j + 64] = rng.bytes(64)
             data = bytes(b)
         p.write_bytes(data)
-        try:
-            safe_torch_load(p)
-        except CheckpointError as e:
-            assert "\n" not in str(e)
+        if i % 3 in (0, 1):  # random bytes and truncated files can never load
+            with pytest.raises(CheckpointError) as e:
+                safe_torch_load(p)
+            assert "\n" not in str(e.value)
+        else:  # a flipped region may land in the padding; if it does not, one line
+            try:
+                safe_torch_load(p)
+            except CheckpointError as e:
+                assert "\n" not in str(e)

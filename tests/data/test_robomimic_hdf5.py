@@ -63,10 +63,10 @@ def _raw_from_file(src):
 
 
 def test_conversion_keeps_every_demo_and_its_statistics_come_from_the_file(tmp_path):
-    src = write_robomimic(tmp_path / "lift.hdf5")
+    src = write_robomimic(tmp_path / "lift.hdf5", n_demos=12)  # demo_10 sorts before demo_2 as text
     s = convert_robomimic(ConvertConfig(file=src, task="lift", out=tmp_path / "out"))
     # DPPO's pipeline (and the paper's 300 MH demos): all demos train, the mask is not used
-    assert (s["demonstrations"], s["train_demos"], s["val_demos"]) == (5, 5, 0)
+    assert (s["demonstrations"], s["train_demos"], s["val_demos"]) == (12, 12, 0)
     assert not (tmp_path / "out" / "val.npz").exists()
     tr = load_npz(tmp_path / "out/train.npz")
     obs, act = _raw_from_file(src)
@@ -94,8 +94,11 @@ def test_the_mask_split_is_an_option(tmp_path):
     s = convert_robomimic(ConvertConfig(file=src, task="lift", out=tmp_path / "out", use_mask=True))
     assert (s["train_demos"], s["val_demos"]) == (4, 1)
     va = load_npz(tmp_path / "out/val.npz")
-    _, act = _raw_from_file(src)
+    obs, act = _raw_from_file(src)
     assert va.traj_lengths.tolist() == [len(act[-1])]  # mask/valid holds the last demo
+    allobs = np.concatenate(obs)
+    lo, hi = allobs.min(0), allobs.max(0)
+    np.testing.assert_allclose(va.states, 2 * (obs[-1] - lo) / (hi - lo + 1e-6) - 1, atol=1e-5)
 
 
 def test_missing_keys_are_listed(tmp_path):

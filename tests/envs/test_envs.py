@@ -235,7 +235,7 @@ def test_vector_autoreset_exposes_final_obs_and_success(asynchronous):
         ended = episode_ends(term, trunc)
         steps = info_field(info, "steps", ended)
         ends += int(ended.sum())
-    assert ended.all() and steps.tolist() == [2, 2]
+    assert ended.all() and steps.tolist() == [2, 2] and ends == 2  # once per worker, at the end
     final = final_observations(obs, info, ended)
     assert np.abs(final - obs).max() > 1e-4  # s' of the ended episode, not the next reset obs
     assert info_field(info, "is_success", ended).dtype == bool

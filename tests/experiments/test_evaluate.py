@@ -12,7 +12,8 @@ from pss.tasks import TaskSpec
 
 
 class Fixed(TaskEnv):
-    """Succeeds at step ``success_at`` (or never, if None); time limit ``limit``."""
+    """Succeeds at step ``success_at`` (or never, if None) while the policy's action is
+    positive (a zero or negative action never succeeds); time limit ``limit``."""
 
     def __init__(self, success_at, limit=12):
         super().__init__(
@@ -26,7 +27,9 @@ class Fixed(TaskEnv):
 
     def _step_raw(self, action):
         self.t += 1
-        return np.array([self.t]), self.success_at is not None and self.t >= self.success_at
+        return np.array(
+            [self.t]
+        ), self.success_at is not None and self.t >= self.success_at and action[0] > 0
 
 
 def venv_of(*success_at):
@@ -35,7 +38,8 @@ def venv_of(*success_at):
 
 
 def zero_policy(obs):
-    return np.zeros((len(obs), 4, 1), np.float32)
+    """Acts +0.5 on observations (the step count) below 100: what the policy outputs matters."""
+    return np.where(np.asarray(obs)[:, None, :1] < 100, 0.5, -0.5).repeat(4, 1).astype(np.float32)
 
 
 def test_exact_counts_with_a_quota_per_worker():
@@ -68,3 +72,16 @@ def test_progress_callback_sees_every_counted_episode():
         on_episode=lambda done, total, succ: seen.append((done, total, succ)),
     )
     assert [d for d, _, _ in seen] == [1, 2, 3, 4, 5] and seen[-1] == (5, 5, 3)
+
+
+def test_the_policys_actions_are_what_executes():
+    res = evaluate(
+        "fixed",
+        lambda obs: -zero_policy(obs),
+        4,
+        None,
+        episodes=4,
+        venv=venv_of(2, 2),
+        progress=False,
+    )
+    assert res.successes == 0 and res.env_steps == 4 * 12  # negative actions never succeed

@@ -3,6 +3,7 @@ against the paper's published hardware numbers."""
 
 import math
 
+import numpy as np
 import pytest
 
 from pss.experiments.metrics import (
@@ -63,6 +64,8 @@ def test_late_variability_is_the_population_std_of_the_final_20_percent():
     assert late_variability(rates) == pytest.approx(0.2)  # population std of {0.6, 1.0}
     # 8 checkpoints: ceil(1.6) = 2 of them
     assert late_variability([0.0] * 6 + [0.5, 0.9]) == pytest.approx(0.2)
+    # 15 checkpoints: ceil(3.0) = 3 of them
+    assert late_variability([0.0] * 12 + [0.2, 0.5, 0.8]) == pytest.approx(np.std([0.2, 0.5, 0.8]))
     assert late_variability([0.7]) == 0.0
     assert math.isnan(late_variability([]))
 

@@ -88,7 +88,14 @@ def campaign(tmp_path):
     for seed in range(3):
         for mode, curves in (("full", FULL), ("pss", PSS)):
             rid = f"{'pss-top-k8' if mode == 'pss' else 'full'}-s{seed}"
-            write_run(sw / rid, seed, mode, curves[seed], done=not (mode == "full" and seed == 2))
+            write_run(
+                sw / rid,
+                seed,
+                mode,
+                curves[seed],
+                done=not (mode == "full" and seed == 2),
+                base=0.4 + 0.05 * seed,
+            )
             runs.append({"id": rid, "label": "PSS" if mode == "pss" else "full latent"})
     runs.append({"id": "pss-top-k8-s3", "label": "PSS"})  # listed, never run
     write_json(
@@ -120,7 +127,9 @@ def test_tables_hold_the_closed_form_metrics(campaign, tmp_path):
     assert row[2].startswith(f"{np.mean(full_final):.3f}") and row[2].endswith(
         "*"
     )  # full s2 partial
-    assert row[4] == "— (no paper run)" and row[7] == "0.450"
+    assert (
+        row[4] == "— (no paper run)" and row[7] == "0.450"
+    )  # the mean of the seeds' bases 0.40, 0.45, 0.50
     # claims: stable-80 per seed (the third of three consecutive >= 0.8)
     claim = _row(md, "diffusion", "fetch-pick-place", "PSS k=8")
     assert claim[3] == "12,000, 15,000, 12,000"
@@ -131,6 +140,9 @@ def test_tables_hold_the_closed_form_metrics(campaign, tmp_path):
     # every run: its own final window and regressions (PSS s2 falls to 0.7 once after 0.85)
     r = _row(md, "pss-top-k8-s2")
     assert float(r[8]) == pytest.approx(pss_final[2], abs=5e-4) and r[11] == "1"
+    assert r[10] == f"{np.std(PSS[2][-3:]):.3f}"  # late std: the final 20 % of 11 = 3 evaluations
+    assert r[13] == "0.500"  # that run's own base
+    assert claim[4] == f"{np.mean([np.std(c[-3:]) for c in PSS]):.3f}"
     # missing and partial runs are marked
     assert "| pss-top-k8-s3 | missing (sweep fetch-main) | 0 |" in md
     assert re.search(r"\| full-s2 \| partial \(partial\) \| 11 of 11 \|", md)
@@ -153,7 +165,9 @@ def test_html_is_self_contained(campaign, tmp_path):
     srcs = re.findall(r'src="([^"]+)"', html)
     assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)
     assert len(srcs) == len(re.findall(r"!\[", (out / "report.md").read_text()))
-    assert "<table>" in html and "http" not in html.replace("https://", "").split("<body>")[0]
+    assert "<table>" in html
+    for external in ("http://", "https://", "<link", "<script"):
+        assert external not in html, external
 
 
 def test_basis_and_k_ablations_beside_the_papers_numbers(tmp_path):

@@ -150,6 +150,9 @@ def test_survival_margin_is_logged(small_run):
     assert init["train/survival_margin"] == pytest.approx(
         4 - 1.0 * init["train/initial_entropy"], abs=1e-3
     )
+    # H0 of the untrained actor (std 1, mean ~0 at init) in the unit box: ~0.67 nats per
+    # coordinate for k = 8, not 8 x (0.67 + log 1.5) as a scaled-box log pi would give
+    assert 8 * 0.55 < init["train/initial_entropy"] < 8 * 0.75
 
 
 def test_a_run_checkpoint_with_pickled_code_is_refused(small_run, tmp_path, capsys):
@@ -381,7 +384,10 @@ def test_every_preset_trains_with_dsrls_episode_rule_and_needs_it(name):
     assert survival_warning(cfg, 4, 1.0, 100.0) is None  # no incentive whatever the entropy
     flipped = dataclasses.replace(cfg, end_on_success=True)
     assert _initial_survival_margin(flipped) < 0, name
-    assert "survival bonus" in survival_warning(flipped, 4, 1.0, 8.0)
+    h0 = SAC(
+        4, cfg.k if cfg.mode == "pss" else 28, cfg.bound, dataclasses.replace(cfg.sac, hidden=(16,))
+    ).entropy_estimate(torch.zeros(256, 4))
+    assert "survival bonus" in survival_warning(flipped, 4, cfg.sac.init_temperature, h0)
 
 
 def _initial_survival_margin(cfg) -> float:
@@ -396,7 +402,7 @@ def _initial_survival_margin(cfg) -> float:
 
 def test_survival_guard_flags_the_recipe_that_ends_on_success():
     """The SPEC recipe with episodes ending on success (docs/demo_study.md: 0.46 -> 0.02) has
-    alpha0 * H0 ~ 8 nats against a penalty of 4: the guard above must catch it."""
+    alpha0 * H0 ~ 5.4 nats (k = 8, unit box) against a penalty of 4: the guard must catch it."""
     cfg = dataclasses.replace(preset("diffusion-fetch-pick-place-pss"), end_on_success=True)
     assert _initial_survival_margin(cfg) < 0
 

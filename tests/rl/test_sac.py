@@ -14,10 +14,13 @@ SMALL = SACConfig(hidden=(64, 64), batch_size=64, init_temperature=0.1, target_e
 
 
 def _constant_target_critic(sac, value: float) -> None:
-    with torch.no_grad():  # target critics output the constant `value`, the critic outputs 0
+    """Target critics output `value` and `value + 2` (the min target must take `value`); the
+    critic outputs 0."""
+    with torch.no_grad():
         for p in sac.critic_target.parameters():
             p.zero_()
-        sac.critic_target.net[-1].bias.fill_(value)
+        sac.critic_target.net[-1].bias[0].fill_(value)
+        sac.critic_target.net[-1].bias[1].fill_(value + 2.0)
         for p in sac.critic.parameters():
             p.zero_()
 
@@ -44,9 +47,17 @@ def test_critic_target_subtracts_the_entropy_term_by_default():
         _, logp2 = sac.actor.sample(b.next_obs, eps=eps[0, 0])
     y = b.reward + 0.9 * (1 - b.done) * (5.0 - 0.5 * logp2)
     assert float(logp2.abs().min()) > 0.05  # the entropy term matters here
+    target_before = [p.clone() for p in sac.critic_target.parameters()]
     m = sac.update(b)
     assert m["target_q"] == pytest.approx(float(y.mean()), abs=1e-5)
     assert m["critic_loss"] == pytest.approx(2 * float((y**2).mean()), abs=1e-4)
+    # Polyak averaging: target <- (1 - tau) target + tau critic (after the critic's step)
+    for old, new, c in zip(
+        target_before, sac.critic_target.parameters(), sac.critic.parameters(), strict=True
+    ):
+        torch.testing.assert_close(
+            new, (1 - cfg.tau) * old + cfg.tau * c.detach(), atol=1e-6, rtol=0
+        )
 
 
 def test_critic_target_discounts_once_and_ignores_bootstrap_at_termination():
@@ -115,7 +126,12 @@ def test_replay_ring_buffer_and_save_load(tmp_path):
     rb.save(tmp_path / "r.npz")
     rb2 = ReplayBuffer(5, 2, 1)
     rb2.load(tmp_path / "r.npz")
-    assert torch.equal(rb.obs, rb2.obs) and rb2.ptr == rb.ptr and rb2.size == 5
+    for name in ("obs", "action", "reward", "next_obs", "done"):
+        assert torch.equal(getattr(rb, name), getattr(rb2, name)), name
+    assert rb2.ptr == rb.ptr and rb2.size == 5
+    assert torch.equal(rb2.obs[:, 0], rb2.reward) and torch.equal(
+        rb2.next_obs[:, 0], rb2.reward + 1
+    )
 
 
 def _unit_box_samples(sac, n, seed=0):
@@ -195,9 +211,18 @@ def test_entropy_per_coordinate_is_the_same_at_every_width_and_bound(bound):
             head.bias[:width] = 0.0  # mean 0; log std stays at init_log_std = 0 (std 1)
         h = sac.entropy_estimate(torch.zeros(4096, 4), samples=8)
         assert h / width == pytest.approx(expected, abs=0.01), (width, bound)
-        # the temperature loss sees (log pi + target): its gradient in log(alpha) is H - target
-        logp = -h
-        assert (-(logp + sac.target_entropy)) / width == pytest.approx(expected, abs=0.01)
+        # the temperature follows the sign of H - target: H (unit box) is above 0 here, so
+        # log alpha goes down; Adam's first step moves it by exactly alpha_lr
+        before = float(sac.log_alpha)
+        b = Batch(
+            torch.zeros(256, 4),
+            torch.zeros(256, width),
+            torch.zeros(256),
+            torch.zeros(256, 4),
+            torch.ones(256),
+        )
+        sac.update(b)
+        assert float(sac.log_alpha) - before == pytest.approx(-sac.cfg.alpha_lr, rel=1e-3)
 
 
 @pytest.mark.slow

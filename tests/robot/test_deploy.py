@@ -23,6 +23,18 @@ def test_weights_are_exp_5_cos_without_the_gripper():
     np.testing.assert_allclose(w, np.exp(5 * np.array([1.0, 0.0, 1 / math.sqrt(2)])))
 
 
+def test_weights_favour_predictions_that_agree_with_the_newest():
+    agg = TemporalAggregator(3, 0.2)
+    agg.start_episode(1, 0.0)
+    agg.add_chunk(np.array([[1.0, 0.0, 1.0]] * 2), t_obs=0.0, epoch=1, chunk_id=0, current_step=0)
+    agg.add_chunk(np.array([[0.0, 1.0, -1.0]] * 2), t_obs=0.0, epoch=1, chunk_id=1, current_step=0)
+    cmd = agg.command(1)
+    e5 = math.exp(5)
+    # cos with the newest [0, 1]: 0 for [1, 0] (weight e^0), 1 for itself (weight e^5)
+    np.testing.assert_allclose(cmd.action, [1 / (1 + e5), e5 / (1 + e5), -1.0])
+    assert cmd.ess == pytest.approx((1 + e5) ** 2 / (1 + e5**2))
+
+
 def test_command_averages_motion_and_takes_the_newest_gripper():
     agg = TemporalAggregator(3, 0.2)
     agg.start_episode(1, 0.0)

@@ -66,6 +66,14 @@ def test_virtual_clock_session_of_the_cli_finishes_in_seconds(tmp_path, capsys):
 
 def test_phases_come_in_the_papers_order_and_blocks_take_their_time(tmp_path):
     s = build_training_session(args(tmp_path))
+    executed = []  # the noise w of every query, as the policy received it
+    real_query = s.policy.query
+
+    def spy(state, w):
+        executed.append(w.clone())
+        return real_query(state, w)
+
+    s.policy.query = spy
     s.run()
     ev = phases(tmp_path / "s")
     order = [e["phase"] for e in ev if e["phase"] not in ("OBSERVE", "STALE_OBS")]
@@ -89,9 +97,29 @@ def test_phases_come_in_the_papers_order_and_blocks_take_their_time(tmp_path):
             assert e["motion_s"] == pytest.approx(0.2 * e["waypoints"]) and e[
                 "settle_s"
             ] == pytest.approx(0.5)
-    # one replay entry per completed block, storing the z that executed
+    # one replay entry per completed block, storing the z that executed: w = V_k z + V_perp eps,
+    # so V_k^T w gives back the stored z
     stored = sum(e["stored"] for e in ev if e["phase"] == "LABEL")
-    assert len(s.learner.replay) == stored == sum(1 for e in ev if e["phase"] == "INFER")
+    assert (
+        len(s.learner.replay)
+        == stored
+        == sum(1 for e in ev if e["phase"] == "INFER")
+        == len(executed)
+    )
+    Vk = torch.as_tensor(s.learner.basis.Vk, dtype=torch.float32)
+    z = torch.stack(executed) @ Vk
+    torch.testing.assert_close(s.learner.replay.action[:stored], z, atol=1e-5, rtol=0)
+    # rewards: -1 per waypoint, +1 per waypoint of a success's last block; done only there
+    rb, i = s.learner.replay, 0
+    for lab in (e for e in ev if e["phase"] == "LABEL"):
+        n = lab["blocks"]
+        r, d = rb.reward[i : i + n].tolist(), rb.done[i : i + n].tolist()
+        assert all(x == -4.0 for x in r[:-1]) and d[:-1] == [0.0] * (n - 1)
+        if lab["outcome"] == "success":
+            assert r[-1] == 0.0 and d[-1] == 1.0
+        else:  # the 24-waypoint time limit: a truncation, not a terminal
+            assert lab["truncated"] and r[-1] == -4.0 and d[-1] == 0.0
+        i += n
 
 
 def test_reset_time_learning_swaps_the_updated_actor_in_at_ready(tmp_path, monkeypatch):

@@ -117,6 +117,12 @@ def test_basis_kinds_and_complement():
     np.testing.assert_allclose(least.Vk, spec.eigenvectors[:, [11, 10, 9]])
     for b in (top, least, make_basis(spec, 3, "random", 1)):
         assert np.abs(b.Vk.T @ b.Vperp).max() < 1e-10 and b.Vperp.shape == (12, 9)
+    rnd = make_basis(spec, 3, "random", 1)
+    np.testing.assert_allclose(
+        rnd.V, haar_orthogonal(12, np.random.default_rng(1))
+    )  # the seeded Haar draw
+    assert not np.allclose(make_basis(spec, 3, "random", 2).V, rnd.V)
+    assert not np.allclose(rnd.Vk, top.Vk)
     full = make_basis(spec, 12, "top")
     assert full.Vperp.shape == (12, 0)
     with pytest.raises(PSSError, match=r"'k' must be in \[1, D=12\]"):

@@ -60,7 +60,10 @@ class EnsembleLayerNorm(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         return torch.stack(
-            [F.layer_norm(x[e], (self.dim,), self.weight[e, 0], self.bias[e, 0]) for e in range(x.shape[0])]
+            [
+                F.layer_norm(x[e], (self.dim,), self.weight[e, 0], self.bias[e, 0])
+                for e in range(x.shape[0])
+            ]
         )
 
 
