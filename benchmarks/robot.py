@@ -42,10 +42,16 @@ def deployment_rows(episodes: int) -> list[str]:
             with tempfile.TemporaryDirectory() as d:
                 s = run_deployment(robot, op, clock, policy, prior_noise(gen.noise_dim, 1),
                                    DeployConfig(episodes, in_flight, hold_timeout_s=5.0), Path(d) / "log.jsonl").summary()
+            if s["commands"]:
+                gap = f"{s['largest_gap_steps']} ({0.2 * s['largest_gap_steps']:.1f} s)"
+                late = f"{s['passed_points'] / s['commands']:.2f}"
+            else:  # every point of every chunk had passed: the robot never moved
+                gap = f"whole episode ({s['episodes_without_motion']} of {s['episodes']} never moved)"
+                late = f"all {s['passed_points']:,}"
             rows.append(
                 f"| {1e3 * latency:.0f} ± 50 ms | {in_flight} | {s['episodes']} | {s['commands']:,} | {s['idle_gaps']} | "
-                f"{s['largest_gap_steps']} ({0.2 * s['largest_gap_steps']:.1f} s) | {s['passed_points'] / max(1, s['commands']):.2f} | "
-                f"{s['mean_ess']:.2f} | {s['success_rate']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}] | {time.time() - t0:.0f} s |"
+                f"{gap} | {late} | {s['mean_ess']:.2f} | {s['success_rate']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}] | "
+                f"{time.time() - t0:.0f} s |"
             )
     return rows
 
@@ -91,7 +97,7 @@ def main() -> None:
     lines = [
         "Asynchronous deployment on the simulated Fetch robot (virtual clock, 200 ms waypoints, built-in diffusion base with prior noise, `python benchmarks/robot.py`):",
         "",
-        "| model latency | queries in flight | episodes | commands | idle gaps | largest gap (steps) | late points dropped per command | mean ESS | success [95% CI] | real time |",
+        "| model latency | queries in flight | episodes | commands | idle gaps between commands | largest gap (steps) | late points dropped per command | mean ESS | success [95% CI] | real time |",
         "|---|---|---|---|---|---|---|---|---|---|",
         *deployment_rows(args.episodes),
         "",

@@ -147,6 +147,8 @@ class DeployStats:
     passed_points: int = 0
     stale_chunks: int = 0
     commands: int = 0
+    first_waits: list[int] = field(default_factory=list)
+    """Control steps each episode held before its first command (the first chunk's latency)."""
 
     def summary(self) -> dict[str, Any]:
         n = len(self.outcomes)
@@ -166,6 +168,8 @@ class DeployStats:
             "mean_ess": float(np.mean(self.ess)) if self.ess else float("nan"),
             "passed_points": self.passed_points,
             "stale_chunks": self.stale_chunks,
+            "episodes_without_motion": sum(1 for w in self.first_waits if w < 0),
+            "largest_first_wait_steps": max((abs(w) for w in self.first_waits), default=0),
             "ess_hist": _hist(self.ess),
         }
 
@@ -250,8 +254,7 @@ def run_deployment(
                 cmd = agg.command(step)
                 if cmd is None:
                     robot.hold()
-                    if started:
-                        gap += 1
+                    gap += 1
                     if clock.now() - last_fresh > cfg.hold_timeout_s:
                         ev(event="hold_timeout", episode=episode, after_s=clock.now() - last_fresh)
                         outcome = Outcome.FAILURE
@@ -260,6 +263,8 @@ def run_deployment(
                     continue
                 if started:
                     stats.gaps.append(gap)
+                else:
+                    stats.first_waits.append(gap)
                 started, gap = True, 0
                 robot.execute(cmd.action)
                 stats.commands += 1
@@ -269,7 +274,9 @@ def run_deployment(
                 if outcome is None and waypoints >= spec.max_waypoints:
                     outcome = Outcome.FAILURE
             robot.hold()
-            if gap:
+            if not started:
+                stats.first_waits.append(-gap)  # never moved: every chunk arrived too late
+            elif gap:
                 stats.gaps.append(gap)
             stats.outcomes.append(outcome.value)
             ev(
