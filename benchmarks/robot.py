@@ -40,13 +40,22 @@ def deployment_rows(episodes: int) -> list[str]:
             policy = TimedPolicy(gen, clock, LatencyModel(latency, 0.05), timeout_s=10.0, seed=1)
             t0 = time.time()
             with tempfile.TemporaryDirectory() as d:
-                s = run_deployment(robot, op, clock, policy, prior_noise(gen.noise_dim, 1),
-                                   DeployConfig(episodes, in_flight, hold_timeout_s=5.0), Path(d) / "log.jsonl").summary()
+                s = run_deployment(
+                    robot,
+                    op,
+                    clock,
+                    policy,
+                    prior_noise(gen.noise_dim, 1),
+                    DeployConfig(episodes, in_flight, hold_timeout_s=5.0),
+                    Path(d) / "log.jsonl",
+                ).summary()
             if s["commands"]:
                 gap = f"{s['largest_gap_steps']} ({0.2 * s['largest_gap_steps']:.1f} s)"
                 late = f"{s['passed_points'] / s['commands']:.2f}"
             else:  # every point of every chunk had passed: the robot never moved
-                gap = f"whole episode ({s['episodes_without_motion']} of {s['episodes']} never moved)"
+                gap = (
+                    f"whole episode ({s['episodes_without_motion']} of {s['episodes']} never moved)"
+                )
                 late = f"all {s['passed_points']:,}"
             rows.append(
                 f"| {1e3 * latency:.0f} ± 50 ms | {in_flight} | {s['episodes']} | {s['commands']:,} | {s['idle_gaps']} | "
@@ -63,14 +72,29 @@ def learning_rows(episodes: int, paper_episodes: int) -> list[str]:
     rows = []
     for label, hidden, per_block, n in (
         ("CPU learner: 256 x 3, 2 per block (Fetch preset)", (256, 256, 256), 2.0, episodes),
-        ("paper budget: 3 x 2048, 5 per block (DSRL utd 20 / 4 envs)", (2048, 2048, 2048), 5.0, paper_episodes),
+        (
+            "paper budget: 3 x 2048, 5 per block (DSRL utd 20 / 4 envs)",
+            (2048, 2048, 2048),
+            5.0,
+            paper_episodes,
+        ),
     ):
         with tempfile.TemporaryDirectory() as d:
-            s = build_training_session(RobotTrainArgs(
-                sim="fetch-pick-place", virtual_clock=True, episodes=n, hidden=hidden, updates_per_block=per_block,
-                warmup_blocks=0, reset_s=15.0, reset_jitter_s=3.0, run_dir=Path(d) / "s", max_update_s=600.0,
-                barrier_timeout_s=3600.0,
-            ))
+            s = build_training_session(
+                RobotTrainArgs(
+                    sim="fetch-pick-place",
+                    virtual_clock=True,
+                    episodes=n,
+                    hidden=hidden,
+                    updates_per_block=per_block,
+                    warmup_blocks=0,
+                    reset_s=15.0,
+                    reset_jitter_s=3.0,
+                    run_dir=Path(d) / "s",
+                    max_update_s=600.0,
+                    barrier_timeout_s=3600.0,
+                )
+            )
             s.run()
             s.learner.close()
             p = timing_profile(Path(d) / "s")
@@ -85,7 +109,9 @@ def learning_rows(episodes: int, paper_episodes: int) -> list[str]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--learn-episodes", type=int, default=20)
     ap.add_argument("--paper-episodes", type=int, default=4)

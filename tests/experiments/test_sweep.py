@@ -217,7 +217,9 @@ def test_the_sweep_runs_on_a_local_ray_instance(tmp_path, monkeypatch):
     ]
     r = subprocess.run(start, capture_output=True, text=True, env=env, timeout=180)
     if r.returncode != 0:  # the machine cannot host a Ray head node (shared memory, ports)
-        pytest.skip(f"ray start failed on this machine: {r.stderr.strip().splitlines()[-1][:200] if r.stderr.strip() else r.returncode}")
+        pytest.skip(
+            f"ray start failed on this machine: {r.stderr.strip().splitlines()[-1][:200] if r.stderr.strip() else r.returncode}"
+        )
     try:
         st = run_sweep(
             SweepArgs(

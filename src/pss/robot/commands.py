@@ -87,6 +87,7 @@ class RobotTrainArgs(SimArgs):
     """Session folder (default runs/robot/<task>-s<seed>)."""
     device: str = "cpu"
     threads: int = 1
+    progress: bool = True
 
 
 @dataclass

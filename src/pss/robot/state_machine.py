@@ -62,6 +62,8 @@ class SessionConfig:
     """Reward per executed waypoint; success adds +1 per waypoint of its last block (DSRL's
     success - 1)."""
     seed: int = 0
+    progress: bool = False
+    """A progress bar over the labelled episodes (with the success rate so far)."""
 
 
 @dataclass
@@ -256,7 +258,24 @@ class TrainingSession:
     # ---------------------------------------------------------------------------- the loop
     def run(self) -> dict[str, Any]:
         """Run (or continue) the session until ``cfg.episodes`` episodes are labelled."""
+        from pss.utils.common import progress_bar
+
         self.resume()
+        bar = progress_bar(
+            total=self.cfg.episodes,
+            initial=self.episode,
+            desc="robot session",
+            unit="episode",
+            disable=not self.cfg.progress,
+        )
+        try:
+            self._run(bar)
+        finally:
+            bar.close()
+        self.event("DONE", successes=self.successes)
+        return {"episodes": self.episode, "successes": self.successes, "outcomes": self.outcomes}
+
+    def _run(self, bar) -> None:
         with self.robot:
             while self.episode < self.cfg.episodes:
                 # RESET || UPDATE, then the barrier, then READY
@@ -272,12 +291,15 @@ class TrainingSession:
                 self.robot.hold()
                 self.attempt += 1
                 self._label(outcome, blocks, truncated)
+                bar.n = self.episode
+                bar.set_postfix_str(
+                    f"success {self.successes / max(self.episode, 1):.2f}, updates {self.learner.sac.updates:,}"
+                )
+                bar.update(0)
             # pay what the last episode owes, so the saved actor has learned from it
             t_real0, t_clock0 = self._start_update(), self.clock.now()
             self._barrier(t_real0, t_clock0, phase="FINAL_UPDATE")
             self.checkpoint()
-        self.event("DONE", successes=self.successes)
-        return {"episodes": self.episode, "successes": self.successes, "outcomes": self.outcomes}
 
     def _label(self, outcome: Outcome, blocks: list[Block], truncated: bool) -> None:
         t0 = self.clock.now()
