@@ -214,3 +214,18 @@ def test_a_folder_without_runs_gives_one_line(tmp_path, capsys):
     )
     assert main(["report", str(tmp_path / "nope"), "--out", str(tmp_path / "rep")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_a_reused_copy_does_not_count_as_another_seed(campaign, tmp_path):
+    import shutil
+
+    src = campaign / "fetch-main" / "pss-top-k8-s0"
+    shutil.copytree(src, campaign / "fetch-basis" / "pss-top-k8-s0")
+    write_json(
+        campaign / "fetch-basis" / "status.json",
+        {"pss-top-k8-s0": {"state": "done", "reused_from": str(src)}},
+    )
+    out = build_report(ReportArgs((campaign,), out=tmp_path / "rep", reps=200))
+    md = (out / "report.md").read_text()
+    assert _row(md, "diffusion", "fetch-pick-place")[6] == "[0, 1, 2]"
+    assert md.count("| pss-top-k8-s0 |") == 1

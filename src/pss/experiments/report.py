@@ -233,7 +233,46 @@ def load_runs(dirs: tuple[Path, ...]) -> tuple[list[Run], list[dict]]:
             f"no training runs under {', '.join(map(str, dirs))}: expected run folders with "
             "config.json and evals.csv (pss train, pss sweep)"
         )
-    return runs, missing
+    return dedupe(runs), missing
+
+
+def _reused(run: Run) -> bool:
+    st = run.path.parent / "status.json"
+    if not st.exists():
+        return False
+    try:
+        return bool(read_json(st).get(run.path.name, {}).get("reused_from"))
+    except (OSError, json.JSONDecodeError):
+        return False
+
+
+def dedupe(runs: list[Run]) -> list[Run]:
+    """One run per (condition, seed, checkpoint, budget): a sweep that reused a sibling's
+    finished run holds a copy of it, which must not count as a second seed."""
+    keep: dict[tuple, Run] = {}
+    for r in sorted(runs, key=_reused):  # originals first
+        key = (
+            r.condition,
+            r.seed,
+            r.checkpoint_hash,
+            r.train["total_env_steps"],
+            r.train["eval_every"],
+        )
+        keep.setdefault(key, r)
+    return [
+        r
+        for r in runs
+        if keep.get(
+            (
+                r.condition,
+                r.seed,
+                r.checkpoint_hash,
+                r.train["total_env_steps"],
+                r.train["eval_every"],
+            )
+        )
+        is r
+    ]
 
 
 # ---------------------------------------------------------------------------------- numbers
