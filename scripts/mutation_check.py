@@ -174,6 +174,66 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
             "tests/experiments/test_runner.py::test_a_run_checkpoint_with_pickled_code_is_refused",
         ],
     ),
+    "abort-keeps-the-partial-episode": (
+        "src/pss/robot/state_machine.py",
+        "            return  # the partial episode never reaches the replay; another episode replaces it",
+        "            outcome = Outcome.FAILURE",
+        ["tests/robot/test_session.py::test_an_abort_during_execute_leaves_nothing_in_replay"],
+    ),
+    "ready-without-waiting-for-the-learner": (
+        "src/pss/robot/state_machine.py",
+        "        th.join(timeout=max(0.0, self.cfg.barrier_timeout_s - (time.perf_counter() - t_real0)))",
+        "        th.join(timeout=0.0)",
+        [
+            "tests/robot/test_session.py::test_reset_time_learning_swaps_the_updated_actor_in_at_ready",
+            "tests/robot/test_session.py::test_a_learner_slower_than_the_barrier_holds_the_robot",
+        ],
+    ),
+    "aggregation-is-a-plain-mean": (
+        "src/pss/robot/aggregation.py",
+        "    return np.exp(temperature * cos)",
+        "    return np.ones_like(cos)",
+        ["tests/robot/test_deploy.py::test_weights_favour_predictions_that_agree_with_the_newest"],
+    ),
+    "late-points-are-executed": (
+        "src/pss/robot/aggregation.py",
+        "            if n < current_step:\n                passed += 1",
+        "            if False:\n                passed += 1",
+        [
+            "tests/robot/test_deploy.py::test_late_points_are_dropped_and_fractional_times_interpolated",
+            "tests/robot/test_deploy.py::test_an_inference_spike_beyond_the_chunk_holds_and_drops_the_late_chunk",
+        ],
+    ),
+    "chunks-from-before-the-reset-execute": (
+        "src/pss/robot/aggregation.py",
+        "        if epoch != self.epoch:",
+        "        if False:",
+        ["tests/robot/test_deploy.py::test_chunks_from_before_a_reset_never_execute"],
+    ),
+    "replay-stores-w-instead-of-z": (
+        "src/pss/robot/state_machine.py",
+        "            blocks.append(Block(ob.state, z, reward, nxt.state, n))",
+        "            blocks.append(Block(ob.state, w[: len(z)].cpu().numpy(), reward, nxt.state, n))",
+        ["tests/robot/test_session.py::test_phases_come_in_the_papers_order_and_blocks_take_their_time"],
+    ),
+    "sweep-redoes-finished-runs": (
+        "src/pss/experiments/sweep.py",
+        '    todo = [rid for rid in ids if board.s[rid]["state"] != "done"]',
+        "    todo = list(ids)",
+        ["tests/experiments/test_sweep.py::test_a_killed_sweep_resumes_without_redoing_finished_runs"],
+    ),
+    "report-counts-reused-copies": (
+        "src/pss/experiments/report.py",
+        "    return dedupe(runs), missing",
+        "    return runs, missing",
+        ["tests/experiments/test_report.py::test_a_reused_copy_does_not_count_as_another_seed"],
+    ),
+    "wire-accepts-object-arrays": (
+        "src/pss/robot/wire.py",
+        "        if dt.kind not in _KINDS:\n            raise WireError(f\"refused an array of dtype {dt} (numbers and booleans only)\")",
+        "        if False:\n            raise WireError(f\"refused an array of dtype {dt} (numbers and booleans only)\")",
+        ["tests/robot/test_server.py::test_the_wire_tags_arrays_refuses_objects_and_never_unpickles"],
+    ),
 }
 
 
