@@ -49,7 +49,8 @@ class EnsembleLayerNorm(nn.Module):
 
     Each member goes through ``F.layer_norm`` with its own weight and bias: on the CPU the fused
     affine kernel measured twice as fast as the plain normalization (97 against 48 us at
-    [2, 256, 256]), so normalizing once and applying the affine afterwards cost more.
+    [2, 256, 256]), so normalizing once and applying the affine afterwards cost more; forward
+    and backward of the whole layer: 537 us against 852 (benchmarks/sac.py's LayerNorm rows).
     """
 
     def __init__(self, n: int, dim: int) -> None:
