@@ -59,9 +59,22 @@ def test_unknown_sweep_and_conflicting_definitions_give_one_line(tmp_path, capsy
     with pytest.raises(PSSError, match="holds sweep 'fetch-main', not 'fetch-k'"):
         prepare_folder(sweep("fetch-k"), (0,), out)
     defn = json.loads((out / "sweep.json").read_text())
+    k0 = defn["runs"][0]["train"]["k"]
     defn["runs"][0]["train"]["k"] = 3  # the same sweep name, another definition
     (out / "sweep.json").write_text(json.dumps(defn))
     with pytest.raises(PSSError, match=r"different definition of \['full-s0'\]"):
+        prepare_folder(sweep("fetch-main"), (0,), out)
+    # a folder written before a field existed (here SACConfig.compile) is the same definition:
+    # the missing field takes its default; a changed value of an old field still clashes
+    defn["runs"][0]["train"]["k"] = k0
+    for r in defn["runs"]:
+        del r["train"]["sac"]["compile"]
+        del r["train"]["estimate_only"]
+    (out / "sweep.json").write_text(json.dumps(defn))
+    prepare_folder(sweep("fetch-main"), (0,), out)
+    defn["runs"][1]["train"]["sac"]["tau"] = 0.01
+    (out / "sweep.json").write_text(json.dumps(defn))
+    with pytest.raises(PSSError, match=r"different definition of \['pss-top-k8-s0'\]"):
         prepare_folder(sweep("fetch-main"), (0,), out)
     # the same sweep with more seeds extends the folder
     prepare_folder(sweep("fetch-basis"), (0,), tmp_path / "b")

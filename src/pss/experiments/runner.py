@@ -286,6 +286,8 @@ _FREE_FIELDS = {
 def _check_resume(saved: dict, now: dict) -> None:
     now = json.loads(dumps(now))  # compare in JSON form (tuples become lists)
     a, b = saved.get("train", {}), now["train"]
+    if a:
+        a = current_form(a)  # a field added since the run began takes its default
     diff = sorted(k for k in set(a) | set(b) if k not in _FREE_FIELDS and a.get(k) != b.get(k))
     if saved.get("checkpoint_hash") != now.get("checkpoint_hash"):
         diff.append("checkpoint contents")
@@ -580,6 +582,19 @@ def config_from_record(rec: dict[str, Any], run_dir: Path | None = None) -> Trai
     paths = {k: rec.get(k) and Path(rec[k]) for k in ("checkpoint", "normalization", "basis_file")}
     where = run_dir if run_dir is not None else rec.get("run_dir")
     return TrainConfig(**{**rec, **paths, "sac": sac_cfg, "run_dir": where and Path(where)})
+
+
+def current_form(rec: dict[str, Any]) -> dict[str, Any]:
+    """A recorded ``train`` configuration in the JSON form this PSS writes.
+
+    Fields added to :class:`TrainConfig` or :class:`SACConfig` after the record was written take
+    their defaults, so a run or sweep started by an older PSS still resumes; fields this PSS does
+    not know are refused (:func:`config_from_record`).
+    """
+    d = dataclasses.asdict(config_from_record(rec))
+    d = {k: (str(v) if isinstance(v, Path) else v) for k, v in d.items()}
+    d = json.loads(dumps(d))
+    return {k: v for k, v in d.items() if k in rec or k not in ("run_dir", "progress")}
 
 
 def load_run_config(run_dir: Path) -> TrainConfig:

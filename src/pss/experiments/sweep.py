@@ -83,7 +83,11 @@ class SweepArgs:
 
 # ---------------------------------------------------------------------------------- folder
 def _comparable(defn: dict) -> dict[str, Any]:
-    return {r["id"]: r for r in defn["runs"]}
+    from pss.experiments.runner import current_form
+
+    # each run's train configuration as this PSS would write it: a field added since the sweep
+    # began (with its default) is not a different definition
+    return {r["id"]: {**r, "train": current_form(r["train"])} for r in defn["runs"]}
 
 
 def prepare_folder(sw: Sweep, seeds: tuple[int, ...], out: Path) -> dict:
@@ -142,13 +146,15 @@ def _same_train(a: dict, b: dict) -> bool:
 
 def find_reusable(out: Path, run: dict) -> Path | None:
     """A finished run with the same configuration in a sibling sweep folder, if any."""
+    from pss.experiments.runner import current_form
+
     for cand in sorted(out.parent.glob(f"*/{run['id']}/done.json")):
         src = cand.parent
         if src.parent.resolve() == out.resolve():
             continue
         try:
-            rec = read_json(src / "config.json")["train"]
-        except (OSError, KeyError, json.JSONDecodeError):
+            rec = current_form(read_json(src / "config.json")["train"])
+        except (OSError, KeyError, TypeError, json.JSONDecodeError, PSSError):
             continue
         if _same_train(rec, run["train"]):
             return src
