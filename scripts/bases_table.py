@@ -1,4 +1,6 @@
-"""The README's table of trained bases from data/*/demos.json and outputs/bases/*/.
+"""The README's table of trained bases from data/*/demos.json and outputs/bases/*/, and of the
+bases shipped in src/pss/assets/bases/ from their evaluations in docs/bases/<name>.eval.json
+(``pss eval --checkpoint src/pss/assets/bases/<name>.pt --episodes 200 --json``).
 
     python scripts/bases_table.py [TABLE.md]
 
@@ -26,6 +28,36 @@ for ev in sorted(Path("outputs/bases").glob("*/eval.json")):
         f"{demos['mean_length']:.0f}) | {cfg['pretrain']['arch']} | {cfg['pretrain']['epochs']} (best {summ['best_epoch']}) | "
         f"{e['success_rate']:.3f} [{e['ci_low']:.3f}, {e['ci_high']:.3f}] | {e['mean_length']:.0f} | "
         f"`pss eval --checkpoint {run}/best.pt --task {task} --episodes {e['episodes']}` |"
+    )
+
+
+def _data_cell(dataset: str | None) -> str:
+    p = Path(dataset or "") / "demos.json"
+    if not dataset or not p.exists():
+        return "300 scripted demos (demonstration table)"
+    d = json.loads(p.read_text())
+    return (
+        f"{d['demonstrations']} scripted demos ({d['transitions']:,} steps, mean length "
+        f"{d['mean_length']:.0f})"
+    )
+
+
+ARCH = {"fetch-pick-place": "small", "robomimic-lift": "lift", "robomimic-can": "can"}
+for ev in sorted(Path("docs/bases").glob("*.eval.json")):
+    name = ev.name[: -len(".eval.json")]
+    ck = Path("src/pss/assets/bases") / f"{name}.pt"
+    if not ck.exists() or (Path("outputs/bases") / name / "eval.json").exists():
+        continue
+    import torch  # the checkpoint's metadata (weights only)
+
+    meta = torch.load(ck, map_location="cpu", weights_only=True).get("metadata", {})
+    task, fam = name.rsplit("_", 1)
+    e = json.loads(ev.read_text())
+    rows.append(
+        f"| {task} | {fam} | {_data_cell(meta.get('dataset'))} | {ARCH.get(task, '?')} | "
+        f"{meta.get('epochs_planned', '?')} (best {meta.get('epoch', '?')}) | "
+        f"{e['success_rate']:.3f} [{e['ci_low']:.3f}, {e['ci_high']:.3f}] | {e['mean_length']:.0f} | "
+        f"`pss eval --checkpoint {ck} --task {task} --episodes {e['episodes']}` (shipped) |"
     )
 
 

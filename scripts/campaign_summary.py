@@ -66,7 +66,18 @@ if len(ks) >= 3:
         + ", ".join("k=%d %s" % (k, v) for k, v in PAPER_K.items())
         + " (Diffusion-Square, D = 28) | "
         + ", ".join("k=%d %s" % (k, ci("top-k%d" % k)) for k in ks)
-        + f" (D = 16) | peak at k = {best}; {'monotone' if mono else 'non-monotone'} |"
+        + f" (D = 16) | peak at k = {best}; {'monotone' if mono else 'non-monotone'}"
+        + (
+            ""
+            if mono
+            else "".join(
+                f", but k = {k}'s interval overlaps the peak's"
+                for k in ks
+                if k != best and agg[f"top-k{k}"]["mean_hi"] >= agg[f"top-k{best}"]["mean_lo"]
+            )
+        )
+        + (" (k = 16 = D steers the whole latent in the response basis)" if 16 in ks else "")
+        + " |"
     )
 if "full" in groups and "top-k8" in groups:
     a, b = stable("top-k8"), stable("full")
