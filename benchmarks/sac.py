@@ -13,7 +13,11 @@ temperature, the same replay contents. On the CPU the rates are also measured in
 one learner thread (``time.thread_time``), which a busy shared machine disturbs far less than
 the wall clock; the ratios use the CPU-time rates there.
 
+Each row is timed ``--rounds`` times, the rows taking turns (round-robin), and the median is
+shown, so a burst of load on the shared machine hits every implementation alike.
+
     python benchmarks/sac.py [--device cpu|cuda] [--widths 256 2048] [--updates 300] [--threads 1]
+                             [--rounds 3]
 """
 
 from __future__ import annotations
@@ -81,6 +85,10 @@ def bench_ours(
 ) -> tuple[float, float]:
     from pss.rl import SAC, ReplayBuffer, SACConfig
 
+    if compile_:
+        # a fresh compilation per row: dynamo guards on each optimizer object, and rows that
+        # reuse the process would otherwise hit its recompile limit and fall back to eager
+        torch._dynamo.reset()
     sac = SAC(
         OBS,
         ACT,
@@ -163,6 +171,7 @@ def main() -> None:
     ap.add_argument("--depth", type=int, default=3)
     ap.add_argument("--no-compile", action="store_true", help="skip the compiled rows")
     ap.add_argument("--no-sb3", action="store_true")
+    ap.add_argument("--rounds", type=int, default=3, help="timings per row (median shown)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
@@ -190,12 +199,17 @@ def main() -> None:
         ups = args.updates if (w <= 512 or not cpu) else max(10, args.updates // 10)
         flops = update_matmul_flops(hidden)
         rate = matmul_rate(hidden, args.device)
-        sb3 = {}
-        rows = []
+        jobs = []  # (label, activation shown, reference activation, timing function)
         if not args.no_sb3:
             for act in ("ReLU", "Tanh"):
-                sb3[act] = bench_sb3(ups, args.device, hidden, act, data)
-                rows.append(("Stable-Baselines3 SAC", act, sb3[act], act))
+                jobs.append(
+                    (
+                        "Stable-Baselines3 SAC",
+                        act,
+                        act,
+                        lambda a=act, u=ups, h=hidden: bench_sb3(u, args.device, h, a, data),
+                    )
+                )
         variants = [
             ("ours, eager", "ReLU", False, False),
             ("ours, eager", "Tanh", False, False),
@@ -209,8 +223,27 @@ def main() -> None:
             ]
         for label, act, ln, comp in variants:
             base_act = "Tanh" if "Tanh" in act else "ReLU"
-            r = bench_ours(ups, args.device, hidden, base_act, ln, comp, data)
-            rows.append((label, act, r, base_act))
+            jobs.append(
+                (
+                    label,
+                    act,
+                    base_act,
+                    lambda a=base_act, ln=ln, c=comp, u=ups, h=hidden: bench_ours(
+                        u, args.device, h, a, ln, c, data
+                    ),
+                )
+            )
+        timings: list[list[tuple[float, float]]] = [[] for _ in jobs]
+        for _ in range(max(1, args.rounds)):
+            for i, (*_, fn) in enumerate(jobs):
+                timings[i].append(fn())
+        rows = []
+        sb3 = {}
+        for (label, act, ref, _), ts in zip(jobs, timings, strict=True):
+            med = (float(np.median([t[0] for t in ts])), float(np.median([t[1] for t in ts])))
+            if label.startswith("Stable"):
+                sb3[act] = med
+            rows.append((label, act, med, ref))
         for label, act, (wall, cpu_r), ref in rows:
             r = cpu_r if cpu else wall
             ref_r = (sb3[ref][1] if cpu else sb3[ref][0]) if ref in sb3 else math.nan

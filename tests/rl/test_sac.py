@@ -286,3 +286,38 @@ def test_update_reads_the_metrics_back_once_per_call(monkeypatch):
     m = sac.update(rb.sample(25, 32, sac.rng))
     assert calls == {"item": 0, "tolist": 1, "float": 0} and sac.updates == 25
     assert set(m) == set(SAC.METRICS)
+
+
+def test_ensemble_layernorm_is_one_layernorm_per_member_with_its_own_affine():
+    """Values and gradients equal n independent nn.LayerNorm's (each with its own weight/bias)."""
+    from pss.rl.networks import EnsembleLayerNorm
+
+    torch.manual_seed(0)
+    n, b, d = 3, 5, 7
+    ens = EnsembleLayerNorm(n, d)
+    with torch.no_grad():
+        ens.weight.normal_()
+        ens.bias.normal_()
+    refs = [torch.nn.LayerNorm(d) for _ in range(n)]
+    for e, ref in enumerate(refs):
+        with torch.no_grad():
+            ref.weight.copy_(ens.weight[e, 0])
+            ref.bias.copy_(ens.bias[e, 0])
+    x = torch.randn(n, b, d, requires_grad=True)
+    xr = x.detach().clone().requires_grad_(True)
+    g = torch.randn(n, b, d)
+    y = ens(x)
+    yr = torch.stack([refs[e](xr[e]) for e in range(n)])
+    torch.testing.assert_close(y, yr)
+    y.backward(g)
+    yr.backward(g)
+    torch.testing.assert_close(x.grad, xr.grad)
+    for e in range(n):
+        torch.testing.assert_close(ens.weight.grad[e, 0], refs[e].weight.grad)
+        torch.testing.assert_close(ens.bias.grad[e, 0], refs[e].bias.grad)
+    # members do not share: a different weight for member 0 changes member 0 only
+    with torch.no_grad():
+        ens.weight[0] += 1.0
+    y2 = ens(x.detach())
+    assert not torch.allclose(y2[0], y[0].detach())
+    torch.testing.assert_close(y2[1:], y[1:].detach())

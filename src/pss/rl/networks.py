@@ -60,10 +60,15 @@ class EnsembleLayerNorm(nn.Module):
         self.dim = dim
 
     def forward(self, x: Tensor) -> Tensor:
+        # unbind, not x[e]: the backward of each select zero-fills a gradient of the whole
+        # ensemble's shape and sums them, where unbind's backward is one stack
+        n = x.shape[0]
+        ws = self.weight.view(n, self.dim).unbind(0)
+        bs = self.bias.view(n, self.dim).unbind(0)
         return torch.stack(
             [
-                F.layer_norm(x[e], (self.dim,), self.weight[e, 0], self.bias[e, 0])
-                for e in range(x.shape[0])
+                F.layer_norm(xe, (self.dim,), w, b)
+                for xe, w, b in zip(x.unbind(0), ws, bs, strict=True)
             ]
         )
 
