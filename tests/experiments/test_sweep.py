@@ -76,10 +76,49 @@ def test_unknown_sweep_and_conflicting_definitions_give_one_line(tmp_path, capsy
     (out / "sweep.json").write_text(json.dumps(defn))
     with pytest.raises(PSSError, match=r"different definition of \['pss-top-k8-s0'\]"):
         prepare_folder(sweep("fetch-main"), (0,), out)
+    # a missing field is its default, not a wildcard: an old run at the default eval_every
+    # (48000) is not the sweep's run at 3000
+    defn["runs"][1]["train"]["sac"]["tau"] = 0.005
+    del defn["runs"][0]["train"]["eval_every"]
+    (out / "sweep.json").write_text(json.dumps(defn))
+    with pytest.raises(PSSError, match=r"different definition of \['full-s0'\]"):
+        prepare_folder(sweep("fetch-main"), (0,), out)
     # the same sweep with more seeds extends the folder
     prepare_folder(sweep("fetch-basis"), (0,), tmp_path / "b")
     prepare_folder(sweep("fetch-basis"), (1,), tmp_path / "b")
     assert json.loads((tmp_path / "b" / "sweep.json").read_text())["seeds"] == [0, 1]
+
+
+def test_a_run_begun_before_a_field_existed_resumes_and_is_reused(tmp_path):
+    import copy
+    import dataclasses
+
+    from pss.experiments.presets import preset
+    from pss.experiments.runner import _check_resume
+    from pss.experiments.sweep import find_reusable, prepare_folder
+    from pss.utils.common import dumps
+
+    now = {
+        "train": dataclasses.asdict(preset("diffusion-fetch-pick-place-pss")),
+        "checkpoint_hash": "h",
+    }
+    old = json.loads(dumps(now))
+    del old["train"]["sac"]["compile"], old["train"]["estimate_only"]
+    _check_resume(old, now)  # fields added since take their defaults
+    old["train"]["eval_every"] += 1
+    with pytest.raises(PSSError, match=r"different \['eval_every'\]"):
+        _check_resume(old, now)
+    run = prepare_folder(sweep("fetch-main"), (0,), tmp_path / "b")["runs"][1]
+    src = tmp_path / "a" / run["id"]
+    src.mkdir(parents=True)
+    (src / "done.json").write_text("{}")
+    rec = copy.deepcopy(run["train"])
+    del rec["sac"]["compile"], rec["estimate_only"]
+    (src / "config.json").write_text(json.dumps({"train": rec}))
+    assert find_reusable(tmp_path / "b", run) == src
+    rec["sac"]["tau"] = 0.01
+    (src / "config.json").write_text(json.dumps({"train": rec}))
+    assert find_reusable(tmp_path / "b", run) is None
 
 
 def _evals(path):

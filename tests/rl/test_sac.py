@@ -295,6 +295,7 @@ def test_ensemble_layernorm_is_one_layernorm_per_member_with_its_own_affine():
     torch.manual_seed(0)
     n, b, d = 3, 5, 7
     ens = EnsembleLayerNorm(n, d)
+    assert (ens.weight == 1).all() and (ens.bias == 0).all()  # nn.LayerNorm's initial affine
     with torch.no_grad():
         ens.weight.normal_()
         ens.bias.normal_()
