@@ -30,7 +30,15 @@ for p in sorted(Path("data").glob("*/demos.json")):
     )
 if len(sys.argv) > 1:
     target = Path(sys.argv[1])
-    old = {ln.split("|")[1].strip(): ln for ln in target.read_text().splitlines()[2:] if ln.startswith("|")} if target.exists() else {}
+    old = (
+        {
+            ln.split("|")[1].strip(): ln
+            for ln in target.read_text().splitlines()[2:]
+            if ln.startswith("|")
+        }
+        if target.exists()
+        else {}
+    )
     old.update(rows)
     target.write_text("\n".join(HEAD + [old[k] for k in sorted(old)]) + "\n")
 else:

@@ -214,13 +214,17 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         "src/pss/robot/state_machine.py",
         "            blocks.append(Block(ob.state, z, reward, nxt.state, n))",
         "            blocks.append(Block(ob.state, w[: len(z)].cpu().numpy(), reward, nxt.state, n))",
-        ["tests/robot/test_session.py::test_phases_come_in_the_papers_order_and_blocks_take_their_time"],
+        [
+            "tests/robot/test_session.py::test_phases_come_in_the_papers_order_and_blocks_take_their_time"
+        ],
     ),
     "sweep-redoes-finished-runs": (
         "src/pss/experiments/sweep.py",
         '    todo = [rid for rid in ids if board.s[rid]["state"] != "done"]',
         "    todo = list(ids)",
-        ["tests/experiments/test_sweep.py::test_a_killed_sweep_resumes_without_redoing_finished_runs"],
+        [
+            "tests/experiments/test_sweep.py::test_a_killed_sweep_resumes_without_redoing_finished_runs"
+        ],
     ),
     "report-counts-reused-copies": (
         "src/pss/experiments/report.py",
@@ -230,9 +234,11 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
     ),
     "wire-accepts-object-arrays": (
         "src/pss/robot/wire.py",
-        "        if dt.kind not in _KINDS:\n            raise WireError(f\"refused an array of dtype {dt} (numbers and booleans only)\")",
-        "        if False:\n            raise WireError(f\"refused an array of dtype {dt} (numbers and booleans only)\")",
-        ["tests/robot/test_server.py::test_the_wire_tags_arrays_refuses_objects_and_never_unpickles"],
+        '        if dt.kind not in _KINDS:\n            raise WireError(f"refused an array of dtype {dt} (numbers and booleans only)")',
+        '        if False:\n            raise WireError(f"refused an array of dtype {dt} (numbers and booleans only)")',
+        [
+            "tests/robot/test_server.py::test_the_wire_tags_arrays_refuses_objects_and_never_unpickles"
+        ],
     ),
 }
 
