@@ -76,9 +76,9 @@ if len(ks) >= 3:
     )
     lines.append(
         "| the k sweep is non-monotone, peaking near 8 | "
-        + ", ".join("k=%d %s" % (k, v) for k, v in PAPER_K.items())
+        + ", ".join(f"k={k} {v}" for k, v in PAPER_K.items())
         + " (Diffusion-Square, D = 28) | "
-        + ", ".join("k=%d %s" % (k, ci("top-k%d" % k)) for k in ks)
+        + ", ".join(f"k={k} {ci(f'top-k{k}')}" for k in ks)
         + f" (D = 16) | peak at k = {best}; {'monotone' if mono else 'non-monotone'}"
         + (
             ""
