@@ -46,8 +46,8 @@ ARCH = {"fetch-pick-place": "small", "robomimic-lift": "lift", "robomimic-can": 
 for ev in sorted(Path("docs/bases").glob("*.eval.json")):
     name = ev.name[: -len(".eval.json")]
     ck = Path("src/pss/assets/bases") / f"{name}.pt"
-    if not ck.exists() or (Path("outputs/bases") / name / "eval.json").exists():
-        continue
+    if not ck.exists():
+        continue  # (a shipped base's row replaces its outputs/bases row: same weights)
     import torch  # the checkpoint's metadata (weights only)
 
     meta = torch.load(ck, map_location="cpu", weights_only=True).get("metadata", {})

@@ -19,9 +19,9 @@ F="$OUTDIR/device_check.md"
   timeout 180 $PY -m pytest -q tests/test_gpu.py 2>&1 | tail -5
   echo '```'
   echo
-  echo '## SAC updates (`python benchmarks/sac.py --device cuda --updates 300`)'
+  echo '## SAC updates (`python benchmarks/sac.py --device cuda --updates 300 --rounds 1`)'
   echo
-  timeout 240 $PY benchmarks/sac.py --device cuda --updates 300 2>&1 | tail -20
+  timeout 240 $PY benchmarks/sac.py --device cuda --updates 300 --rounds 1 2>&1 | tail -20
   echo
   echo '## Decode (`python benchmarks/decode.py --device cuda --batches 1 4 16 64 256 1024 4096`)'
   echo

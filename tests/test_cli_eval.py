@@ -80,3 +80,22 @@ def test_dppo_checkpoint_evaluates_on_robomimic_lift(dppo_fixtures, capsys):
 
     assert res["checkpoint_hash"] == file_hash(dppo_fixtures / "lift_state_5000.pt")
     assert res["family"] == "diffusion"
+
+
+@pytest.mark.parametrize("task", ["lift", "can"])
+def test_shipped_robomimic_bases_load_by_task_alone_and_evaluate(task, capsys):
+    """`pss eval --task can` works on a fresh clone: the Lift and Can bases ship in the package."""
+    pytest.importorskip("robosuite", reason="needs the robomimic extra (robosuite)")
+    from pss.experiments.bases import load_frozen_base
+    from pss.tasks import task_spec
+
+    spec = task_spec(task)
+    for family in ("diffusion", "flow"):
+        gen, ck, name = load_frozen_base(task, family=family)
+        assert ck.parent == bases_dir() and name == spec.name
+        assert gen.metadata["task"] == spec.name and gen.family == family
+        assert (gen.obs_dim, gen.action_dim) == (spec.obs_dim, spec.action_dim)
+    args = ["eval", "--task", task, "--episodes", "1", "--n-envs", "1", "--json", "--no-progress"]
+    assert main(args) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["task"] == spec.name and res["episodes"] == 1 and res["env_steps"] > 0
