@@ -92,6 +92,7 @@ def main() -> None:
 
     base_src = _worktree(args.baseline)
     work = Path(args.work or tempfile.mkdtemp(prefix="pss_demo_speed_"))
+    work.mkdir(parents=True, exist_ok=True)
     rows = [("baseline " + args.baseline, base_src), ("this checkout", ROOT)]
     procs, started, walls = [], {}, {}
     for label, src in rows:
