@@ -240,6 +240,38 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
             "tests/robot/test_server.py::test_the_wire_tags_arrays_refuses_objects_and_never_unpickles"
         ],
     ),
+    "old-sweep-fields-clash": (
+        "src/pss/experiments/sweep.py",
+        'return {r["id"]: {**r, "train": current_form(r["train"])} for r in defn["runs"]}',
+        'return {r["id"]: r for r in defn["runs"]}',
+        [
+            "tests/experiments/test_sweep.py::test_unknown_sweep_and_conflicting_definitions_give_one_line"
+        ],
+    ),
+    "resume-ignores-new-defaults": (
+        "src/pss/experiments/runner.py",
+        "        a = current_form(a)  # a field added since the run began takes its default",
+        "        a = a",
+        [
+            "tests/experiments/test_sweep.py::test_a_run_begun_before_a_field_existed_resumes_and_is_reused"
+        ],
+    ),
+    "reuse-ignores-new-defaults": (
+        "src/pss/experiments/sweep.py",
+        'rec = current_form(read_json(src / "config.json")["train"])',
+        'rec = read_json(src / "config.json")["train"]',
+        [
+            "tests/experiments/test_sweep.py::test_a_run_begun_before_a_field_existed_resumes_and_is_reused"
+        ],
+    ),
+    "ensemble-layernorm-shares-member-0s-affine": (
+        "src/pss/rl/networks.py",
+        "ws = self.weight.view(n, self.dim).unbind(0)",
+        "ws = self.weight.view(n, self.dim)[:1].expand(n, self.dim).unbind(0)",
+        [
+            "tests/rl/test_sac.py::test_ensemble_layernorm_is_one_layernorm_per_member_with_its_own_affine"
+        ],
+    ),
 }
 
 
