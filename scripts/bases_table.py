@@ -12,6 +12,8 @@ import json
 import sys
 from pathlib import Path
 
+import torch
+
 rows = []
 for ev in sorted(Path("outputs/bases").glob("*/eval.json")):
     run = ev.parent
@@ -48,9 +50,7 @@ for ev in sorted(Path("docs/bases").glob("*.eval.json")):
     ck = Path("src/pss/assets/bases") / f"{name}.pt"
     if not ck.exists():
         continue  # (a shipped base's row replaces its outputs/bases row: same weights)
-    import torch  # the checkpoint's metadata (weights only)
-
-    meta = torch.load(ck, map_location="cpu", weights_only=True).get("metadata", {})
+    meta = torch.load(ck, map_location="cpu", weights_only=True).get("metadata", {})  # no code run
     task, fam = name.rsplit("_", 1)
     e = json.loads(ev.read_text())
     rows.append(

@@ -591,9 +591,7 @@ def current_form(rec: dict[str, Any]) -> dict[str, Any]:
     their defaults, so a run or sweep started by an older PSS still resumes; fields this PSS does
     not know are refused (:func:`config_from_record`).
     """
-    d = dataclasses.asdict(config_from_record(rec))
-    d = {k: (str(v) if isinstance(v, Path) else v) for k, v in d.items()}
-    d = json.loads(dumps(d))
+    d = json.loads(dumps(dataclasses.asdict(config_from_record(rec))))  # dumps writes Paths as str
     return {k: v for k, v in d.items() if k in rec or k not in ("run_dir", "progress")}
 
 

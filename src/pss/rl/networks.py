@@ -47,10 +47,9 @@ class EnsembleLinear(nn.Module):
 class EnsembleLayerNorm(nn.Module):
     """LayerNorm with separate affine parameters per ensemble member.
 
-    Each member goes through ``F.layer_norm`` with its own weight and bias: on the CPU the fused
-    affine kernel measured twice as fast as the plain normalization (97 against 48 us at
-    [2, 256, 256]), so normalizing once and applying the affine afterwards cost more; forward
-    and backward of the whole layer: 537 us against 852 (benchmarks/sac.py's LayerNorm rows).
+    Each member goes through ``F.layer_norm`` with its own weight and bias (the fused affine
+    kernel), the members split by ``unbind``. On the CPU this beats one plain normalization
+    followed by ``* w + b`` and per-member ``x[e]`` selects (``python benchmarks/layernorm.py``).
     """
 
     def __init__(self, n: int, dim: int) -> None:
