@@ -15,6 +15,7 @@ demo: setup
 	$(PSS) demo
 
 test: setup-dev
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q --durations=15
 
 bases: setup-dev

@@ -86,7 +86,7 @@ def learning_rows(episodes: int, paper_episodes: int) -> list[str]:
                     virtual_clock=True,
                     episodes=n,
                     hidden=hidden,
-                    updates_per_block=per_block,
+                    gradient_steps_per_block=per_block,
                     warmup_blocks=0,
                     reset_s=15.0,
                     reset_jitter_s=3.0,

@@ -51,11 +51,7 @@ def run_smoke(run_dir: Path) -> dict:
         rec = json.loads(line)
         if rec.get("event") in ("train", "init"):
             train.append(
-                {
-                    k: v
-                    for k, v in rec.items()
-                    if k not in ("time",) and not k.startswith("time/")
-                }
+                {k: v for k, v in rec.items() if k not in ("time",) and not k.startswith("time/")}
             )
     return {"command": f"pss train {PRESET} " + " ".join(FLAGS), "evals": evals, "train": train}
 

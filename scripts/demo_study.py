@@ -14,8 +14,8 @@ import json
 import time
 from pathlib import Path
 
-from pss.experiments.presets import fetch_preset
 from pss.experiments.runner import train
+from pss.learning.presets import fetch_preset
 
 VARIANTS: dict[str, dict] = {
     # the SPEC section 4 recipe: LN+Tanh 256x3, alpha0 = 1, target entropy 0, -1/step, ends on success

@@ -10,8 +10,8 @@ import csv
 import json
 from pathlib import Path
 
-from pss.experiments.metrics import final_window_mean
-from pss.experiments.plots import plot_curves
+from pss.utils.figures import plot_curves
+from pss.utils.stats import final_window_mean
 
 ap = argparse.ArgumentParser()
 ap.add_argument("root")

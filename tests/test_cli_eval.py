@@ -86,7 +86,7 @@ def test_dppo_checkpoint_evaluates_on_robomimic_lift(dppo_fixtures, capsys):
 def test_shipped_robomimic_bases_load_by_task_alone_and_evaluate(task, capsys):
     """`pss eval --task can` works on a fresh clone: the Lift and Can bases ship in the package."""
     pytest.importorskip("robosuite", reason="needs the robomimic extra (robosuite)")
-    from pss.experiments.bases import load_frozen_base
+    from pss.generators.bases import load_frozen_base
     from pss.tasks import task_spec
 
     spec = task_spec(task)

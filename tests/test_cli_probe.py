@@ -43,7 +43,7 @@ def test_probe_cli_finds_a_known_subspace(tmp_path, monkeypatch, capsys):
     """A linear decoder f(s, w) = 0.02 M w with M's singular values SING: the probe's Gram
     matrix is (0.02 M)^T (0.02 M), so E(8) = sum of the top-8 s^2 over all s^2 and the basis
     spans M's top-8 right singular vectors. A decoder that ignored its noise would fail here."""
-    import pss.experiments.bases as bases
+    import pss.generators.bases as bases
     from pss.generators import load_generator
     from pss.generators.zoo import builtin_checkpoint
     from tests.linear_generator import LinearGenerator, known_matrix

@@ -17,3 +17,7 @@ class MissingExtraError(PSSError, ImportError):
             f"{what} needs the '{module}' package: install it with  pip install 'pss[{extra}]'  "
             f"(or scripts/bootstrap.sh {extra})"
         )
+
+
+class ConfigError(PSSError):
+    """A configuration value outside what a component accepts (a width, a step count, a name)."""

@@ -7,8 +7,8 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from pss.envs.base import ChunkEnv, TaskEnv
 from pss.experiments.evaluate import evaluate
-from pss.experiments.metrics import wilson_interval
 from pss.tasks import TaskSpec
+from pss.utils.stats import wilson_interval
 
 
 class Fixed(TaskEnv):

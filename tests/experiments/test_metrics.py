@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from pss.experiments.metrics import (
+from pss.utils.stats import (
     TooFewEvaluations,
     final_window_mean,
     late_variability,

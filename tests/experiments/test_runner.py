@@ -11,9 +11,10 @@ import torch
 from pss.cli import main
 from pss.data.normalization import Normalization
 from pss.envs import task_spec
-from pss.experiments.presets import PRESETS, preset
-from pss.experiments.runner import survival_margin, train
+from pss.experiments.runner import train
 from pss.generators import BackboneConfig, GeneratorConfig, make_generator, save_generator
+from pss.learning.presets import PRESETS, preset
+from pss.learning.rewards import survival_margin
 from pss.rl.sac import SAC, SACConfig
 from pss.steering.basis import make_basis
 from pss.steering.probe import response_spectrum
@@ -93,10 +94,14 @@ def test_run_folder_layout_and_eval_run(small_run, capsys):
         "spectrum.png",
         "curve.png",
         "checkpoints/latest.pt",
-        "checkpoints/replay.npz",
         "checkpoints/best_actor.pt",
     ):
         assert (out / name).exists(), name
+    # exactly one replay file, the one the manifest names
+    from pss.learning.learner import load_run_checkpoint
+
+    replays = sorted(p.name for p in (out / "checkpoints").glob("replay*.npz"))
+    assert replays == [load_run_checkpoint(out / "checkpoints" / "latest.pt")["replay_file"]]
     assert (out / "tb").is_dir()
     rows = list(csv.DictReader(open(out / "evals.csv")))
     assert rows[0].keys() >= {
@@ -125,7 +130,7 @@ def test_run_folder_layout_and_eval_run(small_run, capsys):
 
 
 def test_checkpoint_holds_the_learner_state(small_run):
-    from pss.rl.learner import load_run_checkpoint
+    from pss.learning.learner import load_run_checkpoint
 
     st = load_run_checkpoint(small_run / "checkpoints" / "latest.pt")  # weights_only=True
     c = st["counters"]
@@ -159,7 +164,7 @@ def test_a_run_checkpoint_with_pickled_code_is_refused(small_run, tmp_path, caps
     import shutil
 
     from pss.errors import PSSError
-    from pss.rl.learner import load_run_checkpoint
+    from pss.learning.learner import load_run_checkpoint
 
     class Evil:
         def __reduce__(self):
@@ -252,7 +257,7 @@ def test_the_literal_update_reading_is_four_times_dsrls():
 
 
 def test_train_config_defaults_are_the_diffusion_lift_pss_preset():
-    from pss.experiments.runner import TrainConfig
+    from pss.learning.config import TrainConfig
 
     assert TrainConfig() == preset("diffusion-lift-pss")
 
@@ -335,7 +340,12 @@ def test_presets_run_end_to_end(name, tmp_path):
     assert main(args) == 0
     rec = json.loads((tmp_path / name / "config.json").read_text())
     assert rec["train"]["bound"] == cfg.bound and rec["train"]["sac"]["gamma"] == cfg.sac.gamma
-    assert not (tmp_path / name / "checkpoints" / "latest.pt").exists()  # no evaluation was due
+    assert not (tmp_path / name / "evals.csv").exists()  # no evaluation was due
+    # but the segment is checkpointed: the run is final and its last actor can be evaluated
+    from pss.learning.learner import load_run_checkpoint
+
+    st = load_run_checkpoint(tmp_path / name / "checkpoints" / "latest.pt")
+    assert st["counters"]["env_steps"] == 120 and st["sac"]["updates"] == 2 * (30 - 10)
     lines = [json.loads(x) for x in open(tmp_path / name / "metrics.jsonl")]
     trains = [x for x in lines if x["event"] == "train"]
     assert trains and trains[-1]["train/updates"] == 2 * (30 - 10)  # 120 steps = 30 queries
@@ -377,7 +387,7 @@ def test_every_preset_trains_with_dsrls_episode_rule_and_needs_it(name):
     """SPEC section 4: with episodes ending on success and a -1 per-step reward, alpha * entropy
     above the per-query penalty makes the actor avoid success. Every preset trains with DSRL's
     rule (no end on success), and would have that incentive without it: the guard fires."""
-    from pss.experiments.runner import survival_warning
+    from pss.learning.rewards import survival_warning
 
     cfg = preset(name)
     assert cfg.end_on_success is False

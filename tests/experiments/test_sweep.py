@@ -93,9 +93,9 @@ def test_a_run_begun_before_a_field_existed_resumes_and_is_reused(tmp_path):
     import copy
     import dataclasses
 
-    from pss.experiments.presets import preset
-    from pss.experiments.runner import _check_resume
     from pss.experiments.sweep import find_reusable, prepare_folder
+    from pss.learning.presets import preset
+    from pss.learning.run_folder import check_resume
     from pss.utils.common import dumps
 
     now = {
@@ -104,10 +104,10 @@ def test_a_run_begun_before_a_field_existed_resumes_and_is_reused(tmp_path):
     }
     old = json.loads(dumps(now))
     del old["train"]["sac"]["compile"], old["train"]["estimate_only"]
-    _check_resume(old, now)  # fields added since take their defaults
+    check_resume(old, now)  # fields added since take their defaults
     old["train"]["eval_every"] += 1
     with pytest.raises(PSSError, match=r"different \['eval_every'\]"):
-        _check_resume(old, now)
+        check_resume(old, now)
     run = prepare_folder(sweep("fetch-main"), (0,), tmp_path / "b")["runs"][1]
     src = tmp_path / "a" / run["id"]
     src.mkdir(parents=True)

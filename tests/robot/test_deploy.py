@@ -11,8 +11,9 @@ import torch
 from pss.robot.aggregation import TemporalAggregator, aggregation_weights
 from pss.robot.clock import VirtualClock
 from pss.robot.deploy import DeployConfig, VirtualWorker, prior_noise, run_deployment
+from pss.robot.faults import PolicyFaults
 from pss.robot.policy import TimedPolicy
-from pss.robot.sim_robot import LatencyModel, PolicyFaults, SimOperator, SimRobot, SimRobotConfig
+from pss.robot.sim_robot import LatencyModel, SimOperator, SimRobot, SimRobotConfig
 
 
 def test_weights_are_exp_5_cos_without_the_gripper():

@@ -10,8 +10,7 @@ import pytest
 import torch
 
 from pss.errors import PSSError
-from pss.robot.policy import InferenceTimeout
-from pss.robot.sim_robot import PolicyDied
+from pss.robot.faults import InferenceTimeout, PolicyDied
 from pss.robot.wire import WireError, pack, unpack
 
 pytest.importorskip("websockets", reason="needs the robot extra (websockets)")
@@ -35,7 +34,8 @@ def server(base):
 
 
 def test_remote_decode_equals_local_and_the_handshake_carries_metadata(server, base):
-    from pss.robot.server import RemoteGenerator, normalization_hash
+    from pss.robot.remote import RemoteGenerator
+    from pss.robot.server import normalization_hash
 
     r = RemoteGenerator(
         f"ws://127.0.0.1:{server.port}",
@@ -62,7 +62,8 @@ def test_remote_decode_equals_local_and_the_handshake_carries_metadata(server, b
 
 
 def test_a_mismatch_a_bad_request_a_timeout_and_a_dead_server_each_give_one_error(server, base):
-    from pss.robot.server import PolicyServer, RemoteGenerator
+    from pss.robot.remote import RemoteGenerator
+    from pss.robot.server import PolicyServer
 
     url = f"ws://127.0.0.1:{server.port}"
     with pytest.raises(PSSError, match="does not match: obs_dim expected 19, server has 28"):

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from pss.cli import main
-from pss.rl.learner import Learner
+from pss.learning.learner import Learner
 from pss.robot.commands import RobotTrainArgs, build_training_session
 from pss.robot.state_machine import SessionFault
 
@@ -106,7 +106,7 @@ def test_phases_come_in_the_papers_order_and_blocks_take_their_time(tmp_path):
         == sum(1 for e in ev if e["phase"] == "INFER")
         == len(executed)
     )
-    Vk = torch.as_tensor(s.learner.basis.Vk, dtype=torch.float32)
+    Vk = torch.as_tensor(s.learner.latent.basis.Vk, dtype=torch.float32)
     z = torch.stack(executed) @ Vk
     torch.testing.assert_close(s.learner.replay.action[:stored], z, atol=1e-5, rtol=0)
     # rewards: -1 per waypoint, +1 per waypoint of a success's last block; done only there

@@ -9,7 +9,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from pss.envs.base import ChunkEnv
 from pss.steering.basis import make_basis
-from pss.steering.latent_env import LatentActionEnv, LatentVectorEnv
+from pss.steering.latent_env import LatentActionEnv, LatentMap, LatentVectorEnv
 from pss.steering.probe import response_spectrum
 from tests.envs.test_envs import Counter
 from tests.linear_generator import LinearGenerator, known_matrix
@@ -39,7 +39,7 @@ def test_one_decode_per_vector_step_and_reward_accounting():
         [lambda: ChunkEnv(Counter(end=6), 4)] * 3, autoreset_mode=AutoresetMode.SAME_STEP
     )
     spec = response_spectrum(gen, np.zeros((4, 1)), np.zeros((4, 8)))
-    env = LatentVectorEnv(venv, gen, make_basis(spec, 3), bound=1.0, seed=0)
+    env = LatentVectorEnv(venv, LatentMap(gen, make_basis(spec, 3), 1.0, seed=0))
     env.reset(seed=0)
     assert env.action_space.shape == (3, 3)
     CountingGen.calls = 0
@@ -89,7 +89,7 @@ def test_worker_i_executes_the_decode_of_its_own_observation_and_noise():
         [lambda: ChunkEnv(Recorder(), 4)] * 3, autoreset_mode=AutoresetMode.SAME_STEP
     )
     spec = response_spectrum(gen, np.zeros((4, 2)), np.zeros((4, 8)))
-    env = LatentVectorEnv(venv, gen, make_basis(spec, 3), bound=1.0, seed=0)
+    env = LatentVectorEnv(venv, LatentMap(gen, make_basis(spec, 3), 1.0, seed=0))
     obs, _ = env.reset(seed=10)  # workers are seeded 10, 11, 12: distinct observations
     rng = np.random.default_rng(0)
     for _ in range(3):
@@ -109,7 +109,7 @@ def test_worker_i_executes_the_decode_of_its_own_observation_and_noise():
 def test_complement_is_fresh_at_every_decode_and_full_latent_passes_w():
     gen, venv = counter_setup()
     spec = response_spectrum(gen, np.zeros((4, 1)), np.zeros((4, 8)))
-    env = LatentVectorEnv(venv, gen, make_basis(spec, 2), bound=1.0, seed=0)
+    env = LatentVectorEnv(venv, LatentMap(gen, make_basis(spec, 2), 1.0, seed=0))
     env.reset(seed=0)
     z = np.full((2, 2), 0.5, np.float32)
     w1 = env.step(z)[4]["noise"]
@@ -118,7 +118,7 @@ def test_complement_is_fresh_at_every_decode_and_full_latent_passes_w():
     np.testing.assert_allclose(w1 @ b.Vk, z, atol=1e-5)  # controlled part = z
     assert np.abs((w1 - w2) @ b.Vperp).max() > 1e-3  # complement redrawn
     gen2, venv2 = counter_setup()
-    full = LatentVectorEnv(venv2, gen2, None, bound=1.5)
+    full = LatentVectorEnv(venv2, LatentMap(gen2, None, 1.5))
     full.reset(seed=0)
     a = np.linspace(-2, 2, 16, dtype=np.float32).reshape(2, 8)
     np.testing.assert_allclose(full.step(a)[4]["noise"], np.clip(a, -1.5, 1.5))  # w = clip(action)
@@ -130,7 +130,7 @@ def test_single_env_wrapper_passes_env_checker():
     gen, _ = counter_setup()
     spec = response_spectrum(gen, np.zeros((4, 1)), np.zeros((4, 8)))
     env = LatentActionEnv(
-        ChunkEnv(Counter(end=50, horizon=40), 4), gen, make_basis(spec, 3), bound=1.0
+        ChunkEnv(Counter(end=50, horizon=40), 4), LatentMap(gen, make_basis(spec, 3), 1.0)
     )
     check_env(env, skip_render_check=True)
 
@@ -149,9 +149,7 @@ def test_stable_baselines3_sac_trains_on_the_latent_env():
     )
     env = LatentActionEnv(
         ChunkEnv(make_env("fetch-pick-place", normalization=gen.normalization), 4),
-        gen,
-        make_basis(spec, 8),
-        bound=1.5,
+        LatentMap(gen, make_basis(spec, 8), 1.5),
     )
     model = sb3.SAC(
         "MlpPolicy",

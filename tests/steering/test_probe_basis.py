@@ -90,7 +90,7 @@ def test_latent_map_noise_is_the_prior_and_keeps_z_on_the_controlled_directions(
     )
     for kind in ("top", "random", "least"):
         b = make_basis(spec, 4, kind, seed=3)
-        lm = LatentMap(gen, b, seed=5)
+        lm = LatentMap(gen, b, 1e9, seed=5)  # a bound that never clips the Gaussian z
         z = torch.randn(200_000, 4, generator=torch.Generator().manual_seed(0))
         w = lm(z).double()
         assert w.shape == (200_000, 10)
@@ -104,9 +104,10 @@ def test_latent_map_noise_is_the_prior_and_keeps_z_on_the_controlled_directions(
         assert (eps.T @ z.double() / len(z)).abs().max() < 0.01  # complement independent of z
         eps2 = lm(z).double() @ Vp
         assert (eps * eps2).mean().abs() < 0.01  # redrawn, not reused
-    full = LatentMap(gen, None)
+    full = LatentMap(gen, None, 1.5)
     a = torch.randn(5, 10)
-    assert full(a) is a and full.action_dim == 10
+    torch.testing.assert_close(full(a), a.clamp(-1.5, 1.5), atol=0, rtol=0)  # w is the action
+    assert full.action_dim == 10
 
 
 def test_basis_kinds_and_complement():

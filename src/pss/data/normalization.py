@@ -124,15 +124,22 @@ class Normalization:
         amin, amax = minmax([actions])
         return cls(omin, omax, amin, amax)
 
+    def digest(self) -> str:
+        """A short hash of the four statistics: a server and its clients compare it to know that
+        they normalize alike."""
+        import hashlib
+
+        h = hashlib.sha256()
+        for k in KEYS:
+            h.update(np.ascontiguousarray(getattr(self, k), np.float64).tobytes())
+        return h.hexdigest()[:16]
+
     def save(self, path: str | Path) -> None:
         np.savez(path, **{k: getattr(self, k) for k in KEYS})
 
     @classmethod
     def load(cls, path: str | Path) -> Normalization:
-        path = Path(path)
-        if not path.is_file():
-            raise PSSError(
-                f"normalization file '{path}' does not exist (expected DPPO's normalization.npz)"
-            )
-        with np.load(path) as f:
-            return cls.from_dict({k: f[k] for k in f.files})
+        from pss.utils.common import load_npz
+
+        arrays = load_npz(path, "normalization file (DPPO's normalization.npz)", KEYS)
+        return cls.from_dict(arrays)

@@ -175,3 +175,10 @@ def convert_robomimic(cfg: ConvertConfig) -> dict:
         "mean_length": float(raw.traj_lengths.mean()),
         "files": [str(out / x) for x in files],
     }
+
+
+def run_convert_command(cfg: ConvertConfig) -> None:
+    """``pss convert-robomimic``: convert, then print the summary as JSON."""
+    from pss.utils.common import dumps
+
+    print(dumps(convert_robomimic(cfg)))

@@ -102,7 +102,7 @@ def estimate_cost(
     done_env_steps: int = 0,
     next_eval: int | None = None,
 ) -> CostEstimate:
-    """Counts from ``cfg`` (a :class:`~pss.experiments.runner.TrainConfig`) and times measured
+    """Counts from ``cfg`` (a :class:`~pss.learning.config.TrainConfig`) and times measured
     here, for the part of the run after ``done_env_steps`` whose next evaluation is due at
     ``next_eval`` env steps. ``venv`` (evaluation workers, ``ChunkEnv``) is used for the env
     timing when given."""
@@ -162,7 +162,7 @@ def human(seconds: float) -> str:
 
 def describe(est: CostEstimate, cfg, device: torch.device) -> list[str]:
     """The lines ``pss train`` prints before it starts."""
-    from pss.experiments.presets import PRESETS
+    from pss.learning.presets import PRESETS
 
     rate = cfg.gradient_steps_per_vector_step
     unit = (

@@ -16,11 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from pss.experiments.evaluate import evaluate, generator_policy
-from pss.experiments.plots import plot_curves
-from pss.experiments.presets import fetch_preset
-from pss.experiments.runner import evaluate_run, load_base, train
+from pss.experiments.evaluate import evaluate, evaluate_run, generator_policy
+from pss.experiments.runner import train
+from pss.learning.build import load_base
+from pss.learning.presets import fetch_preset
 from pss.utils.common import resolve_device, write_json
+from pss.utils.figures import plot_curves
 
 
 @dataclass
@@ -60,12 +61,12 @@ def run_demo(cfg: DemoConfig) -> dict:
     )
     before = evaluate(
         tc.task,
-        generator_policy(gen, cfg.seed + 1),
+        generator_policy(gen, cfg.seed + 1),  # SEED-TODO
         gen.horizon,
         gen.normalization,
         cfg.eval_episodes,
         4,
-        seed=cfg.seed + 424242,
+        seed=cfg.seed + 424242,  # SEED-TODO
         progress=cfg.progress,
     )
     print(
@@ -74,7 +75,12 @@ def run_demo(cfg: DemoConfig) -> dict:
     out = train(tc)
     print("[4/4] learned actor on the same episode seeds")
     after = evaluate_run(
-        out, cfg.eval_episodes, 4, seed=cfg.seed + 424242, device=cfg.device, progress=cfg.progress
+        out,
+        cfg.eval_episodes,
+        4,
+        seed=cfg.seed + 424242,
+        device=cfg.device,
+        progress=cfg.progress,  # SEED-TODO
     )
     plot_curves(
         {f"{cfg.mode.upper()} k={tc.k}" if cfg.mode == "pss" else "full latent": out / "evals.csv"},
@@ -123,3 +129,8 @@ def run_demo(cfg: DemoConfig) -> dict:
         f"figures: {out}/spectrum.png, {out}/curve.png"
     )
     return summary
+
+
+def run_demo_command(cfg: DemoConfig) -> None:
+    """``pss demo``."""
+    run_demo(cfg)

@@ -10,13 +10,17 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
+import tyro
 
 from pss.data.normalization import Normalization
 from pss.envs.vector import episode_ends, info_field, make_vector_env
-from pss.experiments.metrics import wilson_interval
+from pss.errors import PSSError
 from pss.utils.common import progress_bar
+from pss.utils.stats import wilson_interval
 
 ChunkPolicy = Callable[[np.ndarray], np.ndarray]
 """``obs [n_envs, obs_dim] (normalized) -> chunk [n_envs, H, A] (normalized)``."""
@@ -61,6 +65,10 @@ def evaluate(
     closed); otherwise one is made and closed here. ``on_episode(done, total, successes)`` is
     called after every counted episode (the training bar shows evaluation progress with it).
     """
+    if episodes < 1:
+        raise PSSError(f"field 'episodes' must be an integer >= 1, got {episodes}")
+    if n_envs < 1:
+        raise PSSError(f"field 'n_envs' must be an integer >= 1, got {n_envs}")
     own = venv is None
     n_envs = max(1, min(n_envs, episodes))
     if own:
@@ -128,3 +136,145 @@ def generator_policy(gen, seed: int = 0) -> ChunkPolicy:
         return gen.sample(np.asarray(obs, np.float32), generator=g).cpu().numpy()
 
     return act
+
+
+def evaluate_base(
+    task: str | None,
+    checkpoint: Path | None = None,
+    family: str = "diffusion",
+    normalization: Path | None = None,
+    episodes: int = 200,
+    n_envs: int = 4,
+    seed: int = 0,
+    end_on_success: bool = True,
+    device: str = "cpu",
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate a frozen base with prior noise (``checkpoint``, or the built-in base of
+    ``task`` and ``family``); the result with the base's provenance."""
+    from pss.generators.bases import load_frozen_base
+    from pss.utils.common import resolve_device
+
+    gen, ck, name = load_frozen_base(
+        task, checkpoint, family, normalization, resolve_device(device)
+    )
+    res = evaluate(
+        name,
+        generator_policy(gen, seed),
+        gen.horizon,
+        gen.normalization,
+        episodes=episodes,
+        n_envs=n_envs,
+        seed=seed,
+        end_on_success=end_on_success,
+        progress=progress,
+    ).to_dict()
+    res.update(
+        checkpoint=str(ck),
+        family=gen.family,
+        checkpoint_hash=gen.metadata.get("checkpoint_hash"),
+        data=gen.metadata.get("dataset"),
+    )
+    return res
+
+
+def evaluate_run(
+    run_dir: Path,
+    episodes: int = 200,
+    n_envs: int = 4,
+    seed: int = 0,
+    best: bool = False,
+    device: str = "cpu",
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate a run's latest (or best) actor with the stochastic policy."""
+    from pss.learning.build import load_actor
+    from pss.learning.policy import ActorPolicy
+    from pss.utils.common import derive_seed, resolve_device
+
+    ta = load_actor(Path(run_dir), resolve_device(device), best=best)
+    res = evaluate(
+        ta.cfg.task,
+        ActorPolicy(ta.actor, ta.latent, derive_seed(seed, "eval-run-policy")),
+        ta.gen.horizon,
+        ta.gen.normalization,
+        episodes,
+        n_envs,
+        seed,
+        True,
+        progress,
+    ).to_dict()
+    res.update(
+        run=str(run_dir),
+        actor=str(ta.path),
+        actor_env_steps=ta.env_steps,
+        mode=ta.cfg.mode,
+        family=ta.gen.family,
+    )
+    return res
+
+
+@dataclass
+class EvalArgs:
+    """Evaluate a frozen base with prior noise (--checkpoint, or the built-in base of --task),
+    or a training run's actor (RUN_DIR): success rate, Wilson 95% interval, mean length, steps/s."""
+
+    run_dir: tyro.conf.Positional[Path | None] = None
+    """A training run folder (pss train); omit to evaluate a frozen base."""
+    checkpoint: Path | None = None
+    """Generator checkpoint (PSS or DPPO format); default: the built-in base of --task."""
+    task: str | None = None
+    """Task to evaluate on (default: the task recorded in the checkpoint or run)."""
+    family: str = "diffusion"
+    """Built-in base family when --checkpoint is omitted (diffusion or flow)."""
+    episodes: int = 200
+    n_envs: int = 4
+    """Parallel environment workers."""
+    seed: int = 0
+    best: bool = False
+    """RUN_DIR only: evaluate the best checkpoint instead of the latest."""
+    end_on_success: bool = True
+    """End an episode at its first success (False keeps DPPO's never-ending episodes)."""
+    normalization: Path | None = None
+    """DPPO checkpoints: normalization.npz (default: the file next to the checkpoint)."""
+    device: str = "cpu"
+    json: bool = False
+    """Print the result as JSON."""
+    progress: bool = True
+
+
+def run_eval_command(args: EvalArgs) -> None:
+    """``pss eval``: a frozen base (``--task``/``--checkpoint``) or a run's actor (RUN_DIR)."""
+    from pss.utils.common import dumps
+
+    if args.run_dir is not None:
+        res = evaluate_run(
+            args.run_dir,
+            episodes=args.episodes,
+            n_envs=args.n_envs,
+            seed=args.seed,
+            best=args.best,
+            device=args.device,
+            progress=args.progress,
+        )
+    else:
+        res = evaluate_base(
+            args.task,
+            args.checkpoint,
+            args.family,
+            args.normalization,
+            episodes=args.episodes,
+            n_envs=args.n_envs,
+            seed=args.seed,
+            end_on_success=args.end_on_success,
+            device=args.device,
+            progress=args.progress,
+        )
+    if args.json:
+        print(dumps(res))
+        return
+    print(
+        f"{res['task']}: success {res['success_rate']:.3f} [{res['ci_low']:.3f}, {res['ci_high']:.3f}] "
+        f"over {res['episodes']} episodes, mean length {res['mean_length']:.1f}, "
+        f"{res['env_steps_per_s']:.0f} env steps/s"
+    )

@@ -1,22 +1,13 @@
-"""``pss probe``: collect probe states from rollouts of the frozen policy, measure the response
-spectrum (steering/probe.py), and write ``spectrum.json``, ``spectrum.png`` and ``basis.npz``."""
+"""``pss probe``: measure a base's decoder-response spectrum on a task and write a steering basis
+(``spectrum.json``, ``spectrum.png``, ``basis.npz``; the work is in ``pss.steering.measure``)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-import torch
-
-from pss.envs.vector import episode_ends, make_vector_env
 from pss.errors import PSSError
-from pss.experiments.plots import plot_spectrum
-from pss.generators.policy import MLPGenerator
-from pss.steering.basis import BasisKind, make_basis
-from pss.steering.probe import ResponseSpectrum, response_spectrum
-from pss.tasks import task_spec
-from pss.utils.common import progress_bar, write_json
+from pss.steering.basis import BasisKind
 
 
 @dataclass
@@ -51,104 +42,58 @@ class ProbeConfig:
     """Show a progress bar over the probe-state rollouts (the slow part on robosuite)."""
 
 
-def probe_states(
-    gen: MLPGenerator,
-    task: str,
-    n: int,
-    seed: int = 0,
-    n_envs: int = 4,
-    min_episodes: int | None = None,
-    progress: bool = False,
-) -> np.ndarray:
-    """``[n, obs_dim]`` normalized observations at query times of frozen-policy rollouts with
-    i.i.d. N(0, I) noise, drawn uniformly without replacement from all visited query states."""
-    if n < 1:
-        raise PSSError(f"field 'n' must be >= 1, got {n}")
-    if gen.normalization is None:
-        raise PSSError("the generator has no normalization statistics; pass --normalization")
-    min_episodes = min_episodes or max(4, n // 8)
-    venv = make_vector_env(task, n_envs, gen.normalization, chunk_horizon=gen.horizon)
-    g = torch.Generator(device=gen.device).manual_seed(seed + 17)
-    seen: list[np.ndarray] = []
-    episodes = 0
-    # the bar counts the min_episodes finished rollouts that collection waits for
-    bar = progress_bar(
-        total=min_episodes, desc="probe rollouts", unit="episode", disable=not progress
+def run_probe_command(cfg: ProbeConfig) -> dict:
+    """Validate ``cfg``, probe, write the files; returns ``spectrum.json``'s content."""
+    from pss.generators.bases import load_frozen_base
+    from pss.steering.measure import run_probe
+    from pss.utils.common import resolve_device
+
+    for name, ok, expected in (
+        ("n", cfg.n >= 1, "an integer >= 1"),
+        ("delta", cfg.delta > 0, "a positive number"),
+        ("k", cfg.k >= 1, "an integer >= 1"),
+        ("n_envs", cfg.n_envs >= 1, "an integer >= 1"),
+        ("max_batch", cfg.max_batch >= 1, "an integer >= 1"),
+    ):
+        if not ok:
+            raise PSSError(f"field '{name}' must be {expected}, got {getattr(cfg, name)!r}")
+    if Path(cfg.out).exists() and not Path(cfg.out).is_dir():
+        raise PSSError(f"field 'out': '{cfg.out}' is a file; expected a folder (new or existing)")
+    gen, _, task = load_frozen_base(
+        cfg.task, cfg.checkpoint, cfg.family, None, resolve_device(cfg.device)
     )
-    try:
-        obs, _ = venv.reset(seed=seed + 101)
-        while episodes < min_episodes or len(seen) < n:
-            seen.append(obs.copy())
-            chunk = gen.sample(obs.astype(np.float32), generator=g).cpu().numpy()
-            obs, _, term, trunc, _ = venv.step(chunk)
-            ended = int(episode_ends(term, trunc).sum())
-            episodes += ended
-            bar.update(min(ended, max(0, min_episodes - bar.n)))
-    finally:
-        bar.close()
-        venv.close()
-    pool = np.concatenate(seen)
-    idx = np.random.default_rng(seed).choice(len(pool), size=n, replace=len(pool) < n)
-    return pool[np.sort(idx)]
+    if cfg.k > gen.noise_dim:
+        raise PSSError(
+            f"field 'k' must be <= the base's noise dimension D={gen.noise_dim}, got {cfg.k}"
+        )
+    spec = run_probe(
+        gen,
+        task,
+        cfg.out,
+        cfg.n,
+        cfg.delta,
+        cfg.k,
+        cfg.seed,
+        cfg.n_envs,
+        cfg.basis,
+        cfg.max_batch,
+        progress=cfg.progress,
+    )
+    return spec.to_json()
 
 
-def device_batch(gen: MLPGenerator, max_batch: int) -> int:
-    """On a GPU, as many decode rows at once as a quarter of the free memory holds (all N(D+1)
-    rows in one batch for the paper's probe); on the CPU, ``max_batch`` as given."""
-    if gen.device.type != "cuda":
-        return max_batch
-    free, _ = torch.cuda.mem_get_info(gen.device)
-    width = max(gen.config.backbone.mlp_dims or (1024,)) * 4  # activations per row, bytes
-    return max(max_batch, int(free // 4 // max(width * 8, 1)))
+def run_probe_cli(cfg: ProbeConfig) -> None:
+    """``pss probe``: probe, then print E(k) (or the whole spectrum as JSON)."""
+    from pss.utils.common import dumps
 
-
-def run_probe(
-    gen: MLPGenerator,
-    task: str,
-    out: Path,
-    n: int = 64,
-    delta: float = 0.05,
-    k: int = 8,
-    seed: int = 0,
-    n_envs: int = 4,
-    basis_kind: BasisKind = "top",
-    max_batch: int = 8192,
-    basis_seed: int = 0,
-    progress: bool = False,
-) -> ResponseSpectrum:
-    """Probe ``gen`` on ``task``; writes spectrum.json / spectrum.png / basis.npz into ``out``."""
-    task = task_spec(task).name
-    max_batch = device_batch(gen, max_batch)
-    states = probe_states(gen, task, n, seed, n_envs, progress=progress)
-    w = torch.randn(n, gen.noise_dim, generator=torch.Generator().manual_seed(seed + 23))
-    spec = response_spectrum(
-        gen, states, w, delta, max_batch, gen.metadata.get("checkpoint_hash", "")
+    spec = run_probe_command(cfg)
+    if cfg.json:
+        print(dumps(spec))
+        return
+    e = spec["energy"]
+    d, k = len(e), min(cfg.k, len(e))
+    print(
+        f"D={d}  E(2)={e[min(1, d - 1)]:.3f}  E(4)={e[min(3, d - 1)]:.3f}  "
+        f"E({k})={e[k - 1]:.3f} (isotropic {k / d:.3f})  {spec.get('seconds', 0.0):.2f} s "
+        f"-> {cfg.out}/spectrum.json, spectrum.png, basis.npz"
     )
-    spec = ResponseSpectrum(
-        spec.eigenvalues,
-        spec.eigenvectors,
-        spec.gram,
-        spec.n_states,
-        spec.delta,
-        spec.checkpoint_hash,
-        spec.seconds,
-        {
-            "task": task,
-            "family": gen.family,
-            "k": k,
-            "E_k": spec.energy_at(min(k, spec.dim)),
-            "isotropic_k": min(k, spec.dim) / spec.dim,
-            "seed": seed,
-        },
-    )
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "spectrum.json", spec.to_json())
-    plot_spectrum(
-        spec.energy,
-        out / "spectrum.png",
-        min(k, spec.dim),
-        f"{gen.family} on {task} (N={n}, δ={delta})",
-    )
-    make_basis(spec, min(k, spec.dim), basis_kind, basis_seed).save(out / "basis.npz")
-    return spec

@@ -83,7 +83,7 @@ class SweepArgs:
 
 # ---------------------------------------------------------------------------------- folder
 def _comparable(defn: dict) -> dict[str, Any]:
-    from pss.experiments.runner import current_form
+    from pss.learning.run_folder import current_form
 
     # each run's train configuration as this PSS would write it: a field added since the sweep
     # began (with its default) is not a different definition
@@ -127,36 +127,20 @@ def run_done(run_dir: Path) -> bool:
     return (run_dir / "done.json").exists()
 
 
-_RESUME_FREE = {
-    "run_dir",
-    "progress",
-    "device",
-    "threads",
-    "log_every",
-    "eval_n_envs",
-    "estimate_only",
-}
-
-
-def _same_train(a: dict, b: dict) -> bool:
-    return {k: v for k, v in a.items() if k not in _RESUME_FREE} == {
-        k: v for k, v in b.items() if k not in _RESUME_FREE
-    }
-
-
 def find_reusable(out: Path, run: dict) -> Path | None:
     """A finished run with the same configuration in a sibling sweep folder, if any."""
-    from pss.experiments.runner import current_form
+    from pss.learning.run_folder import learning_differences
 
     for cand in sorted(out.parent.glob(f"*/{run['id']}/done.json")):
         src = cand.parent
         if src.parent.resolve() == out.resolve():
             continue
         try:
-            rec = current_form(read_json(src / "config.json")["train"])
-        except (OSError, KeyError, TypeError, json.JSONDecodeError, PSSError):
+            rec = read_json(src / "config.json")["train"]
+            same = not learning_differences(rec, run["train"], resume=False)
+        except (OSError, KeyError, TypeError, PSSError):
             continue
-        if _same_train(rec, run["train"]):
+        if same:
             return src
     return None
 
@@ -171,7 +155,7 @@ def copy_summaries(src: Path, dst: Path) -> None:
 # ---------------------------------------------------------------------------------- one run
 def config_for(out: Path, run_id: str):
     """The :class:`TrainConfig` of ``run_id`` in the sweep folder ``out``."""
-    from pss.experiments.runner import config_from_record
+    from pss.learning.run_folder import config_from_record
 
     defn = read_json(out / "sweep.json")
     for r in defn["runs"]:
@@ -468,3 +452,17 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def run_sweep_command(args: SweepArgs) -> int:
+    """``pss sweep``: run, print every run's state; exit 1 when a run failed."""
+    status = run_sweep(args)
+    print("\n".join(summary_lines(status)))
+    failed = [rid for rid, st in status.items() if st["state"] == "failed"]
+    if failed:
+        print(
+            f"pss: {len(failed)} run(s) failed: {', '.join(failed)}; rerun to retry",
+            file=sys.stderr,
+        )
+        return 1
+    return 0

@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pss.errors import PSSError
-from pss.experiments.presets import preset
-from pss.experiments.runner import TrainConfig
+from pss.learning.config import TrainConfig
+from pss.learning.presets import preset
 from pss.utils.common import dumps
 
 

@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from pss.errors import ConfigError
 from pss.generators.policy import MLPGenerator
 
 
@@ -43,7 +44,7 @@ def alphas_cumprod(timesteps: int) -> Tensor:
 def ddim_timesteps(timesteps: int, ddim_steps: int) -> Tensor:
     """Leading spacing, largest first: ``[K]`` int64, e.g. T=20, K=8 -> 14, 12, ..., 0."""
     if not 1 <= ddim_steps <= timesteps:
-        raise ValueError(
+        raise ConfigError(
             f"ddim_steps must be in [1, denoising_steps={timesteps}], got {ddim_steps}"
         )
     return torch.flip(torch.arange(ddim_steps) * (timesteps // ddim_steps), [0])

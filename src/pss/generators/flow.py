@@ -12,6 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from pss.errors import ConfigError
 from pss.generators.policy import MLPGenerator
 
 
@@ -35,7 +36,7 @@ class FlowGenerator(MLPGenerator):
         s = self.config.sampler
         k = s.flow_steps
         if k < 1:
-            raise ValueError(f"flow_steps must be >= 1, got {k}")
+            raise ConfigError(f"flow_steps must be >= 1, got {k}")
         self._dt = 1.0 / k
         self._times = torch.arange(k, dtype=torch.float32, device=self.device) * (
             s.flow_time_scale / k

@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from pss.errors import ConfigError
 from pss.utils.nn import activation
 
 
@@ -36,7 +37,7 @@ class SinusoidalPosEmb(nn.Module):
     def __init__(self, dim: int) -> None:
         super().__init__()
         if dim < 4 or dim % 2:
-            raise ValueError(f"time embedding width must be an even number >= 4, got {dim}")
+            raise ConfigError(f"time embedding width must be an even number >= 4, got {dim}")
         self.dim = dim
 
     def forward(self, t: Tensor) -> Tensor:
@@ -110,11 +111,11 @@ class ResidualMLP(nn.Module):
         hidden = dims[1]
         n_hidden = len(dims) - 3
         if n_hidden % 2:
-            raise ValueError(
+            raise ConfigError(
                 f"ResidualMLP needs an odd number of hidden widths (1 + 2 per block), got mlp_dims={list(dims[1:-1])}"
             )
         if any(d != hidden for d in dims[1:-1]):
-            raise ValueError(f"ResidualMLP needs equal hidden widths, got {list(dims[1:-1])}")
+            raise ConfigError(f"ResidualMLP needs equal hidden widths, got {list(dims[1:-1])}")
         self.layers = nn.ModuleList([nn.Linear(dims[0], hidden)])
         self.layers.extend(
             TwoLayerPreActivationResNetLinear(hidden, activation_type, use_layernorm)

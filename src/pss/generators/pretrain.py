@@ -402,3 +402,8 @@ def pretrain(cfg: PretrainConfig) -> Path:
         },
     )
     return out / "best.pt"
+
+
+def run_pretrain_command(cfg: PretrainConfig) -> None:
+    """``pss pretrain``: train, then name the best checkpoint."""
+    print(f"best checkpoint: {pretrain(cfg)}")

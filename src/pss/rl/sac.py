@@ -62,6 +62,30 @@ class SACConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def validate(self) -> None:
+        """One :class:`PSSError` line for the first field outside its range."""
+        checks = [
+            (
+                "hidden",
+                len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
+                "one or more widths >= 1",
+            ),
+            ("n_critics", self.n_critics >= 1, "an integer >= 1"),
+            ("batch_size", self.batch_size >= 1, "an integer >= 1"),
+            ("actor_lr", self.actor_lr > 0, "a positive number"),
+            ("critic_lr", self.critic_lr > 0, "a positive number"),
+            ("alpha_lr", self.alpha_lr >= 0, "a number >= 0"),
+            ("gamma", 0 < self.gamma <= 1, "a number in (0, 1]"),
+            ("tau", 0 < self.tau <= 1, "a number in (0, 1]"),
+            ("init_temperature", self.init_temperature > 0, "a positive number"),
+            ("log_std_min", self.log_std_min < self.log_std_max, "below log_std_max"),
+        ]
+        for name, ok, expected in checks:
+            if not ok:
+                raise PSSError(
+                    f"field 'sac.{name}' must be {expected}, got {getattr(self, name)!r}"
+                )
+
 
 def _adam(params, lr: float) -> torch.optim.Adam:
     """Adam with the fused kernel where this torch build has it (measured ~25 % faster on CPU)."""
@@ -70,6 +94,21 @@ def _adam(params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, fused=True)
     except (RuntimeError, TypeError, ValueError):
         return torch.optim.Adam(params, lr=lr)
+
+
+def make_actor(obs_dim: int, act_dim: int, bound: float, cfg: SACConfig) -> SquashedGaussianActor:
+    """The squashed Gaussian actor of ``cfg`` (``obs [B, obs_dim] -> action [B, act_dim]`` in
+    ``[-bound, bound]``); what a trained actor's weights are loaded into."""
+    return SquashedGaussianActor(
+        obs_dim,
+        act_dim,
+        cfg.hidden,
+        bound,
+        cfg.activation,
+        cfg.layernorm,
+        (cfg.log_std_min, cfg.log_std_max),
+        cfg.init_log_std,
+    )
 
 
 class SAC:
@@ -84,27 +123,23 @@ class SAC:
         device: str | torch.device = "cpu",
         seed: int = 0,
     ) -> None:
-        if cfg.n_critics < 1:
-            raise PSSError(f"field 'n_critics' must be >= 1, got {cfg.n_critics}")
+        cfg.validate()
         self.cfg, self.device = cfg, torch.device(device)
         self.obs_dim, self.act_dim, self.bound = obs_dim, act_dim, float(bound)
-        torch.manual_seed(seed)
-        self.actor = SquashedGaussianActor(
-            obs_dim,
-            act_dim,
-            cfg.hidden,
-            bound,
-            cfg.activation,
-            cfg.layernorm,
-            (cfg.log_std_min, cfg.log_std_max),
-            cfg.init_log_std,
-        ).to(self.device)
-        self.critic = EnsembleCritic(
-            obs_dim, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
-        ).to(self.device)
-        self.critic_target = EnsembleCritic(
-            obs_dim, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
-        ).to(self.device)
+        # the networks' initial weights come from the run's seed without touching the global
+        # stream: initialized on the CPU inside a forked RNG, then moved to the device
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)  # SEED-TODO
+            self.actor = make_actor(obs_dim, act_dim, bound, cfg)
+            self.critic = EnsembleCritic(
+                obs_dim, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
+            )
+            self.critic_target = EnsembleCritic(
+                obs_dim, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
+            )
+        self.actor.to(self.device)
+        self.critic.to(self.device)
+        self.critic_target.to(self.device)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         self.log_alpha = torch.tensor(
@@ -114,7 +149,7 @@ class SAC:
         self.actor_opt = _adam(self.actor.parameters(), cfg.actor_lr)
         self.critic_opt = _adam(self.critic.parameters(), cfg.critic_lr)
         self.alpha_opt = _adam([self.log_alpha], cfg.alpha_lr)
-        self.rng = torch.Generator(device=self.device).manual_seed(seed + 1)
+        self.rng = torch.Generator(device=self.device).manual_seed(seed + 1)  # SEED-TODO
         self.updates = 0
         self._critic_params = list(self.critic.parameters())
         self._critic_named = list(self.critic.named_parameters())

@@ -61,6 +61,14 @@ class VirtualClock:
         with self._lock:
             self._t = max(self._t, float(t))
 
+    def state(self) -> dict[str, float]:
+        """What a session checkpoint keeps: the time, so a resumed session continues it."""
+        return {"t": self.now()}
+
+    def load_state(self, st: dict[str, float]) -> None:
+        with self._lock:
+            self._t = float(st["t"])
+
 
 def charge(clock: Clock, real_seconds: float) -> None:
     """Account ``real_seconds`` of real computation on ``clock`` (a no-op on the real clock,

@@ -1,33 +1,44 @@
-"""``pss robot train | deploy | report`` and ``pss serve`` wiring: a simulated robot (or a
-remote policy) put together from a preset, the shared learner, and the state machine.
+"""``pss robot train | deploy`` wiring: a simulated robot (or a remote policy) put together from a
+preset through the learning layer's one builder, and the state machine around it.
 
-A real robot plugs in through the Python API instead: implement
-:class:`~pss.robot.interface.Robot` (and use :class:`ConsoleOperator` or your own
-:class:`~pss.robot.interface.Operator`), then build a :class:`TrainingSession` as
-:func:`build_training_session` does.
+A real robot plugs in through the Python API: implement :class:`~pss.robot.interface.Robot`
+(and use :class:`ConsoleOperator` or your own :class:`~pss.robot.interface.Operator`), then
+build a :class:`TrainingSession` as :func:`build_training_session` does (docs/robot.md).
+
+Fields marked operational (``pss.utils.fields``) may change when a session folder is resumed:
+timeouts, drills, the simulated latency and resets, the operator, progress, device. Every other
+field changes what is learned and is refused.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import select
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 import tyro
 
 from pss.errors import PSSError
+from pss.learning.build import load_actor, load_base, make_learner, prepare_basis
+from pss.learning.config import TrainConfig
+from pss.learning.presets import preset
+from pss.learning.rewards import reward_shaping
+from pss.learning.run_folder import RunLock, check_resume, config_record
 from pss.robot.clock import RealClock, VirtualClock
+from pss.robot.faults import PolicyFaults
 from pss.robot.interface import Outcome
 from pss.robot.policy import TimedPolicy
-from pss.robot.sim_robot import LatencyModel, PolicyFaults, SimOperator, SimRobot, SimRobotConfig
+from pss.robot.sim_robot import LatencyModel, SimOperator, SimRobot, SimRobotConfig
 from pss.robot.state_machine import SessionConfig, TrainingSession
+from pss.steering.latent_env import LatentMap
 from pss.tasks import task_spec
-from pss.utils.common import read_json, resolve_device, write_json
+from pss.utils.common import derive_seed, read_json, resolve_device, write_json
+from pss.utils.fields import operational
+from pss.utils.stats import wilson_interval
 
 
 @dataclass
@@ -36,27 +47,31 @@ class SimArgs:
 
     sim: str = "fetch-pick-place"
     """Task the simulated robot runs (fetch-pick-place, robomimic-lift, ...)."""
-    virtual_clock: bool = False
+    virtual_clock: bool = operational(False)
     """Run on a virtual clock (a long session in seconds); otherwise in real time."""
-    waypoint_s: float = 0.2
-    settle_s: float = 0.5
-    latency_s: float = 0.3
+    waypoint_s: float = operational(0.2)
+    """Duration of one waypoint on the robot (seconds)."""
+    settle_s: float = operational(0.5)
+    """Settle after a training block before the next state is recorded (seconds)."""
+    latency_s: float = operational(0.3)
     """Model latency per query (simulated; with --server the real one adds to it)."""
-    latency_jitter_s: float = 0.05
-    spike_p: float = 0.0
+    latency_jitter_s: float = operational(0.05)
+    spike_p: float = operational(0.0)
     """Probability of an inference spike of --spike-s."""
-    spike_s: float = 2.0
-    reset_s: float = 15.0
+    spike_s: float = operational(2.0)
+    reset_s: float = operational(15.0)
     """Time the simulated operator takes to reset the scene."""
-    reset_jitter_s: float = 3.0
-    obs_dropout: float = 0.0
-    obs_delay_s: float = 0.0
+    reset_jitter_s: float = operational(3.0)
+    obs_dropout: float = operational(0.0)
+    """Probability that an observation is dropped (a drill: the previous one comes back)."""
+    obs_delay_s: float = operational(0.0)
+    """How far observation time stamps lag (a drill)."""
     max_waypoints: int | None = None
     """Episode limit in waypoints (default: the task's horizon)."""
-    server: str | None = None
+    server: str | None = operational(None)
     """ws://host:port of `pss serve`: decode remotely instead of with the local base."""
-    inference_timeout_s: float = 2.0
-    operator: Literal["sim", "console"] = "sim"
+    inference_timeout_s: float = operational(2.0)
+    operator: Literal["sim", "console"] = operational("sim")
     """sim: labels from the task's success signal; console: a person at the keyboard."""
 
 
@@ -65,29 +80,34 @@ class RobotTrainArgs(SimArgs):
     """A whole PSS training session on a simulated robot: RESET || UPDATE, READY, INFER ⇄ EXECUTE, LABEL."""
 
     episodes: int = 100
+    """Labelled episodes in the session (counted over resumes; may grow on resume)."""
     preset: str | None = None
     """Learning settings (default: the task's CPU preset, e.g. diffusion-fetch-pick-place-pss)."""
     checkpoint: Path | None = None
     family: str = "diffusion"
-    updates_per_block: float | None = None
-    """Gradient steps owed per completed block (default: the preset's per-transition rate)."""
+    gradient_steps_per_block: float | None = None
+    """SAC gradient steps owed per completed block (one block is one transition; default: the
+    preset's rate per transition, i.e. its updates per vector step / n_envs)."""
     warmup_blocks: int | None = None
-    """Blocks with prior noise before the actor acts (default: the preset's warm-up steps)."""
+    """Blocks acting with prior noise before the actor acts (default: the preset's warm-up
+    transitions, i.e. its warm-up vector steps x n_envs)."""
     max_updates_per_reset: int | None = None
-    max_update_s: float = 30.0
-    barrier_timeout_s: float = 60.0
+    max_update_s: float = operational(30.0)
+    """Longest one UPDATE may run; the debt left is paid at later resets."""
+    barrier_timeout_s: float = operational(60.0)
+    """Longest READY waits for the learner after the reset; beyond it the robot holds."""
     hidden: tuple[int, ...] | None = None
     """SAC widths (default: the preset's)."""
-    abort: tuple[int, ...] = ()
+    abort: tuple[int, ...] = operational(())
     """Attempts the simulated operator aborts half-way (a drill)."""
-    die_at_query: int | None = None
+    die_at_query: int | None = operational(None)
     """The simulated policy dies at this query (a drill)."""
     seed: int = 0
-    run_dir: Path | None = None
+    run_dir: Path | None = operational(None)
     """Session folder (default runs/robot/<task>-s<seed>)."""
-    device: str = "cpu"
-    threads: int = 1
-    progress: bool = True
+    device: str = operational("cpu")
+    threads: int = operational(1)
+    progress: bool = operational(True)
 
 
 @dataclass
@@ -165,120 +185,149 @@ def _default_preset(task: str) -> str:
     )
 
 
-def _parts(args: SimArgs, clock, gen, seed: int):
-    robot = SimRobot(
+def session_config(args: RobotTrainArgs) -> TrainConfig:
+    """The learning configuration of a session: its preset with the session's overrides."""
+    cfg = preset(args.preset or _default_preset(args.sim))
+    if task_spec(cfg.task).name != task_spec(args.sim).name:
+        raise PSSError(f"preset '{cfg.name}' is for task '{cfg.task}', not '{args.sim}'")
+    sac = cfg.sac if not args.hidden else dataclasses.replace(cfg.sac, hidden=tuple(args.hidden))
+    cfg = dataclasses.replace(
+        cfg,
+        seed=args.seed,
+        family=args.family,  # type: ignore[arg-type]
+        checkpoint=args.checkpoint,
+        sac=sac,
+        device=args.device,
+        threads=args.threads,
+        progress=args.progress,
+        run_dir=args.run_dir,
+    )
+    cfg.validate()
+    return cfg
+
+
+def _robot(args: SimArgs, clock, gen, seed: int) -> SimRobot:
+    return SimRobot(
         args.sim,
         gen.normalization,
         clock,
         SimRobotConfig(args.waypoint_s, args.settle_s, args.obs_dropout, args.obs_delay_s, seed),
         args.max_waypoints,
     )
-    return robot
 
 
-def _generator(args, device):
-    from pss.experiments.bases import load_frozen_base
+def _remote(args: SimArgs, gen):
+    """The local base's dims and normalization, decoded by the server at ``args.server``."""
+    from pss.robot.remote import RemoteGenerator
 
-    gen, ck, task = load_frozen_base(args.sim, args.checkpoint, args.family, None, device)
-    if args.server:
-        from pss.robot.server import RemoteGenerator, normalization_hash
+    remote = RemoteGenerator(
+        args.server,  # type: ignore[arg-type]
+        expect={
+            "obs_dim": gen.obs_dim,
+            "noise_dim": gen.noise_dim,
+            "horizon": gen.horizon,
+            "action_dim": gen.action_dim,
+            "normalization_hash": gen.normalization.digest(),
+        },
+        timeout_s=args.inference_timeout_s,
+    )
+    remote.normalization = gen.normalization
+    remote.metadata["checkpoint_hash"] = gen.metadata.get("checkpoint_hash", "")
+    return remote
 
-        remote = RemoteGenerator(
-            args.server,
-            expect={
-                "obs_dim": gen.obs_dim,
-                "noise_dim": gen.noise_dim,
-                "horizon": gen.horizon,
-                "action_dim": gen.action_dim,
-                "normalization_hash": normalization_hash(gen.normalization),
-            },
-            timeout_s=args.inference_timeout_s,
-        )
-        remote.normalization = gen.normalization
-        return remote, ck
-    return gen, ck
+
+def _robot_record(args: RobotTrainArgs) -> dict:
+    import json
+
+    from pss.utils.common import dumps
+
+    return json.loads(dumps(dataclasses.asdict(args)))
+
+
+def _check_args(args: RobotTrainArgs) -> None:
+    for name, ok, expected in (
+        ("episodes", args.episodes >= 1, "an integer >= 1"),
+        (
+            "gradient_steps_per_block",
+            args.gradient_steps_per_block is None or args.gradient_steps_per_block >= 0,
+            "a number >= 0",
+        ),
+        ("warmup_blocks", args.warmup_blocks is None or args.warmup_blocks >= 0, "an integer >= 0"),
+        ("barrier_timeout_s", args.barrier_timeout_s > 0, "a positive number"),
+        ("max_update_s", args.max_update_s > 0, "a positive number"),
+        ("inference_timeout_s", args.inference_timeout_s > 0, "a positive number"),
+        ("waypoint_s", args.waypoint_s > 0, "a positive number"),
+        ("max_waypoints", args.max_waypoints is None or args.max_waypoints >= 1, "an integer >= 1"),
+    ):
+        if not ok:
+            raise PSSError(f"field '{name}' must be {expected}, got {getattr(args, name)!r}")
 
 
 def build_training_session(args: RobotTrainArgs) -> TrainingSession:
-    from pss.experiments.presets import preset
-    from pss.experiments.runner import prepare_basis
-    from pss.rl.learner import Learner
-
+    """Validate, lock the session folder, check a resume, then build the session (the lock is
+    held by the returned session's ``lock`` until the process ends or it is released)."""
+    _check_args(args)
+    cfg = session_config(args)
     device = resolve_device(args.device)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    if args.episodes < 1:
-        raise PSSError(f"field 'episodes' must be >= 1, got {args.episodes}")
-    cfg = preset(args.preset or _default_preset(args.sim))
-    if task_spec(cfg.task).name != task_spec(args.sim).name:
-        raise PSSError(f"preset '{cfg.name}' is for task '{cfg.task}', not '{args.sim}'")
-    cfg = dataclasses.replace(cfg, seed=args.seed, family=args.family, checkpoint=args.checkpoint)  # type: ignore[arg-type]
-    if args.hidden:
-        cfg = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, hidden=tuple(args.hidden)))
     out = Path(args.run_dir or Path("runs") / "robot" / f"{task_spec(args.sim).name}-s{args.seed}")
+    gen, ck = load_base(cfg, device)
     out.mkdir(parents=True, exist_ok=True)
-    record = {
-        "robot": json.loads(json.dumps(dataclasses.asdict(args), default=str)),
-        "preset": cfg.name,
-    }
-    if (out / "robot.json").exists():
-        old = read_json(out / "robot.json")
-        keep = {"episodes", "virtual_clock", "operator", "run_dir", "device", "threads"}
-        diff = sorted(
-            k
-            for k in set(old["robot"]) | set(record["robot"])
-            if k not in keep and old["robot"].get(k) != record["robot"].get(k)
-        )
-        if diff:
-            raise PSSError(
-                f"session folder '{out}' holds a session with different {diff}; use a new --run-dir"
+    lock = RunLock(out)
+    try:
+        record = config_record(cfg, ck, gen, robot=_robot_record(args))
+        if (out / "config.json").exists() and (out / "checkpoints" / "latest.pt").exists():
+            check_resume(
+                read_json(out / "config.json", "session configuration"), record, RobotTrainArgs
             )
-    write_json(out / "robot.json", record)
-    gen, ck = _generator(args, device)
-    basis = prepare_basis(cfg, gen, out)
-    per_block = (
-        args.updates_per_block
-        if args.updates_per_block is not None
-        else cfg.gradient_steps_per_vector_step / cfg.n_envs
-    )
-    learner = Learner(
-        out,
-        task_spec(args.sim).obs_dim,
-        gen,
-        basis,
-        cfg.bound,
-        cfg.sac,
-        updates_per_step=per_block,
-        warmup_steps=args.warmup_blocks if args.warmup_blocks is not None else cfg.warmup_steps,
-        replay_capacity=cfg.replay_capacity,
-        device=device,
-        seed=args.seed,
-    )
+        write_json(out / "config.json", record)
+        decoder = _remote(args, gen) if args.server else gen
+        basis = prepare_basis(cfg, gen, out)
+        learner = make_learner(
+            cfg,
+            gen,
+            basis,
+            out,
+            device,
+            loop="robot",
+            gradient_steps_per_step=args.gradient_steps_per_block,
+            warmup_steps=args.warmup_blocks,
+        )
+    except BaseException:
+        lock.release()
+        raise
     clock = VirtualClock() if args.virtual_clock else RealClock()
-    robot = _parts(args, clock, gen, args.seed)
+    robot = _robot(args, clock, gen, derive_seed(args.seed, "robot"))
     if args.operator == "console":
         operator = ConsoleOperator()
     else:
         operator = SimOperator(
-            clock, args.reset_s, args.reset_jitter_s, {a: 8 for a in args.abort}, seed=args.seed
+            clock,
+            args.reset_s,
+            args.reset_jitter_s,
+            {a: 8 for a in args.abort},
+            seed=derive_seed(args.seed, "operator"),
         )
     policy = TimedPolicy(
-        gen,
+        decoder,
         clock,
         LatencyModel(args.latency_s, args.latency_jitter_s, args.spike_p, args.spike_s),
         PolicyFaults(die_at=args.die_at_query),
         args.inference_timeout_s,
-        seed=args.seed,
+        seed=derive_seed(args.seed, "latency"),
     )
     scfg = SessionConfig(
         episodes=args.episodes,
         max_updates_per_reset=args.max_updates_per_reset,
         max_update_s=args.max_update_s,
         barrier_timeout_s=args.barrier_timeout_s,
-        reward_offset=cfg.reward_offset,
+        reward=reward_shaping(cfg),
         seed=args.seed,
+        progress=args.progress,
     )
     session = TrainingSession(robot, operator, clock, learner, policy, scfg, out)
+    session.lock = lock
     if isinstance(operator, ConsoleOperator):
         operator.session = session
     return session
@@ -286,13 +335,8 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
 
 def run_robot_train(args: RobotTrainArgs) -> None:
     session = build_training_session(args)
-    try:
-        res = session.run()
-    finally:
-        session.learner.close()
+    res = session.run()  # releases the folder's lock however it ends
     n, s = res["episodes"], res["successes"]
-    from pss.experiments.metrics import wilson_interval
-
     lo, hi = wilson_interval(s, n)
     print(
         f"session {session.run_dir}: {n} episodes, {s} successes ({s / max(n, 1):.2f} [{lo:.2f}, {hi:.2f}]); timing: pss robot report {session.run_dir}"
@@ -307,74 +351,44 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
         raise PSSError(
             "give a session folder RUN_DIR to deploy its actor, or --base for the frozen base"
         )
+    if args.episodes < 1:
+        raise PSSError(f"field 'episodes' must be an integer >= 1, got {args.episodes}")
     clock = VirtualClock() if args.virtual_clock else RealClock()
     if args.base:
-        gen, _ = _generator(args, device)
-        noise = prior_noise(gen.noise_dim, args.seed)
+        cfg = dataclasses.replace(
+            preset(_default_preset(args.sim)),
+            family=args.family,
+            checkpoint=args.checkpoint,  # type: ignore[arg-type]
+        )
+        gen, _ = load_base(cfg, device)
+        noise = prior_noise(gen.noise_dim, derive_seed(args.seed, "deploy-prior"))
         out = Path(args.out or Path("runs") / "robot" / f"deploy-base-{task_spec(args.sim).name}")
     else:
-        from pss.rl.learner import Learner, load_run_checkpoint
-        from pss.rl.sac import SACConfig
-        from pss.steering.basis import SteeringBasis
-        from pss.steering.latent_env import LatentMap
-
-        run = Path(args.run_dir)  # type: ignore[arg-type]
-        if not (run / "robot.json").exists():
-            raise PSSError(f"'{run}' is not a robot session folder (no robot.json)")
-        rec = read_json(run / "robot.json")["robot"]
-        args = dataclasses.replace(
-            args,
-            checkpoint=args.checkpoint
-            or (Path(rec["checkpoint"]) if rec.get("checkpoint") else None),
-            family=rec.get("family", args.family),
+        ta = load_actor(Path(args.run_dir), device)  # type: ignore[arg-type]
+        gen = ta.gen
+        # the deployment's own complement stream, apart from the training run's
+        latent = LatentMap(
+            gen, ta.latent.basis, ta.latent.bound, derive_seed(args.seed, "deploy-complement")
         )
-        gen, _ = _generator(args, device)
-        st = load_run_checkpoint(run / "checkpoints" / "latest.pt")
-        sac_cfg = SACConfig(
-            **{**st["sac"]["config"], "hidden": tuple(st["sac"]["config"]["hidden"])}
-        )
-        basis = (
-            SteeringBasis.load(
-                run / "basis.npz", gen.metadata.get("checkpoint_hash"), gen.noise_dim
-            )
-            if (run / "basis.npz").exists()
-            else None
-        )
-        obs_dim, act_dim, bound = st["sac"]["dims"]
-        learner = Learner(
-            run / "deploy" / "_scratch",
-            obs_dim,
-            gen,
-            basis,
-            bound,
-            sac_cfg,
-            updates_per_step=0,
-            warmup_steps=0,
-            replay_capacity=1,
-            device=device,
-            seed=args.seed,
-            tensorboard=False,
-        )
-        learner.sac.actor.load_state_dict(st["sac"]["actor"])
         noise = steering_noise(
-            learner.actor_snapshot(),
-            LatentMap(gen, basis, args.seed + 7),
-            args.seed,
-            args.deterministic,
+            ta.actor, latent, derive_seed(args.seed, "deploy-actor"), args.deterministic
         )
-        out = Path(args.out or run / "deploy")
-    robot = _parts(args, clock, gen, args.seed + 99)
+        out = Path(args.out or Path(args.run_dir) / "deploy")  # type: ignore[arg-type]
+    decoder = _remote(args, gen) if args.server else gen
+    robot = _robot(args, clock, gen, derive_seed(args.seed, "deploy-robot"))
     operator = (
-        SimOperator(clock, args.reset_s, args.reset_jitter_s, seed=args.seed + 1000)
+        SimOperator(
+            clock, args.reset_s, args.reset_jitter_s, seed=derive_seed(args.seed, "deploy-operator")
+        )
         if args.operator == "sim"
         else ConsoleOperator()
     )
     policy = TimedPolicy(
-        gen,
+        decoder,
         clock,
         LatencyModel(args.latency_s, args.latency_jitter_s, args.spike_p, args.spike_s),
         timeout_s=args.inference_timeout_s,
-        seed=args.seed,
+        seed=derive_seed(args.seed, "deploy-latency"),
     )
     out.mkdir(parents=True, exist_ok=True)
     stats = run_deployment(
@@ -401,3 +415,49 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
         f"{summary['largest_gap_steps']} steps), mean ESS {summary['mean_ess']:.2f} -> {out}/deploy.json"
     )
     return summary
+
+
+__all__ = [
+    "ConsoleOperator",
+    "RobotDeployArgs",
+    "RobotTrainArgs",
+    "SimArgs",
+    "build_training_session",
+    "run_robot_deploy",
+    "run_robot_train",
+    "session_config",
+]
+
+
+ROBOT_COMMANDS = ("train", "deploy", "report")
+
+
+def robot_union() -> Any:
+    """``pss robot``'s CLI type: train, deploy and report as tyro subcommands."""
+    from typing import Annotated, Union
+
+    from pss.robot.timing import RobotReportArgs
+
+    return Union[  # noqa: UP007
+        Annotated[RobotTrainArgs, tyro.conf.subcommand("train")],
+        Annotated[RobotDeployArgs, tyro.conf.subcommand("deploy")],
+        Annotated[RobotReportArgs, tyro.conf.subcommand("report")],
+    ]
+
+
+def run_robot_command(args: Any) -> None:
+    """``pss robot train | deploy | report``."""
+    from pss.robot.timing import run_robot_report
+
+    if isinstance(args, RobotTrainArgs):
+        run_robot_train(args)
+    elif isinstance(args, RobotDeployArgs):
+        run_robot_deploy(args)
+    else:
+        prof = run_robot_report(args)
+        out = args.out or args.session_dir
+        print(
+            f"{prof['episodes']} episodes: interaction {prof['interaction_s'] / 60:.1f} min, reset + learning "
+            f"{prof['reset_and_learning_s'] / 60:.1f} min, SAC update {1e3 * prof['mean_update_s_per_reset']:.0f} ms "
+            f"per reset, added wait {prof['added_wait_s']:.1f} s -> {out}/timing.png, {out}/timing.json"
+        )

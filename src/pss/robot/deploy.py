@@ -26,13 +26,13 @@ import numpy as np
 import torch
 
 from pss.errors import PSSError
-from pss.experiments.metrics import wilson_interval
 from pss.robot.aggregation import TemporalAggregator
 from pss.robot.clock import Clock
 from pss.robot.interface import Operator, Outcome, Robot
 from pss.robot.policy import TimedPolicy
 from pss.robot.state_machine import SessionFault
 from pss.utils.common import JsonlLog
+from pss.utils.stats import wilson_interval
 
 NoiseFn = Callable[[np.ndarray], torch.Tensor]
 """``state [obs_dim] -> w [D]``: the steering (actor + latent map) or the prior."""

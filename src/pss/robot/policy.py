@@ -10,26 +10,31 @@ query does while the robot stands still. Faults (a stall, a dying server) are in
 from __future__ import annotations
 
 import time
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 
-from pss.errors import PSSError
 from pss.generators.base import Generator
 from pss.robot.clock import Clock
-from pss.robot.sim_robot import LatencyModel, PolicyDied, PolicyFaults
+from pss.robot.faults import InferenceTimeout, PolicyDied, PolicyFaults
 
 
-class InferenceTimeout(PSSError):
-    """No chunk came back within the inference timeout."""
+class LatencySource(Protocol):
+    """Draws a query's latency in seconds (the simulator's :class:`LatencyModel`)."""
+
+    def sample(self, rng: np.random.Generator) -> float: ...
 
 
 class TimedPolicy:
+    """The frozen decoder on the session clock; ``latency`` (optional) replaces the measured
+    compute time by a drawn one, which is how a simulation stands in for a slow VLA."""
+
     def __init__(
         self,
         gen: Generator,
         clock: Clock,
-        latency: LatencyModel | None = None,
+        latency: LatencySource | None = None,
         faults: PolicyFaults = PolicyFaults(),
         timeout_s: float = 2.0,
         seed: int = 0,
@@ -42,6 +47,14 @@ class TimedPolicy:
     @property
     def horizon(self) -> int:
         return self.gen.horizon
+
+    def state(self) -> dict[str, Any]:
+        """What a session checkpoint keeps: the query count and the latency stream."""
+        return {"queries": self.queries, "rng": self.rng.bit_generator.state}
+
+    def load_state(self, st: dict[str, Any]) -> None:
+        self.queries = int(st["queries"])
+        self.rng.bit_generator.state = st["rng"]
 
     def compute(self, obs: np.ndarray, noise: torch.Tensor) -> tuple[np.ndarray, float]:
         """``(chunk [H, A], latency s)`` for one observation ``[obs_dim]`` and noise ``[D]``.

@@ -1,6 +1,6 @@
-"""``pss serve``: any Generator over websockets, and :class:`RemoteGenerator`, the client that
-implements the Generator protocol so a remote frozen policy (a large VLA on a GPU box) is
-steered exactly like a local base: the caller supplies the noise.
+"""``pss serve``: any Generator over websockets, for robots and for :class:`~pss.robot.remote.
+RemoteGenerator`, which steers a remote frozen policy (a large VLA on a GPU box) exactly like a
+local base: the caller supplies the noise. The client side lives in ``pss.robot.client``.
 
 Protocol (msgpack frames, ``pss.robot.wire``):
 
@@ -20,7 +20,6 @@ The sync server runs each connection on its own thread, so inference never block
 
 from __future__ import annotations
 
-import hashlib
 import http
 import threading
 import time
@@ -31,31 +30,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from pss.errors import MissingExtraError, PSSError
+from pss.errors import PSSError
 from pss.generators.base import check_decode_inputs
-from pss.robot.policy import InferenceTimeout
-from pss.robot.sim_robot import PolicyDied
+from pss.robot.client import MAX_BYTES, websockets_modules
 from pss.robot.wire import WireError, pack, unpack
-
-MAX_BYTES = 16 << 20
-
-
-def _websockets():
-    try:
-        from websockets.exceptions import ConnectionClosed
-        from websockets.sync import client, server
-    except ImportError as e:
-        raise MissingExtraError("websockets", "robot", "pss serve and remote generators") from e
-    return client, server, ConnectionClosed
 
 
 def normalization_hash(norm) -> str:
-    if norm is None:
-        return ""
-    h = hashlib.sha256()
-    for k in ("obs_min", "obs_max", "action_min", "action_max"):
-        h.update(np.ascontiguousarray(getattr(norm, k), np.float64).tobytes())
-    return h.hexdigest()[:16]
+    """The normalization digest a server announces ("" without statistics)."""
+    return "" if norm is None else norm.digest()
 
 
 def metadata_of(gen) -> dict[str, Any]:
@@ -78,7 +61,7 @@ class PolicyServer:
     def __init__(
         self, gen, host: str = "127.0.0.1", port: int = 8765, max_bytes: int = MAX_BYTES
     ) -> None:
-        _, server, self._Closed = _websockets()
+        _, server, self._Closed = websockets_modules()
         self.gen, self.max_bytes = gen, max_bytes
         # warm-up before the handshake: the first decode allocates and picks kernels
         with torch.no_grad():
@@ -167,108 +150,6 @@ class PolicyServer:
             self._thread.join(timeout=5)
 
 
-class RemoteGenerator:
-    """A Generator whose decode runs in ``pss serve`` at ``url`` (``ws://host:port``).
-
-    ``expect`` (field -> value, e.g. the task's dims or a normalization hash) is checked against
-    the server's metadata; a mismatch, a timeout or a dead server each raise one clear error.
-    """
-
-    family = "remote"
-
-    def __init__(
-        self,
-        url: str,
-        expect: dict[str, Any] | None = None,
-        timeout_s: float = 2.0,
-        connect_timeout_s: float = 10.0,
-        max_bytes: int = MAX_BYTES,
-    ) -> None:
-        client, _, self._Closed = _websockets()
-        self.url, self.timeout_s = url, float(timeout_s)
-        deadline, delay, last = time.monotonic() + connect_timeout_s, 0.1, None
-        while True:  # a connect deadline with backoff (the server may still be warming up)
-            try:
-                self._ws = client.connect(
-                    url,
-                    max_size=max_bytes,
-                    open_timeout=max(0.5, deadline - time.monotonic()),
-                    ping_interval=None,
-                    compression=None,
-                    proxy=None,
-                )
-                break
-            except (OSError, TimeoutError) as e:
-                last = e
-                if time.monotonic() + delay > deadline:
-                    raise PolicyDied(
-                        f"no policy server at {url} within {connect_timeout_s:.0f} s ({type(last).__name__}: {last})"
-                    ) from None
-                time.sleep(delay)
-                delay = min(2 * delay, 1.0)
-        try:
-            meta = unpack(self._ws.recv(timeout=connect_timeout_s))
-        except TimeoutError:
-            raise PolicyDied(
-                f"policy server at {url} sent no metadata within {connect_timeout_s:.0f} s"
-            ) from None
-        if meta.get("type") != "metadata":
-            raise PSSError(f"policy server at {url} did not start with its metadata frame")
-        self.meta = meta
-        bad = {k: (v, meta.get(k)) for k, v in (expect or {}).items() if meta.get(k) != v}
-        if bad:
-            raise PSSError(
-                f"policy server at {url} does not match: "
-                + ", ".join(f"{k} expected {v!r}, server has {m!r}" for k, (v, m) in bad.items())
-            )
-        self.obs_dim, self.noise_dim = int(meta["obs_dim"]), int(meta["noise_dim"])
-        self.horizon, self.action_dim = int(meta["horizon"]), int(meta["action_dim"])
-        self.device = torch.device("cpu")
-        self.metadata = {"checkpoint_hash": meta.get("checkpoint_hash", ""), "server": url}
-        self.normalization = None
-        self._id = 0
-        self.last_timing: dict[str, float] = {}
-
-    def _call(self, msg: dict) -> dict:
-        try:
-            self._ws.send(pack(msg))
-            reply = unpack(self._ws.recv(timeout=self.timeout_s))
-        except TimeoutError:
-            raise InferenceTimeout(
-                f"policy server at {self.url} did not answer within {self.timeout_s:.2f} s"
-            ) from None
-        except (self._Closed, OSError) as e:
-            raise PolicyDied(
-                f"policy server at {self.url} closed the connection ({type(e).__name__})"
-            ) from None
-        if reply.get("type") == "error":
-            raise PSSError(f"policy server at {self.url}: {reply.get('message')}")
-        return reply
-
-    def health(self) -> dict:
-        return self._call({"type": "health"})
-
-    def decode(self, obs, noise) -> torch.Tensor:
-        o, w = check_decode_inputs(self, obs, noise)
-        self._id += 1
-        reply = self._call(
-            {"type": "infer", "id": self._id, "obs": o.cpu().numpy(), "noise": w.cpu().numpy()}
-        )
-        if reply.get("id") != self._id:
-            raise PSSError(
-                f"policy server at {self.url} answered request {reply.get('id')}, not {self._id}"
-            )
-        self.last_timing = reply.get("timing", {})
-        return torch.from_numpy(np.array(reply["chunk"], np.float32))
-
-    def sample(self, obs, generator: torch.Generator | None = None) -> torch.Tensor:
-        o = torch.as_tensor(np.asarray(obs, np.float32))
-        return self.decode(o, torch.randn(o.shape[0], self.noise_dim, generator=generator))
-
-    def close(self) -> None:
-        self._ws.close()
-
-
 @dataclass
 class ServeArgs:
     """Serve a frozen generator over websockets (msgpack, never pickle) for robots and clients."""
@@ -286,7 +167,7 @@ class ServeArgs:
 
 
 def run_serve(args: ServeArgs) -> None:
-    from pss.experiments.bases import load_frozen_base
+    from pss.generators.bases import load_frozen_base
     from pss.utils.common import resolve_device
 
     gen, ck, task = load_frozen_base(

@@ -9,13 +9,14 @@ time stamp lags). The task never ends an episode by itself: the operator labels 
 :class:`SimOperator` labels from the task's success signal and takes ``reset_s`` (with jitter)
 to reset the scene; it can abort chosen episodes part-way.
 
-:class:`LatencyModel` draws model latency (300 ms +/- jitter, with optional spikes), and
-:class:`PolicyFaults` makes a policy stall or die at a chosen query (what a policy server does).
+:class:`LatencyModel` draws model latency (300 ms +/- jitter, with optional spikes); the faults a
+drill injects into a policy (stall, death) are :class:`pss.robot.faults.PolicyFaults`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -24,6 +25,7 @@ from pss.errors import PSSError
 from pss.robot.clock import Clock
 from pss.robot.interface import Observation, Outcome, RobotSpec
 from pss.tasks import task_spec
+from pss.utils.common import derive_seed
 
 
 @dataclass(frozen=True)
@@ -86,9 +88,18 @@ class SimRobot:
         self._state = np.asarray(state, np.float32)
         self._seq += 1
 
+    def state(self) -> dict[str, Any]:
+        """What a session checkpoint keeps: the dropout stream and the measurement count."""
+        return {"rng": self.rng.bit_generator.state, "seq": self._seq}
+
+    def load_state(self, st: dict[str, Any]) -> None:
+        self.rng.bit_generator.state = st["rng"]
+        self._seq = int(st["seq"])
+
     def reset_scene(self, seed: int) -> None:
         """What the operator does: put the scene back (a new seeded episode)."""
         obs, _ = self.env.reset(seed=int(seed))
+        self._last = None  # nothing measured before the reset can come back as "stale"
         self._moving = False
         self.success = False
         self.waypoints = 0
@@ -157,10 +168,24 @@ class SimOperator:
             return Outcome.SUCCESS
         return None
 
+    def scene_seed(self, episode: int) -> int:
+        return derive_seed(self.seed, "scene", episode)
+
     def reset(self, robot, episode: int) -> None:
         dt = self.reset_s + self.rng.uniform(-self.reset_jitter_s, self.reset_jitter_s)
         self.clock.sleep(max(0.0, dt))
-        robot.reset_scene(seed=self.seed * 100_003 + episode)
+        robot.reset_scene(seed=self.scene_seed(episode))
+
+    def restore(self, robot, episode: int) -> None:
+        """Put back the scene a finished :meth:`reset` for ``episode`` left (a resumed session
+        continues where the reset ended: no time passes, no draw is made)."""
+        robot.reset_scene(seed=self.scene_seed(episode))
+
+    def state(self) -> dict[str, Any]:
+        return {"rng": self.rng.bit_generator.state}
+
+    def load_state(self, st: dict[str, Any]) -> None:
+        self.rng.bit_generator.state = st["rng"]
 
 
 @dataclass(frozen=True)
@@ -177,16 +202,3 @@ class LatencyModel:
         if self.spike_p > 0 and rng.random() < self.spike_p:
             return self.spike_s
         return max(0.0, self.mean_s + rng.uniform(-self.jitter_s, self.jitter_s))
-
-
-@dataclass(frozen=True)
-class PolicyFaults:
-    """A policy server that stalls at query ``stall_at`` for ``stall_s`` or dies at ``die_at``."""
-
-    stall_at: int | None = None
-    stall_s: float = 5.0
-    die_at: int | None = None
-
-
-class PolicyDied(PSSError):
-    """The policy (server) stopped answering."""

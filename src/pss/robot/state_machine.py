@@ -1,4 +1,4 @@
-"""The robot learning loop of the paper (Sec. IV, SPEC section 7) around the shared learner.
+"""The robot learning loop of the paper (Sec. IV) around the shared learner (docs/robot.md).
 
 Phases, in order, for every episode::
 
@@ -10,22 +10,28 @@ Phases, in order, for every episode::
     LABEL  (success / failure / abort, only at the boundary; the episode's blocks enter the
            replay now, or not at all when aborted)
 
-One replay entry is one completed query block and stores the z that executed. UPDATE runs on a
-thread concurrently with RESET; READY waits for both, so an episode never starts with a
-half-updated actor. Any fault -- a learner that raises or outlasts the barrier, a policy that
-dies or times out, a robot that cannot give a fresh observation -- puts the robot in HOLD, is
-logged, and ends the session with :class:`SessionFault`; the run folder then resumes cleanly
-from its last checkpoint (written after every LABEL and after every UPDATE).
+One replay entry is one completed query block and stores the z that executed; its reward is the
+learning layer's formula (``pss.learning.rewards``) with a labelled success counting 1 per
+waypoint of the last block. UPDATE runs on a thread concurrently with RESET; READY waits for
+both, so an episode never starts with a half-updated actor. Any fault -- a learner that raises
+or outlasts the barrier, a policy that dies or times out, a robot that cannot give a fresh
+observation -- puts the robot in HOLD, is logged, and ends the session with
+:class:`SessionFault` (``pss robot train`` exits 2 with its one line).
 
-Session log ``session.jsonl``: one JSON line per phase event (clock time, phase, episode,
-duration, and what each phase measured); ``pss robot report`` draws the timing profile from it.
+Checkpoints (after every LABEL and after every barrier) hold the learner and the session's own
+state: counters, the acting stream, and whatever the clock, robot, operator and policy can save
+(a virtual clock's time, a simulator's random streams). A resume continues from the last one;
+when that was taken after a reset and the robot can restore its scene (a simulator), the scene
+is put back as it was, otherwise the operator resets it again. ``session.jsonl`` (one JSON line
+per phase event) is cut back to what the checkpoint covers, and a ``RESUME`` line marks each
+attempt, so ``pss robot report`` sees every episode once.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +39,8 @@ import numpy as np
 import torch
 
 from pss.errors import PSSError
-from pss.rl.learner import Learner
+from pss.learning.learner import Learner
+from pss.learning.rewards import RewardShaping
 from pss.robot.clock import Clock
 from pss.robot.interface import Operator, Outcome, Robot
 from pss.robot.policy import TimedPolicy
@@ -58,9 +65,8 @@ class SessionConfig:
     """The longest READY waits for the learner after the reset; beyond it the robot holds."""
     fresh_obs_retries: int = 3
     """A stale observation is asked again this many times (waiting one waypoint each)."""
-    reward_offset: float = -1.0
-    """Reward per executed waypoint; success adds +1 per waypoint of its last block (DSRL's
-    success - 1)."""
+    reward: RewardShaping = field(default_factory=RewardShaping)
+    """The learning layer's reward formula (the run's reward offset and scale)."""
     seed: int = 0
     progress: bool = False
     """A progress bar over the labelled episodes (with the success rate so far)."""
@@ -73,6 +79,15 @@ class Block:
     reward: float
     next_obs: np.ndarray
     waypoints: int
+
+
+def _state(obj: Any) -> dict[str, Any] | None:
+    return obj.state() if hasattr(obj, "state") else None
+
+
+def _load_state(obj: Any, st: dict[str, Any] | None) -> None:
+    if st is not None and hasattr(obj, "load_state"):
+        obj.load_state(st)
 
 
 class TrainingSession:
@@ -92,6 +107,7 @@ class TrainingSession:
         self.learner, self.policy, self.cfg = learner, policy, cfg
         self.run_dir = Path(run_dir)
         self.log = JsonlLog(self.run_dir / "session.jsonl")
+        learner.track("session.jsonl", self.log)
         self.phase = "IDLE"
         self.episode = 0
         """Labelled episodes (an aborted one does not count and is redone)."""
@@ -107,6 +123,10 @@ class TrainingSession:
         self._learn_thread: threading.Thread | None = None
         self._learn_error: BaseException | None = None
         self._learn_result: dict[str, float] = {}
+        self._stop_learning = threading.Event()
+        self._scene_ready = False
+        self.lock: Any = None
+        """The session folder's :class:`~pss.learning.run_folder.RunLock` (released by run)."""
 
     # ---------------------------------------------------------------------------- logging
     def event(self, phase: str, **values: Any) -> None:
@@ -126,43 +146,68 @@ class TrainingSession:
         return SessionFault(f"robot holding after a fault in episode {self.episode}: {why}")
 
     # ---------------------------------------------------------------------------- resume
-    def resume(self) -> None:
+    def resume(self) -> bool:
+        """Continue from the last checkpoint (True) or start afresh (False)."""
         extra = self.learner.resume()
-        if extra:
-            s = extra.get("session", {})
-            self.episode, self.successes = int(s.get("episode", 0)), int(s.get("successes", 0))
-            self.attempt = int(s.get("attempt", self.episode))
-            self.outcomes = list(s.get("outcomes", []))
-            if "act_rng" in s:
-                self.act_rng.set_state(s["act_rng"])
-            self.acting = self.learner.actor_snapshot()
-            self.log.truncate("episode", self.episode)
-            self.event("RESUME", from_episode=self.episode, owed_updates=self.learner.owed)
-
-    def checkpoint(self) -> None:
-        self.learner.checkpoint(
-            {
-                "session": {
-                    "episode": self.episode,
-                    "attempt": self.attempt,
-                    "successes": self.successes,
-                    "outcomes": self.outcomes,
-                    "act_rng": self.act_rng.get_state(),
-                }
-            }
+        if not extra:
+            return False
+        s = extra.get("session", {})
+        self.episode, self.successes = int(s.get("episode", 0)), int(s.get("successes", 0))
+        self.attempt = int(s.get("attempt", self.episode))
+        self.outcomes = list(s.get("outcomes", []))
+        if "act_rng" in s:
+            self.act_rng.set_state(s["act_rng"])
+        for name, obj in (
+            ("clock", self.clock),
+            ("robot", self.robot),
+            ("operator", self.operator),
+            ("policy", self.policy),
+        ):
+            _load_state(obj, s.get(name))
+        self._scene_ready = bool(s.get("scene_ready", False))
+        self.acting = self.learner.actor_snapshot()
+        self.event(
+            "RESUME",
+            from_episode=self.episode,
+            owed_updates=self.learner.owed,
+            scene_ready=self._scene_ready,
         )
+        return True
+
+    def checkpoint(self, scene_ready: bool) -> None:
+        session: dict[str, Any] = {
+            "episode": self.episode,
+            "attempt": self.attempt,
+            "successes": self.successes,
+            "outcomes": self.outcomes,
+            "act_rng": self.act_rng.get_state(),
+            "scene_ready": scene_ready,
+        }
+        for name, obj in (
+            ("clock", self.clock),
+            ("robot", self.robot),
+            ("operator", self.operator),
+            ("policy", self.policy),
+        ):
+            st = _state(obj)
+            if st is not None:
+                session[name] = st
+        self.learner.checkpoint({"session": session})
 
     # ---------------------------------------------------------------------------- learning
     def _learn(self) -> None:
         t0 = time.perf_counter()
         try:
-            n = self.learner.update(self.cfg.max_updates_per_reset, self.cfg.max_update_s)
+            n = self.learner.update(
+                self.cfg.max_updates_per_reset, self.cfg.max_update_s, stop=self._stop_learning
+            )
             self._learn_result = {"updates": n, "update_s": time.perf_counter() - t0}
         except BaseException as e:  # surfaced at the barrier
             self._learn_error = e
 
     def _start_update(self) -> float:
         self._learn_error, self._learn_result = None, {}
+        self._stop_learning.clear()
         self._learn_thread = threading.Thread(target=self._learn, name="pss-learner", daemon=True)
         t0 = time.perf_counter()
         self._learn_thread.start()
@@ -174,8 +219,13 @@ class TrainingSession:
         assert th is not None
         th.join(timeout=max(0.0, self.cfg.barrier_timeout_s - (time.perf_counter() - t_real0)))
         if th.is_alive():
+            # stop the learner at its next chunk boundary before holding: the process must not
+            # end with the learner thread inside torch; the partial update is never checkpointed
+            self._stop_learning.set()
+            th.join()
             raise self.fault(
-                f"the learner did not finish within the {self.cfg.barrier_timeout_s:.1f} s barrier timeout"
+                f"the learner did not finish within the {self.cfg.barrier_timeout_s:.1f} s "
+                "barrier timeout; rerun with a larger --barrier-timeout-s to continue"
             )
         if self._learn_error is not None:
             e = self._learn_error
@@ -248,7 +298,8 @@ class TrainingSession:
             nxt = self._fresh_observation(last_seq)
             outcome = self.operator.label(self.robot, self.attempt, waypoints)
             truncated = outcome is None and waypoints >= spec.max_waypoints
-            reward = self.cfg.reward_offset * n + (n if outcome is Outcome.SUCCESS else 0.0)
+            raw = float(n) if outcome is Outcome.SUCCESS else 0.0
+            reward = float(self.cfg.reward(raw, n))
             blocks.append(Block(ob.state, z, reward, nxt.state, n))
             self.event("OBSERVE", dt=self.clock.now() - t0, obs_seq=nxt.seq)
             if outcome is not None or truncated:
@@ -260,31 +311,54 @@ class TrainingSession:
         """Run (or continue) the session until ``cfg.episodes`` episodes are labelled."""
         from pss.utils.common import progress_bar
 
-        self.resume()
-        bar = progress_bar(
-            total=self.cfg.episodes,
-            initial=self.episode,
-            desc="robot session",
-            unit="episode",
-            disable=not self.cfg.progress,
-        )
         try:
-            self._run(bar)
+            resumed = self.resume()
+            if resumed and self.episode >= self.cfg.episodes and not self.learner.owed:
+                # already finished: nothing to do, nothing to log
+                return {
+                    "episodes": self.episode,
+                    "successes": self.successes,
+                    "outcomes": self.outcomes,
+                }
+            bar = progress_bar(
+                total=self.cfg.episodes,
+                initial=self.episode,
+                desc="robot session",
+                unit="episode",
+                disable=not self.cfg.progress,
+            )
+            try:
+                self._run(bar, restore=resumed and self._scene_ready)
+            finally:
+                bar.close()
+            self.event("DONE", successes=self.successes)
+            return {
+                "episodes": self.episode,
+                "successes": self.successes,
+                "outcomes": self.outcomes,
+            }
         finally:
-            bar.close()
-        self.event("DONE", successes=self.successes)
-        return {"episodes": self.episode, "successes": self.successes, "outcomes": self.outcomes}
+            self.learner.close()
+            if self.lock is not None:
+                self.lock.release()
 
-    def _run(self, bar) -> None:
+    def _run(self, bar, restore: bool) -> None:
         with self.robot:
             while self.episode < self.cfg.episodes:
-                # RESET || UPDATE, then the barrier, then READY
-                t_real0, t_clock0 = self._start_update(), self.clock.now()
-                self.event("RESET_START", owed_updates=self.learner.owed)
-                self.operator.reset(self.robot, self.attempt)
-                self.event("RESET", dt=self.clock.now() - t_clock0)
-                self._barrier(t_real0, t_clock0)
-                self.checkpoint()
+                if restore and hasattr(self.operator, "restore"):
+                    # resumed after this episode's reset and update: put the scene back as the
+                    # reset left it (a simulator can; a real operator resets again instead)
+                    self.operator.restore(self.robot, self.attempt)
+                    self.event("RESTORE")
+                else:
+                    # RESET || UPDATE, then the barrier, then READY
+                    t_real0, t_clock0 = self._start_update(), self.clock.now()
+                    self.event("RESET_START", owed_updates=self.learner.owed)
+                    self.operator.reset(self.robot, self.attempt)
+                    self.event("RESET", dt=self.clock.now() - t_clock0)
+                    self._barrier(t_real0, t_clock0)
+                    self.checkpoint(scene_ready=True)
+                restore = False
                 self.acting = self.learner.actor_snapshot()  # the swap: one reference assignment
                 self.event("READY", updates=self.learner.sac.updates)
                 outcome, blocks, truncated = self._episode()
@@ -299,12 +373,13 @@ class TrainingSession:
             # pay what the last episode owes, so the saved actor has learned from it
             t_real0, t_clock0 = self._start_update(), self.clock.now()
             self._barrier(t_real0, t_clock0, phase="FINAL_UPDATE")
-            self.checkpoint()
+            self.checkpoint(scene_ready=False)
 
     def _label(self, outcome: Outcome, blocks: list[Block], truncated: bool) -> None:
         t0 = self.clock.now()
         if outcome is Outcome.ABORT:
             self.event("LABEL", outcome="abort", blocks=len(blocks), stored=0, dt=0.0)
+            self.checkpoint(scene_ready=False)
             return  # the partial episode never reaches the replay; another episode replaces it
         for i, b in enumerate(blocks):
             last = i == len(blocks) - 1
@@ -334,4 +409,4 @@ class TrainingSession:
             "robot",
             {"robot/success": float(outcome is Outcome.SUCCESS), "robot/episode": self.episode},
         )
-        self.checkpoint()
+        self.checkpoint(scene_ready=False)

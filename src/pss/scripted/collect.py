@@ -252,3 +252,10 @@ def _assemble(out, task, ops, attempts, successes, lengths, log_path, cfg) -> di
         )
     write_json(out / "demos.json", summary)
     return summary
+
+
+def run_demos_command(cfg: DemosConfig) -> None:
+    """``pss demos``: collect, then print the summary as JSON."""
+    from pss.utils.common import dumps
+
+    print(dumps(collect_demos(cfg)))

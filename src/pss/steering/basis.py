@@ -75,8 +75,10 @@ class SteeringBasis:
 
     # io ---------------------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
+        from pss.utils.common import save_npz
+
         sp = self.spectrum
-        np.savez(
+        save_npz(
             path,
             V=self.V,
             k=self.k,
@@ -95,22 +97,31 @@ class SteeringBasis:
         cls, path: str | Path, expect_hash: str | None = None, expect_dim: int | None = None
     ) -> SteeringBasis:
         """Load a basis; refuse one made for another checkpoint or noise dimension."""
+        from pss.utils.common import load_npz
+
         path = Path(path)
-        if not path.is_file():
-            raise PSSError(f"basis file '{path}' does not exist")
-        with np.load(path, allow_pickle=False) as f:
-            V = f["V"]
+        keys = ("V", "k", "kind", "checkpoint_hash", "seed", "eigenvalues", "eigenvectors", "gram")
+        f = load_npz(path, "basis file", keys)
+        try:
+            V = np.asarray(f["V"], np.float64)
             spec = None
             if f["eigenvalues"].size:
                 spec = ResponseSpectrum(
                     f["eigenvalues"],
                     f["eigenvectors"],
                     f["gram"],
-                    int(f["n_states"]),
-                    float(f["delta"]),
+                    int(f.get("n_states", 0)),
+                    float(f.get("delta", 0.0)),
                     str(f["checkpoint_hash"]),
                 )
-            b = cls(V, int(f["k"]), str(f["kind"]), spec, str(f["checkpoint_hash"]), int(f["seed"]))  # type: ignore[arg-type]
+            kind = str(f["kind"])
+            if kind not in ("top", "random", "least"):
+                raise ValueError(f"kind {kind!r}")
+            b = cls(V, int(f["k"]), kind, spec, str(f["checkpoint_hash"]), int(f["seed"]))  # type: ignore[arg-type]
+        except (TypeError, ValueError, IndexError) as e:
+            raise PSSError(
+                f"basis file '{path}' is damaged ({e}); expected the basis.npz PSS writes"
+            ) from None
         if expect_dim is not None and b.dim != expect_dim:
             raise PSSError(
                 f"basis '{path}' is for noise dimension D={b.dim}, but the generator has D={expect_dim}"

@@ -1,8 +1,8 @@
 """The frozen policy as an RL environment whose action is the latent (paper Sec. III-A/B).
 
-``LatentVectorEnv`` wraps a vector env of :class:`~pss.envs.base.ChunkEnv` workers, a frozen
-generator and either a :class:`SteeringBasis` (PSS: action ``z in [-b, b]^k``, complement
-resampled) or nothing (full latent / DSRL: action ``w in [-b, b]^D``). Each vector step makes
+``LatentVectorEnv`` wraps a vector env of :class:`~pss.envs.base.ChunkEnv` workers and a
+:class:`LatentMap`: a frozen generator with either a :class:`SteeringBasis` (PSS: action
+``z in [-b, b]^k``, complement resampled) or none (full latent / DSRL: action ``w in [-b, b]^D``). Each vector step makes
 **one** decode call for all workers, executes up to H low-level actions per worker, and reports
 per worker in ``info``: ``steps`` (low-level actions executed), ``noise`` (w) and ``chunk``.
 
@@ -26,15 +26,21 @@ from pss.utils.common import derive_seed
 
 
 class LatentMap:
-    """``action [B, k or D] -> noise w [B, D]`` with a seeded stream for the complement.
+    """``action [B, k or D] -> noise w [B, D]``: the one place the latent bound is applied.
 
     PSS (paper Eq. latent): ``w = V_k z + V_perp eps`` with ``eps ~ N(0, I_{D-k})`` drawn anew
-    at every call, so for ``z ~ N(0, I_k)`` the noise ``w`` is exactly the prior ``N(0, I_D)``.
-    Full latent (no basis): ``w`` is the action itself.
+    at every call from the map's seeded stream, so for ``z ~ N(0, I_k)`` the noise ``w`` is
+    exactly the prior ``N(0, I_D)``. Full latent (no basis): ``w`` is the action itself.
+    Actions are clipped to ``[-bound, bound]`` first (SAC's actor already stays inside; the
+    warm-up's prior draws and any caller's actions may not).
     """
 
-    def __init__(self, gen: Generator, basis: SteeringBasis | None, seed: int = 0) -> None:
-        self.gen, self.basis = gen, basis
+    def __init__(
+        self, gen: Generator, basis: SteeringBasis | None, bound: float, seed: int = 0
+    ) -> None:
+        if not bound > 0:
+            raise PSSError(f"field 'bound' must be a positive number, got {bound!r}")
+        self.gen, self.basis, self.bound = gen, basis, float(bound)
         self.device = gen.device
         d = gen.noise_dim
         if basis is not None and basis.dim != d:
@@ -47,37 +53,31 @@ class LatentMap:
     def reseed(self, seed: int) -> None:
         self.rng.manual_seed(seed)
 
-    def __call__(self, action: torch.Tensor) -> torch.Tensor:
+    def clip(self, action: np.ndarray) -> np.ndarray:
+        """``action`` clipped to the latent box, as float32 (what the replay stores)."""
+        return np.clip(np.asarray(action, np.float32), -self.bound, self.bound)
+
+    def __call__(self, action: torch.Tensor | np.ndarray) -> torch.Tensor:
+        a = torch.as_tensor(action, dtype=torch.float32, device=self.device)
+        a = a.clamp(-self.bound, self.bound)
         if self.basis is None:
-            return action
-        b = action.shape[0]
+            return a
         eps = torch.randn(
-            b, self._vp.shape[0], generator=self.rng, device=action.device
+            a.shape[0], self._vp.shape[0], generator=self.rng, device=self.device
         )  # fresh every decode
-        return action @ self._vk + eps @ self._vp
+        return a @ self._vk + eps @ self._vp
 
 
 class LatentVectorEnv(gym.vector.VectorWrapper):
     """Vector env with latent actions; see the module docstring."""
 
-    def __init__(
-        self,
-        venv: gym.vector.VectorEnv,
-        gen: Generator,
-        basis: SteeringBasis | None,
-        bound: float,
-        seed: int = 0,
-        latent: LatentMap | None = None,
-    ) -> None:
+    def __init__(self, venv: gym.vector.VectorEnv, latent: LatentMap) -> None:
         super().__init__(venv)
-        if bound <= 0:
-            raise PSSError(f"field 'bound' must be positive, got {bound}")
-        self.gen, self.basis, self.bound = gen, basis, float(bound)
-        # A learner passes its own map (it owns the complement's stream and checkpoints it).
-        self.latent = latent if latent is not None else LatentMap(gen, basis, seed)
-        k = self.latent.action_dim
-        self.single_action_space = gym.spaces.Box(-self.bound, self.bound, (k,), np.float32)
-        self.action_space = gym.spaces.Box(-self.bound, self.bound, (venv.num_envs, k), np.float32)
+        # a learner passes its own map: it owns the complement's stream and checkpoints it
+        self.latent, self.gen, self.basis = latent, latent.gen, latent.basis
+        k, b = latent.action_dim, latent.bound
+        self.single_action_space = gym.spaces.Box(-b, b, (k,), np.float32)
+        self.action_space = gym.spaces.Box(-b, b, (venv.num_envs, k), np.float32)
         self._obs: np.ndarray | None = None
 
     def reset(self, *, seed=None, options=None):
@@ -89,10 +89,7 @@ class LatentVectorEnv(gym.vector.VectorWrapper):
 
     def decode(self, obs: np.ndarray, action: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """``(w [B, D], chunk [B, H, A])`` for latent ``action [B, k]`` at ``obs``: one decode call."""
-        a = torch.as_tensor(
-            np.clip(action, -self.bound, self.bound), dtype=torch.float32, device=self.gen.device
-        )
-        w = self.latent(a)
+        w = self.latent(action)
         return w, self.gen.decode(
             torch.as_tensor(obs, dtype=torch.float32, device=self.gen.device), w
         )
@@ -121,15 +118,11 @@ class LatentVectorEnv(gym.vector.VectorWrapper):
 class LatentActionEnv(gym.Wrapper):
     """Single-env version: a :class:`~pss.envs.base.ChunkEnv` driven through the latent."""
 
-    def __init__(
-        self, env: gym.Env, gen: Generator, basis: SteeringBasis | None, bound: float, seed: int = 0
-    ):
+    def __init__(self, env: gym.Env, latent: LatentMap) -> None:
         super().__init__(env)
-        self.gen, self.bound = gen, float(bound)
-        self.latent = LatentMap(gen, basis, seed)
-        self.action_space = gym.spaces.Box(
-            -self.bound, self.bound, (self.latent.action_dim,), np.float32
-        )
+        self.latent, self.gen = latent, latent.gen
+        b = latent.bound
+        self.action_space = gym.spaces.Box(-b, b, (latent.action_dim,), np.float32)
         self._obs: np.ndarray | None = None
 
     def reset(self, *, seed=None, options=None):
@@ -140,11 +133,7 @@ class LatentActionEnv(gym.Wrapper):
         return obs, info
 
     def step(self, action):
-        a = torch.as_tensor(
-            np.clip(np.asarray(action, np.float32), -self.bound, self.bound)[None],
-            device=self.gen.device,
-        )
-        w = self.latent(a)
+        w = self.latent(np.asarray(action, np.float32)[None])
         chunk = self.gen.decode(
             torch.as_tensor(self._obs[None], dtype=torch.float32, device=self.gen.device), w
         )

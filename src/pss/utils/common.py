@@ -70,16 +70,99 @@ def write_json(path: str | Path, obj: Any) -> None:
     os.replace(tmp, path)
 
 
-def read_json(path: str | Path) -> Any:
-    return json.loads(Path(path).read_text())
+def read_json(path: str | Path, what: str = "file") -> Any:
+    """A JSON file; a missing, truncated or damaged one is one :class:`PSSError` line naming it."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise PSSError(f"{what} '{path}' does not exist") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise PSSError(f"{what} '{path}' cannot be read ({type(e).__name__}: {e})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise PSSError(
+            f"{what} '{path}' is not valid JSON (truncated or damaged at line {e.lineno}, "
+            f"column {e.colno}); expected the JSON file PSS writes"
+        ) from None
+
+
+def save_npz(path: str | Path, **arrays: Any) -> None:
+    """``numpy.savez`` to a temporary file, then one rename: a kill never leaves half a file."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def load_npz(path: str | Path, what: str, keys: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Every array of an ``.npz`` file, read with ``allow_pickle=False``: object arrays (which
+    would unpickle), truncated or damaged files and missing ``keys`` each raise one
+    :class:`PSSError` line naming the file and what was expected."""
+    import zipfile
+
+    path = Path(path)
+    if not path.is_file():
+        raise PSSError(f"{what} '{path}' does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            out = {k: f[k] for k in f.files}
+    except ValueError as e:
+        if "allow_pickle" in str(e) or "Object arrays" in str(e):
+            raise PSSError(
+                f"{what} '{path}' holds object arrays (pickled Python objects); refused: PSS "
+                "reads numeric arrays only"
+            ) from None
+        raise PSSError(
+            f"{what} '{path}' is damaged ({e}); expected an .npz of numeric arrays"
+        ) from None
+    except (zipfile.BadZipFile, EOFError, OSError, KeyError) as e:
+        raise PSSError(
+            f"{what} '{path}' is truncated or damaged ({type(e).__name__}); expected an .npz "
+            "written by numpy.savez"
+        ) from None
+    missing = [k for k in keys if k not in out]
+    if missing:
+        raise PSSError(f"{what} '{path}' lacks the array(s) {missing}; expected {list(keys)}")
+    bad = [k for k, v in out.items() if v.dtype.kind not in "biufUS"]
+    if bad:
+        raise PSSError(f"{what} '{path}' has arrays of unexpected type {bad}; expected numbers")
+    return out
 
 
 class JsonlLog:
-    """Append-only ``metrics.jsonl``: one JSON object per line, flushed at every write."""
+    """Append-only ``*.jsonl``: one JSON object per line, flushed at every write.
+
+    It counts its complete lines, so a checkpoint can record how much of the log it covers and a
+    resume can cut the rest (:meth:`truncate_lines`): a resumed run leaves no trace of the work
+    it redoes.
+    """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.lines = self._count()
+
+    def _count(self) -> int:
+        if not self.path.exists():
+            return 0
+        with open(self.path, "rb") as f:
+            return f.read().count(b"\n")
+
+    def truncate_lines(self, n: int) -> None:
+        """Keep the first ``n`` complete lines (and drop a line cut short by a kill)."""
+        keep: list[str] = []
+        if self.path.exists():
+            with open(self.path) as f:
+                for line in f:
+                    if len(keep) >= n or not line.endswith("\n"):
+                        break
+                    keep.append(line)
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text("".join(keep))
+        os.replace(tmp, self.path)
+        self.lines = len(keep)
 
     def truncate(self, key: str, last: float) -> None:
         """Drop records whose ``key`` exceeds ``last`` (work a killed run logged after its last
@@ -97,11 +180,25 @@ class JsonlLog:
         tmp = self.path.with_name(self.path.name + ".tmp")
         tmp.write_text("".join(k + "\n" for k in keep))
         os.replace(tmp, self.path)
+        self.lines = len(keep)
 
     def write(self, **record: Any) -> None:
         record.setdefault("time", time.time())
         with open(self.path, "a") as f:
             f.write(dumps(record, indent=None) + "\n")
+        self.lines += 1
+
+    def records(self) -> list[dict[str, Any]]:
+        """Every complete line as a dict (a line cut short by a kill is skipped)."""
+        if not self.path.exists():
+            return []
+        out = []
+        for line in self.path.read_text().splitlines():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+        return out
 
 
 def git_revision() -> str:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from torch import nn
 
+from pss.errors import ConfigError
+
 _ACTIVATIONS = {
     "ReLU": nn.ReLU,
     "ELU": nn.ELU,
@@ -20,4 +22,4 @@ def activation(name: str) -> nn.Module:
     try:
         return _ACTIVATIONS[name]()
     except KeyError:
-        raise ValueError(f"unknown activation '{name}'; known: {sorted(_ACTIVATIONS)}") from None
+        raise ConfigError(f"unknown activation '{name}'; known: {sorted(_ACTIVATIONS)}") from None

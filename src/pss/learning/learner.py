@@ -1,30 +1,36 @@
-"""The learner: the one object that owns what learning is (DESIGN.md, "One learner, two loops").
+"""The learner: the one object that owns what learning is, for both loops (docs/design.md).
 
-It holds the SAC agent, the replay, the latent map (and so the steering basis), typed counters,
-named seed streams, the run folder's metric writers, and the checkpoint it resumes from. Two
-loops drive it in CleanRL's order -- act, step, store, update, log -- and stay thin:
+It holds the SAC agent, the replay, the latent map (and so the steering basis and the bound),
+typed counters, named seed streams, the run folder's metric writers, and the checkpoint it
+resumes from. Two loops drive it in CleanRL's order -- act, step, store, update, log -- and stay
+thin:
 
 - the simulated runner (``pss.experiments.runner``) calls :meth:`Learner.act` once per vector
   step, :meth:`Learner.observe` after the step, and pays the update debt at once
   (:meth:`Learner.update`);
-- the robot runtime (``pss.robot``) calls :meth:`Learner.act` once per synchronous training
-  query, :meth:`Learner.observe` once per completed block, and pays the debt only while the
-  operator resets the scene (``update(max_steps=..., max_seconds=...)``), so control never waits
-  for learning.
+- the robot session (``pss.robot.state_machine``) calls :meth:`Learner.act` once per synchronous
+  training query, :meth:`Learner.observe` once per completed block, and pays the debt only while
+  the operator resets the scene (``update(max_steps=..., max_seconds=...)``), so control never
+  waits for learning.
 
-Update debt: every observed step past the warm-up adds ``updates_per_step`` gradient steps
-(DSRL's ``utd`` per vector step; SPEC section 4); :meth:`update` pays what is owed.
+A *step* of the learner is one :meth:`observe` call: a vector step of ``n_envs`` transitions in
+simulation, one block (one transition) on the robot. Past the warm-up every step adds
+``gradient_steps_per_step`` to the update debt; the builder converts the config's rate into the
+loop's unit (docs/learning.md).
 
-Run folder pieces written here::
+Checkpoints publish as one unit (docs/run-folder.md)::
 
-    metrics.jsonl               one JSON line per log event (train/*, eval/*, time/*)
-    tb/                         TensorBoard events of the same values
-    checkpoints/latest.pt       SAC (networks, optimizers, temperature, RNG), counters, RNG
-                                streams, and the loop's own state (``extra``)
-    checkpoints/replay.npz      the replay buffer
+    checkpoints/replay-<n>.npz   the replay buffer as of checkpoint n (written first)
+    checkpoints/latest.pt        the manifest, written last by one rename: SAC (networks,
+                                 optimizers, temperature, RNG), counters, RNG streams, the
+                                 loop's own state (``extra``), the replay file it belongs to, and
+                                 how many lines of each tracked log (metrics.jsonl, evals.csv,
+                                 session.jsonl) it covers
 
-Everything is loaded with ``torch.load(weights_only=True)``: a run folder received from someone
-else cannot execute code.
+A resume trusts only ``latest.pt``: it loads the replay file that names, cuts every tracked log
+back to the recorded length, and deletes replay files no manifest names, so a kill at any moment
+leaves nothing a resumed run would see twice. Everything is loaded with
+``torch.load(weights_only=True)``.
 """
 
 from __future__ import annotations
@@ -32,26 +38,41 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 from torch import nn
 
 from pss.errors import PSSError
-from pss.generators.base import Generator
 from pss.rl.replay import ReplayBuffer
 from pss.rl.sac import SAC, SACConfig
-from pss.steering.basis import SteeringBasis
 from pss.steering.latent_env import LatentMap
 from pss.utils.checkpoint import atomic_torch_save, safe_torch_load
 from pss.utils.common import JsonlLog, derive_seed
 
 RUN_FORMAT = "pss-run"
-RUN_FORMAT_VERSION = 2
+RUN_FORMAT_VERSION = 3
+READABLE_VERSIONS = (2, 3)
+"""Version 2 (one ``replay.npz``, no log lengths) is still read."""
+
+WriteHook = Callable[[str], None]
+"""Called after each checkpoint write with its name (``replay``, ``manifest``, ``cleanup``):
+the tests' fault injection (a hook that raises is a kill at that boundary)."""
+
+
+class TrackedLog(Protocol):
+    """A log whose length a checkpoint records and a resume restores."""
+
+    @property
+    def lines(self) -> int: ...
+
+    def truncate_lines(self, n: int) -> None: ...
 
 
 @dataclass
@@ -74,50 +95,60 @@ class LearnerCounters:
 class Learner:
     """SAC + replay + latent map + counters + run-folder writers; see the module docstring.
 
-    ``gen`` provides the noise dimension and device of the latent map (its decode is the loop's
-    business); ``basis`` is the PSS basis (``None``: full latent, the action is ``w`` itself).
+    ``latent`` maps the SAC action to the generator's noise and owns the bound (PSS: a basis and
+    a complement stream; full latent: the identity).
     """
 
     def __init__(
         self,
         run_dir: str | Path,
         obs_dim: int,
-        gen: Generator,
-        basis: SteeringBasis | None,
-        bound: float,
+        latent: LatentMap,
         sac: SACConfig,
         *,
-        updates_per_step: float,
+        gradient_steps_per_step: float,
         warmup_steps: int,
         replay_capacity: int,
         device: str | torch.device = "cpu",
         seed: int = 0,
         tensorboard: bool = True,
+        on_write: WriteHook | None = None,
     ) -> None:
-        if updates_per_step < 0:
-            raise PSSError(f"field 'updates_per_step' must be >= 0, got {updates_per_step}")
+        if gradient_steps_per_step < 0:
+            raise PSSError(
+                f"the update rate must be >= 0 gradient steps per step, got {gradient_steps_per_step}"
+            )
+        if warmup_steps < 0:
+            raise PSSError(f"the warm-up must be >= 0 steps, got {warmup_steps}")
         self.run_dir = Path(run_dir)
         (self.run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
         self.seed = int(seed)
-        self.bound = float(bound)
-        self.latent = LatentMap(gen, basis, derive_seed(seed, "complement"))
-        self.basis = basis
-        self.sac = SAC(obs_dim, self.latent.action_dim, bound, sac, device, seed)
-        self.replay = ReplayBuffer(replay_capacity, obs_dim, self.latent.action_dim, device)
-        self.updates_per_step = float(updates_per_step)
+        self.latent = latent
+        self.sac = SAC(obs_dim, latent.action_dim, latent.bound, sac, device, seed)
+        self.replay = ReplayBuffer(replay_capacity, obs_dim, latent.action_dim, device)
+        self.gradient_steps_per_step = float(gradient_steps_per_step)
         self.warmup_steps = int(warmup_steps)
         self.warmup_rng = np.random.default_rng(derive_seed(seed, "warmup"))
         self.counters = LearnerCounters()
         self.log = JsonlLog(self.run_dir / "metrics.jsonl")
+        self.logs: dict[str, TrackedLog] = {"metrics.jsonl": self.log}
+        self.on_write = on_write
         self._tensorboard = tensorboard
         self._tb: Any = None
         self._sums: dict[str, float] = {}
         self._n_updates_logged = 0
+        self._seq = 0
+        self._replay_file: str | None = None
+        self._replay_saved_at = -1
 
     # ------------------------------------------------------------------------------ properties
     @property
     def act_dim(self) -> int:
         return self.latent.action_dim
+
+    @property
+    def bound(self) -> float:
+        return self.latent.bound
 
     @property
     def device(self) -> torch.device:
@@ -132,6 +163,10 @@ class Learner:
     def checkpoint_path(self) -> Path:
         return self.run_dir / "checkpoints" / "latest.pt"
 
+    def track(self, name: str, log: TrackedLog) -> None:
+        """Have checkpoints record ``log``'s length and resumes restore it (before :meth:`resume`)."""
+        self.logs[name] = log
+
     # ------------------------------------------------------------------------------ act
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Latent actions ``[B, k or D]`` in ``[-bound, bound]`` for normalized ``obs [B, o]``.
@@ -141,14 +176,12 @@ class Learner:
         """
         obs = np.asarray(obs, np.float32)
         if self.warming_up:
-            a = self.warmup_rng.standard_normal((obs.shape[0], self.act_dim))
-            return np.clip(a, -self.bound, self.bound).astype(np.float32)
+            return self.latent.clip(self.warmup_rng.standard_normal((obs.shape[0], self.act_dim)))
         return self.sac.act(obs)
 
     def noise(self, action: np.ndarray | torch.Tensor) -> torch.Tensor:
         """``w [B, D]`` for latent ``action [B, k or D]`` (PSS draws a fresh complement)."""
-        a = torch.as_tensor(action, dtype=torch.float32, device=self.latent.device)
-        return self.latent(a.clamp(-self.bound, self.bound))
+        return self.latent(action)
 
     # ------------------------------------------------------------------------------ store
     def observe(
@@ -163,9 +196,9 @@ class Learner:
     ) -> None:
         """Store one step's transitions ``(s [n, o], z [n, a], r [n], s' [n, o], d [n])``.
 
-        ``terminal`` is true only for real termination, never for a time limit or a cut
-        episode. ``env_steps`` counts the low-level actions this step executed. Past the
-        warm-up, the step adds ``updates_per_step`` to the update debt.
+        ``terminal`` is true only for real termination (or, with DSRL's time-limit rule, for the
+        time limit too), never for a cut episode. ``env_steps`` counts the low-level actions this
+        step executed. Past the warm-up, the step adds ``gradient_steps_per_step`` to the debt.
         """
         n = int(np.shape(obs)[0])
         if n == 0:
@@ -177,7 +210,7 @@ class Learner:
         c.episodes += int(episodes_ended)
         c.steps += 1
         if c.steps > self.warmup_steps or self.warmup_steps == 0:
-            c.update_debt += self.updates_per_step
+            c.update_debt += self.gradient_steps_per_step
 
     # ------------------------------------------------------------------------------ update
     @property
@@ -186,10 +219,15 @@ class Learner:
         return int(self.counters.update_debt) if len(self.replay) else 0
 
     def update(
-        self, max_steps: int | None = None, max_seconds: float | None = None, chunk: int = 8
+        self,
+        max_steps: int | None = None,
+        max_seconds: float | None = None,
+        chunk: int = 8,
+        stop: threading.Event | None = None,
     ) -> int:
         """Pay the update debt: up to ``max_steps`` gradient steps and, when ``max_seconds`` is
-        given, stopping at the first chunk boundary past it. Returns the steps made.
+        given, stopping at the first chunk boundary past it (or once ``stop`` is set). Returns
+        the steps made.
 
         Without limits the whole debt is paid in one ``SAC.update`` call (one replay gather,
         one host read of the metrics).
@@ -201,8 +239,11 @@ class Learner:
             return 0
         t0 = time.perf_counter()
         done = 0
+        bounded = max_seconds is not None or stop is not None
         while done < n:
-            m = n - done if max_seconds is None else min(chunk, n - done)
+            if stop is not None and stop.is_set():
+                break
+            m = min(chunk, n - done) if bounded else n - done
             metrics = self.sac.update(self.replay.sample(m, self.sac.cfg.batch_size, self.sac.rng))
             for k, v in metrics.items():
                 self._sums[k] = self._sums.get(k, 0.0) + v * m
@@ -247,37 +288,72 @@ class Learner:
                 self._tb.add_scalar(k, v, step)
 
     # ------------------------------------------------------------------------------ checkpoint
+    def _written(self, what: str) -> None:
+        if self.on_write is not None:
+            self.on_write(what)
+
     def checkpoint(self, extra: dict[str, Any] | None = None) -> None:
-        """Write replay and ``latest.pt`` atomically (replay first: a kill between the two leaves
-        the previous ``latest.pt``, whose counters still describe a prefix of the replay)."""
-        self.replay.save(self.run_dir / "checkpoints" / "replay.npz")
+        """Publish the learner's state as one unit: the replay file first (when it changed),
+        then the manifest ``latest.pt`` by one rename, then the older replay files go."""
+        ck = self.run_dir / "checkpoints"
+        self._seq += 1
+        if self._replay_file is None or self._replay_saved_at != self.counters.transitions:
+            name = f"replay-{self._seq:06d}.npz"
+            self.replay.save(ck / name)
+            self._replay_file, self._replay_saved_at = name, self.counters.transitions
+            self._written("replay")
         atomic_torch_save(
             {
                 "format": RUN_FORMAT,
                 "format_version": RUN_FORMAT_VERSION,
+                "seq": self._seq,
                 "sac": self.sac.state_dict(),
                 "counters": dataclasses.asdict(self.counters),
                 "warmup_rng": self.warmup_rng.bit_generator.state,
                 "latent_rng": self.latent.rng.get_state(),
+                "replay_file": self._replay_file,
+                "logs": {name: log.lines for name, log in self.logs.items()},
                 "extra": extra or {},
             },
             self.checkpoint_path,
         )
+        self._written("manifest")
+        self._remove_stray_replays(keep=self._replay_file)
+        self._written("cleanup")
+
+    def _remove_stray_replays(self, keep: str | None) -> None:
+        ck = self.run_dir / "checkpoints"
+        for p in list(ck.glob("replay-*.npz")) + list(ck.glob("replay*.tmp.npz")):
+            if p.name != keep:
+                p.unlink(missing_ok=True)
 
     def resume(self) -> dict[str, Any] | None:
-        """Load ``latest.pt`` and the replay if present; returns the loop's ``extra`` (or None
-        for a fresh run). Log lines written after that checkpoint are dropped (a resumed run
-        redoes that work)."""
+        """Continue from ``latest.pt`` if there is one; returns the loop's ``extra`` (None for a
+        fresh run). Either way every tracked log is cut to what the checkpoint covers (nothing,
+        for a fresh run), so the work a killed run did after it is redone, not repeated."""
         path = self.checkpoint_path
         if not path.exists():
+            for log in self.logs.values():
+                log.truncate_lines(0)
+            self._remove_stray_replays(keep=None)
             return None
         st = load_run_checkpoint(path, self.device)
         self.sac.load_state_dict(st["sac"])
         self.counters = LearnerCounters(**st["counters"])
         self.warmup_rng.bit_generator.state = st["warmup_rng"]
         self.latent.rng.set_state(st["latent_rng"])
-        self.replay.load(self.run_dir / "checkpoints" / "replay.npz")
-        self.log.truncate("env_steps", self.counters.env_steps)
+        replay_file = st.get("replay_file", "replay.npz")
+        self.replay.load(self.run_dir / "checkpoints" / replay_file)
+        self._seq = int(st.get("seq", 0))
+        self._replay_file, self._replay_saved_at = replay_file, self.counters.transitions
+        logs = st.get("logs")
+        if logs is None:  # a version-2 checkpoint: cut metrics by env steps, as it did
+            self.log.truncate("env_steps", self.counters.env_steps)
+        else:
+            for name, log in self.logs.items():
+                log.truncate_lines(int(logs.get(name, 0)))
+        if replay_file.startswith("replay-"):
+            self._remove_stray_replays(keep=replay_file)
         return dict(st.get("extra") or {})
 
     def close(self) -> None:
@@ -289,51 +365,13 @@ class Learner:
 def load_run_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dict[str, Any]:
     """A run's ``latest.pt`` (weights only; one-line errors for foreign or damaged files)."""
     st = safe_torch_load(path, "run checkpoint", device)
-    if st.get("format") != RUN_FORMAT or st.get("format_version") != RUN_FORMAT_VERSION:
+    if st.get("format") != RUN_FORMAT or st.get("format_version") not in READABLE_VERSIONS:
         raise PSSError(
             f"run checkpoint '{path}' has format {st.get('format')!r} version "
-            f"{st.get('format_version')!r}; this PSS reads {RUN_FORMAT!r} version "
-            f"{RUN_FORMAT_VERSION} (start the run in a new --run-dir)"
+            f"{st.get('format_version')!r}; this PSS reads {RUN_FORMAT!r} versions "
+            f"{list(READABLE_VERSIONS)} (start the run in a new --run-dir)"
         )
+    for key in ("sac", "counters", "warmup_rng", "latent_rng"):
+        if key not in st:
+            raise PSSError(f"run checkpoint '{path}' lacks '{key}'; it is damaged or foreign")
     return st
-
-
-class ActorPolicy:
-    """The SAC actor composed with a latent map and the generator: a chunk policy
-    ``obs [B, o] -> chunk [B, H, A]`` for evaluation and deployment.
-
-    It has its own seeded streams for the actor's sampling and the complement, so evaluating
-    never disturbs the training streams.
-    """
-
-    def __init__(
-        self,
-        actor: nn.Module,
-        gen: Generator,
-        basis: SteeringBasis | None,
-        bound: float,
-        seed: int,
-        deterministic: bool = False,
-    ) -> None:
-        self.actor, self.gen, self.bound, self.deterministic = (
-            actor,
-            gen,
-            float(bound),
-            deterministic,
-        )
-        self.latent = LatentMap(gen, basis, derive_seed(seed, "complement"))
-        self.device = next(actor.parameters()).device
-        self.g = torch.Generator(device=self.device).manual_seed(derive_seed(seed, "actor"))
-
-    @torch.no_grad()
-    def latent_action(self, obs: np.ndarray) -> torch.Tensor:
-        o = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=self.device)
-        a, _ = self.actor.sample(o, self.deterministic, self.g)
-        return a
-
-    @torch.no_grad()
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        a = self.latent_action(obs).to(self.latent.device)
-        w = self.latent(a)
-        o = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=self.gen.device)
-        return self.gen.decode(o, w).cpu().numpy()

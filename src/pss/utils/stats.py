@@ -1,4 +1,6 @@
-"""Evaluation statistics of SPEC section 5: Wilson intervals and the learning-curve summaries."""
+"""Evaluation statistics of the paper's protocol (docs/protocol.md): Wilson intervals for
+success rates and the learning-curve summaries (final-window mean, stable-80 step, late-training
+variability, post-threshold regressions)."""
 
 from __future__ import annotations
 

@@ -23,9 +23,10 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from typing import Any
 
 from pss.errors import PSSError
-from pss.experiments.runner import TrainConfig
+from pss.learning.config import TrainConfig
 from pss.rl.sac import SACConfig
 
 ROBOMIMIC = {"lift": "robomimic-lift", "can": "robomimic-can", "square": "robomimic-square"}
@@ -128,3 +129,17 @@ def preset(name: str) -> TrainConfig:
     if name not in PRESETS:
         raise PSSError(f"unknown preset '{name}'; known presets: {', '.join(PRESETS)}")
     return PRESETS[name][1]()
+
+
+def preset_union() -> Any:
+    """``pss train``'s CLI type: one tyro subcommand per preset, its fields defaulting to it."""
+    from typing import Annotated, Union
+
+    import tyro
+
+    return Union[  # noqa: UP007
+        tuple(
+            Annotated[TrainConfig, tyro.conf.subcommand(name, default=f(), description=doc)]
+            for name, (doc, f) in PRESETS.items()
+        )
+    ]

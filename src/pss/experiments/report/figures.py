@@ -1,0 +1,120 @@
+"""The report's figures, in the one PSS figure style (``pss.utils.figures``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from pss.experiments.report.runs import Run
+from pss.experiments.report.stats import _band
+from pss.utils.figures import MODE_COLORS, PALETTE, pyplot, save
+
+
+def fig_spectra(spectra: list[dict], path: Path) -> None:
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5.4, 3.6))
+    dmax = 1
+    for i, s in enumerate(spectra):
+        e = np.asarray(s["energy"])
+        d = len(e)
+        dmax = max(dmax, d)
+        ls = "-" if s.get("family") == "diffusion" else "--"
+        ax.plot(
+            np.arange(1, d + 1),
+            e,
+            ls,
+            marker="o",
+            ms=2.5,
+            color=PALETTE[i % len(PALETTE)],
+            label=f"{s.get('task', '?')} {s.get('family', '?')} (D={d}, E(8)={e[min(7, d - 1)]:.3f})",
+        )
+        ax.plot([0, d], [0, 1], ":", color="gray", lw=0.8)
+    ax.axvline(8, color="gray", lw=0.8)
+    ax.text(8.25, 0.62, "k = 8", fontsize=7, color="gray", va="center")
+    ax.set_xlabel("k (controlled directions)")
+    ax.set_ylabel("E(k), cumulative response energy")
+    ax.set_ylim(0, 1.02)
+    ax.set_xlim(0.5, dmax + 0.5)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6, loc="lower right", bbox_to_anchor=(1.0, 0.02))
+    ax.set_title("decoder-response spectra (dotted: isotropic k/D)", fontsize=9)
+    save(fig, path)
+
+
+def fig_curves(groups: dict[str, list[Run]], path: Path, title: str, reps: int, seed: int) -> None:
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5.4, 3.6))
+    base = [r.base_rate for rs in groups.values() for r in rs if r.base_rate is not None]
+    for i, (label, rs) in enumerate(groups.items()):
+        c = (
+            MODE_COLORS.get(rs[0].mode, PALETTE[i % len(PALETTE)])
+            if len(groups) <= 2
+            else PALETTE[i % len(PALETTE)]
+        )
+        n = min(len(r.steps) for r in rs)
+        for r in rs:
+            ax.plot(r.steps, r.rates, "-", lw=0.6, alpha=0.45, color=c)
+        if n:
+            mean, lo, hi = _band([r.rates[:n] for r in rs], reps, seed)
+            x = rs[0].steps[:n]
+            ax.plot(x, mean, "-", lw=2.2, color=c, label=f"{label} (n={len(rs)})")
+            ax.fill_between(x, lo, hi, color=c, alpha=0.18)
+    if base:
+        ax.axhline(
+            float(np.mean(base)),
+            color="gray",
+            ls="--",
+            lw=1,
+            label=f"frozen base {np.mean(base):.2f}",
+        )
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(title, fontsize=9)
+    save(fig, path)
+
+
+def fig_bars(
+    labels: list[str],
+    agg: dict[str, dict],
+    paper: dict[str, float] | None,
+    path: Path,
+    title: str,
+    xlabel: str,
+) -> None:
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5.0, 3.4))
+    x = np.arange(len(labels))
+    means = [agg[k]["mean"] if k in agg else np.nan for k in labels]
+    err = [
+        [agg[k]["mean"] - agg[k]["mean_lo"] if k in agg else 0 for k in labels],
+        [agg[k]["mean_hi"] - agg[k]["mean"] if k in agg else 0 for k in labels],
+    ]
+    ax.bar(
+        x - 0.18,
+        means,
+        0.36,
+        yerr=err,
+        capsize=3,
+        color="#0072B2",
+        label="this report (mean, 95% CI)",
+    )
+    if paper:
+        ax.bar(
+            x + 0.18,
+            [paper.get(k, np.nan) for k in labels],
+            0.36,
+            color="#BBBBBB",
+            label="paper (Diffusion-Square)",
+        )
+    ax.set_xticks(x, labels)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("final-window success")
+    ax.set_ylim(0, 1.05)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=7)
+    ax.set_title(title, fontsize=9)
+    save(fig, path)

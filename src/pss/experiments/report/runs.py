@@ -1,0 +1,253 @@
+"""Reading run and sweep folders for the report: only the small files a run keeps
+(``config.json``, ``evals.csv``, ``metrics.jsonl``, ``spectrum.json``; a sweep's ``sweep.json``,
+``status.json``, ``done.json``), so a committed campaign regenerates its report without
+checkpoints or replay."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pss.errors import PSSError
+from pss.experiments.report.paper import REPORTING_HORIZON
+from pss.learning.run_folder import read_evals
+from pss.utils.common import read_json
+from pss.utils.stats import (
+    TooFewEvaluations,
+    final_window_mean,
+    late_variability,
+    post_threshold_regressions,
+    stable_step,
+)
+
+
+@dataclass
+class Run:
+    path: Path
+    train: dict[str, Any]
+    steps: np.ndarray
+    rates: np.ndarray
+    n_episodes: int
+    base_rate: float | None
+    checkpoint_hash: str
+    command: str
+    sweep: str | None = None
+    kind: str | None = None
+    label: str | None = None
+    status: str = "done"
+    expected_evals: int = 0
+    spectrum: dict | None = None
+
+    @property
+    def seed(self) -> int:
+        return int(self.train["seed"])
+
+    @property
+    def task(self) -> str:
+        return self.train["task"]
+
+    @property
+    def family(self) -> str:
+        return self.train["family"]
+
+    @property
+    def mode(self) -> str:
+        return self.train["mode"]
+
+    @property
+    def condition(self) -> tuple:
+        t = self.train
+        pss = t["mode"] == "pss"
+        return (
+            t["task"],
+            t["family"],
+            t["mode"],
+            t["k"] if pss else None,
+            t["basis"] if pss else None,
+        )
+
+    @property
+    def partial(self) -> bool:
+        return self.status != "done" or len(self.steps) < self.expected_evals
+
+    def name(self) -> str:
+        return self.path.name
+
+
+def _read_evals(path: Path) -> tuple[np.ndarray, np.ndarray, int]:
+    rows = read_evals(path)  # checked; a repeated step is dropped with a warning
+    steps = np.array([int(r["env_steps"]) for r in rows], dtype=np.int64)
+    rates = np.array([float(r["success_rate"]) for r in rows])
+    n = int(rows[0]["n_episodes"]) if rows else 0
+    return steps, rates, n
+
+
+def _expected_evals(t: dict) -> int:
+    from pss.experiments.cost import scheduled_evaluations
+
+    first = 0 if t.get("eval_at_start", True) else t["eval_every"]
+    return scheduled_evaluations(t["total_env_steps"], t["eval_every"], first)
+
+
+def _base_rate(run_dir: Path) -> float | None:
+    if (run_dir / "base_eval.json").exists():
+        return float(read_json(run_dir / "base_eval.json")["success_rate"])
+    if (run_dir / "metrics.jsonl").exists():
+        for line in open(run_dir / "metrics.jsonl"):
+            if '"eval/base_success_rate"' in line:
+                return float(json.loads(line)["eval/base_success_rate"])
+    return None
+
+
+def _shown(path: Path) -> str:
+    """A path as the user would type it: relative to the working folder when inside it."""
+    import os
+
+    rel = os.path.relpath(path)
+    return rel if not rel.startswith("..") else str(path)
+
+
+def _sweep_command(sweep_dir: Path, defn: dict) -> str:
+    seeds = " ".join(str(s) for s in defn["seeds"])
+    return f"pss sweep {defn['sweep']} --seeds {seeds} --out {_shown(sweep_dir)}"
+
+
+def load_runs(dirs: tuple[Path, ...]) -> tuple[list[Run], list[dict]]:
+    """Every run under ``dirs`` and the runs sweeps list but nobody ran (``missing``)."""
+    runs: list[Run] = []
+    missing: list[dict] = []
+    seen: set[Path] = set()
+    for d in dirs:
+        d = Path(d)
+        if not d.exists():
+            raise PSSError(f"report folder '{d}' does not exist")
+        cands = [d] if (d / "config.json").exists() else []
+        cands += sorted(p.parent for p in d.rglob("config.json") if p.parent != d)
+        for rd in cands:
+            rd = rd.resolve()
+            if rd in seen or not (rd / "evals.csv").exists():
+                continue
+            try:
+                rec = read_json(rd / "config.json")
+            except (OSError, PSSError):
+                continue
+            if "train" not in rec:
+                continue  # a pretraining folder, not an RL run
+            seen.add(rd)
+            steps, rates, n = _read_evals(rd / "evals.csv")
+            run = Run(
+                rd,
+                rec["train"],
+                steps,
+                rates,
+                n,
+                _base_rate(rd),
+                rec.get("checkpoint_hash") or "",
+                rec.get("command")
+                or f"pss train {rec['train'].get('name', '?')} --seed {rec['train']['seed']}",
+                expected_evals=_expected_evals(rec["train"]),
+                spectrum=read_json(rd / "spectrum.json")
+                if (rd / "spectrum.json").exists()
+                else None,
+            )
+            sw = rd.parent / "sweep.json"
+            if sw.exists():
+                defn = read_json(sw)
+                entry = next((r for r in defn["runs"] if r["id"] == rd.name), None)
+                run.sweep, run.kind = defn["sweep"], defn["kind"]
+                run.label = entry["label"] if entry else None
+                run.command = _sweep_command(rd.parent, defn)
+                run.status = "done" if (rd / "done.json").exists() else "partial"
+            runs.append(run)
+        for sw in sorted(
+            set(d.rglob("sweep.json"))
+            | ({d / "sweep.json"} if (d / "sweep.json").exists() else set())
+        ):
+            defn = read_json(sw)
+            for r in defn["runs"]:
+                if not (sw.parent / r["id"] / "evals.csv").exists():
+                    missing.append(
+                        {"sweep": defn["sweep"], "run": r["id"], "folder": str(sw.parent)}
+                    )
+    if not runs:
+        raise PSSError(
+            f"no training runs under {', '.join(map(str, dirs))}: expected run folders with "
+            "config.json and evals.csv (pss train, pss sweep)"
+        )
+    return dedupe(runs), missing
+
+
+def _reused(run: Run) -> bool:
+    st = run.path.parent / "status.json"
+    if not st.exists():
+        return False
+    try:
+        return bool(read_json(st).get(run.path.name, {}).get("reused_from"))
+    except (OSError, PSSError):
+        return False
+
+
+def dedupe(runs: list[Run]) -> list[Run]:
+    """One run per (condition, seed, checkpoint, budget): a sweep that reused a sibling's
+    finished run holds a copy of it, which must not count as a second seed."""
+    keep: dict[tuple, Run] = {}
+    for r in sorted(runs, key=_reused):  # originals first
+        key = (
+            r.condition,
+            r.seed,
+            r.checkpoint_hash,
+            r.train["total_env_steps"],
+            r.train["eval_every"],
+        )
+        keep.setdefault(key, r)
+    return [
+        r
+        for r in runs
+        if keep.get(
+            (
+                r.condition,
+                r.seed,
+                r.checkpoint_hash,
+                r.train["total_env_steps"],
+                r.train["eval_every"],
+            )
+        )
+        is r
+    ]
+
+
+@dataclass
+class CurveMetrics:
+    final: float | None
+    final_note: str
+    stable: int | None
+    late_std: float
+    regressions: int
+
+
+def curve_metrics(run: Run, window: int, threshold: float) -> CurveMetrics:
+    horizon = (
+        REPORTING_HORIZON.get((run.family, run.task))
+        if run.train["total_env_steps"] > 2_000_000
+        else None
+    )
+    try:
+        final = (
+            final_window_mean(run.rates, window, run.steps, horizon)
+            if horizon
+            else final_window_mean(run.rates, window)
+        )
+        note = ""
+    except TooFewEvaluations as e:
+        final, note = None, str(e)
+    return CurveMetrics(
+        final,
+        note,
+        stable_step(run.steps, run.rates, threshold),
+        late_variability(run.rates),
+        post_threshold_regressions(run.rates, threshold),
+    )

@@ -1,0 +1,187 @@
+"""The one builder both loops call: frozen base -> steering basis -> latent map -> learner, and
+a trained actor back from a run folder.
+
+``pss train`` (the simulated runner) and ``pss robot train`` (the state machine) differ only in
+the unit of one learner step: a vector step of ``n_envs`` transitions in simulation, one block
+(one transition) on the robot. :func:`make_learner` converts the config's update rate and
+warm-up into that unit, so both loops learn at the same rate per collected transition
+(docs/learning.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import torch
+from torch import nn
+
+from pss.errors import PSSError
+from pss.generators.base import Generator
+from pss.generators.bases import load_frozen_base
+from pss.learning.config import TrainConfig
+from pss.learning.learner import Learner, WriteHook, load_run_checkpoint
+from pss.learning.run_folder import load_run_config
+from pss.rl.sac import make_actor
+from pss.steering.basis import SteeringBasis, make_basis
+from pss.steering.latent_env import LatentMap
+from pss.steering.measure import run_probe
+from pss.tasks import task_spec
+from pss.utils.checkpoint import safe_torch_load
+from pss.utils.common import derive_seed
+from pss.utils.figures import plot_spectrum
+
+Loop = Literal["sim", "robot"]
+
+
+def load_base(cfg: TrainConfig, device: torch.device) -> tuple[Generator, Path]:
+    """The run's frozen generator (its ``checkpoint``, or the built-in base of task/family)."""
+    gen, ck, _ = load_frozen_base(cfg.task, cfg.checkpoint, cfg.family, cfg.normalization, device)
+    return gen, ck
+
+
+def prepare_basis(
+    cfg: TrainConfig, gen: Generator, out: Path, probe_gen: Generator | None = None
+) -> SteeringBasis | None:
+    """The run's basis: reuse ``out/basis.npz`` (resume), rebuild from ``basis_file``'s spectrum,
+    or probe ``probe_gen`` (default ``gen``) on the task. ``None`` for full latent."""
+    if cfg.mode == "full":
+        return None
+    if cfg.k > gen.noise_dim:
+        raise PSSError(
+            f"field 'k' must be <= the base's noise dimension D={gen.noise_dim}, got {cfg.k}"
+        )
+    h = gen.metadata.get("checkpoint_hash", "")
+    path = out / "basis.npz"
+    if path.exists():
+        b = SteeringBasis.load(path, h, gen.noise_dim)
+        if (b.k, b.kind) != (cfg.k, cfg.basis):
+            raise PSSError(
+                f"run folder basis has k={b.k}, kind={b.kind}; config asks k={cfg.k}, kind={cfg.basis}"
+            )
+        return b
+    if cfg.basis_file is not None:
+        src = SteeringBasis.load(cfg.basis_file, h, gen.noise_dim)
+        if src.spectrum is None:
+            raise PSSError(
+                f"basis file '{cfg.basis_file}' carries no spectrum to rebuild k={cfg.k} from"
+            )
+        b = make_basis(src.spectrum, cfg.k, cfg.basis, cfg.basis_seed)
+        b.save(path)
+        plot_spectrum(src.spectrum.energy, out / "spectrum.png", cfg.k)
+        return b
+    run_probe(
+        probe_gen or gen,
+        cfg.task,
+        out,
+        cfg.probe_n,
+        cfg.probe_delta,
+        cfg.k,
+        cfg.seed,
+        min(cfg.n_envs, 4),
+        cfg.basis,
+        basis_seed=cfg.basis_seed,
+    )
+    return SteeringBasis.load(path, h, gen.noise_dim)
+
+
+def latent_map(cfg: TrainConfig, gen: Generator, basis: SteeringBasis | None) -> LatentMap:
+    """The run's latent map (the bound, the basis, the complement's seeded stream)."""
+    return LatentMap(gen, basis, cfg.bound, derive_seed(cfg.seed, "complement"))
+
+
+def learner_rate(cfg: TrainConfig, loop: Loop) -> tuple[float, int]:
+    """``(gradient steps per learner step, warm-up learner steps)`` for ``loop``: per vector
+    step in simulation, per block (= per transition) on the robot, the same per transition."""
+    if loop == "sim":
+        return cfg.gradient_steps_per_vector_step, cfg.warmup_steps
+    return cfg.gradient_steps_per_transition, cfg.warmup_steps * cfg.n_envs
+
+
+def make_learner(
+    cfg: TrainConfig,
+    gen: Generator,
+    basis: SteeringBasis | None,
+    out: Path,
+    device: torch.device,
+    *,
+    loop: Loop = "sim",
+    gradient_steps_per_step: float | None = None,
+    warmup_steps: int | None = None,
+    on_write: WriteHook | None = None,
+) -> Learner:
+    """The run's :class:`Learner`, its rate and warm-up in ``loop``'s unit (or as given)."""
+    rate, warm = learner_rate(cfg, loop)
+    return Learner(
+        out,
+        task_spec(cfg.task).obs_dim,
+        latent_map(cfg, gen, basis),
+        cfg.sac,
+        gradient_steps_per_step=rate
+        if gradient_steps_per_step is None
+        else gradient_steps_per_step,
+        warmup_steps=warm if warmup_steps is None else warmup_steps,
+        replay_capacity=cfg.replay_capacity,
+        device=device,
+        seed=cfg.seed,
+        on_write=on_write,
+    )
+
+
+@dataclass
+class TrainedActor:
+    """A run's actor with what it needs to act: the config, the base and the latent map."""
+
+    cfg: TrainConfig
+    gen: Generator
+    latent: LatentMap
+    actor: nn.Module
+    """Eval-mode, frozen: ``sample(obs [B, o]) -> (z [B, k or D], log pi)``."""
+    env_steps: int
+    """Env steps the run had made when this actor was saved."""
+    path: Path
+
+
+def load_actor(
+    run_dir: str | Path,
+    device: torch.device,
+    best: bool = False,
+    gen: Generator | None = None,
+) -> TrainedActor:
+    """The latest (or best) actor of a ``pss train`` or ``pss robot train`` folder.
+
+    ``gen`` replaces the recorded base (a remote generator with the same dims, say).
+    """
+    run_dir = Path(run_dir)
+    cfg = load_run_config(run_dir)
+    if gen is None:
+        gen, _ = load_base(cfg, device)
+    basis = (
+        SteeringBasis.load(
+            run_dir / "basis.npz", gen.metadata.get("checkpoint_hash"), gen.noise_dim
+        )
+        if cfg.mode == "pss"
+        else None
+    )
+    path = run_dir / "checkpoints" / ("best_actor.pt" if best else "latest.pt")
+    if not path.exists():
+        raise PSSError(
+            f"'{path}' does not exist yet (the run has not written its first checkpoint)"
+        )
+    if best:
+        st = safe_torch_load(path, "actor checkpoint", device)
+        actor_sd, steps = st["actor"], st["env_steps"]
+    else:
+        st = load_run_checkpoint(path, device)
+        actor_sd, steps = st["sac"]["actor"], st["counters"]["env_steps"]
+    latent = latent_map(cfg, gen, basis)
+    actor = make_actor(task_spec(cfg.task).obs_dim, latent.action_dim, cfg.bound, cfg.sac)
+    try:
+        actor.load_state_dict(actor_sd)
+    except (RuntimeError, KeyError) as e:
+        raise PSSError(
+            f"actor in '{path}' does not fit the run's recorded networks ({str(e).splitlines()[0]})"
+        ) from None
+    actor.to(device).eval().requires_grad_(False)
+    return TrainedActor(cfg, gen, latent, actor, int(steps), path)

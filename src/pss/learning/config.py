@@ -1,0 +1,138 @@
+"""The configuration of a learning run: :class:`TrainConfig`, whose defaults are the paper's
+Diffusion-Lift PSS settings (docs/presets.md), and the marker of its *operational* fields.
+
+An operational field changes how a run is carried out (where, how fast, what it prints), never
+what it learns; a resumed run may change it, a reused run need not match it
+(``pss.learning.run_folder``). Every other field is part of what the run computes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from pss.errors import PSSError
+from pss.rl.sac import SACConfig
+from pss.steering.basis import BasisKind
+from pss.tasks import task_spec
+from pss.utils.fields import operational
+
+
+@dataclass
+class TrainConfig:
+    """Online SAC on the noise of a frozen generator. The defaults are the paper's Diffusion-Lift
+    PSS (preset ``diffusion-lift-pss``; docs/presets.md)."""
+
+    task: str = "robomimic-lift"
+    family: Literal["diffusion", "flow"] = "diffusion"
+    """Generator family (selects the built-in base when --checkpoint is omitted)."""
+    checkpoint: Path | None = None
+    """Frozen generator (PSS or DPPO format); default: the built-in base of task/family."""
+    normalization: Path | None = None
+    """DPPO checkpoints: normalization.npz (default: next to the checkpoint)."""
+    mode: Literal["pss", "full"] = "pss"
+    """pss: SAC acts on z in R^k, complement resampled; full: SAC acts on w in R^D (DSRL)."""
+    k: int = 8
+    """Controlled directions (PSS)."""
+    basis: BasisKind = "top"
+    """top (leading response eigenvectors), random (Haar) or least."""
+    basis_seed: int = 0
+    basis_file: Path | None = None
+    """Use this basis.npz instead of probing (must belong to the same checkpoint)."""
+    probe_n: int = 64
+    probe_delta: float = 0.05
+    bound: float = 1.5
+    """Latent action bound b: actions in [-b, b] (DSRL 1.5; the paper's Flow-Square PSS uses 1)."""
+    n_envs: int = 4
+    total_env_steps: int = 2_000_000
+    eval_every: int = 48_000
+    """Env steps between evaluations (48k Lift/Can, 64k Square); a checkpoint follows each."""
+    eval_episodes: int = 200
+    eval_n_envs: int = operational(4)
+    eval_at_start: bool = True
+    eval_base: bool = False
+    """Also evaluate the frozen base (prior noise) on the first evaluation's episode seeds and log
+    it as eval/base_success_rate: the reference the curve should beat."""
+    warmup_steps: int = 1500
+    """Vector steps acting with prior noise (clipped to the bound) before SAC acts and learns."""
+    updates_per_vector_step: float = 30.0
+    """SAC gradient steps per *vector* step of n_envs transitions: DSRL's `utd`, which the paper
+    reports as "updates per transition" (30 Lift, 20 otherwise; with 4 envs that is 7.5 / 5
+    gradient steps per collected transition). Ignored when --updates-per-transition is set."""
+    updates_per_transition: float | None = None
+    """The paper's wording read literally: this many gradient steps per collected transition,
+    i.e. x n_envs per vector step (4x DSRL's updates and learner time). Unset by default."""
+    reward_offset: float = -1.0
+    """Added to the reward of every executed low-level step (DSRL's success - 1)."""
+    reward_scale: float = 1.0
+    end_on_success: bool = False
+    """End a training episode at its first success. False (DSRL/DPPO): episodes run to the time
+    limit and the reward stays at 1 + reward_offset while success holds. Evaluation always ends
+    at the first success."""
+    time_limit_terminal: bool = False
+    """Store a training episode's time limit as a terminal (no bootstrap), as DSRL's chunk
+    wrapper and SB3 do. Default: bootstrap through it (a time limit is not a termination)."""
+    sac: SACConfig = field(default_factory=SACConfig)
+    replay_capacity: int = 1_000_000
+    seed: int = 0
+    device: str = operational("auto")
+    threads: int = operational(1)
+    """torch CPU threads of the learner (1 is fastest on 2 cores next to the env workers)."""
+    run_dir: Path | None = operational(None)
+    """Run folder (default runs/<name>-s<seed>)."""
+    name: str = "diffusion-lift-pss"
+    log_every: int = operational(2000)
+    """Env steps between train/* log lines."""
+    progress: bool = operational(True)
+    estimate_only: bool = operational(False)
+    """Print what the run will cost (updates, env steps, a time measured on this machine) and exit."""
+
+    def validate(self) -> None:
+        checks = [
+            ("k", self.k >= 1, "an integer >= 1"),
+            ("bound", self.bound > 0, "a positive number"),
+            ("n_envs", self.n_envs >= 1, "an integer >= 1"),
+            ("total_env_steps", self.total_env_steps >= 1, "an integer >= 1"),
+            ("eval_every", self.eval_every >= 1, "an integer >= 1"),
+            ("eval_episodes", self.eval_episodes >= 1, "an integer >= 1"),
+            ("updates_per_vector_step", self.updates_per_vector_step >= 0, "a number >= 0"),
+            (
+                "updates_per_transition",
+                self.updates_per_transition is None or self.updates_per_transition >= 0,
+                "a number >= 0 (or unset)",
+            ),
+            ("warmup_steps", self.warmup_steps >= 0, "an integer >= 0"),
+            ("probe_n", self.probe_n >= 1, "an integer >= 1"),
+            ("probe_delta", self.probe_delta > 0, "a positive number"),
+            ("eval_n_envs", self.eval_n_envs >= 1, "an integer >= 1"),
+            ("replay_capacity", self.replay_capacity >= 1, "an integer >= 1"),
+            ("reward_scale", self.reward_scale > 0, "a positive number"),
+            ("log_every", self.log_every >= 1, "an integer >= 1"),
+            ("threads", self.threads >= 0, "an integer >= 0 (0: torch's default)"),
+        ]
+        for name, ok, expected in checks:
+            if not ok:
+                raise PSSError(f"field '{name}' must be {expected}, got {getattr(self, name)!r}")
+        task_spec(self.task)
+        self.sac.validate()
+
+    @property
+    def gradient_steps_per_vector_step(self) -> float:
+        """SAC gradient steps owed per vector step of ``n_envs`` transitions, in either reading
+        of the update ratio (docs/learning.md)."""
+        if self.updates_per_transition is not None:
+            return self.updates_per_transition * self.n_envs
+        return self.updates_per_vector_step
+
+    @property
+    def gradient_steps_per_transition(self) -> float:
+        """The same rate per collected transition (what a robot's training block owes)."""
+        return self.gradient_steps_per_vector_step / self.n_envs
+
+    def resolved_dir(self) -> Path:
+        return (
+            Path(self.run_dir)
+            if self.run_dir is not None
+            else Path("runs") / f"{self.name}-s{self.seed}"
+        )
