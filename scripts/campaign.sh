@@ -1,25 +1,54 @@
 #!/usr/bin/env bash
-# The CPU-scale campaign (issue 9): fetch-main, fetch-basis and fetch-k with 3 seeds each (and
-# can-main when CAN=1), two runs at a time, then the report. Resumable: rerun the script and
-# finished runs are skipped, killed ones resume. After each sweep the small summaries under
-# docs/campaign/ are committed (checkpoints, replay and TensorBoard files stay out: .gitignore).
-#   scripts/campaign.sh            env: WORKERS (2), SEEDS ("0 1 2"), CAN (0)
+# The CPU-scale campaign through the resumable sweep: each sweep two runs at a time, each run's
+# small summaries (config.json, evals.csv, metrics.jsonl, spectra, figures; never replay or
+# checkpoints: docs/campaign/.gitignore) committed as soon as the run finishes, the report and
+# docs/campaign.md regenerated after every sweep. Kill it and rerun it: finished runs are
+# skipped, killed runs resume from their checkpoints.
+#   scripts/campaign.sh [SWEEP ...]     default: can-cpu fetch-main fetch-k fetch-basis fetch-timelimit
+#   env: WORKERS (2); FRESH="fetch-main ..." removes those sweep folders first (a rerun on new code)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 WORKERS=${WORKERS:-2}
-SEEDS=${SEEDS:-"0 1 2"}
-SWEEPS=(fetch-main fetch-basis fetch-k)
-[ "${CAN:-0}" = 1 ] && SWEEPS+=(can-main)
-commit() {
-  for _ in 1 2 3 4 5; do
-    git add docs/campaign && git commit -q -m "$1" -- docs/campaign && return 0
-    git diff --cached --quiet -- docs/campaign && return 0
-    sleep 5
+SWEEPS=("$@")
+[ ${#SWEEPS[@]} -eq 0 ] && SWEEPS=(can-cpu fetch-main fetch-k fetch-basis fetch-timelimit)
+
+commit() { # message, paths...: commit only these paths (other staged work is left alone)
+  local msg=$1
+  shift
+  for _ in 1 2 3 4 5 6 7 8; do
+    if git add -A -- "$@" 2>/dev/null; then
+      git diff --cached --quiet -- "$@" && return 0
+      git commit -q -m "$msg" -- "$@" 2>/dev/null && return 0
+    fi
+    sleep 7 # another git command holds the index lock
+  done
+  echo "campaign: could not commit $*" >&2
+}
+
+watch() { # sweep, pid: commit each run of the sweep as it finishes, while the sweep runs
+  local sw=$1 pid=$2 d run
+  local -A seen=()
+  while kill -0 "$pid" 2>/dev/null; do
+    sleep 60
+    for d in docs/campaign/"$sw"/*/done.json; do
+      [ -f "$d" ] || continue
+      run=$(dirname "$d")
+      [ -n "${seen[$run]:-}" ] && continue
+      seen[$run]=1
+      commit "Campaign $sw: $(basename "$run") finished" "$run" "docs/campaign/$sw/status.json" "docs/campaign/$sw/sweep.json"
+    done
   done
 }
+
+for sw in ${FRESH:-}; do
+  rm -rf "docs/campaign/$sw"
+  commit "Campaign: remove $sw's runs of an older code revision (rerun on the current code)" "docs/campaign/$sw"
+done
 for sw in "${SWEEPS[@]}"; do
-  # shellcheck disable=SC2086
-  .venv/bin/pss sweep "$sw" --seeds $SEEDS --workers "$WORKERS" --out "docs/campaign/$sw" --no-progress
-  .venv/bin/pss report docs/campaign --out docs/campaign/report > /dev/null || true
-  commit "Campaign: $sw summaries (seeds $SEEDS) and the regenerated report"
+  .venv/bin/pss sweep "$sw" --workers "$WORKERS" --out "docs/campaign/$sw" --no-progress &
+  pid=$!
+  watch "$sw" "$pid"
+  wait "$pid"
+  .venv/bin/python scripts/campaign_summary.py >/dev/null 2>&1 || true
+  commit "Campaign: $sw done; report and docs/campaign.md regenerated" docs/campaign docs/campaign.md
 done

@@ -121,12 +121,20 @@ def _error(msg: str) -> int:
 
 
 def _one_line(text: str) -> str:
-    """tyro's boxed parse error as one line: its message and, if any, its first suggestion."""
+    """tyro's parse error (a box on a terminal, plain rows elsewhere) as one line: its message
+    and, if any, its first suggestion."""
+    import re
+
+    text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", text)  # colours, when the console had them
     rows = [raw.strip().strip("│╭╮╰╯").strip() for raw in text.splitlines()]
     rows = [r for r in rows if r]
-    if rows and rows[0].startswith("─"):
-        rows = rows[1:]  # the box's title
-    body = [r for r in rows if not set(r) <= {"─"} and not r.startswith("For full helptext")]
+
+    def rule(r: str) -> bool:
+        return set(r) <= set("─-")
+
+    if rows and (rows[0].startswith("─") or (len(rows) > 1 and rule(rows[1]))):
+        rows = rows[1:]  # the title ("Value error"), a box's top edge or above a rule
+    body = [r for r in rows if not rule(r) and not r.startswith("For full helptext")]
     if not body:
         return "invalid arguments"
     msg = body[0]

@@ -27,7 +27,7 @@ class TaskSpec:
     default_arch: str = "lift"
     description: str = ""
     demo_mean_length: float | None = None
-    """Mean length of the RoboMimic MH demonstrations (SPEC section 3), when there is one."""
+    """Mean length of the RoboMimic MH demonstrations (docs/tasks.md), when there is one."""
     kwargs: dict[str, Any] = field(default_factory=dict)
 
 

@@ -441,3 +441,29 @@ def test_demo_smoke_prints_before_after_table(tmp_path, capsys):
     assert summary["before"]["episodes"] == 4 and summary["after"]["episodes"] == 4
     for fig in ("spectrum.png", "curve.png"):
         assert (tmp_path / "demo" / fig).exists()
+
+
+@pytest.mark.parametrize("rule", [False, True])
+def test_dsrls_time_limit_rule_stores_the_time_limit_as_a_terminal(rule, tmp_path):
+    """Training episodes on Fetch never end on success (DSRL's rule), so every episode ends at its
+    50-step limit, inside its 13th chunk of 4. By default that is a truncation (bootstrapped,
+    done = 0); with time_limit_terminal (DSRL's chunk wrapper + SB3) it is stored as done = 1."""
+    from pss.learning.learner import load_run_checkpoint
+    from pss.rl.replay import ReplayBuffer
+
+    cfg = tiny_fetch(
+        tmp_path / "r",
+        n_envs=1,
+        total_env_steps=150,
+        eval_at_start=False,
+        eval_every=10**6,
+        time_limit_terminal=rule,
+    )
+    run = train(cfg)
+    st = load_run_checkpoint(run / "checkpoints" / "latest.pt")
+    rb = ReplayBuffer(5000, 28, 8)
+    rb.load(run / "checkpoints" / st["replay_file"])
+    done = rb.done[: len(rb)].tolist()
+    ends = [12, 25, 38]  # the 13th chunk of each 50-step episode (12 x 4 + 2 steps)
+    assert len(done) == 39
+    assert [i for i, d in enumerate(done) if d] == (ends if rule else [])

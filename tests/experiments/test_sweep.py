@@ -37,6 +37,11 @@ def test_named_sweeps_list_the_papers_experiments():
             # at least 10 evaluations after the first, so the curve metrics mean something
             assert cfg.total_env_steps // cfg.eval_every >= 10, rid
             assert cfg.seed == seed and cfg.eval_base
+    for rid, _, _, cfg in SWEEPS["can-cpu"].configs():  # the Can sweep sized for this CPU
+        assert cfg.total_env_steps // cfg.eval_every >= 8 and cfg.eval_episodes >= 50, rid
+    assert sweep("fetch-main").seeds == tuple(range(10))
+    assert sweep("fetch-k").seeds == sweep("fetch-basis").seeds == tuple(range(5))
+    assert all(cfg.time_limit_terminal for *_, cfg in SWEEPS["fetch-timelimit"].configs())
     ids = [rid for rid, *_ in sweep("fetch-main").configs((0, 1, 2))]
     assert ids == [
         "full-s0",
@@ -173,6 +178,78 @@ def test_a_killed_sweep_resumes_without_redoing_finished_runs(tmp_path):
     # a third run of the command has nothing left to do
     again = run_sweep(SweepArgs("fetch-smoke", workers=1, out=out, progress=False))
     assert again["pss-top-k8-s0"]["attempts"] == 2
+
+
+def _processes_mentioning(text: str) -> list[int]:
+    """Live processes whose command line holds ``text`` (runs and their env workers)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().split(") ")[-1][:1]
+        except OSError:
+            continue
+        if text in cmd and state != "Z":
+            pids.append(int(d.name))
+    return pids
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_background_sweep_killed_with_9_leaves_no_orphan_and_no_duplicate_row(tmp_path):
+    """Started as `&` starts it (SIGINT ignored, inherited by its children), then kill -9: the
+    runs must die with it (not keep writing while a rerun starts), and the rerun must not repeat
+    an evaluation row."""
+    out = tmp_path / "bg"
+    cmd = [
+        sys.executable,
+        "-m",
+        "pss.cli",
+        "sweep",
+        "fetch-smoke",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+
+    def like_a_background_job():  # what a non-interactive shell does for `cmd &`
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGQUIT, signal.SIG_IGN)
+
+    p = subprocess.Popen(
+        cmd,
+        cwd=tmp_path,
+        preexec_fn=like_a_background_job,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.time() + 240
+    while time.time() < deadline:  # kill once both runs are training past their first checkpoint
+        ready = [
+            (out / rid / "checkpoints" / "latest.pt").exists()
+            and not (out / rid / "done.json").exists()
+            for rid in ("full-s0", "pss-top-k8-s0")
+        ]
+        if all(ready):
+            break
+        if p.poll() is not None:
+            pytest.fail("the sweep finished before it could be killed")
+        time.sleep(0.05)
+    assert len(_processes_mentioning(str(out))) >= 2  # the runs (and their env workers)
+    p.send_signal(signal.SIGKILL)  # only the sweep: its runs are in their own sessions
+    p.wait()
+    deadline = time.time() + 30
+    while _processes_mentioning(str(out)) and time.time() < deadline:
+        time.sleep(0.2)
+    assert _processes_mentioning(str(out)) == []  # nothing left running
+    final = run_sweep(SweepArgs("fetch-smoke", workers=2, out=out, progress=False))
+    assert {k: v["state"] for k, v in final.items()} == {"full-s0": "done", "pss-top-k8-s0": "done"}
+    for rid in final:
+        steps = _evals(out / rid / "evals.csv")
+        assert len(steps) == len(set(steps)) == 3, (rid, steps)
 
 
 def test_identical_runs_are_reused_from_a_sibling_sweep(tmp_path, monkeypatch):

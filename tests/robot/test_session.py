@@ -293,3 +293,32 @@ def test_robomimic_lift_runs_on_the_simulated_robot(tmp_path):
     res = s.run()
     assert res["episodes"] == 2 and len(s.learner.replay) == 2 * 3  # 12 waypoints = 3 blocks of 4
     assert s.robot.spec.obs_dim == 19 and np.all(np.abs(s.learner.replay.action[:6].numpy()) <= 1.5)
+
+
+def test_a_session_stores_the_runners_reward_formula_with_the_presets_scale(tmp_path, monkeypatch):
+    """One reward formula for both loops: a block's stored reward is
+    reward_scale * (raw + reward_offset * waypoints), raw = waypoints for a success's last
+    block, 0 otherwise -- what the runner stores for the same raw rewards."""
+    import dataclasses
+
+    from pss.learning import presets
+    from pss.learning.rewards import shaped_reward
+
+    scaled = dataclasses.replace(
+        presets.fetch_preset("diffusion", "pss"), reward_scale=0.5, reward_offset=-0.25
+    )
+    monkeypatch.setitem(presets.PRESETS, "scaled-fetch", ("test", lambda: scaled))
+    s = build_training_session(args(tmp_path, preset="scaled-fetch", episodes=5))
+    s.run()
+    ev = phases(tmp_path / "s")
+    rb, i = s.learner.replay, 0
+    for lab in (e for e in ev if e["phase"] == "LABEL"):
+        n = lab["blocks"]
+        for j in range(n):
+            last = j == n - 1
+            raw = 4.0 if (last and lab["outcome"] == "success") else 0.0
+            expected = float(shaped_reward(scaled, raw, 4))
+            assert expected == 0.5 * (raw - 0.25 * 4)  # the formula, written out
+            assert float(rb.reward[i + j]) == pytest.approx(expected)
+        i += n
+    assert i == len(rb) and -0.5 in {float(x) for x in rb.reward[:i]}  # scaled: not -1

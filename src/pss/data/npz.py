@@ -111,32 +111,33 @@ class Trajectories:
 
 def load_npz(path: str | Path) -> Trajectories:
     """Read a DPPO ``train.npz``/``val.npz``; one clear error per missing key."""
+    from pss.errors import PSSError
+    from pss.utils.common import load_npz as read_arrays
+
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"dataset file '{path}' does not exist")
     try:
-        f = np.load(path, allow_pickle=False)
-    except Exception as e:
-        raise DatasetError(f"'{path}' is not a readable .npz file: {e}") from e
-    with f:
-        missing = [k for k in REQUIRED if k not in f.files]
-        if missing:
-            raise DatasetError(
-                f"'{path}' lacks key(s) {missing}; DPPO's layout has states, actions, rewards, "
-                f"terminals, traj_lengths (found {sorted(f.files)})"
-            )
+        f = read_arrays(path, "dataset file")
+    except PSSError as e:
+        raise DatasetError(str(e)) from None
+    missing = [k for k in REQUIRED if k not in f]
+    if missing:
+        raise DatasetError(
+            f"'{path}' lacks key(s) {missing}; DPPO's layout has states, actions, rewards, "
+            f"terminals, traj_lengths (found {sorted(f)})"
+        )
+    try:
         states = np.asarray(f["states"], dtype=np.float32)
         actions = np.asarray(f["actions"], dtype=np.float32)
         n = states.shape[0]
         rewards = (
-            np.asarray(f["rewards"], dtype=np.float32)
-            if "rewards" in f.files
-            else np.zeros(n, np.float32)
+            np.asarray(f["rewards"], np.float32) if "rewards" in f else np.zeros(n, np.float32)
         )
-        terminals = (
-            np.asarray(f["terminals"], dtype=bool) if "terminals" in f.files else np.zeros(n, bool)
-        )
+        terminals = np.asarray(f["terminals"], bool) if "terminals" in f else np.zeros(n, bool)
         lengths = np.asarray(f["traj_lengths"], dtype=np.int64).reshape(-1)
+    except (ValueError, TypeError, IndexError) as e:
+        raise DatasetError(f"'{path}' holds arrays of the wrong type or shape ({e})") from None
     for name, arr in (("states", states), ("actions", actions)):
         if not np.all(np.isfinite(arr)):
             raise DatasetError(f"'{path}': field '{name}' contains NaN or inf")
@@ -206,6 +207,19 @@ class Dataset:
         return self.train.action_dim
 
 
+def _looks_minmax_normalized(a: np.ndarray, tol: float = 1e-3) -> bool:
+    """True when every non-constant column of ``a [N, d]`` has min -1 and max +1 (to ``tol``):
+    the signature of min/max-normalized data, which raw states or actions practically never
+    have in every dimension at once."""
+    if a.ndim != 2 or a.shape[0] < 2:
+        return False
+    lo, hi = a.min(0), a.max(0)
+    varying = hi - lo > tol
+    if not varying.any():
+        return False
+    return bool(np.all(np.abs(lo[varying] + 1) <= tol) and np.all(np.abs(hi[varying] - 1) <= tol))
+
+
 def load_dataset(directory: str | Path, val_split: float = 0.1, seed: int = 0) -> Dataset:
     """Load ``DIR/train.npz`` (+ ``val.npz``, ``normalization.npz`` when present), normalized.
 
@@ -244,6 +258,14 @@ def load_dataset(directory: str | Path, val_split: float = 0.1, seed: int = 0) -
                 )
     else:
         parts = [train] + ([val] if val is not None else [])
+        for name, arr in (("states", train.states), ("actions", train.actions)):
+            if _looks_minmax_normalized(arr):
+                raise DatasetError(
+                    f"'{d / 'train.npz'}': every dimension of '{name}' spans exactly [-1, 1], as "
+                    "DPPO's normalized arrays do, but normalization.npz is missing; add the "
+                    "normalization.npz they were normalized with (normalizing them again would "
+                    "train on the wrong scale), or pass raw data"
+                )
         norm = Normalization.from_data(
             np.concatenate([p.states for p in parts]), np.concatenate([p.actions for p in parts])
         )

@@ -71,63 +71,73 @@ def convert_robomimic(cfg: ConvertConfig) -> dict:
         f = h5py.File(path, "r")
     except OSError as e:
         raise DatasetError(f"'{path}' is not a readable HDF5 file: {e}") from e
-    with f:
-        if "data" not in f:
-            raise DatasetError(f"'{path}' has no 'data' group: not a robomimic dataset")
-        env_args = f["data"].attrs.get("env_args")
-        if env_args is not None:
-            try:
-                env_name = json.loads(env_args).get("env_name")
-            except (json.JSONDecodeError, AttributeError):
-                env_name = None
-            if env_name and env_name != spec.sim_name:
+    try:
+        with f:
+            if "data" not in f:
+                raise DatasetError(f"'{path}' has no 'data' group: not a robomimic dataset")
+            env_args = f["data"].attrs.get("env_args")
+            if env_args is not None:
+                try:
+                    env_name = json.loads(env_args).get("env_name")
+                except (json.JSONDecodeError, AttributeError):
+                    env_name = None
+                if env_name and env_name != spec.sim_name:
+                    raise DatasetError(
+                        f"'{path}' was recorded in env '{env_name}', but task '{spec.name}' is '{spec.sim_name}'"
+                    )
+            demos = sorted(f["data"].keys(), key=_demo_index)
+            if cfg.max_episodes > 0:
+                demos = demos[: cfg.max_episodes]
+            if not demos:
+                raise DatasetError(f"'{path}' holds no demonstrations under 'data/'")
+            missing = []
+            for d in demos:
+                g = f["data"][d]
+                for k in OBS_KEYS:
+                    if f"obs/{k}" not in g:
+                        missing.append(f"data/{d}/obs/{k}")
+                if "actions" not in g:
+                    missing.append(f"data/{d}/actions")
+            if missing:
+                more = f" (and {len(missing) - 5} more)" if len(missing) > 5 else ""
                 raise DatasetError(
-                    f"'{path}' was recorded in env '{env_name}', but task '{spec.name}' is '{spec.sim_name}'"
+                    f"'{path}' lacks required dataset(s): {', '.join(missing[:5])}{more}"
                 )
-        demos = sorted(f["data"].keys(), key=_demo_index)
-        if cfg.max_episodes > 0:
-            demos = demos[: cfg.max_episodes]
-        if not demos:
-            raise DatasetError(f"'{path}' holds no demonstrations under 'data/'")
-        missing = []
-        for d in demos:
-            g = f["data"][d]
-            for k in OBS_KEYS:
-                if f"obs/{k}" not in g:
-                    missing.append(f"data/{d}/obs/{k}")
-            if "actions" not in g:
-                missing.append(f"data/{d}/actions")
-        if missing:
-            more = f" (and {len(missing) - 5} more)" if len(missing) > 5 else ""
-            raise DatasetError(
-                f"'{path}' lacks required dataset(s): {', '.join(missing[:5])}{more}"
-            )
-        eps = []
-        for d in demos:
-            g = f["data"][d]
-            obs = np.concatenate(
-                [
-                    np.asarray(g[f"obs/{k}"], np.float64).reshape(len(g["actions"]), -1)
-                    for k in OBS_KEYS
-                ],
-                axis=1,
-            )
-            act = np.asarray(g["actions"], np.float64)
-            if obs.shape[0] != act.shape[0]:
-                raise DatasetError(
-                    f"'{path}': data/{d} has {obs.shape[0]} observations but {act.shape[0]} actions"
+            eps = []
+            for d in demos:
+                g = f["data"][d]
+                obs = np.concatenate(
+                    [
+                        np.asarray(g[f"obs/{k}"], np.float64).reshape(len(g["actions"]), -1)
+                        for k in OBS_KEYS
+                    ],
+                    axis=1,
                 )
-            rew = (
-                np.asarray(g["rewards"], np.float32)
-                if "rewards" in g
-                else np.zeros(len(act), np.float32)
-            )
-            eps.append((d, obs, act, rew))
-        valid = None
-        if cfg.use_mask and "mask" in f and "valid" in f["mask"]:
-            valid = {
-                x.decode() if isinstance(x, bytes) else str(x) for x in np.asarray(f["mask/valid"])
-            }
+                act = np.asarray(g["actions"], np.float64)
+                if obs.shape[0] != act.shape[0]:
+                    raise DatasetError(
+                        f"'{path}': data/{d} has {obs.shape[0]} observations but {act.shape[0]} actions"
+                    )
+                rew = (
+                    np.asarray(g["rewards"], np.float32)
+                    if "rewards" in g
+                    else np.zeros(len(act), np.float32)
+                )
+                eps.append((d, obs, act, rew))
+            valid = None
+            if cfg.use_mask and "mask" in f and "valid" in f["mask"]:
+                valid = {
+                    x.decode() if isinstance(x, bytes) else str(x)
+                    for x in np.asarray(f["mask/valid"])
+                }
+    except DatasetError:
+        raise
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as e:
+        # h5py reports a damaged file as any of these, at whichever read hits the damage
+        raise DatasetError(
+            f"'{path}' is damaged ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); "
+            "expected a complete robomimic HDF5 file"
+        ) from None
     obs_dim, act_dim = eps[0][1].shape[1], eps[0][2].shape[1]
     if (obs_dim, act_dim) != (spec.obs_dim, spec.action_dim):
         raise DatasetError(
@@ -158,6 +168,8 @@ def convert_robomimic(cfg: ConvertConfig) -> dict:
     else:
         tr, va = np.arange(len(eps)), np.zeros(0, np.int64)
     out = Path(cfg.out)
+    if out.exists() and not out.is_dir():
+        raise DatasetError(f"field 'out': '{out}' is a file; expected a folder")
     out.mkdir(parents=True, exist_ok=True)
     save_npz(out / "train.npz", normed.select(tr))
     files = ["train.npz", "normalization.npz"]

@@ -1,13 +1,13 @@
 """RoboMimic Lift / Can / Square on robosuite 1.5.2 (MuJoCo < 3.4), low-dim observations.
 
-Settings of the RoboMimic MH datasets (SPEC section 3): Panda, OSC_POSE delta control (outputs
+Settings of the RoboMimic MH datasets (docs/tasks.md): Panda, OSC_POSE delta control (outputs
 +/-0.05 m and +/-0.5 rad, kp 150; robosuite's ``BASIC`` composite controller), control_freq 20,
 gripper command last (+1 closes). Observation in RoboMimic's order::
 
     robot0_eef_pos (3) | robot0_eef_quat (4, xyzw) | robot0_gripper_qpos (2) | object (10 / 14)
 
 The observation is robosuite 1.4.1's, the version that wrote the RoboMimic MH ``low_dim_v141``
-files DPPO's checkpoints were trained on (SPEC section 3; each entry was checked against both
+files DPPO's checkpoints were trained on (docs/observations.md; each entry was checked against both
 versions' source, README "Observations"):
 
 - ``object`` is assembled from the named keys in 1.4.1's order (object pose first, then the

@@ -20,6 +20,7 @@ from pss.generators.policy import MLPGenerator
 from pss.rl.replay import Batch
 from pss.rl.sac import SAC
 from pss.tasks import task_spec
+from pss.utils.common import derive_seed
 
 
 @dataclass(frozen=True)
@@ -60,8 +61,8 @@ def scheduled_evaluations(total: int, every: int, first: int) -> int:
 
 
 def _time_updates(cfg, act_dim: int, obs_dim: int, device: torch.device, n: int = 3) -> float:
-    sac = SAC(obs_dim, act_dim, cfg.bound, cfg.sac, device, seed=12345)
-    g = torch.Generator(device="cpu").manual_seed(0)
+    sac = SAC(obs_dim, act_dim, cfg.bound, cfg.sac, device, seed=derive_seed(0, "cost-sac"))
+    g = torch.Generator(device="cpu").manual_seed(derive_seed(0, "cost-batches"))
     B = cfg.sac.batch_size
 
     def batch() -> Batch:

@@ -20,7 +20,7 @@ from pss.experiments.evaluate import evaluate, evaluate_run, generator_policy
 from pss.experiments.runner import train
 from pss.learning.build import load_base
 from pss.learning.presets import fetch_preset
-from pss.utils.common import resolve_device, write_json
+from pss.utils.common import derive_seed, resolve_device, write_json
 from pss.utils.figures import plot_curves
 
 
@@ -59,14 +59,15 @@ def run_demo(cfg: DemoConfig) -> dict:
     print(
         f"[1/4] frozen {cfg.family} base {ck.name}: {cfg.eval_episodes} episodes with prior noise"
     )
+    episodes_seed = derive_seed(cfg.seed, "demo-episodes")  # the same starts before and after
     before = evaluate(
         tc.task,
-        generator_policy(gen, cfg.seed + 1),  # SEED-TODO
+        generator_policy(gen, derive_seed(cfg.seed, "demo-base-policy")),
         gen.horizon,
         gen.normalization,
         cfg.eval_episodes,
         4,
-        seed=cfg.seed + 424242,  # SEED-TODO
+        seed=episodes_seed,
         progress=cfg.progress,
     )
     print(
@@ -78,9 +79,9 @@ def run_demo(cfg: DemoConfig) -> dict:
         out,
         cfg.eval_episodes,
         4,
-        seed=cfg.seed + 424242,
+        seed=episodes_seed,
         device=cfg.device,
-        progress=cfg.progress,  # SEED-TODO
+        progress=cfg.progress,
     )
     plot_curves(
         {f"{cfg.mode.upper()} k={tc.k}" if cfg.mode == "pss" else "full latent": out / "evals.csv"},

@@ -1,4 +1,4 @@
-"""Evaluation of a chunk policy over a fixed number of episodes (SPEC section 5).
+"""Evaluation of a chunk policy over a fixed number of episodes (docs/protocol.md).
 
 Episodes are split evenly over the vector workers before the run starts (worker ``i`` runs its
 quota and its later results are ignored), so the estimate is not biased towards short episodes,

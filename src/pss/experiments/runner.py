@@ -102,6 +102,9 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write) -> Path:
     if extra is not None:
         saved = extra["schedule"]
         schedule.update({"resets": saved.get("segment", 0)}, **saved)
+        if c.env_steps >= cfg.total_env_steps and c.env_steps < schedule["next_eval"]:
+            learner.close()
+            return out  # a finished run: nothing to redo, nothing to log
         learner.write("resume", {"time/resumed_at_env_steps": c.env_steps})
 
     venv = make_vector_env(
@@ -175,8 +178,14 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write) -> Path:
 
         t_start = time.time() - schedule["wall"]
         last_eval = float("nan")
-        ep_success: list[float] = []
-        next_log = c.env_steps + cfg.log_every
+        # episodes ended since the last train/* line (kept in the checkpoint, like the learner's
+        # metric sums, so a resumed run logs the same lines)
+        ep_success: list[float] = list(schedule.get("ep_success", []))
+
+        def next_log_after(steps: int) -> int:  # log lines on a fixed grid of env steps
+            return (steps // cfg.log_every + 1) * cfg.log_every
+
+        next_log = next_log_after(c.env_steps)
         obs = reset_workers()
         if extra is None:  # once per run: a resume must not draw from the restored streams
             if (out / "base_eval.json").exists():
@@ -233,6 +242,7 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write) -> Path:
                 schedule["segment"] += 1
                 schedule["resets"] += 1
                 schedule["wall"] = wall
+                schedule["ep_success"] = ep_success
                 learner.checkpoint({"schedule": schedule})
                 dirty = False
                 # cut the episodes in flight: the resumed run restarts from exactly here
@@ -261,7 +271,7 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write) -> Path:
             bar.update(int(steps.sum()))
             learner.update()
             if c.env_steps >= next_log:
-                next_log += cfg.log_every
+                next_log = next_log_after(c.env_steps)
                 wall = time.time() - t_start
                 vals = learner.train_metrics()
                 if ep_success:
@@ -283,6 +293,7 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write) -> Path:
             # from here with freshly reseeded workers
             schedule["resets"] += 1
             schedule["wall"] = time.time() - t_start
+            schedule["ep_success"] = ep_success
             learner.checkpoint({"schedule": schedule})
     finally:
         if bar is not None:

@@ -63,9 +63,9 @@ class SweepArgs:
     """Run a named sweep (preset x seeds x overrides) locally or on a Ray cluster; resumable."""
 
     name: tyro.conf.Positional[str]
-    """Sweep name: paper-main, paper-basis, paper-k, fetch-main, fetch-basis, fetch-k, can-main, fetch-smoke."""
+    """Sweep name: paper-main, paper-basis, paper-k, fetch-main, fetch-basis, fetch-k, fetch-timelimit, can-main, can-cpu, fetch-smoke."""
     seeds: tuple[int, ...] | None = None
-    """Seeds to run (default: the sweep's own, e.g. 0 1 2 for the CPU sweeps)."""
+    """Seeds to run (default: the sweep's own, e.g. 0-9 for fetch-main, 0-4 for fetch-k)."""
     workers: int | None = None
     """Runs at once in the local pool (default: one per CPU core)."""
     ray_address: str | None = None
@@ -230,15 +230,47 @@ def _last_line(path: Path) -> str:
     return (errs or lines or ["(no output)"])[-1].strip()[:300]
 
 
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
-    """Linux: the run gets SIGINT when the sweep process dies, however it dies, so a killed
-    sweep leaves no orphan run writing into the folder while a rerun starts."""
-    try:
-        import ctypes
+def _child_setup(parent: int):
+    """What a run's process does before it starts (Linux): it gets SIGTERM when the sweep
+    process dies, however it dies (``PR_SET_PDEATHSIG``), so a killed sweep leaves no orphan run
+    writing into the folder while a rerun starts. SIGINT and SIGTERM get their default
+    dispositions first: a sweep started in the background (``&``, ``nohup``, a script) inherits
+    SIGINT as ignored, Python keeps an ignored SIGINT ignored, and neither the death signal nor
+    the sweep's Ctrl-C forwarding would reach the run."""
 
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGINT)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+    def setup() -> None:  # pragma: no cover - runs in the child between fork and exec
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        try:
+            import ctypes
+
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+        if os.getppid() != parent:  # the sweep died before the death signal was armed
+            os._exit(1)
+
+    return setup
+
+
+def _watch_parent() -> None:
+    """In a run: stop like a Ctrl-C (SIGTERM -> KeyboardInterrupt, envs closed) when the sweep
+    that started it goes away: by the death signal on Linux, by polling the parent elsewhere."""
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+    parent = os.getppid()
+
+    def poll() -> None:
+        while True:
+            time.sleep(2.0)
+            if os.getppid() != parent:
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+
+    threading.Thread(target=poll, name="pss-parent-watch", daemon=True).start()
 
 
 def _local_pool(out: Path, todo: list[str], board: _Board, workers: int, bar) -> None:
@@ -260,7 +292,7 @@ def _local_pool(out: Path, todo: list[str], board: _Board, workers: int, bar) ->
                 stderr=subprocess.STDOUT,
                 env=env,
                 start_new_session=True,  # Ctrl-C reaches the sweep; it forwards it
-                preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+                preexec_fn=_child_setup(os.getpid()) if sys.platform.startswith("linux") else None,
             )
             procs[rid] = p
             rc = p.wait()
@@ -438,6 +470,7 @@ def main(argv: list[str] | None = None) -> int:
     if len(argv) != 2:
         print("usage: python -m pss.experiments.sweep SWEEP_DIR RUN_ID", file=sys.stderr)
         return 2
+    _watch_parent()
     try:
         done = run_one(Path(argv[0]), argv[1])
     except PSSError as e:
@@ -448,10 +481,6 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     print(json.dumps(done))
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
 
 
 def run_sweep_command(args: SweepArgs) -> int:
@@ -466,3 +495,7 @@ def run_sweep_command(args: SweepArgs) -> int:
         )
         return 1
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,7 +1,7 @@
 """Named sweeps as code, like the presets: which runs make up each experiment of the paper.
 
 A sweep is a list of :class:`SweepRun` entries (a preset plus field overrides) crossed with
-seeds. ``paper-*`` sweeps are the paper's experiments at its own scale (SPEC sections 4-6);
+seeds. ``paper-*`` sweeps are the paper's experiments at its own scale (docs/presets.md);
 ``fetch-*`` and ``can-main`` are the same designs at a stated CPU scale; ``fetch-smoke`` is a
 seconds-long sweep for tests and for trying the machinery.
 
@@ -9,8 +9,11 @@ CPU scale (``fetch-*``): the built-in Fetch pick-and-place diffusion base, prese
 ``diffusion-fetch-pick-place-*`` (256 x 3 LayerNorm + Tanh, 8 gradient steps per vector step,
 4 envs), 30k env steps per run with a 100-episode evaluation every 3k (11 points per curve, so
 the final-five window, stable-80 and late-training spread mean something), plus the frozen base
-on the first evaluation's episodes. ``can-main``: presets ``diffusion-can-{pss,full}-cpu``
-(150k env steps) with a 100-episode evaluation every 15k (11 points).
+on the first evaluation's episodes; ``fetch-main`` runs 10 seeds, ``fetch-basis`` and ``fetch-k``
+5. ``fetch-timelimit`` is ``fetch-main`` with DSRL's time-limit rule. ``can-main``: presets
+``diffusion-can-{pss,full}-cpu`` (150k env steps) with a 100-episode evaluation every 15k (11
+points); ``can-cpu`` the same pair sized to finish in about 3 hours here (48k env steps, 9
+evaluations of 50 episodes, 300 warm-up vector steps).
 """
 
 from __future__ import annotations
@@ -112,6 +115,16 @@ _FETCH = {
     "eval_base": True,
 }
 _FETCH_PSS = "diffusion-fetch-pick-place-pss"
+_CAN_CPU = {
+    "total_env_steps": 48_000,
+    "eval_every": 6_000,
+    "eval_episodes": 50,
+    "eval_base": True,
+    "warmup_steps": 300,
+}
+"""Can at a size whose 6 runs finish in about 3 hours on 2 cores (``--estimate-only``): 48k env
+steps, 9 evaluations of 50 episodes, and the Fetch preset's 300 warm-up vector steps (the CPU
+preset's 1,500 would spend half the budget on prior noise)."""
 
 
 def _paper_main() -> Sweep:
@@ -155,7 +168,7 @@ def _registry() -> dict[str, Sweep]:
                 SweepRun("pss-top-k8", _FETCH_PSS, _FETCH, label="PSS"),
             ),
             "main",
-            seeds=(0, 1, 2),
+            seeds=tuple(range(10)),
             scale="cpu",
         ),
         Sweep(
@@ -166,7 +179,7 @@ def _registry() -> dict[str, Sweep]:
                 for b in ("top", "random", "least")
             ),
             "basis",
-            seeds=(0, 1, 2),
+            seeds=tuple(range(5)),
             scale="cpu",
         ),
         Sweep(
@@ -177,7 +190,7 @@ def _registry() -> dict[str, Sweep]:
                 for k in (2, 4, 8, 16)
             ),
             "k",
-            seeds=(0, 1, 2),
+            seeds=tuple(range(5)),
             scale="cpu",
         ),
         Sweep(
@@ -191,6 +204,43 @@ def _registry() -> dict[str, Sweep]:
                     label="PSS" if m == "pss" else "full latent",
                 )
                 for m in ("full", "pss")
+            ),
+            "main",
+            seeds=(0, 1, 2),
+            scale="cpu",
+        ),
+        Sweep(
+            "can-cpu",
+            "CPU scale: full latent vs PSS k = 8 on the shipped Can diffusion base (48k env steps, 9 evaluations of 50 episodes)",
+            tuple(
+                SweepRun(
+                    m,
+                    f"diffusion-can-{m}-cpu",
+                    _CAN_CPU,
+                    label="PSS" if m == "pss" else "full latent",
+                )
+                for m in ("full", "pss")
+            ),
+            "main",
+            seeds=(0, 1, 2),
+            scale="cpu",
+        ),
+        Sweep(
+            "fetch-timelimit",
+            "CPU scale: fetch-main with DSRL's time-limit rule (a time limit stored as a terminal)",
+            (
+                SweepRun(
+                    "full-tlt",
+                    "diffusion-fetch-pick-place-full",
+                    {**_FETCH, "time_limit_terminal": True},
+                    label="full latent (DSRL time limit)",
+                ),
+                SweepRun(
+                    "pss-top-k8-tlt",
+                    _FETCH_PSS,
+                    {**_FETCH, "time_limit_terminal": True},
+                    label="PSS (DSRL time limit)",
+                ),
             ),
             "main",
             seeds=(0, 1, 2),

@@ -1,6 +1,6 @@
 """Typed configuration of a generator: backbone shape and sampler. Defaults are the paper's.
 
-Architectures of SPEC section 2 / paper Table I:
+Architectures of the paper's Table I (docs/design.md):
 
 | task   | td | mlp_dims | cond_mlp   | DDPM T |
 |--------|----|----------|------------|--------|

@@ -44,6 +44,7 @@ from pss.generators.policy import MLPGenerator
 from pss.utils.checkpoint import atomic_torch_save, safe_torch_load
 from pss.utils.common import (
     JsonlLog,
+    derive_seed,
     git_revision,
     progress_bar,
     read_json,
@@ -235,8 +236,10 @@ def pretrain(cfg: PretrainConfig) -> Path:
             f"dataset '{cfg.data}' has no trajectory of at least horizon={cfg.horizon} steps"
         )
 
-    torch.manual_seed(cfg.seed)
-    model: MLPGenerator = make_generator(gcfg, device=device)
+    # initial weights from the run's seed, without seeding torch's global stream
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        torch.manual_seed(derive_seed(cfg.seed, "pretrain-init"))
+        model: MLPGenerator = make_generator(gcfg, device=device)
     net = model.network.train()
     ema = _EMA(net, cfg.ema_decay)
     ema_gen = make_generator(gcfg, normalization=ds.normalization, device=device)
@@ -265,9 +268,8 @@ def pretrain(cfg: PretrainConfig) -> Path:
         if n_val
         else None
     )
-    val_noise = torch.randn(
-        n_val, gcfg.backbone.noise_dim, generator=torch.Generator().manual_seed(cfg.seed + 7)
-    ).to(device)
+    g = torch.Generator().manual_seed(derive_seed(cfg.seed, "pretrain-val-noise"))
+    val_noise = torch.randn(n_val, gcfg.backbone.noise_dim, generator=g).to(device)
 
     log = JsonlLog(out / "metrics.jsonl")
     log.truncate("epoch", start_epoch)
@@ -319,8 +321,10 @@ def pretrain(cfg: PretrainConfig) -> Path:
     steps_at_t0 = step
     try:
         for epoch in range(start_epoch, cfg.epochs):
-            gen_cpu = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)
-            gen_dev = torch.Generator(device=device).manual_seed(cfg.seed * 1_000_003 + epoch + 1)
+            gen_cpu = torch.Generator().manual_seed(derive_seed(cfg.seed, "pretrain-order", epoch))
+            gen_dev = torch.Generator(device=device).manual_seed(
+                derive_seed(cfg.seed, "pretrain-noise", epoch)
+            )
             perm = torch.randperm(len(train), generator=gen_cpu).to(device)
             loss_sum = 0.0
             for b in range(steps_per_epoch):

@@ -313,6 +313,10 @@ class Learner:
                 "latent_rng": self.latent.rng.get_state(),
                 "replay_file": self._replay_file,
                 "logs": {name: log.lines for name, log in self.logs.items()},
+                # the metrics gathered since the last train/* line, so the next line after a
+                # resume averages the same updates as it would have without the kill
+                "metric_sums": dict(self._sums),
+                "metric_updates": self._n_updates_logged,
                 "extra": extra or {},
             },
             self.checkpoint_path,
@@ -345,6 +349,8 @@ class Learner:
         replay_file = st.get("replay_file", "replay.npz")
         self.replay.load(self.run_dir / "checkpoints" / replay_file)
         self._seq = int(st.get("seq", 0))
+        self._sums = {k: float(v) for k, v in (st.get("metric_sums") or {}).items()}
+        self._n_updates_logged = int(st.get("metric_updates", 0))
         self._replay_file, self._replay_saved_at = replay_file, self.counters.transitions
         logs = st.get("logs")
         if logs is None:  # a version-2 checkpoint: cut metrics by env steps, as it did

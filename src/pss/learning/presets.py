@@ -1,7 +1,7 @@
 """Named training presets: every task x {diffusion, flow} x {full, pss} at the paper's settings,
 and a CPU-scale variant of each (suffix ``-cpu``).
 
-Paper settings (SPEC sections 4-5): 4 training envs; SAC lr 3e-4 (actor, critics, temperature),
+Paper settings (docs/presets.md): 4 training envs; SAC lr 3e-4 (actor, critics, temperature),
 batch 256, tau 0.005; gamma 0.99 (Square 0.999); the paper's "updates per transition" 30 (Lift) /
 20 (others) as DSRL ran them: gradient steps per *vector* step of 4 envs (DSRL's ``utd``; 7.5 / 5
 per collected transition; ``--updates-per-transition`` gives the literal reading, 4x the updates);

@@ -53,21 +53,15 @@ class RunLock:
 
         self.path = Path(run_dir) / ".lock"
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "a+")
+        self._f = open(self.path, "a")  # never written: a refused command changes nothing
         try:
             fcntl.flock(self._f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
-            self._f.seek(0)
-            holder = self._f.read().strip() or "?"
             self._f.close()
             raise PSSError(
-                f"run folder '{run_dir}' is in use by another process (pid {holder}); wait for it "
-                "to finish or stop it before rerunning"
+                f"run folder '{run_dir}' is in use by another process; wait for it to finish or "
+                "stop it before rerunning"
             ) from None
-        self._f.seek(0)
-        self._f.truncate()
-        self._f.write(str(os.getpid()))
-        self._f.flush()
 
     def release(self) -> None:
         if not self._f.closed:

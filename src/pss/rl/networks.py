@@ -153,7 +153,7 @@ class SquashedGaussianActor(nn.Module):
         the tanh Jacobian), as in SB3 and so DSRL: the action is rescaled to the bound only
         afterwards. Adding the scale's Jacobian ``a log(bound)`` would move "target entropy 0" by
         ``a log(bound)`` nats, 11.4 for full latent (a = 28) but 3.2 for PSS (a = 8) at bound 1.5,
-        and tilt the comparison (SPEC section 4).
+        and tilt the comparison (docs/learning.md).
 
         ``eps`` (standard normal, ``[B, a]``) may be drawn by the caller: the learner draws all of
         an update call's noise at once, which keeps the compiled update free of RNG state.

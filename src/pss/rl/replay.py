@@ -75,11 +75,12 @@ class ReplayBuffer:
 
     # io ---------------------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp.npz")
+        """The filled part as an ``.npz`` (written aside, then renamed into place)."""
+        from pss.utils.common import save_npz
+
         n = self.size
-        np.savez(
-            tmp,
+        save_npz(
+            path,
             obs=self.obs[:n].cpu().numpy(),
             action=self.action[:n].cpu().numpy(),
             reward=self.reward[:n].cpu().numpy(),
@@ -89,17 +90,35 @@ class ReplayBuffer:
             size=n,
             capacity=self.capacity,
         )
-        tmp.replace(path)
 
     def load(self, path: str | Path) -> None:
-        with np.load(path) as f:
-            if (
-                int(f["capacity"]) != self.capacity
-                or f["obs"].shape[1:] != tuple(self.obs.shape[1:])
-                or f["action"].shape[1:] != tuple(self.action.shape[1:])
-            ):
-                raise PSSError(f"replay file '{path}' does not match this run's buffer shape")
-            n = int(f["size"])
-            for name in ("obs", "action", "reward", "next_obs", "done"):
-                getattr(self, name)[:n] = torch.as_tensor(f[name], device=self.device)
-            self.ptr, self.size = int(f["ptr"]), n
+        """Read a file :meth:`save` wrote (``allow_pickle=False``); a damaged file, or one of
+        another buffer shape, is one :class:`PSSError` line."""
+        from pss.utils.common import load_npz
+
+        keys = ("obs", "action", "reward", "next_obs", "done", "ptr", "size", "capacity")
+        f = load_npz(path, "replay file", keys)
+        try:
+            n, ptr, cap = int(f["size"]), int(f["ptr"]), int(f["capacity"])
+        except (TypeError, ValueError):
+            raise PSSError(
+                f"replay file '{path}' is damaged (its counters are not numbers)"
+            ) from None
+        shapes_ok = (
+            cap == self.capacity
+            and f["obs"].shape == (n, self.obs.shape[1])
+            and f["next_obs"].shape == (n, self.obs.shape[1])
+            and f["action"].shape == (n, self.action.shape[1])
+            and f["reward"].shape == (n,)
+            and f["done"].shape == (n,)
+            and 0 <= ptr < max(cap, 1)
+            and n <= cap
+        )
+        if not shapes_ok:
+            raise PSSError(
+                f"replay file '{path}' does not match this run's buffer (capacity "
+                f"{self.capacity}, obs {self.obs.shape[1]}, action {self.action.shape[1]})"
+            )
+        for name in ("obs", "action", "reward", "next_obs", "done"):
+            getattr(self, name)[:n] = torch.as_tensor(f[name], device=self.device)
+        self.ptr, self.size = ptr, n

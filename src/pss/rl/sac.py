@@ -27,6 +27,7 @@ from torch import Tensor
 from pss.errors import PSSError
 from pss.rl.networks import EnsembleCritic, SquashedGaussianActor
 from pss.rl.replay import Batch
+from pss.utils.common import derive_seed
 
 
 @dataclass(frozen=True)
@@ -129,7 +130,7 @@ class SAC:
         # the networks' initial weights come from the run's seed without touching the global
         # stream: initialized on the CPU inside a forked RNG, then moved to the device
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)  # SEED-TODO
+            torch.manual_seed(derive_seed(seed, "sac-init"))
             self.actor = make_actor(obs_dim, act_dim, bound, cfg)
             self.critic = EnsembleCritic(
                 obs_dim, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
@@ -149,7 +150,7 @@ class SAC:
         self.actor_opt = _adam(self.actor.parameters(), cfg.actor_lr)
         self.critic_opt = _adam(self.critic.parameters(), cfg.critic_lr)
         self.alpha_opt = _adam([self.log_alpha], cfg.alpha_lr)
-        self.rng = torch.Generator(device=self.device).manual_seed(seed + 1)  # SEED-TODO
+        self.rng = torch.Generator(device=self.device).manual_seed(derive_seed(seed, "sac"))
         self.updates = 0
         self._critic_params = list(self.critic.parameters())
         self._critic_named = list(self.critic.named_parameters())

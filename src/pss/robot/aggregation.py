@@ -1,4 +1,4 @@
-"""Temporal aggregation of overlapping action chunks on one integer control-step clock (SPEC §7).
+"""Temporal aggregation of overlapping action chunks on one integer control-step clock (docs/robot.md).
 
 Every action has an intended control step ``n`` (time ``t0 + n * period``). A chunk computed
 from an observation taken at time ``t_obs`` intends its point ``i`` for ``t_obs + i * period``;

@@ -1,5 +1,5 @@
 """Time for the robot runtime comes from an injected clock, so a 141-episode session can be tested
-in seconds (DESIGN.md, habit 6).
+in seconds (docs/design.md).
 
 - :class:`RealClock` is the wall clock (``time.monotonic``).
 - :class:`VirtualClock` advances only when told to: ``sleep(dt)`` moves it by ``dt`` at once.

@@ -1,6 +1,6 @@
 """The three small protocols a hardware setup implements: :class:`Robot`, :class:`Operator` and
 (in ``clock.py``) :class:`~pss.robot.clock.Clock`. The simulated robot and operator implement the
-same protocols and are what the tests drive (DESIGN.md, habit 6).
+same protocols and are what the tests drive (docs/design.md).
 
 Units: actions and observations are *normalized* (the frozen generator's [-1, 1] space, DPPO's
 convention); the robot adapter maps them to its own units and applies its safety limits, and
@@ -18,7 +18,7 @@ import numpy as np
 
 
 class Outcome(enum.Enum):
-    """How an episode ends; assigned only at the episode boundary (SPEC section 7)."""
+    """How an episode ends; assigned only at the episode boundary (paper Sec. IV; docs/robot.md)."""
 
     SUCCESS = "success"
     FAILURE = "failure"

@@ -35,6 +35,9 @@ from pss.generators.base import check_decode_inputs
 from pss.robot.client import MAX_BYTES, websockets_modules
 from pss.robot.wire import WireError, pack, unpack
 
+MAX_ROWS = 256
+"""Default upper bound on observations per request."""
+
 
 def normalization_hash(norm) -> str:
     """The normalization digest a server announces ("" without statistics)."""
@@ -59,10 +62,17 @@ class PolicyServer:
     """Serve ``gen`` on ``host:port`` (port 0: any free port; see :attr:`port`)."""
 
     def __init__(
-        self, gen, host: str = "127.0.0.1", port: int = 8765, max_bytes: int = MAX_BYTES
+        self,
+        gen,
+        host: str = "127.0.0.1",
+        port: int = 8765,
+        max_bytes: int = MAX_BYTES,
+        max_rows: int = MAX_ROWS,
     ) -> None:
         _, server, self._Closed = websockets_modules()
-        self.gen, self.max_bytes = gen, max_bytes
+        if max_rows < 1:
+            raise PSSError(f"field 'max_rows' must be an integer >= 1, got {max_rows}")
+        self.gen, self.max_bytes, self.max_rows = gen, max_bytes, int(max_rows)
         # warm-up before the handshake: the first decode allocates and picks kernels
         with torch.no_grad():
             gen.decode(torch.zeros(1, gen.obs_dim), torch.zeros(1, gen.noise_dim))
@@ -70,15 +80,22 @@ class PolicyServer:
         self.started = time.time()
         self.served = 0
         self._lock = threading.Lock()
-        self._srv = server.serve(
-            self._handle,
-            host,
-            port,
-            max_size=max_bytes,
-            process_request=self._http,
-            ping_interval=None,
-            compression=None,
-        )
+        if not 0 <= int(port) <= 65535:
+            raise PSSError(f"field 'port' must be in 0..65535 (0: any free port), got {port}")
+        try:
+            self._srv = server.serve(
+                self._handle,
+                host,
+                port,
+                max_size=max_bytes,
+                process_request=self._http,
+                ping_interval=None,
+                compression=None,
+            )
+        except OSError as e:
+            raise PSSError(
+                f"cannot serve on {host}:{port} ({e.strerror or e}); choose another --port or --host"
+            ) from None
         self.host, self.port = self._srv.socket.getsockname()[:2]
         self._thread: threading.Thread | None = None
 
@@ -87,7 +104,12 @@ class PolicyServer:
             return connection.respond(http.HTTPStatus.OK, "ok\n")
         return None
 
-    def _reply(self, msg: dict) -> dict:
+    def _reply(self, msg: Any) -> dict:
+        if not isinstance(msg, dict):
+            return {
+                "type": "error",
+                "message": f"a request must be a map, got a {type(msg).__name__}",
+            }
         kind = msg.get("type")
         if kind == "health":
             return {
@@ -108,6 +130,13 @@ class PolicyServer:
                 np.array(msg[k]) if isinstance(msg.get(k), np.ndarray) else msg.get(k)
                 for k in ("obs", "noise")
             )
+            rows = int(np.shape(obs)[0]) if np.ndim(obs) else 0
+            if rows > self.max_rows:
+                # refused before the decode lock: a large request never starves a small one
+                raise PSSError(
+                    f"request has {rows} rows; this server decodes at most {self.max_rows} per "
+                    "request (pss serve --max-rows)"
+                )
             obs, noise = check_decode_inputs(self.gen, obs, noise)
             with torch.no_grad(), self._lock:  # one decode at a time on this generator
                 chunk = self.gen.decode(obs, noise).cpu().numpy().astype(np.float32)
@@ -164,16 +193,21 @@ class ServeArgs:
     device: str = "cpu"
     max_bytes: int = MAX_BYTES
     """Largest message accepted."""
+    max_rows: int = 256
+    """Most observations one request may ask to decode (a robot sends one); larger requests are
+    refused before they take the decode lock, so they cannot delay anyone's control loop."""
 
 
 def run_serve(args: ServeArgs) -> None:
     from pss.generators.bases import load_frozen_base
     from pss.utils.common import resolve_device
 
+    if not 0 <= args.port <= 65535:
+        raise PSSError(f"field 'port' must be in 0..65535 (0: any free port), got {args.port}")
     gen, ck, task = load_frozen_base(
         args.task, args.checkpoint, args.family, None, resolve_device(args.device)
     )
-    srv = PolicyServer(gen, args.host, args.port, args.max_bytes)
+    srv = PolicyServer(gen, args.host, args.port, args.max_bytes, args.max_rows)
     m = srv.meta
     print(
         f"serving {ck.name} ({m['family']}, {task}: obs {m['obs_dim']}, noise {m['noise_dim']}, "

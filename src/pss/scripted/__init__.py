@@ -1,6 +1,6 @@
 """Scripted demonstrations: six operators of mixed proficiency, one expert per task.
 
-Stands in for RoboMimic's multi-human (MH) data when the download is absent (SPEC section 8).
+Stands in for RoboMimic's multi-human (MH) data when the download is absent (docs/tasks.md).
 """
 
 from pss.scripted.operators import OPERATORS, Operator

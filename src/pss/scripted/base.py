@@ -20,7 +20,7 @@ class Expert:
     """Metres moved by a full-scale position command in one step."""
     pace: float = 1.0
     """Task-level speed factor on every operator's maximum command (teleoperation is slower
-    on some tasks than a script; this sets the demonstration lengths, SPEC section 3)."""
+    on some tasks than a script; this sets the demonstration lengths, docs/tasks.md)."""
 
     def __init__(self, op: Operator, rng: np.random.Generator) -> None:
         self.op = op

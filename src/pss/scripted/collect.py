@@ -26,7 +26,7 @@ from pss.errors import PSSError
 from pss.scripted.base import Expert
 from pss.scripted.operators import OPERATORS, Operator, operator
 from pss.tasks import task_spec
-from pss.utils.common import progress_bar, write_json
+from pss.utils.common import derive_seed, progress_bar, write_json
 
 
 def expert_class(task: str) -> type[Expert]:
@@ -108,6 +108,8 @@ def collect_demos(cfg: DemosConfig) -> dict:
         raise PSSError(str(e.args[0])) from None
     expert_cls = expert_class(cfg.task)
     out = Path(cfg.out)
+    if out.exists() and not out.is_dir():
+        raise PSSError(f"field 'out': '{out}' is a file; expected a folder (new or existing)")
     parts = out / ".parts"
     parts.mkdir(parents=True, exist_ok=True)
     log_path = parts / "attempts.jsonl"
@@ -165,7 +167,7 @@ def collect_demos(cfg: DemosConfig) -> dict:
             if not active:
                 break
             op = active[next_attempt % len(active)]
-            seed = cfg.seed * 1_000_003 + next_attempt
+            seed = derive_seed(cfg.seed, "demo-episode", next_attempt)
             expert = expert_cls(op, np.random.default_rng([cfg.seed, next_attempt]))
             ep, ok = run_episode(env, expert, seed)
             steps += len(ep["actions"])

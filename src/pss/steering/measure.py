@@ -15,7 +15,7 @@ from pss.generators.policy import MLPGenerator
 from pss.steering.basis import BasisKind, make_basis
 from pss.steering.probe import ResponseSpectrum, response_spectrum
 from pss.tasks import task_spec
-from pss.utils.common import progress_bar, write_json
+from pss.utils.common import derive_seed, progress_bar, write_json
 from pss.utils.figures import plot_spectrum
 
 
@@ -36,7 +36,7 @@ def probe_states(
         raise PSSError("the generator has no normalization statistics; pass --normalization")
     min_episodes = min_episodes or max(4, n // 8)
     venv = make_vector_env(task, n_envs, gen.normalization, chunk_horizon=gen.horizon)
-    g = torch.Generator(device=gen.device).manual_seed(seed + 17)  # SEED-TODO
+    g = torch.Generator(device=gen.device).manual_seed(derive_seed(seed, "probe-policy"))
     seen: list[np.ndarray] = []
     episodes = 0
     # the bar counts the min_episodes finished rollouts that collection waits for
@@ -44,7 +44,7 @@ def probe_states(
         total=min_episodes, desc="probe rollouts", unit="episode", disable=not progress
     )
     try:
-        obs, _ = venv.reset(seed=seed + 101)  # SEED-TODO
+        obs, _ = venv.reset(seed=derive_seed(seed, "probe-episodes"))
         while episodes < min_episodes or len(seen) < n:
             seen.append(obs.copy())
             chunk = gen.sample(obs.astype(np.float32), generator=g).cpu().numpy()
@@ -56,9 +56,8 @@ def probe_states(
         bar.close()
         venv.close()
     pool = np.concatenate(seen)
-    idx = np.random.default_rng(seed).choice(  # SEED-TODO
-        len(pool), size=n, replace=len(pool) < n
-    )
+    rng = np.random.default_rng(derive_seed(seed, "probe-states"))
+    idx = rng.choice(len(pool), size=n, replace=len(pool) < n)
     return pool[np.sort(idx)]
 
 
@@ -90,9 +89,8 @@ def run_probe(
     task = task_spec(task).name
     max_batch = device_batch(gen, max_batch)
     states = probe_states(gen, task, n, seed, n_envs, progress=progress)
-    w = torch.randn(
-        n, gen.noise_dim, generator=torch.Generator().manual_seed(seed + 23)
-    )  # SEED-TODO
+    g = torch.Generator().manual_seed(derive_seed(seed, "probe-noise"))
+    w = torch.randn(n, gen.noise_dim, generator=g)  # one base noise per probe state
     spec = response_spectrum(
         gen, states, w, delta, max_batch, gen.metadata.get("checkpoint_hash", "")
     )

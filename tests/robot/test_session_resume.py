@@ -1,0 +1,206 @@
+"""A robot session killed anywhere -- at a checkpoint write boundary, inside UPDATE, in the middle
+of an episode -- resumes to exactly the uninterrupted session: the same replay, counters and
+labelled episodes, its virtual clock and simulated draws continued, session.jsonl holding each
+episode once. Every HOLD exits 2 with one line, and an operational flag may change on resume."""
+
+import json
+
+import pytest
+import torch
+
+from pss.cli import main
+from pss.learning.learner import Learner
+from pss.robot.commands import build_training_session
+from pss.robot.policy import TimedPolicy
+from pss.robot.state_machine import SessionFault
+from tests.robot.test_session import args
+
+pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")
+
+
+class Crash(BaseException):
+    """Stands for kill -9 (nothing after it is written)."""
+
+
+def session_args(tmp_path, **kw):
+    return args(tmp_path, episodes=4, warmup_blocks=4, **kw)
+
+
+def labels(run_dir):
+    keep = ("episode", "attempt", "outcome", "blocks", "stored", "waypoints", "truncated")
+    return [
+        {k: e.get(k) for k in keep}
+        for e in map(json.loads, open(run_dir / "session.jsonl"))
+        if e.get("phase") == "LABEL"
+    ]
+
+
+def state(session):
+    rb = session.learner.replay
+    rows = torch.cat(
+        [
+            rb.obs[: len(rb)],
+            rb.action[: len(rb)],
+            rb.reward[: len(rb), None],
+            rb.done[: len(rb), None],
+        ],
+        1,
+    )
+    return rows.clone(), dict(vars(session.learner.counters)), session.learner.sac.updates
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    d = tmp_path_factory.mktemp("u")
+    s = build_training_session(session_args(d))
+    s.run()
+    return state(s), labels(d / "s"), s.clock.now()
+
+
+def check_same(resumed, run_dir, uninterrupted, resumed_from_checkpoint=True):
+    (rows, counters, updates), labs, t_end = uninterrupted
+    r_rows, r_counters, r_updates = state(resumed)
+    torch.testing.assert_close(r_rows, rows, atol=0, rtol=0)
+    timed = ("update_seconds",)  # measured, not computed
+    assert {k: v for k, v in r_counters.items() if k not in timed} == {
+        k: v for k, v in counters.items() if k not in timed
+    }
+    assert r_updates == updates
+    assert labels(run_dir) == labs  # each labelled episode once, as uninterrupted
+    ev = [json.loads(x) for x in open(run_dir / "session.jsonl")]
+    resume = [e for e in ev if e.get("phase") == "RESUME"]
+    assert len(resume) == int(resumed_from_checkpoint)  # the attempt is marked
+    if resume:
+        i = ev.index(resume[0])
+        assert resume[0]["t"] > 0 and resume[0]["t"] >= ev[i - 1]["t"]  # the clock continued
+    # the virtual clock is charged the real duration of the last update: equal to within that
+    assert resumed.clock.now() == pytest.approx(t_end, abs=1.0)
+
+
+# (write, occurrence): the first checkpoint (after the first reset's update), the first LABEL,
+# a checkpoint after a later reset (no replay write: nothing new), a later LABEL
+WRITES = [
+    ("replay", 1),
+    ("manifest", 1),
+    ("replay", 2),
+    ("cleanup", 2),
+    ("manifest", 3),
+    ("cleanup", 4),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("write,occurrence", WRITES)
+def test_a_kill_at_a_checkpoint_write_resumes_to_the_uninterrupted_session(
+    write, occurrence, uninterrupted, tmp_path
+):
+    s = build_training_session(session_args(tmp_path))
+    seen = {"n": 0}
+
+    def hook(name):
+        if name == write:
+            seen["n"] += 1
+            if seen["n"] == occurrence:
+                raise Crash
+
+    s.learner.on_write = hook
+    with pytest.raises(Crash):
+        s.run()
+    published = (tmp_path / "s" / "checkpoints" / "latest.pt").exists()
+    assert published == ((write, occurrence) != ("replay", 1))  # no manifest before the first
+    r = build_training_session(session_args(tmp_path))
+    r.run()
+    check_same(r, tmp_path / "s", uninterrupted, resumed_from_checkpoint=published)
+
+
+@pytest.mark.slow
+def test_a_kill_in_the_middle_of_an_episode_restores_its_scene(
+    uninterrupted, tmp_path, monkeypatch
+):
+    real = TimedPolicy.query
+    calls = {"n": 0}
+
+    def dying(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 12:  # inside the third episode (5 queries of 4 waypoints each)
+            raise Crash
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(TimedPolicy, "query", dying)
+    with pytest.raises(Crash):
+        build_training_session(session_args(tmp_path)).run()
+    monkeypatch.setattr(TimedPolicy, "query", real)
+    r = build_training_session(session_args(tmp_path))
+    r.run()
+    check_same(r, tmp_path / "s", uninterrupted)
+    ev = [json.loads(x) for x in open(tmp_path / "s" / "session.jsonl")]
+    assert [e["phase"] for e in ev if e.get("phase") in ("RESUME", "RESTORE")] == [
+        "RESUME",
+        "RESTORE",
+    ]
+
+
+@pytest.mark.slow
+def test_a_kill_inside_update_resumes_to_the_uninterrupted_session(
+    uninterrupted, tmp_path, monkeypatch
+):
+    real = Learner.update
+    calls = {"n": 0}
+
+    def killed(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 3 and self.owed:
+            raise Crash
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Learner, "update", killed)
+    with pytest.raises(SessionFault, match="the learner raised Crash"):  # the barrier holds
+        build_training_session(session_args(tmp_path)).run()
+    monkeypatch.setattr(Learner, "update", real)
+    r = build_training_session(session_args(tmp_path))
+    r.run()
+    check_same(r, tmp_path / "s", uninterrupted)
+
+
+def test_a_barrier_timeout_exits_2_and_the_session_continues_with_a_larger_one(
+    tmp_path, monkeypatch, capsys
+):
+    import time
+
+    real = Learner.update
+
+    def slow(self, *a, **k):
+        if self.owed:
+            time.sleep(1.0)
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Learner, "update", slow)
+    cli = [
+        "robot", "train", "--sim", "fetch-pick-place", "--virtual-clock", "--episodes", "3",
+        "--hidden", "32", "32", "--warmup-blocks", "0", "--max-waypoints", "12",
+        "--reset-s", "2", "--reset-jitter-s", "0", "--run-dir", str(tmp_path / "s"),
+        "--no-progress",
+    ]  # fmt: skip
+    assert main(cli + ["--barrier-timeout-s", "0.3"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "barrier timeout" in err and "--barrier-timeout-s" in err
+    ev = [json.loads(x) for x in open(tmp_path / "s" / "session.jsonl")]
+    assert ev[-1]["phase"] == "HOLD"
+    # an operational flag: the same folder continues with a larger timeout
+    assert main(cli + ["--barrier-timeout-s", "30"]) == 0
+    labs = labels(tmp_path / "s")
+    assert [x["episode"] for x in labs] == [0, 1, 2]
+
+
+def test_a_learning_field_still_refuses_to_resume(tmp_path, capsys):
+    cli = [
+        "robot", "train", "--sim", "fetch-pick-place", "--virtual-clock", "--episodes", "1",
+        "--hidden", "32", "32", "--warmup-blocks", "0", "--max-waypoints", "8",
+        "--reset-s", "1", "--run-dir", str(tmp_path / "s"), "--no-progress",
+    ]  # fmt: skip
+    assert main(cli) == 0
+    capsys.readouterr()
+    assert main(cli + ["--episodes", "2", "--reset-s", "3", "--die-at-query", "999"]) == 0
+    assert main(cli + ["--episodes", "2", "--max-waypoints", "12"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "robot.max_waypoints" in err

@@ -1,0 +1,330 @@
+"""Every bad input a user can give ends in one line `pss: error: ...` naming the file or field and
+the expected form, exit code 2, and no traceback. One row per case: a new case is one row.
+
+Each row: (id, a function that writes the bad input into a folder and returns the argv, a
+fragment the one line must contain)."""
+
+from __future__ import annotations
+
+import shutil
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pss.cli import main
+
+pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")
+
+
+class Evil:
+    def __reduce__(self):
+        return (print, ("this must never run",))
+
+
+SHARED: dict[str, Path] = {}
+"""The small finished training run the rows copy and damage (made once, by ``small_run``)."""
+
+
+def _run_folder(tmp: Path) -> Path:
+    dst = tmp / "run"
+    shutil.copytree(SHARED["run"], dst)
+    return dst
+
+
+def _object_npz(path: Path, **extra) -> None:
+    np.savez(path, bad=np.array([Evil()], dtype=object), **extra)
+
+
+def _truncate(path: Path, keep: int = 40) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: min(keep, len(data) // 2)])
+
+
+def replay_object(tmp):
+    run = _run_folder(tmp)
+    st = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)
+    _object_npz(run / "checkpoints" / st["replay_file"])
+    return [
+        "train",
+        "diffusion-fetch-pick-place-pss",
+        *TINY,
+        "--total-env-steps",
+        "400",
+        "--run-dir",
+        str(run),
+    ]
+
+
+def replay_truncated(tmp):
+    run = _run_folder(tmp)
+    st = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)
+    _truncate(run / "checkpoints" / st["replay_file"])
+    return [
+        "train",
+        "diffusion-fetch-pick-place-pss",
+        *TINY,
+        "--total-env-steps",
+        "400",
+        "--run-dir",
+        str(run),
+    ]
+
+
+def basis_object(tmp):
+    run = _run_folder(tmp)
+    _object_npz(run / "basis.npz")
+    return ["eval", str(run), "--episodes", "1", "--n-envs", "1", "--no-progress"]
+
+
+def basis_truncated(tmp):
+    run = _run_folder(tmp)
+    _truncate(run / "basis.npz")
+    return ["eval", str(run), "--episodes", "1", "--n-envs", "1", "--no-progress"]
+
+
+def config_truncated(tmp):
+    run = _run_folder(tmp)
+    _truncate(run / "config.json", 30)
+    return ["eval", str(run), "--episodes", "1", "--n-envs", "1", "--no-progress"]
+
+
+def normalization_object(tmp):
+    from pss.generators.zoo import builtin_checkpoint
+
+    _object_npz(tmp / "norm.npz")
+    ck = builtin_checkpoint("fetch-pick-place", "diffusion")
+    return [
+        "eval",
+        "--checkpoint",
+        str(ck),
+        "--normalization",
+        str(tmp / "norm.npz"),
+        "--episodes",
+        "1",
+    ]
+
+
+def dataset_normalization_object(tmp):
+    from tests.conftest import write_dppo_dataset
+
+    d = write_dppo_dataset(tmp / "data", normalized=True)
+    _object_npz(d / "normalization.npz")
+    return [
+        "pretrain",
+        "--data",
+        str(d),
+        "--out",
+        str(tmp / "out"),
+        "--epochs",
+        "1",
+        "--no-progress",
+    ]
+
+
+def dataset_already_normalized(tmp):
+    from tests.conftest import write_dppo_dataset
+
+    d = write_dppo_dataset(tmp / "data", normalized=True)
+    (d / "normalization.npz").unlink()
+    return [
+        "pretrain",
+        "--data",
+        str(d),
+        "--out",
+        str(tmp / "out"),
+        "--epochs",
+        "1",
+        "--no-progress",
+    ]
+
+
+def raw_pickle_checkpoint(tmp):
+    import pickle
+
+    (tmp / "x.pt").write_bytes(pickle.dumps({"model": Evil()}))
+    return ["info", str(tmp / "x.pt")]
+
+
+def hdf5_zeroed(tmp):
+    h5py = pytest.importorskip("h5py")
+    p = tmp / "demo.hdf5"
+    with h5py.File(p, "w") as f:
+        for i in range(4):
+            g = f.create_group(f"data/demo_{i}")
+            for k, w in (
+                ("robot0_eef_pos", 3),
+                ("robot0_eef_quat", 4),
+                ("robot0_gripper_qpos", 2),
+                ("object", 10),
+            ):
+                g.create_dataset(f"obs/{k}", data=np.random.default_rng(i).normal(size=(400, w)))
+            g.create_dataset("actions", data=np.zeros((400, 7)))
+    data = bytearray(p.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + 4096] = bytes(4096)  # 4 KiB zeroed inside
+    p.write_bytes(bytes(data))
+    return ["convert-robomimic", str(p), "--task", "lift", "--out", str(tmp / "out")]
+
+
+def probe_out_is_file(tmp):
+    (tmp / "f").write_text("x")
+    return ["probe", "--task", "fetch-pick-place", "--out", str(tmp / "f"), "--n", "4"]
+
+
+def demos_out_is_file(tmp):
+    (tmp / "f").write_text("x")
+    return ["demos", "--task", "fetch-pick-place", "--episodes", "1", "--out", str(tmp / "f")]
+
+
+def garbage_evals(tmp):
+    run = _run_folder(tmp)
+    (run / "evals.csv").write_text("env_steps,success_rate\nabc,0.5\n")
+    return ["report", str(run), "--out", str(tmp / "rep")]
+
+
+def serve_port_out_of_range(tmp):
+    return ["serve", "--task", "fetch-pick-place", "--port", "70000"]
+
+
+def serve_port_in_use(tmp):
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen()
+    serve_port_in_use.sock = s  # type: ignore[attr-defined]  # kept open for the call
+    return ["serve", "--task", "fetch-pick-place", "--port", str(s.getsockname()[1])]
+
+
+def probe_k_too_large(tmp):
+    return [
+        "probe",
+        "--task",
+        "fetch-pick-place",
+        "--out",
+        str(tmp / "p"),
+        "--k",
+        "100",
+        "--n",
+        "4",
+    ]
+
+
+def batch_size_zero(tmp):
+    return [
+        "train",
+        "diffusion-fetch-pick-place-pss",
+        "--sac.batch-size",
+        "0",
+        "--run-dir",
+        str(tmp / "r"),
+    ]
+
+
+def report_window_zero(tmp):
+    run = _run_folder(tmp)
+    return ["report", str(run), "--out", str(tmp / "rep"), "--window", "0"]
+
+
+def eval_n_envs_zero(tmp):
+    return ["eval", "--task", "fetch-pick-place", "--episodes", "2", "--n-envs", "0"]
+
+
+def unknown_preset(tmp):
+    return ["train", "no-such-preset"]
+
+
+def unknown_command(tmp):
+    return ["tarin"]
+
+
+def bad_flag_value(tmp):
+    return ["probe", "--task", "fetch-pick-place", "--out", str(tmp / "p"), "--k", "abc"]
+
+
+TINY = [
+    "--n-envs", "2", "--eval-every", "200", "--eval-episodes", "2", "--eval-n-envs", "2",
+    "--warmup-steps", "4", "--sac.hidden", "16", "16", "--sac.batch-size", "16", "--probe-n", "4",
+    "--replay-capacity", "2000", "--no-progress", "--device", "cpu",
+]  # fmt: skip
+
+CASES = [
+    ("replay.npz with object arrays", replay_object, "replay file"),
+    ("truncated replay.npz", replay_truncated, "replay file"),
+    ("basis.npz with object arrays", basis_object, "basis file"),
+    ("truncated basis.npz", basis_truncated, "basis file"),
+    ("truncated config.json", config_truncated, "config.json"),
+    ("--normalization with object arrays", normalization_object, "normalization file"),
+    ("dataset normalization.npz with object arrays", dataset_normalization_object, "object arrays"),
+    (
+        "normalized dataset without normalization.npz",
+        dataset_already_normalized,
+        "normalization.npz is missing",
+    ),
+    ("a raw-pickle .pt", raw_pickle_checkpoint, "checkpoint"),
+    ("an HDF5 file with 4 KiB zeroed", hdf5_zeroed, "damaged"),
+    ("probe --out is a file", probe_out_is_file, "field 'out'"),
+    ("demos --out is a file", demos_out_is_file, "field 'out'"),
+    ("a garbage evals.csv", garbage_evals, "evals.csv"),
+    ("serve --port 70000", serve_port_out_of_range, "field 'port'"),
+    ("serve on a port in use", serve_port_in_use, "cannot serve on"),
+    ("probe --k 100", probe_k_too_large, "field 'k'"),
+    ("train --sac.batch-size 0", batch_size_zero, "sac.batch_size"),
+    ("report --window 0", report_window_zero, "field 'window'"),
+    ("eval --n-envs 0", eval_n_envs_zero, "field 'n_envs'"),
+    ("train with an unknown preset", unknown_preset, "unknown preset 'no-such-preset'"),
+    ("an unknown command", unknown_command, "unknown command 'tarin'"),
+    ("a flag value of the wrong type", bad_flag_value, "--k"),
+]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def small_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("base") / "run"
+    argv = [
+        "train",
+        "diffusion-fetch-pick-place-pss",
+        *TINY,
+        "--total-env-steps",
+        "200",
+        "--run-dir",
+        str(d),
+    ]
+    assert main(argv) == 0
+    SHARED["run"] = d
+    return d
+
+
+@pytest.mark.parametrize("case,make,fragment", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_is_one_line_and_exit_2(case, make, fragment, tmp_path, capsys):
+    argv = make(tmp_path)
+    capsys.readouterr()
+    rc = main(argv)
+    out, err = capsys.readouterr()
+    assert rc == 2, (case, err)
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert len(lines) == 1 and lines[0].startswith("pss: error: "), (case, err)
+    assert fragment in lines[0], (case, lines[0])
+    assert "Traceback" not in err and "this must never run" not in out + err
+    assert "weights_only" not in err and "please file an issue" not in err
+
+
+def test_a_repeated_evaluation_step_is_dropped_with_a_warning_naming_the_file(tmp_path):
+    from pss.learning.run_folder import read_evals
+
+    p = tmp_path / "evals.csv"
+    p.write_text("env_steps,success_rate\n0,0.5\n0,0.5\n100,0.7\n")
+    with pytest.warns(UserWarning, match=r"evals.csv' repeats evaluation step\(s\) \[0\]"):
+        rows = read_evals(p)
+    assert [r["env_steps"] for r in rows] == ["0", "100"]
+
+
+def test_no_committed_evals_csv_repeats_a_step():
+    root = Path(__file__).resolve().parents[1]
+    bad = []
+    for f in (root / "docs").rglob("evals.csv"):
+        steps = [line.split(",")[0] for line in f.read_text().splitlines()[1:] if line]
+        if len(steps) != len(set(steps)):
+            bad.append(str(f.relative_to(root)))
+    assert not bad, bad
