@@ -119,30 +119,58 @@ def test_tables_hold_the_closed_form_metrics(campaign, tmp_path):
     pss_final = [np.mean(c[-5:]) for c in PSS]
     full_final = [np.mean(c[-5:]) for c in FULL]
     row = _row(md, "diffusion", "fetch-pick-place")
-    # Table II: the mean over seeds of the last-five means, with a bootstrap interval around it
-    m = re.match(r"([\d.]+) \[([\d.]+), ([\d.]+)\]", row[3])
+    assert row[2] == "30,000 env steps, 100-episode evaluations"
+    # Table II: the mean over seeds of the last-five means, a t interval (3 seeds) said so
+    m = re.match(
+        r"([\d.]+) \[([\d.]+), ([\d.]+)\] \(t 95% CI, n=3\); range ([\d.]+)–([\d.]+)", row[4]
+    )
+    assert m, row[4]
     assert float(m.group(1)) == pytest.approx(np.mean(pss_final), abs=5e-4)
-    assert float(m.group(2)) <= float(m.group(1)) <= float(m.group(3))
-    assert float(m.group(2)) >= min(pss_final) - 1e-9 and float(m.group(3)) <= max(pss_final) + 1e-9
-    assert row[2].startswith(f"{np.mean(full_final):.3f}") and row[2].endswith(
-        "*"
-    )  # full s2 partial
+    half = 4.302653 * np.std(pss_final, ddof=1) / np.sqrt(3)
+    assert float(m.group(2)) == pytest.approx(np.mean(pss_final) - half, abs=1e-3)
+    assert float(m.group(4)) == pytest.approx(min(pss_final), abs=5e-4)  # the range, as a range
+    assert row[3].startswith(f"{np.mean(full_final):.3f}") and "*" in row[3]  # full s2 partial
+    d = np.subtract(pss_final, full_final)
     assert (
-        row[4] == "— (no paper run)" and row[7] == "0.450"
-    )  # the mean of the seeds' bases 0.40, 0.45, 0.50
-    # claims: stable-80 per seed (the third of three consecutive >= 0.8)
-    claim = _row(md, "diffusion", "fetch-pick-place", "PSS k=8")
-    assert claim[3] == "12,000, 15,000, 12,000"
-    full_claim = _row(md, "diffusion", "fetch-pick-place", "full latent")
-    assert full_claim[3] == "18,000, 24,000, never"
-    assert full_claim[5] == "1"  # only full s2 falls below 0.8 (0.79) after reaching it
-    assert claim[6] == "3 of 3 seeds"
+        row[5].startswith(f"PSS − full latent = {d.mean():+.3f}")
+        and "paired t 95% CI, n=3" in row[5]
+    )
+    assert row[6] in ("confirmed", "not distinguishable")
+    assert row[7] == "— (no paper run)" and row[8] == "0.450"  # the mean of the bases
+    # per condition: stable-80 per seed (the third of three consecutive >= 0.8)
+    claim = _row(
+        md, "diffusion", "fetch-pick-place", "30,000 env steps, 100-episode evaluations", "PSS k=8"
+    )
+    assert claim[4] == "12,000, 15,000, 12,000"
+    full_claim = _row(
+        md,
+        "diffusion",
+        "fetch-pick-place",
+        "30,000 env steps, 100-episode evaluations",
+        "full latent",
+    )
+    assert full_claim[4] == "18,000, 24,000, never"
+    assert full_claim[7] == "1"  # only full s2 falls below 0.8 (0.79) after reaching it
+    late3 = np.mean([np.std(c[-3:]) for c in PSS])
+    late2 = np.mean([np.std(c[-2:]) for c in PSS])
+    assert claim[5] == f"{late3:.3f} ({late2:.3f})"
     # every run: its own final window and regressions (PSS s2 falls to 0.7 once after 0.85)
     r = _row(md, "pss-top-k8-s2")
     assert float(r[8]) == pytest.approx(pss_final[2], abs=5e-4) and r[11] == "1"
     assert r[10] == f"{np.std(PSS[2][-3:]):.3f}"  # late std: the final 20 % of 11 = 3 evaluations
-    assert r[13] == "0.500"  # that run's own base
-    assert claim[4] == f"{np.mean([np.std(c[-3:]) for c in PSS]):.3f}"
+    assert r[13] == "0.500" and r[14] == "—"  # that run's own base; not resumed, not reused
+    # the claims, each with its scale and a verdict computed from the data
+    claims = json.loads((out / "claims.json").read_text())
+    main = next(c for c in claims if c["claim"].startswith("PSS ≥ full latent"))
+    assert "seeds 0–2 (n=3)" in main["scale"] and "100-episode evaluations" in main["scale"]
+    assert main["verdict"] == row[6]
+    stable = next(c for c in claims if "stable-80" in c["claim"])
+    assert (
+        stable["result"].startswith("earlier on 3, later on 0")
+        and stable["verdict"] == "not distinguishable"
+    )
+    assert "sign test p = 0.25" in stable["test"]  # 3 of 3 seeds: 2 x 0.5^3
+    assert (out / "claims.md").read_text().count("\n") == 2 + len(claims)
     # missing and partial runs are marked
     assert "| pss-top-k8-s3 | missing (sweep fetch-main) | 0 |" in md
     assert re.search(r"\| full-s2 \| partial \(partial\) \| 11 of 11 \|", md)
@@ -152,7 +180,7 @@ def test_tables_hold_the_closed_form_metrics(campaign, tmp_path):
         in md
     )
     agg = json.loads((out / "aggregates.json").read_text())
-    poi = agg["probability_of_improvement"]["poi diffusion fetch-pick-place"]
+    poi = next(v for k, v in agg.items() if k.startswith("poi diffusion fetch-pick-place"))
     assert poi[0] == pytest.approx(
         np.mean([[float(a > b) + 0.5 * float(a == b) for b in full_final] for a in pss_final]),
         abs=1e-6,
@@ -185,10 +213,21 @@ def test_basis_and_k_ablations_beside_the_papers_numbers(tmp_path):
             write_run(root / "fetch-k" / f"pss-top-k{k}-s{seed}", seed, "pss", [level] * 11, k=k)
     out = build_report(ReportArgs((root,), out=tmp_path / "rep", reps=200))
     md = (out / "report.md").read_text()
-    assert _row(md, "top")[1].startswith("0.900") and _row(md, "top")[5] == "0.838"
-    assert _row(md, "random")[1].startswith("0.500") and _row(md, "least")[5] == "0.498"
-    assert _row(md, "16")[1].startswith("0.300") and _row(md, "16")[5] == "0.129"
+    assert _row(md, "top")[1].startswith("0.900") and "(t 95% CI, n=2)" in _row(md, "top")[1]
+    assert _row(md, "random")[1].startswith("0.500") and _row(md, "least")[1].startswith("0.600")
+    assert _row(md, "16")[1].startswith("0.300")
     assert _row(md, "8")[1].startswith("0.900")  # k = 8 top comes from the basis sweep's runs
+    # the paper's Table III sits in its own table, with its D, not on the same axes
+    assert (
+        "| paper | 0.838 | 0.346 | 0.498 |" in md
+        and "| paper | 0.519 | 0.714 | 0.838 | 0.129 | 0.445 |" in md
+    )
+    assert "Diffusion-Square, D = 28" in md
+    claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
+    # identical seeds give a zero-spread difference: decided by its sign
+    assert claims["basis: top > random at k = 8"]["verdict"] == "confirmed"
+    assert claims["basis: least > random at k = 8"]["verdict"] == "confirmed"
+    assert claims["the k sweep peaks at k = 8 (above both neighbours)"]["verdict"] == "confirmed"
 
 
 def test_a_single_run_gets_its_metrics_and_curve(tmp_path, capsys):
@@ -227,5 +266,6 @@ def test_a_reused_copy_does_not_count_as_another_seed(campaign, tmp_path):
     )
     out = build_report(ReportArgs((campaign,), out=tmp_path / "rep", reps=200))
     md = (out / "report.md").read_text()
-    assert _row(md, "diffusion", "fetch-pick-place")[6] == "[0, 1, 2]"
+    assert "seeds 0–2 (n=3)" in json.loads((out / "claims.json").read_text())[0]["scale"]
     assert md.count("| pss-top-k8-s0 |") == 1
+    assert "from 6 trained run(s)" in md

@@ -1,4 +1,4 @@
-"""Latency-aware asynchronous deployment (paper Sec. IV-C, SPEC section 7).
+"""Latency-aware asynchronous deployment (paper Sec. IV; docs/robot.md).
 
 While the robot executes, an inference worker queries the policy from the newest observation;
 returned chunks go into the :class:`~pss.robot.aggregation.TemporalAggregator` on one integer
@@ -171,6 +171,7 @@ class DeployStats:
             "episodes_without_motion": sum(1 for w in self.first_waits if w < 0),
             "largest_first_wait_steps": max((abs(w) for w in self.first_waits), default=0),
             "ess_hist": _hist(self.ess),
+            "latency_hist": _hist(self.latencies),
         }
 
 

@@ -34,9 +34,11 @@ def _events(path: Path) -> list[dict]:
     out = []
     for line in path.read_text().splitlines():
         try:
-            out.append(json.loads(line))
+            rec = json.loads(line)
         except json.JSONDecodeError:
             continue  # a line cut by a kill
+        if isinstance(rec, dict):
+            out.append(rec)
     return out
 
 
@@ -55,8 +57,14 @@ def timing_profile(session_dir: Path) -> dict:
     resets = by("RESET")
     updates = by("UPDATE")
     reset_window = sum(e["dt"] for e in resets) + sum(e.get("barrier_wait_s", 0.0) for e in updates)
-    t0, t1 = ev[0]["t"], ev[-1]["t"]
-    wall = t1 - t0
+    # a resumed session is several attempts (each begins with RESUME); its wall time is the
+    # sum of their spans (a real clock may restart between processes; a virtual one is restored)
+    attempts: list[list[dict]] = [[]]
+    for e in ev:
+        if e["phase"] == "RESUME" and attempts[-1]:
+            attempts.append([])
+        attempts[-1].append(e)
+    wall = sum(a[-1]["t"] - a[0]["t"] for a in attempts if a)
     interaction = infer + motion + settle + observe
     other = max(0.0, wall - interaction - reset_window)
     labels = by("LABEL")
@@ -75,6 +83,7 @@ def timing_profile(session_dir: Path) -> dict:
         "aborted": sum(1 for e in labels if e.get("outcome") == "abort"),
         "successes": sum(1 for e in labels if e.get("outcome") == "success"),
         "queries": len(by("INFER")),
+        "attempts": len(attempts),
         "resets": len(resets),
         "update_s_per_reset": [e.get("update_s", 0.0) for e in updates],
         "updates_per_reset": [e.get("updates", 0) for e in updates],
@@ -92,90 +101,117 @@ def timing_profile(session_dir: Path) -> dict:
     return out
 
 
+def _title(session_dir: Path, prof: dict) -> str:
+    """ "<task>: <policy> on the <family> base, <n> episodes" from the session's config."""
+    cfg = Path(session_dir) / "config.json"
+    try:
+        t = json.loads(cfg.read_text())["train"]
+        policy = f"SAC + PSS (k = {t['k']})" if t["mode"] == "pss" else "SAC, full latent"
+        return (
+            f"{t['task']}: {policy} on the {t['family']} base, {prof['episodes']} training episodes"
+        )
+    except (OSError, KeyError, TypeError, json.JSONDecodeError):
+        return f"robot session, {prof['episodes']} training episodes"
+
+
 def plot_timing(prof: dict, path: Path, title: str = "") -> None:
-    import matplotlib
+    """Three panels: where the session's time went (hours), the SAC update time of every reset
+    that learned against the reset's duration (seconds), and the deployment's aggregation
+    (its ESS where predictions were combined; its latencies and dropped points where not)."""
+    from pss.utils.figures import PALETTE, pyplot, save
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.0), dpi=120)
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(13.5, 4.2))
     ax = axes[0]
-    parts = [
-        ("online interaction", prof["interaction_s"], "#0072B2"),
-        ("reset + learning", prof["reset_and_learning_s"], "#009E73"),
+    h = 1 / 3600
+    wall = [
+        ("online interaction", prof["interaction_s"], PALETTE[0]),
+        ("reset + learning", prof["reset_and_learning_s"], PALETTE[2]),
         ("other", prof["other_s"], "#BBBBBB"),
     ]
-    left = 0.0
-    for name, v, c in parts:
-        ax.barh([1], [v / 3600], left=[left / 3600], color=c, label=f"{name} {v / 3600:.2f} h")
-        left += v
     inter = prof["interaction"]
-    left = 0.0
-    for (name, key), c in zip(
-        (
-            ("motion", "motion_s"),
-            ("settling", "settling_s"),
-            ("inference", "inference_s"),
-            ("env / I/O", "env_io_s"),
-        ),
-        ("#56B4E9", "#E69F00", "#CC79A7", "#999999"),
-        strict=True,
-    ):
-        ax.barh(
-            [0],
-            [inter[key] / 3600],
-            left=[left / 3600],
-            color=c,
-            label=f"{name} {inter[key] / max(prof['interaction_s'], 1e-9):.0%}",
-        )
-        left += inter[key]
+    parts = [
+        ("motion", inter["motion_s"], PALETTE[5]),
+        ("settling", inter["settling_s"], PALETTE[4]),
+        ("inference", inter["inference_s"], PALETTE[3]),
+        ("env / I/O", inter["env_io_s"], "#999999"),
+    ]
+    for row, items in ((1, wall), (0, parts)):
+        left = 0.0
+        for name, v, c in items:
+            if v <= 0:
+                continue  # no empty legend entries
+            ax.barh([row], [v * h], left=[left * h], color=c, label=f"{name}: {v * h:.2f} h")
+            left += v
     ax.set_yticks([0, 1], ["interaction", "wall clock"])
     ax.set_xlabel("hours")
-    ax.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
-    ax.set_title("where the session's time went", fontsize=9)
+    ax.legend(fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.17), ncol=2)
+    ax.set_title("where the session's time went (hours)")
     ax = axes[1]
     u = np.asarray(prof["update_s_per_reset"], float)
+    n = np.asarray(prof["updates_per_reset"], float)
     r = np.asarray(prof["reset_s"][: len(u)], float)
-    ax.plot(r, color="#009E73", lw=1, label="reset duration")
-    ax.plot(
-        u,
-        color="#D55E00",
-        lw=1,
-        label=f"SAC update time (mean {u.mean() * 1e3 if u.size else 0:.0f} ms)",
-    )
-    ax.set_yscale("log")
-    ax.set_xlabel("reset")
-    ax.set_ylabel("seconds")
-    ax.legend(fontsize=6)
-    ax.set_title(
-        f"learning hides in the reset (added wait {prof['added_wait_s']:.1f} s)", fontsize=9
-    )
+    learned = np.flatnonzero(n[: len(u)] > 0)  # warm-up resets owe nothing: left out
+    if learned.size:
+        ax.plot(learned, r[learned], ".", ms=3, color=PALETTE[2], label="reset duration (s)")
+        ax.plot(
+            learned,
+            u[learned],
+            ".",
+            ms=3,
+            color=PALETTE[1],
+            label=f"SAC update time (s), mean {u[learned].mean() * 1e3:.0f} ms",
+        )
+        ax.set_yscale("log")
+        ax.legend(fontsize=7)
+        ax.set_xlabel("reset (only those that learned)")
+        ax.set_ylabel("seconds")
+    else:
+        ax.text(0.5, 0.5, "no reset learned (warm-up only)", ha="center", va="center")
+        ax.set_axis_off()
+    ax.set_title(f"learning hides in the reset (added wait {prof['added_wait_s']:.1f} s)")
     ax = axes[2]
     dep = prof.get("deployment")
-    if dep and dep.get("ess_hist"):
-        h = dep["ess_hist"]
-        ax.bar(
-            h["edges"][:-1], h["counts"], width=np.diff(h["edges"]), align="edge", color="#0072B2"
-        )
-        ax.set_xlabel("effective sample size of the aggregation weights")
-        ax.set_title(
-            f"deployment: {dep['commands']} commands, {dep['idle_gaps']} idle gaps, {dep['passed_points']} late points dropped",
-            fontsize=8,
-        )
-    else:
+    if not dep:
         ax.text(
-            0.5,
-            0.5,
-            "no deployment in this session\n(pss robot deploy)",
-            ha="center",
-            va="center",
-            fontsize=8,
+            0.5, 0.5, "no deployment in this session\n(pss robot deploy)", ha="center", va="center"
         )
         ax.set_axis_off()
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    elif dep.get("mean_ess", 1.0) > 1.0 + 1e-6 and dep.get("ess_hist"):
+        hh = dep["ess_hist"]
+        ax.bar(
+            hh["edges"][:-1],
+            hh["counts"],
+            width=np.diff(hh["edges"]),
+            align="edge",
+            color=PALETTE[0],
+        )
+        ax.set_xlabel("effective sample size of the aggregation weights")
+        ax.set_ylabel("commands")
+        ax.set_title(
+            f"deployment: {dep['commands']:,} commands, mean ESS {dep['mean_ess']:.2f}, "
+            f"{dep['idle_gaps']} idle gaps"
+        )
+    else:
+        lat = dep.get("latency_hist") or {}
+        if lat:
+            ax.bar(
+                lat["edges"][:-1],
+                lat["counts"],
+                width=np.diff(lat["edges"]),
+                align="edge",
+                color=PALETTE[3],
+            )
+            ax.set_xlabel("query latency (s)")
+            ax.set_ylabel("queries")
+        ax.set_title(
+            f"deployment: aggregation never combined predictions (ESS 1);\n"
+            f"{dep.get('passed_points', 0):,} late points dropped, {dep['idle_gaps']} idle gaps, "
+            f"{dep.get('episodes_without_motion', 0)} episodes never moved",
+            fontsize=8,
+        )
+    fig.suptitle(title, fontsize=10)
+    save(fig, path)
 
 
 def run_robot_report(args: RobotReportArgs) -> dict:
@@ -183,5 +219,5 @@ def run_robot_report(args: RobotReportArgs) -> dict:
     out = Path(args.out or args.session_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "timing.json", prof)
-    plot_timing(prof, out / "timing.png", str(args.session_dir))
+    plot_timing(prof, out / "timing.png", _title(Path(args.session_dir), prof))
     return prof

@@ -36,7 +36,7 @@ def final_window_mean(
     steps: Sequence[int] | None = None,
     horizon: int | None = None,
 ) -> float:
-    """Mean of the last ``window`` evaluations (the paper's endpoint metric, SPEC section 5).
+    """Mean of the last ``window`` evaluations (the paper's endpoint metric, docs/protocol.md).
 
     With a reporting ``horizon`` (and the evaluations' env ``steps``), only evaluations at or
     before it count: Flow-Lift's last five at or before 2e6 steps in runs of about 4e6. A curve
@@ -67,13 +67,33 @@ def stable_step(
     return None
 
 
-def late_variability(rates: Sequence[float], fraction: float = 0.2) -> float:
-    """Population std over the final ``fraction`` of evaluated checkpoints."""
+def late_window(n: int, fraction: float = 0.2, rounding: str = "ceil") -> int:
+    """How many of ``n`` evaluated checkpoints "the final ``fraction``" is: ``ceil`` (at least
+    that fraction; 3 of 11 for 20 %) or ``floor`` (at most it; 2 of 11), never fewer than 1."""
+    if rounding not in ("ceil", "floor"):
+        raise PSSError(f"rounding must be 'ceil' or 'floor', got {rounding!r}")
+    k = math.ceil(fraction * n - 1e-9) if rounding == "ceil" else math.floor(fraction * n + 1e-9)
+    return max(1, int(k))
+
+
+def late_variability(
+    rates: Sequence[float], fraction: float = 0.2, rounding: str = "ceil"
+) -> float:
+    """Population std over the final ``fraction`` of evaluated checkpoints (the paper's
+    late-training variability), the window rounded as :func:`late_window` says."""
     r = np.asarray(rates, dtype=float)
     if r.size == 0:
         return float("nan")
-    k = max(1, int(math.ceil(fraction * r.size)))
-    return float(np.std(r[-k:]))
+    return float(np.std(r[-late_window(r.size, fraction, rounding) :]))
+
+
+def binomial_noise(p: float, episodes: int) -> float:
+    """The standard deviation ``sqrt(p (1 - p) / n)`` of a success rate measured on ``n``
+    episodes: the spread a late std shows from evaluation noise alone."""
+    if episodes <= 0:
+        return float("nan")
+    p = min(max(float(p), 0.0), 1.0)
+    return math.sqrt(p * (1 - p) / episodes)
 
 
 def post_threshold_regressions(rates: Sequence[float], threshold: float = 0.8) -> int:

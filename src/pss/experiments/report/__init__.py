@@ -11,7 +11,7 @@ It reads only the small files a run folder keeps (``config.json``, ``evals.csv``
   the mean in bold and a 95 % band (bootstrap over seeds);
 - the basis-ablation and dimension-sweep figures;
 - Table II (final-window means), the stable-80 / late-std / regression claims and Table III, each
-  beside the paper's number (SPEC section 6);
+  beside the paper's number (docs/protocol.md);
 - multi-seed aggregates (mean and IQM over seeds with stratified-bootstrap 95 % intervals and
   the probability of improvement, from rliable);
 - for every number: the runs, seeds, checkpoint hash and the command that made it.

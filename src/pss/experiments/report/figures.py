@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from pss.experiments.report.runs import Run
-from pss.experiments.report.stats import _band
+from pss.experiments.report.stats import Interval, curve_band
 from pss.utils.figures import MODE_COLORS, PALETTE, pyplot, save
 
 
@@ -43,9 +43,12 @@ def fig_spectra(spectra: list[dict], path: Path) -> None:
 
 
 def fig_curves(groups: dict[str, list[Run]], path: Path, title: str, reps: int, seed: int) -> None:
+    """Per condition: a thin line per seed, the mean over seeds in bold and its 95 % band
+    (Student-t below 10 seeds, a bootstrap from 10 on; the legend names it and n)."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(5.4, 3.6))
+    fig, ax = plt.subplots(figsize=(5.6, 3.7))
     base = [r.base_rate for rs in groups.values() for r in rs if r.base_rate is not None]
+    method = ""
     for i, (label, rs) in enumerate(groups.items()):
         c = (
             MODE_COLORS.get(rs[0].mode, PALETTE[i % len(PALETTE)])
@@ -54,12 +57,13 @@ def fig_curves(groups: dict[str, list[Run]], path: Path, title: str, reps: int, 
         )
         n = min(len(r.steps) for r in rs)
         for r in rs:
-            ax.plot(r.steps, r.rates, "-", lw=0.6, alpha=0.45, color=c)
+            ax.plot(r.steps, r.rates, "-", lw=0.6, alpha=0.4, color=c)
         if n:
-            mean, lo, hi = _band([r.rates[:n] for r in rs], reps, seed)
+            mean, lo, hi, method = curve_band([r.rates[:n] for r in rs], reps, seed)
             x = rs[0].steps[:n]
             ax.plot(x, mean, "-", lw=2.2, color=c, label=f"{label} (n={len(rs)})")
-            ax.fill_between(x, lo, hi, color=c, alpha=0.18)
+            if len(rs) > 1:
+                ax.fill_between(x, lo, hi, color=c, alpha=0.18)
     if base:
         ax.axhline(
             float(np.mean(base)),
@@ -71,50 +75,31 @@ def fig_curves(groups: dict[str, list[Run]], path: Path, title: str, reps: int, 
     ax.set_xlabel("environment steps")
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.02, 1.02)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title(
+        title + (f"\nthin: seeds; bold: mean; band: {method} 95% CI" if method else ""), fontsize=8
+    )
     save(fig, path)
 
 
 def fig_bars(
-    labels: list[str],
-    agg: dict[str, dict],
-    paper: dict[str, float] | None,
-    path: Path,
-    title: str,
-    xlabel: str,
+    labels: list[str], ivs: dict[str, Interval | None], path: Path, title: str, xlabel: str
 ) -> None:
+    """Final-window means per condition with their labelled 95 % intervals and every seed as a
+    dot (the paper's numbers go in a table beside it: another task and D)."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.0, 3.4))
     x = np.arange(len(labels))
-    means = [agg[k]["mean"] if k in agg else np.nan for k in labels]
-    err = [
-        [agg[k]["mean"] - agg[k]["mean_lo"] if k in agg else 0 for k in labels],
-        [agg[k]["mean_hi"] - agg[k]["mean"] if k in agg else 0 for k in labels],
-    ]
-    ax.bar(
-        x - 0.18,
-        means,
-        0.36,
-        yerr=err,
-        capsize=3,
-        color="#0072B2",
-        label="this report (mean, 95% CI)",
-    )
-    if paper:
-        ax.bar(
-            x + 0.18,
-            [paper.get(k, np.nan) for k in labels],
-            0.36,
-            color="#BBBBBB",
-            label="paper (Diffusion-Square)",
-        )
+    means = [ivs[k].mean if ivs.get(k) else np.nan for k in labels]
+    lo = [ivs[k].mean - ivs[k].lo if ivs.get(k) and ivs[k].lo is not None else 0 for k in labels]
+    hi = [ivs[k].hi - ivs[k].mean if ivs.get(k) and ivs[k].hi is not None else 0 for k in labels]
+    methods = sorted({ivs[k].label for k in labels if ivs.get(k)})
+    ax.bar(x, means, 0.55, yerr=[lo, hi], capsize=3, color=PALETTE[0], label="mean, 95% CI")
     ax.set_xticks(x, labels)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("final-window success")
     ax.set_ylim(0, 1.05)
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize=7)
-    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title(title + ("\n" + "; ".join(methods) if methods else ""), fontsize=8)
     save(fig, path)

@@ -20,6 +20,7 @@ from pss.utils.stats import (
     TooFewEvaluations,
     final_window_mean,
     late_variability,
+    late_window,
     post_threshold_regressions,
     stable_step,
 )
@@ -41,6 +42,10 @@ class Run:
     status: str = "done"
     expected_evals: int = 0
     spectrum: dict | None = None
+    resumed: bool = False
+    """The run was killed and resumed at least once (its metrics.jsonl holds a resume event)."""
+    reused_from: str | None = None
+    """The sweep copied this finished run from a sibling sweep instead of training it."""
 
     @property
     def seed(self) -> int:
@@ -59,6 +64,19 @@ class Run:
         return self.train["mode"]
 
     @property
+    def setting(self) -> tuple:
+        """What makes two runs of a condition comparable: budget, schedule, evaluation size,
+        warm-up and the time-limit rule."""
+        t = self.train
+        return (
+            t["total_env_steps"],
+            t["eval_every"],
+            t.get("eval_episodes", self.n_episodes),
+            t.get("warmup_steps"),
+            bool(t.get("time_limit_terminal", False)),
+        )
+
+    @property
     def condition(self) -> tuple:
         t = self.train
         pss = t["mode"] == "pss"
@@ -68,6 +86,7 @@ class Run:
             t["mode"],
             t["k"] if pss else None,
             t["basis"] if pss else None,
+            self.setting,
         )
 
     @property
@@ -153,6 +172,8 @@ def load_runs(dirs: tuple[Path, ...]) -> tuple[list[Run], list[dict]]:
                 spectrum=read_json(rd / "spectrum.json")
                 if (rd / "spectrum.json").exists()
                 else None,
+                resumed=_resumed(rd),
+                reused_from=_reused_from(rd),
             )
             sw = rd.parent / "sweep.json"
             if sw.exists():
@@ -181,43 +202,29 @@ def load_runs(dirs: tuple[Path, ...]) -> tuple[list[Run], list[dict]]:
     return dedupe(runs), missing
 
 
-def _reused(run: Run) -> bool:
-    st = run.path.parent / "status.json"
+def _reused_from(run_dir: Path) -> str | None:
+    st = run_dir.parent / "status.json"
     if not st.exists():
-        return False
+        return None
     try:
-        return bool(read_json(st).get(run.path.name, {}).get("reused_from"))
-    except (OSError, PSSError):
-        return False
+        return read_json(st).get(run_dir.name, {}).get("reused_from") or None
+    except (OSError, PSSError, AttributeError):
+        return None
+
+
+def _resumed(run_dir: Path) -> bool:
+    p = run_dir / "metrics.jsonl"
+    return p.exists() and '"event": "resume"' in p.read_text()
 
 
 def dedupe(runs: list[Run]) -> list[Run]:
-    """One run per (condition, seed, checkpoint, budget): a sweep that reused a sibling's
-    finished run holds a copy of it, which must not count as a second seed."""
+    """One run per (condition, seed, checkpoint): a sweep that reused a sibling's finished run
+    holds a copy of it, which must not count as a second seed. Reused copies go last, so the
+    original is kept where both are present."""
     keep: dict[tuple, Run] = {}
-    for r in sorted(runs, key=_reused):  # originals first
-        key = (
-            r.condition,
-            r.seed,
-            r.checkpoint_hash,
-            r.train["total_env_steps"],
-            r.train["eval_every"],
-        )
-        keep.setdefault(key, r)
-    return [
-        r
-        for r in runs
-        if keep.get(
-            (
-                r.condition,
-                r.seed,
-                r.checkpoint_hash,
-                r.train["total_env_steps"],
-                r.train["eval_every"],
-            )
-        )
-        is r
-    ]
+    for r in sorted(runs, key=lambda r: r.reused_from is not None):
+        keep.setdefault((r.condition, r.seed, r.checkpoint_hash), r)
+    return [r for r in runs if keep.get((r.condition, r.seed, r.checkpoint_hash)) is r]
 
 
 @dataclass
@@ -226,6 +233,11 @@ class CurveMetrics:
     final_note: str
     stable: int | None
     late_std: float
+    """Over the final 20 % of the evaluations, rounded up (3 of 11)."""
+    late_std_floor: float
+    """The same window rounded down (2 of 11), shown beside it."""
+    late_mean: float
+    """Mean success over the rounded-up window (for the binomial-noise reference)."""
     regressions: int
 
 
@@ -244,10 +256,13 @@ def curve_metrics(run: Run, window: int, threshold: float) -> CurveMetrics:
         note = ""
     except TooFewEvaluations as e:
         final, note = None, str(e)
+    k = late_window(len(run.rates)) if len(run.rates) else 0
     return CurveMetrics(
         final,
         note,
         stable_step(run.steps, run.rates, threshold),
-        late_variability(run.rates),
+        late_variability(run.rates, rounding="ceil"),
+        late_variability(run.rates, rounding="floor"),
+        float(np.mean(run.rates[-k:])) if k else float("nan"),
         post_threshold_regressions(run.rates, threshold),
     )

@@ -1,7 +1,11 @@
-"""Statistics over seeds for the report (rliable's stratified bootstrap, IQM, probability of
-improvement)."""
+"""Statistics over seeds for the report (docs/protocol.md): intervals of the mean labelled with
+their method and n (Student-t with few runs, rliable's stratified bootstrap with more), the
+interquartile mean where it means something, paired-by-seed tests with Welch's beside them, and
+verdicts computed from the intervals."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -51,12 +55,167 @@ def probability_of_improvement(
     return float(point["x,y"]), float(ci["x,y"][0]), float(ci["x,y"][1])
 
 
-def _band(
+# ------------------------------------------------------------------------------ over seeds
+T_BELOW = 10
+"""Below this many runs an interval over seeds is Student-t's; from it on, rliable's stratified
+bootstrap (with 3 runs a percentile bootstrap returns exactly [min, max] of the seeds)."""
+IQM_MIN = 8
+"""The interquartile mean is shown from this many runs (below it, it equals or nearly equals the
+mean and says nothing more)."""
+ALPHA = 0.05
+
+
+def _scipy_stats():
+    try:
+        from scipy import stats
+    except ImportError as e:  # pragma: no cover - scipy comes with the report extra
+        raise MissingExtraError(
+            "scipy", "report", "pss report's t intervals and paired tests"
+        ) from e
+    return stats
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A mean over runs with its 95 % interval, the method that made it and n."""
+
+    mean: float
+    lo: float | None
+    hi: float | None
+    n: int
+    method: str
+    """``t``, ``stratified bootstrap`` or ``none`` (one run)."""
+    low: float
+    high: float
+    """The range of the runs (min, max): shown as a range, never as an interval."""
+
+    def text(self, nd: int = 3) -> str:
+        if self.lo is None:
+            return f"{self.mean:.{nd}f} (n={self.n})"
+        return f"{self.mean:.{nd}f} [{self.lo:.{nd}f}, {self.hi:.{nd}f}] ({self.label})"
+
+    @property
+    def label(self) -> str:
+        return f"{self.method} 95% CI, n={self.n}" if self.lo is not None else f"n={self.n}"
+
+    def range_text(self, nd: int = 3) -> str:
+        return f"{self.low:.{nd}f}–{self.high:.{nd}f}" if self.n > 1 else f"{self.low:.{nd}f}"
+
+
+def mean_interval(values: list[float], reps: int = 2000, seed: int = 0) -> Interval:
+    """The mean of ``values`` (one per run) with a Student-t 95 % interval below :data:`T_BELOW`
+    runs and rliable's stratified-bootstrap interval from it on."""
+    x = np.asarray(values, float)
+    n = len(x)
+    if n == 0:
+        raise ValueError("mean_interval of no runs")
+    m, low, high = float(x.mean()), float(x.min()), float(x.max())
+    if n == 1:
+        return Interval(m, None, None, 1, "none", low, high)
+    if n < T_BELOW:
+        st = _scipy_stats()
+        half = float(st.t.ppf(1 - ALPHA / 2, n - 1) * x.std(ddof=1) / np.sqrt(n))
+        return Interval(m, m - half, m + half, n, "t", low, high)
+    a = aggregate({"x": list(x)}, reps, seed)["x"]
+    return Interval(m, a["mean_lo"], a["mean_hi"], n, "stratified bootstrap", low, high)
+
+
+def iqm(values: list[float]) -> float | None:
+    """The interquartile mean (rliable's), or None below :data:`IQM_MIN` runs."""
+    if len(values) < IQM_MIN:
+        return None
+    _, rm = _rliable()
+    return float(rm.aggregate_iqm(np.asarray(values, float).reshape(-1, 1)))
+
+
+VERDICTS = ("confirmed", "not distinguishable", "contradicted", "too few seeds")
+
+
+@dataclass(frozen=True)
+class PairedTest:
+    """A claim "a > b" tested on runs paired by seed (and, beside it, unpaired by Welch)."""
+
+    a: str
+    b: str
+    n: int
+    """Seeds both conditions ran."""
+    diff: float
+    """Mean of a - b over the paired seeds."""
+    lo: float
+    hi: float
+    """Paired-by-seed Student-t 95 % interval of the difference."""
+    p_paired: float
+    p_welch: float
+    verdict: str
+    """confirmed (the interval lies above 0), contradicted (below 0), not distinguishable, or
+    too few seeds (fewer than 2 pairs)."""
+
+    def text(self, nd: int = 3) -> str:
+        if self.verdict == "too few seeds":
+            return f"{self.a} − {self.b}: n={self.n} paired seeds, too few to test"
+        return (
+            f"{self.a} − {self.b} = {self.diff:+.{nd}f} [{self.lo:+.{nd}f}, {self.hi:+.{nd}f}] "
+            f"(paired t 95% CI, n={self.n}; paired p = {self.p_paired:.3g}, Welch p = {self.p_welch:.3g})"
+        )
+
+
+def verdict(lo: float, hi: float, n: int) -> str:
+    """The verdict on "a > b" from the paired interval of a - b."""
+    if n < 2:
+        return "too few seeds"
+    if lo > 0:
+        return "confirmed"
+    if hi < 0:
+        return "contradicted"
+    return "not distinguishable"
+
+
+def paired_test(a: dict[int, float], b: dict[int, float], names: tuple[str, str]) -> PairedTest:
+    """Test "a > b" on the seeds both ran (``seed -> value``)."""
+    st = _scipy_stats()
+    seeds = sorted(set(a) & set(b))
+    n = len(seeds)
+    d = np.array([a[s] - b[s] for s in seeds], float)
+    if n < 2:
+        m = float(d.mean()) if n else float("nan")
+        return PairedTest(*names, n, m, m, m, float("nan"), float("nan"), "too few seeds")
+    m, sd = float(d.mean()), float(d.std(ddof=1))
+    if sd == 0.0:  # every seed moved by the same amount
+        lo = hi = m
+        p = 0.0 if m != 0 else 1.0
+    else:
+        half = float(st.t.ppf(1 - ALPHA / 2, n - 1) * sd / np.sqrt(n))
+        lo, hi = m - half, m + half
+        p = float(st.ttest_rel([a[s] for s in seeds], [b[s] for s in seeds]).pvalue)
+    xa, xb = np.array(list(a.values()), float), np.array(list(b.values()), float)
+    if len(xa) > 1 and len(xb) > 1 and (xa.std() > 0 or xb.std() > 0):
+        pw = float(st.ttest_ind(xa, xb, equal_var=False).pvalue)
+    else:
+        pw = float("nan")
+    return PairedTest(*names, n, m, lo, hi, p, pw, verdict(lo, hi, n))
+
+
+def sign_test(wins: int, losses: int) -> float:
+    """Two-sided binomial sign-test p-value of ``wins`` against ``losses`` (ties left out)."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    return float(_scipy_stats().binomtest(wins, n, 0.5).pvalue)
+
+
+def curve_band(
     curves: list[np.ndarray], reps: int, seed: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean over seeds and a 95 % percentile-bootstrap band, per evaluation."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """Per evaluation, the mean over seeds and its 95 % band: Student-t below :data:`T_BELOW`
+    seeds, a percentile bootstrap over seeds from it on; and the method's name."""
     m = np.stack(curves)  # [seeds, evals]
+    n = len(m)
+    mean = m.mean(0)
+    if n < 2:
+        return mean, mean, mean, ""
+    if n < T_BELOW:
+        half = _scipy_stats().t.ppf(1 - ALPHA / 2, n - 1) * m.std(0, ddof=1) / np.sqrt(n)
+        return mean, mean - half, mean + half, "t"
     rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(m), size=(reps, len(m)))
-    boots = m[idx].mean(1)  # [reps, evals]
-    return m.mean(0), np.percentile(boots, 2.5, axis=0), np.percentile(boots, 97.5, axis=0)
+    boots = m[rng.integers(0, n, size=(reps, n))].mean(1)
+    return mean, np.percentile(boots, 2.5, axis=0), np.percentile(boots, 97.5, axis=0), "bootstrap"

@@ -1,0 +1,111 @@
+"""The report's statistics say what they are: labelled intervals that are not the seeds' range,
+paired tests whose verdicts follow from the data (each outcome on inputs made to give it), the
+late-std window's rounding, and the binomial noise of an evaluation."""
+
+import numpy as np
+import pytest
+
+from pss.experiments.report.stats import (
+    IQM_MIN,
+    T_BELOW,
+    iqm,
+    mean_interval,
+    paired_test,
+    sign_test,
+    verdict,
+)
+from pss.utils.stats import binomial_noise, late_variability, late_window
+
+pytest.importorskip("rliable", reason="needs the report extra (rliable, scipy)")
+
+
+def test_three_seeds_get_a_t_interval_wider_than_their_range_and_say_so():
+    iv = mean_interval([0.91, 0.93, 0.95])
+    assert iv.method == "t" and iv.n == 3
+    # mean ± t(0.975, 2) s / sqrt(3): t = 4.3027, s = 0.02
+    half = 4.302653 * 0.02 / np.sqrt(3)
+    assert iv.lo == pytest.approx(0.93 - half, abs=1e-6) and iv.hi == pytest.approx(
+        0.93 + half, abs=1e-6
+    )
+    assert iv.lo < iv.low and iv.hi > iv.high  # not [min, max]
+    assert "(t 95% CI, n=3)" in iv.text() and iv.range_text() == "0.910–0.950"
+
+
+def test_from_ten_seeds_the_interval_is_rliables_stratified_bootstrap():
+    vals = list(np.linspace(0.80, 0.95, T_BELOW))
+    iv = mean_interval(vals, reps=500, seed=0)
+    assert iv.method == "stratified bootstrap" and iv.n == T_BELOW
+    assert iv.low <= iv.lo < iv.mean < iv.hi <= iv.high
+    assert "stratified bootstrap 95% CI, n=10" in iv.text()
+
+
+def test_one_run_has_no_interval():
+    iv = mean_interval([0.5])
+    assert iv.lo is None and iv.text() == "0.500 (n=1)"
+
+
+def test_the_iqm_is_only_given_from_its_minimum():
+    assert iqm([0.1, 0.5, 0.9]) is None
+    vals = [0.0, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 1.0][:IQM_MIN]
+    assert iqm(vals) == pytest.approx(0.5)
+
+
+SEEDS = range(6)
+
+
+def test_a_consistent_gain_is_confirmed():
+    b = {s: 0.6 + 0.02 * s for s in SEEDS}
+    a = {s: b[s] + 0.05 + 0.005 * (-1) ** s for s in SEEDS}
+    t = paired_test(a, b, ("PSS", "full"))
+    assert t.verdict == "confirmed" and t.lo > 0 and t.p_paired < 0.05
+    assert t.diff == pytest.approx(0.05, abs=1e-3)
+
+
+def test_a_consistent_loss_is_contradicted():
+    b = {s: 0.6 + 0.02 * s for s in SEEDS}
+    a = {s: b[s] - 0.05 + 0.005 * (-1) ** s for s in SEEDS}
+    assert paired_test(a, b, ("PSS", "full")).verdict == "contradicted"
+
+
+def test_a_mixed_difference_is_not_distinguishable_even_when_the_mean_is_ahead():
+    b = {s: 0.6 for s in SEEDS}
+    a = {s: 0.6 + (0.08 if s % 2 else -0.06) for s in SEEDS}  # ahead by 0.01 on average
+    t = paired_test(a, b, ("PSS", "full"))
+    assert t.diff > 0 and t.verdict == "not distinguishable" and t.lo < 0 < t.hi
+
+
+def test_the_pairing_uses_the_shared_seeds_only_and_needs_two():
+    t = paired_test({0: 0.9, 5: 0.8}, {0: 0.5, 7: 0.1}, ("a", "b"))
+    assert t.n == 1 and t.verdict == "too few seeds"
+    assert verdict(0.1, 0.2, 1) == "too few seeds" and verdict(0.1, 0.2, 3) == "confirmed"
+    assert (
+        verdict(-0.2, -0.1, 3) == "contradicted" and verdict(-0.1, 0.1, 3) == "not distinguishable"
+    )
+
+
+def test_the_paired_test_sees_what_welch_cannot():
+    # a large spread between seeds, a small but consistent gain: paired confirms, Welch does not
+    b = {s: 0.3 + 0.1 * s for s in SEEDS}
+    a = {s: b[s] + 0.02 + 0.001 * s for s in SEEDS}
+    t = paired_test(a, b, ("a", "b"))
+    assert t.verdict == "confirmed" and t.p_welch > 0.5
+
+
+def test_sign_test():
+    assert sign_test(5, 0) == pytest.approx(2 * 0.5**5)
+    assert sign_test(2, 1) == pytest.approx(1.0)
+    assert sign_test(0, 0) == 1.0
+
+
+def test_late_windows_state_their_rounding():
+    assert late_window(11) == 3 and late_window(11, rounding="floor") == 2
+    assert late_window(10) == 2 == late_window(10, rounding="floor")
+    assert late_window(3, rounding="floor") == 1  # never empty
+    rates = [0.5] * 8 + [0.9, 0.8, 1.0]
+    assert late_variability(rates) == pytest.approx(np.std([0.9, 0.8, 1.0]))
+    assert late_variability(rates, rounding="floor") == pytest.approx(np.std([0.8, 1.0]))
+
+
+def test_binomial_noise_of_an_evaluation():
+    assert binomial_noise(0.93, 100) == pytest.approx(np.sqrt(0.93 * 0.07 / 100))
+    assert binomial_noise(0.93, 100) == pytest.approx(0.0255, abs=5e-4)
