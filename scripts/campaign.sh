@@ -5,9 +5,12 @@
 # docs/campaign.md regenerated after every sweep. Kill it and rerun it: finished runs are
 # skipped, killed runs resume from their checkpoints.
 #   scripts/campaign.sh [SWEEP ...]     default: can-cpu fetch-main fetch-k fetch-basis fetch-timelimit
-#   env: WORKERS (2); FRESH="fetch-main ..." removes those sweep folders first (a rerun on new code)
+#   env: WORKERS (2); FRESH="fetch-main ..." removes those sweep folders first (a rerun on new code);
+#        CAMPAIGN_ROOT: the checkout whose docs/campaign receives the results (default: this one).
+#   To run a fixed revision while the checkout changes: git worktree add --detach /tmp/code REV, then
+#   CAMPAIGN_ROOT=$PWD PYTHONPATH=/tmp/code/src bash /tmp/code/scripts/campaign.sh ...
 set -uo pipefail
-cd "$(dirname "$0")/.."
+cd "${CAMPAIGN_ROOT:-$(dirname "$0")/..}"
 WORKERS=${WORKERS:-2}
 SWEEPS=("$@")
 [ ${#SWEEPS[@]} -eq 0 ] && SWEEPS=(can-cpu fetch-main fetch-k fetch-basis fetch-timelimit)
