@@ -1,8 +1,9 @@
 """The robot runtime's timing on the simulated robot (virtual clock; issue 10's measurements).
 
-1. Asynchronous deployment of the built-in Fetch diffusion base, 200 ms waypoints, 50 episodes
-   per row: idle gaps between chunks and the largest command-time gap at 300 / 500 / 800 ms model
-   latency, with one query in flight and with two.
+1. Asynchronous deployment of the robot's default Fetch diffusion base (the shipped long-chunk
+   one, H = 8), 200 ms waypoints, 50 episodes per row: idle gaps between chunks, the largest
+   command-time gap and the aggregation's ESS at 300 / 500 / 800 ms model latency, with one
+   query in flight and with two.
 2. Reset-time learning: SAC update time per reset and the wait it adds to a 15 s reset, with the
    CPU learner (256 x 3, the Fetch preset's 2 gradient steps per block) and with the paper's
    budget (3 x 2048 networks, 5 gradient steps per block = DSRL's 20 per vector step of 4 envs).
@@ -24,13 +25,13 @@ import numpy as np
 
 def deployment_rows(episodes: int) -> list[str]:
     from pss.generators import load_generator
-    from pss.generators.zoo import builtin_checkpoint
+    from pss.generators.zoo import robot_base
     from pss.robot.clock import VirtualClock
     from pss.robot.deploy import DeployConfig, prior_noise, run_deployment
     from pss.robot.policy import TimedPolicy
     from pss.robot.sim_robot import LatencyModel, SimOperator, SimRobot, SimRobotConfig
 
-    gen = load_generator(builtin_checkpoint("fetch-pick-place", "diffusion"))
+    gen = load_generator(robot_base("fetch-pick-place", "diffusion"))
     rows = []
     for latency in (0.3, 0.5, 0.8):
         for in_flight in (1, 2):
@@ -46,7 +47,7 @@ def deployment_rows(episodes: int) -> list[str]:
                     clock,
                     policy,
                     prior_noise(gen.noise_dim, 1),
-                    DeployConfig(episodes, in_flight, hold_timeout_s=5.0),
+                    DeployConfig(episodes, in_flight),
                     Path(d) / "log.jsonl",
                 ).summary()
             if s["commands"]:
@@ -121,7 +122,7 @@ def main() -> None:
 
     torch.set_num_threads(1)
     lines = [
-        "Asynchronous deployment on the simulated Fetch robot (virtual clock, 200 ms waypoints, built-in diffusion base with prior noise, `python benchmarks/robot.py`):",
+        "Asynchronous deployment on the simulated Fetch robot (virtual clock, 200 ms waypoints, the robot's default diffusion base with chunks of H = 8 and prior noise, `python benchmarks/robot.py`):",
         "",
         "| model latency | queries in flight | episodes | commands | idle gaps between commands | largest gap (steps) | late points dropped per command | mean ESS | success [95% CI] | real time |",
         "|---|---|---|---|---|---|---|---|---|---|",

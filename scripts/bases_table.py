@@ -9,15 +9,25 @@ without it the table is printed.
 """
 
 import json
+import re
 import sys
 from pathlib import Path
 
 import torch
 
+
+def split_name(name: str) -> tuple[str, str]:
+    """``task_family`` or ``task_family_h8`` -> (task, "family" or "family, H = 8")."""
+    m = re.match(r"(.*)_h(\d+)$", name)
+    base, suffix = (m.group(1), f", H = {m.group(2)}") if m else (name, "")
+    task, fam = base.rsplit("_", 1)
+    return task, fam + suffix
+
+
 rows = []
 for ev in sorted(Path("outputs/bases").glob("*/eval.json")):
     run = ev.parent
-    task, fam = run.name.rsplit("_", 1)
+    task, fam = split_name(run.name)
     try:
         e = json.loads(ev.read_text())
     except json.JSONDecodeError:
@@ -44,14 +54,19 @@ def _data_cell(dataset: str | None) -> str:
     )
 
 
-ARCH = {"fetch-pick-place": "small", "robomimic-lift": "lift", "robomimic-can": "can"}
+ARCH = {
+    "fetch-pick-place": "small",
+    "robomimic-lift": "lift",
+    "robomimic-can": "can",
+    "robomimic-square": "square",
+}
 for ev in sorted(Path("docs/bases").glob("*.eval.json")):
     name = ev.name[: -len(".eval.json")]
     ck = Path("src/pss/assets/bases") / f"{name}.pt"
     if not ck.exists():
         continue  # (a shipped base's row replaces its outputs/bases row: same weights)
     meta = torch.load(ck, map_location="cpu", weights_only=True).get("metadata", {})  # no code run
-    task, fam = name.rsplit("_", 1)
+    task, fam = split_name(name)
     e = json.loads(ev.read_text())
     rows.append(
         f"| {task} | {fam} | {_data_cell(meta.get('dataset'))} | {ARCH.get(task, '?')} | "

@@ -3,7 +3,9 @@
 # evaluation, for each task given (default: all). Fetch pick-place bases are copied into the
 # package (src/pss/assets/bases) as the built-in default.
 #
-#   scripts/make_bases.sh [TASK ...]   env: EPOCHS_FETCH (3000), EPOCHS_ROBOMIMIC (200), EPOCHS_SQUARE (60)
+#   scripts/make_bases.sh [TASK ...]   env: EPOCHS_FETCH (3000), EPOCHS_ROBOMIMIC (200), EPOCHS_SQUARE (200),
+#                                       EPOCHS_ROBOT (1000: the long-chunk Fetch base of the robot runtime)
+# TASK fetch-pick-place-h8 is the robot runtime's base: Fetch pick-and-place, diffusion, chunks of 8.
 #
 # The paper trains 3000 epochs; on 2 CPU cores the RoboMimic bases get fewer (documented in the README).
 #
@@ -13,13 +15,25 @@ cd "$(dirname "$0")/.."
 PSS=${PSS:-.venv/bin/pss}
 EPOCHS_FETCH=${EPOCHS_FETCH:-3000}
 EPOCHS_ROBOMIMIC=${EPOCHS_ROBOMIMIC:-200}
-EPOCHS_SQUARE=${EPOCHS_SQUARE:-60}
+EPOCHS_SQUARE=${EPOCHS_SQUARE:-200}
+EPOCHS_ROBOT=${EPOCHS_ROBOT:-1000}
 EVAL_EPISODES=${EVAL_EPISODES:-200}
 TASKS=("$@")
-[ ${#TASKS[@]} -eq 0 ] && TASKS=(fetch-pick-place fetch-push robomimic-lift robomimic-can robomimic-square)
+[ ${#TASKS[@]} -eq 0 ] && TASKS=(fetch-pick-place fetch-push robomimic-lift robomimic-can robomimic-square fetch-pick-place-h8)
 export OMP_NUM_THREADS=1
 
+robot_base() { # the robot runtime's long-chunk base (diffusion, H = 8), shipped beside the others
+  local data=data/fetch-pick-place out=outputs/bases/fetch-pick-place_diffusion_h8
+  [ -f "$data/demos.json" ] || $PSS demos --task fetch-pick-place --out "$data" --episodes 300 --no-progress > /dev/null
+  [ -f "$out/summary.json" ] || $PSS pretrain --data "$data" --out "$out" --arch small --family diffusion --horizon 8 \
+    --epochs "$EPOCHS_ROBOT" --task fetch-pick-place --device cpu --no-progress > "$out.log" 2>&1
+  [ -f "$out/eval.json" ] || $PSS eval --checkpoint "$out/best.pt" --task fetch-pick-place --episodes "$EVAL_EPISODES" \
+    --n-envs 2 --no-progress --json > "$out/eval.json"
+  cp "$out/best.pt" src/pss/assets/bases/fetch-pick-place_diffusion_h8.pt
+}
+
 for task in "${TASKS[@]}"; do
+  [ "$task" = fetch-pick-place-h8 ] && { robot_base; continue; }
   case "$task" in
     fetch-*) arch=small; epochs=$EPOCHS_FETCH ;;
     robomimic-lift) arch=lift; epochs=$EPOCHS_ROBOMIMIC ;;
@@ -44,7 +58,7 @@ for task in "${TASKS[@]}"; do
     [ -f "$out/eval.json" ] || $PSS eval --checkpoint "$out/best.pt" --task "$task" --episodes "$EVAL_EPISODES" \
       --n-envs 2 --no-progress --json > "$out/eval.json"
     case "$task" in  # the bases that ship inside the package (EMA weights only)
-      fetch-pick-place|robomimic-lift|robomimic-can) cp "$out/best.pt" "src/pss/assets/bases/${task}_$fam.pt" ;;
+      fetch-pick-place|robomimic-lift|robomimic-can|robomimic-square) cp "$out/best.pt" "src/pss/assets/bases/${task}_$fam.pt" ;;
     esac
   done
 done

@@ -34,8 +34,16 @@ def _run_folder(tmp: Path) -> Path:
     return dst
 
 
-def _object_npz(path: Path, **extra) -> None:
-    np.savez(path, bad=np.array([Evil()], dtype=object), **extra)
+def _object_npz(path: Path, key: str = "obs") -> None:
+    """``path`` with every array it had, but ``key`` replaced by an object array (a pickle)."""
+    arrays = {}
+    if path.exists():
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in f.files}
+    arrays[key] = np.array([Evil()], dtype=object)
+    tmp = path.with_name("x.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
 
 
 def _truncate(path: Path, keep: int = 40) -> None:
@@ -75,7 +83,7 @@ def replay_truncated(tmp):
 
 def basis_object(tmp):
     run = _run_folder(tmp)
-    _object_npz(run / "basis.npz")
+    _object_npz(run / "basis.npz", "V")
     return ["eval", str(run), "--episodes", "1", "--n-envs", "1", "--no-progress"]
 
 
@@ -94,7 +102,7 @@ def config_truncated(tmp):
 def normalization_object(tmp):
     from pss.generators.zoo import builtin_checkpoint
 
-    _object_npz(tmp / "norm.npz")
+    _object_npz(tmp / "norm.npz", "obs_min")
     ck = builtin_checkpoint("fetch-pick-place", "diffusion")
     return [
         "eval",
@@ -111,7 +119,7 @@ def dataset_normalization_object(tmp):
     from tests.conftest import write_dppo_dataset
 
     d = write_dppo_dataset(tmp / "data", normalized=True)
-    _object_npz(d / "normalization.npz")
+    _object_npz(d / "normalization.npz", "obs_min")
     return [
         "pretrain",
         "--data",
@@ -243,6 +251,10 @@ def bad_flag_value(tmp):
     return ["probe", "--task", "fetch-pick-place", "--out", str(tmp / "p"), "--k", "abc"]
 
 
+def misspelled_flag(tmp):
+    return ["probe", "--task", "fetch-pick-place", "--out", str(tmp / "p"), "--kk", "4"]
+
+
 TINY = [
     "--n-envs", "2", "--eval-every", "200", "--eval-episodes", "2", "--eval-n-envs", "2",
     "--warmup-steps", "4", "--sac.hidden", "16", "16", "--sac.batch-size", "16", "--probe-n", "4",
@@ -275,7 +287,8 @@ CASES = [
     ("eval --n-envs 0", eval_n_envs_zero, "field 'n_envs'"),
     ("train with an unknown preset", unknown_preset, "unknown preset 'no-such-preset'"),
     ("an unknown command", unknown_command, "unknown command 'tarin'"),
-    ("a flag value of the wrong type", bad_flag_value, "--k"),
+    ("a flag value of the wrong type", bad_flag_value, "Error parsing --k"),
+    ("a misspelled flag", misspelled_flag, "perhaps you meant --k"),
 ]
 
 

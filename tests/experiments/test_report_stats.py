@@ -32,10 +32,14 @@ def test_three_seeds_get_a_t_interval_wider_than_their_range_and_say_so():
 
 
 def test_from_ten_seeds_the_interval_is_rliables_stratified_bootstrap():
+    from pss.experiments.report.stats import aggregate
+
     vals = list(np.linspace(0.80, 0.95, T_BELOW))
     iv = mean_interval(vals, reps=500, seed=0)
     assert iv.method == "stratified bootstrap" and iv.n == T_BELOW
-    assert iv.low <= iv.lo < iv.mean < iv.hi <= iv.high
+    ref = aggregate({"x": vals}, 500, 0)["x"]  # rliable's own numbers
+    assert (iv.lo, iv.hi) == (ref["mean_lo"], ref["mean_hi"])
+    assert iv.low < iv.lo < iv.mean < iv.hi < iv.high  # narrower than the range
     assert "stratified bootstrap 95% CI, n=10" in iv.text()
 
 
@@ -45,9 +49,10 @@ def test_one_run_has_no_interval():
 
 
 def test_the_iqm_is_only_given_from_its_minimum():
-    assert iqm([0.1, 0.5, 0.9]) is None
-    vals = [0.0, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 1.0][:IQM_MIN]
-    assert iqm(vals) == pytest.approx(0.5)
+    vals = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.9, 1.0]
+    assert IQM_MIN == 8 and iqm(vals[:7]) is None and iqm([0.1, 0.5, 0.9]) is None
+    # the middle half of 8: 0.2, 0.3, 0.4, 0.5 -> 0.35 (the mean is 0.425)
+    assert iqm(vals) == pytest.approx(0.35) and np.mean(vals) == pytest.approx(0.425)
 
 
 SEEDS = range(6)
@@ -107,5 +112,7 @@ def test_late_windows_state_their_rounding():
 
 
 def test_binomial_noise_of_an_evaluation():
-    assert binomial_noise(0.93, 100) == pytest.approx(np.sqrt(0.93 * 0.07 / 100))
-    assert binomial_noise(0.93, 100) == pytest.approx(0.0255, abs=5e-4)
+    assert binomial_noise(0.93, 100) == pytest.approx(0.02551, abs=1e-5)
+    assert binomial_noise(0.5, 50) == pytest.approx(0.07071, abs=1e-5)
+    assert binomial_noise(1.2, 100) == 0.0 == binomial_noise(0.0, 100)  # clamped to [0, 1]
+    assert np.isnan(binomial_noise(0.5, 0))

@@ -467,3 +467,37 @@ def test_dsrls_time_limit_rule_stores_the_time_limit_as_a_terminal(rule, tmp_pat
     ends = [12, 25, 38]  # the 13th chunk of each 50-step episode (12 x 4 + 2 steps)
     assert len(done) == 39
     assert [i for i, d in enumerate(done) if d] == (ends if rule else [])
+
+
+def test_the_time_limit_rule_adds_time_limits_to_real_terminations_and_keeps_them(tmp_path):
+    """Episodes that end on success terminate for real (done = 1 under either rule); the time
+    limit rule adds exactly the episodes that ran out of time. Acting is the same under both
+    (prior noise throughout), so the two replays differ only in those flags."""
+    from pss.learning.learner import load_run_checkpoint
+    from pss.rl.replay import ReplayBuffer
+
+    def done_flags(rule):
+        cfg = tiny_fetch(
+            tmp_path / f"r{rule}",
+            n_envs=1,
+            total_env_steps=400,
+            eval_at_start=False,
+            eval_every=10**6,
+            warmup_steps=10**6,  # prior noise only: the same episodes under both rules
+            end_on_success=True,
+            time_limit_terminal=rule,
+        )
+        run = train(cfg)
+        st = load_run_checkpoint(run / "checkpoints" / "latest.pt")
+        rb = ReplayBuffer(5000, 28, 8)
+        rb.load(run / "checkpoints" / st["replay_file"])
+        return rb.done[: len(rb)].numpy(), rb.reward[: len(rb)].numpy()
+
+    plain, r_plain = done_flags(False)
+    dsrl, r_dsrl = done_flags(True)
+    np.testing.assert_array_equal(r_plain, r_dsrl)  # the same transitions
+    successes = np.flatnonzero(plain)
+    assert len(successes) >= 1 and set(successes) <= set(np.flatnonzero(dsrl))
+    assert all(r_plain[i] > -4.0 for i in successes)  # a success: its reward counts the +1s
+    extra = np.setdiff1d(np.flatnonzero(dsrl), successes)
+    assert len(extra) >= 1 and all(r_dsrl[i] <= -1.0 for i in extra)  # time limits, added

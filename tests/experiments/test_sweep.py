@@ -199,21 +199,23 @@ def _processes_mentioning(text: str) -> list[int]:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_background_sweep_killed_with_9_leaves_no_orphan_and_no_duplicate_row(tmp_path):
     """Started as `&` starts it (SIGINT ignored, inherited by its children), then kill -9: the
-    runs must die with it (not keep writing while a rerun starts), and the rerun must not repeat
-    an evaluation row."""
+    runs must die with it at once (not train on while a rerun starts), and the rerun must resume
+    them without repeating an evaluation row. The runs are long (4,000 env steps): an orphan
+    would still be running when the test looks."""
     out = tmp_path / "bg"
     cmd = [
         sys.executable,
         "-m",
         "pss.cli",
         "sweep",
-        "fetch-smoke",
+        "fetch-smoke-long",
         "--workers",
         "2",
         "--out",
         str(out),
         "--no-progress",
     ]
+    runs = ("full-s0", "pss-top-k8-s0")
 
     def like_a_background_job():  # what a non-interactive shell does for `cmd &`
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -228,28 +230,31 @@ def test_a_background_sweep_killed_with_9_leaves_no_orphan_and_no_duplicate_row(
     )
     deadline = time.time() + 240
     while time.time() < deadline:  # kill once both runs are training past their first checkpoint
-        ready = [
-            (out / rid / "checkpoints" / "latest.pt").exists()
-            and not (out / rid / "done.json").exists()
-            for rid in ("full-s0", "pss-top-k8-s0")
-        ]
-        if all(ready):
+        if all((out / rid / "checkpoints" / "latest.pt").exists() for rid in runs):
             break
         if p.poll() is not None:
-            pytest.fail("the sweep finished before it could be killed")
+            pytest.fail("the sweep ended before it could be killed")
         time.sleep(0.05)
-    assert len(_processes_mentioning(str(out))) >= 2  # the runs (and their env workers)
+    time.sleep(1.0)
+    children = [x for x in _processes_mentioning(str(out)) if x != p.pid]
+    assert len(children) >= 2  # the two runs (and their env workers)
     p.send_signal(signal.SIGKILL)  # only the sweep: its runs are in their own sessions
     p.wait()
-    deadline = time.time() + 30
+    deadline = time.time() + 10
     while _processes_mentioning(str(out)) and time.time() < deadline:
-        time.sleep(0.2)
-    assert _processes_mentioning(str(out)) == []  # nothing left running
-    final = run_sweep(SweepArgs("fetch-smoke", workers=2, out=out, progress=False))
-    assert {k: v["state"] for k, v in final.items()} == {"full-s0": "done", "pss-top-k8-s0": "done"}
-    for rid in final:
+        time.sleep(0.1)
+    assert _processes_mentioning(str(out)) == []  # nothing left running ...
+    assert not any(
+        (out / rid / "done.json").exists() for rid in runs
+    )  # ... and they had not finished
+    final = run_sweep(SweepArgs("fetch-smoke-long", workers=2, out=out, progress=False))
+    assert {k: v["state"] for k, v in final.items()} == {rid: "done" for rid in runs}
+    for rid in runs:
+        assert final[rid]["attempts"] == 2
         steps = _evals(out / rid / "evals.csv")
         assert len(steps) == len(set(steps)) == 3, (rid, steps)
+        events = [json.loads(x)["event"] for x in open(out / rid / "metrics.jsonl")]
+        assert events.count("resume") == 1  # continued from its checkpoint, not from scratch
 
 
 def test_identical_runs_are_reused_from_a_sibling_sweep(tmp_path, monkeypatch):

@@ -38,7 +38,7 @@ def cfg(run_dir):
         sac=SACConfig(hidden=(32, 32), batch_size=32),
         probe_n=8,
         replay_capacity=5000,
-        log_every=40,
+        log_every=50,  # not a divisor of eval_every: train/* sums straddle the checkpoints
         run_dir=run_dir,
         progress=False,
         device="cpu",
@@ -59,8 +59,10 @@ def outcome(run):
         {k: v for k, v in json.loads(x).items() if k != "time" and not k.startswith("time/")}
         for x in open(run / "metrics.jsonl")
     ]
+    resumes = [e for e in events if e["event"] == "resume"]
     events = [e for e in events if e["event"] != "resume"]
-    return rows, st, rb, events
+    best = torch.load(run / "checkpoints" / "best_actor.pt", weights_only=True)
+    return rows, st, rb, events, resumes, best
 
 
 @pytest.fixture(scope="module")
@@ -101,9 +103,13 @@ def test_a_kill_at_a_write_boundary_resumes_to_the_uninterrupted_run(
     run = tmp_path / "run"
     with pytest.raises(Crash):
         train(cfg(run), on_write=hook)
+    manifest = run / "checkpoints" / "latest.pt"
+    at = load_run_checkpoint(manifest)["counters"]["env_steps"] if manifest.exists() else None
     train(cfg(run))  # the same command, after the "kill"
-    rows, st, rb, events = outcome(run)
-    ref_rows, ref_st, ref_rb, ref_events = uninterrupted
+    rows, st, rb, events, resumes, best = outcome(run)
+    ref_rows, ref_st, ref_rb, ref_events, _, ref_best = uninterrupted
+    # it continued from the checkpoint the kill left (none: afresh; the final one: nothing to do)
+    assert [e["env_steps"] for e in resumes] == ([] if at is None or at >= 300 else [at])
     assert rows == ref_rows  # one row per evaluation, the same numbers
     wall = ("update_seconds",)  # time measured, not computed
     assert {k: v for k, v in st["counters"].items() if k not in wall} == {
@@ -116,16 +122,27 @@ def test_a_kill_at_a_write_boundary_resumes_to_the_uninterrupted_run(
         )
     for k, v in ref_st["sac"]["actor"].items():
         torch.testing.assert_close(st["sac"]["actor"][k], v, atol=0, rtol=0)
-    assert [e["event"] for e in events] == [e["event"] for e in ref_events]  # no line twice
-    assert [e for e in events if e["event"] == "init"] == [
-        e for e in ref_events if e["event"] == "init"
-    ]
+    # every logged line once, with the same numbers (train/* averages included)
+    assert len(events) == len(ref_events)
+    for a, b in zip(events, ref_events, strict=True):
+        assert (
+            a.keys() == b.keys() and a["event"] == b["event"] and a["env_steps"] == b["env_steps"]
+        )
+        for k, v in b.items():
+            if isinstance(v, float):
+                assert a[k] == pytest.approx(v, rel=1e-6, abs=1e-9), (a["event"], k)
+            else:
+                assert a[k] == v, (a["event"], k)
+    assert (best["env_steps"], best["success_rate"]) == (
+        ref_best["env_steps"],
+        ref_best["success_rate"],
+    )
     replays = sorted(p.name for p in (run / "checkpoints").glob("replay*"))
     assert replays == [st["replay_file"]]  # nothing unpublished left behind
 
 
 def test_the_last_segment_is_checkpointed_and_a_finished_run_is_final(uninterrupted, tmp_path):
-    rows, st, _, _ = uninterrupted
+    rows, st, *_ = uninterrupted
     # 300 env steps: evaluations at 0, 120, 240; the steps after the last one are checkpointed
     assert [int(r["env_steps"]) for r in rows][-1] < 300 <= st["counters"]["env_steps"]
     run = tmp_path / "run"

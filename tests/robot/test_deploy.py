@@ -60,9 +60,10 @@ def test_late_points_are_dropped_and_fractional_times_interpolated():
     # an observation 0.05 s after a grid time: point i lands at step i + 0.25, interpolated
     agg.start_episode(2, 0.0)
     r = agg.add_chunk(chunk, t_obs=0.05, epoch=2, chunk_id=1, current_step=0)
-    assert r["added"] == 3  # steps 1, 2, 3 (step 0 is before the chunk's first point)
+    assert r["added"] == 4  # steps 1, 2, 3, and 4 (step 0 is before the chunk's first point)
     assert agg.command(1).action[0] == pytest.approx(0.075)  # 3/4 of the way from 0.0 to 0.1
     assert agg.command(3).action[0] == pytest.approx(0.275)
+    assert agg.command(4).action[0] == pytest.approx(0.3)  # after the last point: held, not lost
 
 
 def test_chunks_from_before_a_reset_never_execute():
@@ -74,7 +75,9 @@ def test_chunks_from_before_a_reset_never_execute():
     assert r["stale_epoch"] == 1 and agg.command(0) is None and agg.dropped_epoch == 1
 
 
-def _deploy(tmp_path, latency, episodes=5, in_flight=1, faults=PolicyFaults(), name="d"):
+def _deploy(
+    tmp_path, latency, episodes=5, in_flight=1, faults=PolicyFaults(), name="d", timeout_s=10.0
+):
     from pss.generators import load_generator
     from pss.generators.zoo import builtin_checkpoint
 
@@ -83,7 +86,7 @@ def _deploy(tmp_path, latency, episodes=5, in_flight=1, faults=PolicyFaults(), n
     clock = VirtualClock()
     robot = SimRobot("fetch-pick-place", gen.normalization, clock, SimRobotConfig(seed=3))
     op = SimOperator(clock, reset_s=5.0, seed=3)
-    policy = TimedPolicy(gen, clock, LatencyModel(latency, 0.0), faults, timeout_s=10.0)
+    policy = TimedPolicy(gen, clock, LatencyModel(latency, 0.0), faults, timeout_s=timeout_s)
     stats = run_deployment(
         robot,
         op,

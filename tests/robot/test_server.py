@@ -1,5 +1,7 @@
-"""`pss serve` on the loopback address: handshake, decode equal to the local one, health, and
-one clear error for a mismatch, a timeout and a dead server; the wire never unpickles."""
+"""`pss serve` on the loopback address: handshake, decode equal to the local one, health, one
+clear error for a mismatch, a timeout and a dead server, an error reply (and the connection kept)
+for any frame that is not a valid request, a row cap that keeps a large request from starving a
+small one; the wire never unpickles."""
 
 import pickle
 import time
@@ -51,7 +53,7 @@ def test_remote_decode_equals_local_and_the_handshake_carries_metadata(server, b
     obs = torch.randn(3, 28, generator=torch.Generator().manual_seed(0))
     w = torch.randn(3, 16, generator=torch.Generator().manual_seed(1))
     torch.testing.assert_close(r.decode(obs, w), base.decode(obs, w), atol=1e-6, rtol=0)
-    assert r.last_timing["server_ms"] > 0
+    assert r.last_timing["infer_ms"] > 0
     h = r.health()
     assert h["ok"] and h["served"] == 1
     with urllib.request.urlopen(f"http://127.0.0.1:{server.port}/healthz", timeout=5) as resp:
@@ -105,11 +107,13 @@ def test_the_wire_tags_arrays_refuses_objects_and_never_unpickles():
     assert back["x"].dtype == np.float32 and not back["x"].flags.writeable  # read-only view
     with pytest.raises(WireError, match="dtype object cannot be sent"):
         pack({"x": np.array([object()])})
-    forged = pack(
-        {"x": {"__ndarray__": True, "dtype": "|O", "shape": [1], "data": pickle.dumps([1])}}
-    )
-    with pytest.raises(WireError, match="refused an array of dtype object"):
-        unpack(forged)
+    for keys in (
+        (b"__ndarray__", b"dtype", b"shape", b"data"),
+        ("__ndarray__", "dtype", "shape", "data"),
+    ):
+        forged = pack({"x": dict(zip(keys, (True, "|O", [1], pickle.dumps([1])), strict=True))})
+        with pytest.raises(WireError, match="arrays of dtype object refused"):
+            unpack(forged)
     with pytest.raises(WireError, match="malformed message"):
         unpack(pickle.dumps({"a": 1}))  # a pickle is not a message
     with pytest.raises(WireError, match="exceeds"):
@@ -118,6 +122,7 @@ def test_the_wire_tags_arrays_refuses_objects_and_never_unpickles():
 
 def test_a_training_session_can_decode_through_the_server(server, tmp_path):
     pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra")
+    from pss.generators.zoo import builtin_checkpoint
     from pss.robot.commands import RobotTrainArgs, build_training_session
 
     s = build_training_session(
@@ -130,7 +135,69 @@ def test_a_training_session_can_decode_through_the_server(server, tmp_path):
             run_dir=tmp_path / "remote",
             max_waypoints=12,
             server=f"ws://127.0.0.1:{server.port}",
+            checkpoint=builtin_checkpoint("fetch-pick-place", "diffusion"),  # what is served
+            waypoints_per_block=4,
         )
     )
     res = s.run()
     assert res["episodes"] == 2 and server.served >= 6
+
+
+def _raw(url):
+    from websockets.sync.client import connect
+
+    ws = connect(url, compression=None, ping_interval=None)
+    meta = unpack(ws.recv(timeout=5))
+    return ws, meta
+
+
+def test_any_frame_that_is_not_a_request_gets_an_error_and_the_connection_stays(server):
+    import msgpack
+
+    ws, meta = _raw(f"ws://127.0.0.1:{server.port}")
+    assert meta["state_key"] == "state" and meta["protocol"] == "openpi"
+    for frame in (
+        msgpack.packb(7),
+        msgpack.packb([1, 2]),
+        b"\xc1garbage",
+        pack({"no": "state"}),
+        "text",
+    ):
+        ws.send(frame)
+        reply = ws.recv(timeout=5)
+        assert isinstance(reply, str) and reply.startswith("pss serve: "), reply  # an error frame
+    ws.send(pack({"state": np.zeros(28, np.float32), "noise": np.zeros((4, 4), np.float32)}))
+    ok = unpack(ws.recv(timeout=5))  # the next request on the same connection is answered
+    assert ok["actions"].shape == (4, 4) and np.isfinite(ok["actions"]).all()
+    ws.close()
+
+
+def test_a_large_request_is_refused_and_cannot_starve_a_small_one(base):
+    import threading
+
+    from pss.robot.remote import RemoteGenerator
+    from pss.robot.server import PolicyServer
+
+    srv = PolicyServer(base, "127.0.0.1", 0, max_rows=64).start()
+    try:
+        url = f"ws://127.0.0.1:{srv.port}"
+        big, _ = _raw(url)
+        big.send(pack({"state": np.zeros((70_000, 28), np.float32)}))
+        small = RemoteGenerator(url, timeout_s=2.0)
+        t0 = time.perf_counter()
+        done = threading.Event()
+
+        def ask():
+            small.decode(torch.zeros(1, 28), torch.zeros(1, 16))
+            done.set()
+
+        th = threading.Thread(target=ask)
+        th.start()
+        th.join(5)
+        assert done.is_set() and time.perf_counter() - t0 < 2.0  # answered within its timeout
+        err = big.recv(timeout=5)
+        assert isinstance(err, str) and "70000 rows" in err and "--max-rows" in err
+        big.close()
+        small.close()
+    finally:
+        srv.stop()

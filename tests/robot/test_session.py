@@ -57,11 +57,12 @@ def test_virtual_clock_session_of_the_cli_finishes_in_seconds(tmp_path, capsys):
             "40",
         ]
     )
-    assert rc == 0 and time.time() - t0 < 60
+    assert rc == 0
     ev = phases(tmp_path / "cli")
     labels = [e for e in ev if e["phase"] == "LABEL"]
     assert len(labels) == 20
-    assert ev[-1]["t"] > 20 * 15 * 0.8  # 20 resets of ~15 s each went by on the virtual clock
+    # 20 resets of ~15 s each went by on the virtual clock, far more than the real time taken
+    assert ev[-1]["t"] > 20 * 15 * 0.8 and ev[-1]["t"] > 2 * (time.time() - t0)
 
 
 def test_phases_come_in_the_papers_order_and_blocks_take_their_time(tmp_path):
@@ -93,7 +94,7 @@ def test_phases_come_in_the_papers_order_and_blocks_take_their_time(tmp_path):
     for e in ev:
         if e["phase"] == "INFER":  # the robot stands still for the model's latency
             assert 0.25 <= e["dt"] <= 0.35 and e["dt"] == pytest.approx(e["latency_s"])
-        if e["phase"] == "EXECUTE":  # 4 waypoints of 200 ms, then 500 ms of settling
+        if e["phase"] == "EXECUTE":  # up to 5 waypoints of 200 ms, then 500 ms of settling
             assert e["motion_s"] == pytest.approx(0.2 * e["waypoints"]) and e[
                 "settle_s"
             ] == pytest.approx(0.5)
@@ -114,11 +115,11 @@ def test_phases_come_in_the_papers_order_and_blocks_take_their_time(tmp_path):
     for lab in (e for e in ev if e["phase"] == "LABEL"):
         n = lab["blocks"]
         r, d = rb.reward[i : i + n].tolist(), rb.done[i : i + n].tolist()
-        assert all(x == -4.0 for x in r[:-1]) and d[:-1] == [0.0] * (n - 1)
+        assert all(x == -5.0 for x in r[:-1]) and d[:-1] == [0.0] * (n - 1)  # five waypoints
         if lab["outcome"] == "success":
             assert r[-1] == 0.0 and d[-1] == 1.0
-        else:  # the 24-waypoint time limit: a truncation, not a terminal
-            assert lab["truncated"] and r[-1] == -4.0 and d[-1] == 0.0
+        else:  # the 24-waypoint time limit: a truncation, not a terminal; 24 = 4 x 5 + 4
+            assert lab["truncated"] and n == 5 and r[-1] == -4.0 and d[-1] == 0.0
         i += n
 
 
@@ -288,6 +289,7 @@ def test_robomimic_lift_runs_on_the_simulated_robot(tmp_path):
             episodes=2,
             max_waypoints=12,
             preset="diffusion-lift-pss-cpu",
+            waypoints_per_block=4,  # the tiny base's chunks hold 4
         )
     )
     res = s.run()
@@ -297,28 +299,44 @@ def test_robomimic_lift_runs_on_the_simulated_robot(tmp_path):
 
 def test_a_session_stores_the_runners_reward_formula_with_the_presets_scale(tmp_path, monkeypatch):
     """One reward formula for both loops: a block's stored reward is
-    reward_scale * (raw + reward_offset * waypoints), raw = waypoints for a success's last
-    block, 0 otherwise -- what the runner stores for the same raw rewards."""
+    reward_scale * (raw + reward_offset * waypoints), raw = the waypoints of a success's last
+    block, 0 otherwise -- what the runner's formula gives for the same raw rewards. The first
+    episode is labelled a success at its 10th waypoint, so both branches are checked."""
     import dataclasses
 
     from pss.learning import presets
     from pss.learning.rewards import shaped_reward
+    from pss.robot.interface import Outcome
+    from pss.robot.sim_robot import SimOperator
 
     scaled = dataclasses.replace(
         presets.fetch_preset("diffusion", "pss"), reward_scale=0.5, reward_offset=-0.25
     )
     monkeypatch.setitem(presets.PRESETS, "scaled-fetch", ("test", lambda: scaled))
-    s = build_training_session(args(tmp_path, preset="scaled-fetch", episodes=5))
+    real_label = SimOperator.label
+
+    def label(self, robot, episode, waypoints):
+        if episode == 0 and waypoints >= 10:
+            return Outcome.SUCCESS
+        return real_label(self, robot, episode, waypoints)
+
+    monkeypatch.setattr(SimOperator, "label", label)
+    s = build_training_session(args(tmp_path, preset="scaled-fetch", episodes=3))
     s.run()
     ev = phases(tmp_path / "s")
+    executed = [e["waypoints"] for e in ev if e["phase"] == "EXECUTE"]
     rb, i = s.learner.replay, 0
-    for lab in (e for e in ev if e["phase"] == "LABEL"):
-        n = lab["blocks"]
-        for j in range(n):
-            last = j == n - 1
-            raw = 4.0 if (last and lab["outcome"] == "success") else 0.0
-            expected = float(shaped_reward(scaled, raw, 4))
-            assert expected == 0.5 * (raw - 0.25 * 4)  # the formula, written out
-            assert float(rb.reward[i + j]) == pytest.approx(expected)
-        i += n
-    assert i == len(rb) and -0.5 in {float(x) for x in rb.reward[:i]}  # scaled: not -1
+    labels = [e for e in ev if e["phase"] == "LABEL"]
+    assert labels[0]["outcome"] == "success"
+    for lab in labels:
+        for j in range(lab["blocks"]):
+            n = executed[i + j]
+            raw = float(n) if (j == lab["blocks"] - 1 and lab["outcome"] == "success") else 0.0
+            # the runner's formula, and the same written out: 0.5 * (raw - 0.25 n)
+            assert float(rb.reward[i + j]) == pytest.approx(float(shaped_reward(scaled, raw, n)))
+            assert float(rb.reward[i + j]) == pytest.approx(0.5 * (raw - 0.25 * n))
+        i += lab["blocks"]
+    assert i == len(rb)
+    first_last = labels[0]["blocks"] - 1
+    assert float(rb.reward[first_last]) == pytest.approx(0.5 * 0.75 * executed[first_last])
+    assert float(rb.reward[first_last]) > 0  # the success's block: raw = its waypoints

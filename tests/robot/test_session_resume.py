@@ -23,15 +23,26 @@ class Crash(BaseException):
 
 
 def session_args(tmp_path, **kw):
-    return args(tmp_path, episodes=4, warmup_blocks=4, **kw)
+    # dropped observations draw from the robot's stream: a resume must continue it too
+    return args(tmp_path, episodes=4, warmup_blocks=4, obs_dropout=0.1, **kw)
 
 
 def labels(run_dir):
-    keep = ("episode", "attempt", "outcome", "blocks", "stored", "waypoints", "truncated")
+    """Each labelled episode, with its clock time (exact: the clock is restored, not restarted)."""
+    keep = ("episode", "attempt", "outcome", "blocks", "stored", "waypoints", "truncated", "t")
     return [
         {k: e.get(k) for k in keep}
         for e in map(json.loads, open(run_dir / "session.jsonl"))
         if e.get("phase") == "LABEL"
+    ]
+
+
+def observations(run_dir):
+    """The sequence numbers every query and observation saw, and the stale ones asked again."""
+    return [
+        (e["phase"], e["episode"], e.get("obs_seq", e.get("seq")))
+        for e in map(json.loads, open(run_dir / "session.jsonl"))
+        if e.get("phase") in ("INFER", "OBSERVE", "STALE_OBS")
     ]
 
 
@@ -54,11 +65,13 @@ def uninterrupted(tmp_path_factory):
     d = tmp_path_factory.mktemp("u")
     s = build_training_session(session_args(d))
     s.run()
-    return state(s), labels(d / "s"), s.clock.now()
+    stale = [x for x in observations(d / "s") if x[0] == "STALE_OBS"]
+    assert stale  # the dropout stream is exercised
+    return state(s), labels(d / "s"), s.clock.now(), observations(d / "s")
 
 
 def check_same(resumed, run_dir, uninterrupted, resumed_from_checkpoint=True):
-    (rows, counters, updates), labs, t_end = uninterrupted
+    (rows, counters, updates), labs, t_end, obs = uninterrupted
     r_rows, r_counters, r_updates = state(resumed)
     torch.testing.assert_close(r_rows, rows, atol=0, rtol=0)
     timed = ("update_seconds",)  # measured, not computed
@@ -66,7 +79,8 @@ def check_same(resumed, run_dir, uninterrupted, resumed_from_checkpoint=True):
         k: v for k, v in counters.items() if k not in timed
     }
     assert r_updates == updates
-    assert labels(run_dir) == labs  # each labelled episode once, as uninterrupted
+    assert labels(run_dir) == labs  # each labelled episode once, as uninterrupted, same times
+    assert observations(run_dir) == obs  # the same observations, dropped and fresh
     ev = [json.loads(x) for x in open(run_dir / "session.jsonl")]
     resume = [e for e in ev if e.get("phase") == "RESUME"]
     assert len(resume) == int(resumed_from_checkpoint)  # the attempt is marked
@@ -186,10 +200,17 @@ def test_a_barrier_timeout_exits_2_and_the_session_continues_with_a_larger_one(
     assert err.count("\n") == 1 and "barrier timeout" in err and "--barrier-timeout-s" in err
     ev = [json.loads(x) for x in open(tmp_path / "s" / "session.jsonl")]
     assert ev[-1]["phase"] == "HOLD"
+    first = [x for x in open(tmp_path / "s" / "session.jsonl") if '"LABEL"' in x]
+    assert len(first) == 1  # episode 0 was labelled; the timed-out update was never checkpointed
     # an operational flag: the same folder continues with a larger timeout
     assert main(cli + ["--barrier-timeout-s", "30"]) == 0
     labs = labels(tmp_path / "s")
     assert [x["episode"] for x in labs] == [0, 1, 2]
+    lines = open(tmp_path / "s" / "session.jsonl").read().splitlines(keepends=True)
+    assert [x for x in lines if '"LABEL"' in x][0] == first[0]  # episode 0 kept, not redone
+    resume = [json.loads(x) for x in lines if '"RESUME"' in x]
+    assert len(resume) == 1 and resume[0]["from_episode"] == 1
+    assert not any('"HOLD"' in x for x in lines)  # the HOLD attempt was cut back
 
 
 def test_a_learning_field_still_refuses_to_resume(tmp_path, capsys):

@@ -64,6 +64,11 @@ class TaskEnv(gym.Env):
         """Named simulator quantities (object pose, gripper, goal) for scripted controllers."""
         raise NotImplementedError
 
+    def object_position(self) -> np.ndarray | None:
+        """World position ``[3]`` (m) of the object the task manipulates, or None if the task
+        has none (what a simulated operator watches to declare a failure)."""
+        return None
+
     # gymnasium API -------------------------------------------------------------------------
     @property
     def elapsed_steps(self) -> int:

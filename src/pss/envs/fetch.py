@@ -61,6 +61,9 @@ class FetchTaskEnv(TaskEnv):
             "achieved_goal": self._last["achieved_goal"].copy(),
         }
 
+    def object_position(self) -> np.ndarray | None:
+        return self._last["observation"][3:6].astype(np.float64).copy()
+
     def close(self) -> None:
         self._env.close()
         super().close()

@@ -128,6 +128,10 @@ class RoboMimicEnv(TaskEnv):
     def raw_state(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(v).copy() for k, v in self._od.items()}
 
+    def object_position(self) -> np.ndarray | None:
+        key = OBJECT_KEYS[self.task.sim_name][0]  # cube_pos / Can_pos / SquareNut_pos
+        return np.asarray(self._od[key], np.float64).copy() if key in self._od else None
+
     def close(self) -> None:
         self.sim.close()
         super().close()

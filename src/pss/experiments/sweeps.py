@@ -142,6 +142,35 @@ def _paper_main() -> Sweep:
     )
 
 
+def _smoke(name: str, steps: int, description: str) -> Sweep:
+    """Full latent vs PSS with tiny networks (what the tests run)."""
+    over = {
+        "total_env_steps": steps,
+        "eval_every": 80 if steps <= 160 else steps // 2,
+        "eval_episodes": 4,
+        "eval_n_envs": 2,
+        "n_envs": 2,
+        "warmup_steps": 5,
+        "updates_per_vector_step": 1.0,
+        "probe_n": 8,
+        "log_every": 40,
+        "replay_capacity": 5000,
+        "sac": {"hidden": (16, 16), "batch_size": 16},
+        "device": "cpu",
+    }
+    runs = (
+        ("full", "diffusion-fetch-pick-place-full", "full latent"),
+        ("pss-top-k8", _FETCH_PSS, "PSS"),
+    )
+    return Sweep(
+        name,
+        description,
+        tuple(SweepRun(n, p, over, label=label) for n, p, label in runs),
+        "smoke",
+        scale="cpu",
+    )
+
+
 def _registry() -> dict[str, Sweep]:
     sq = "diffusion-square-pss"
     sweeps = [
@@ -246,36 +275,15 @@ def _registry() -> dict[str, Sweep]:
             seeds=(0, 1, 2),
             scale="cpu",
         ),
-        Sweep(
+        _smoke(
             "fetch-smoke",
+            160,
             "Seconds-long sweep for tests: full latent vs PSS, tiny networks, 160 env steps",
-            tuple(
-                SweepRun(
-                    name,
-                    p,
-                    {
-                        "total_env_steps": 160,
-                        "eval_every": 80,
-                        "eval_episodes": 4,
-                        "eval_n_envs": 2,
-                        "n_envs": 2,
-                        "warmup_steps": 5,
-                        "updates_per_vector_step": 1.0,
-                        "probe_n": 8,
-                        "log_every": 40,
-                        "replay_capacity": 5000,
-                        "sac": {"hidden": (16, 16), "batch_size": 16},
-                        "device": "cpu",
-                    },
-                    label=label,
-                )
-                for name, p, label in (
-                    ("full", "diffusion-fetch-pick-place-full", "full latent"),
-                    ("pss-top-k8", _FETCH_PSS, "PSS"),
-                )
-            ),
-            "smoke",
-            scale="cpu",
+        ),
+        _smoke(
+            "fetch-smoke-long",
+            4000,
+            "The smoke sweep at 4,000 env steps: runs that outlast a test's kill-and-check window",
         ),
     ]
     return {s.name: s for s in sweeps}

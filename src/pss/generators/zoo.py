@@ -1,6 +1,9 @@
 """Built-in frozen bases shipped inside the package (``pss/assets/bases``).
 
-``<task>_<family>.pt`` in PSS's checkpoint format; ``make bases`` regenerates them.
+``<task>_<family>.pt`` in PSS's checkpoint format (chunks of H = 4, what the simulated runs and
+the campaign use), and ``<task>_<family>_h<H>.pt`` for a longer chunk (the robot runtime's
+default where one ships: its training blocks are 5 waypoints, and asynchronous deployment needs
+chunks that outlast a query's latency); ``make bases`` regenerates them.
 """
 
 from __future__ import annotations
@@ -15,11 +18,22 @@ def bases_dir() -> Path:
     return Path(str(resources.files("pss") / "assets" / "bases"))
 
 
+ROBOT_HORIZON = 8
+"""Chunk length of the robot runtime's default base."""
+
+
+def robot_base(task: str, family: str = "diffusion") -> Path:
+    """The base ``pss robot train`` / ``deploy`` use without ``--checkpoint``: the shipped
+    long-chunk base of ``task`` (H = 8) where there is one, else the task's standard base."""
+    long = bases_dir() / f"{task}_{family}_h{ROBOT_HORIZON}.pt"
+    return long if long.is_file() else builtin_checkpoint(task, family)
+
+
 def builtin_checkpoint(task: str, family: str = "diffusion") -> Path:
     """Path of the shipped base for ``task`` and ``family``; a clear error when there is none."""
     path = bases_dir() / f"{task}_{family}.pt"
     if not path.is_file():
-        have = sorted(p.stem for p in bases_dir().glob("*.pt"))
+        have = sorted(p.stem for p in bases_dir().glob("*.pt") if "_h" not in p.stem)
         raise PSSError(
             f"no built-in {family} base for task '{task}' (shipped: {have or 'none'}); "
             "pass --checkpoint, or build one with `make bases`"

@@ -2,7 +2,8 @@
 
 Every action has an intended control step ``n`` (time ``t0 + n * period``). A chunk computed
 from an observation taken at time ``t_obs`` intends its point ``i`` for ``t_obs + i * period``;
-fractional offsets against the grid are linearly interpolated onto it. Points whose step has
+fractional offsets against the grid are linearly interpolated onto it, and a grid step that falls
+after the last point (within one period) holds that point. Points whose step has
 already passed when the chunk arrives are discarded (two of them at ~300 ms latency against
 200 ms waypoints). For a command step, the predictions ``a_i`` for it are weighted against the
 newest ``a_new`` by ``exp(5 cos(a_i, a_new))``, in normalized action space, with the gripper
@@ -49,12 +50,15 @@ class TemporalAggregator:
         period_s: float,
         gripper_dims: tuple[int, ...] | None = None,
         temperature: float = 5.0,
+        aggregate: bool = True,
     ) -> None:
         self.action_dim, self.period = int(action_dim), float(period_s)
         g = (action_dim - 1,) if gripper_dims is None else tuple(gripper_dims)
         self.gripper = np.zeros(action_dim, bool)
         self.gripper[list(g)] = True
         self.temperature = float(temperature)
+        self.aggregate = bool(aggregate)
+        """False: the newest chunk's prediction only (the ablation of aggregation)."""
         self.epoch = 0
         self.t0 = 0.0
         self._preds: dict[int, list[tuple[int, np.ndarray]]] = defaultdict(list)
@@ -82,15 +86,20 @@ class TemporalAggregator:
             self.dropped_epoch += 1
             return {"added": 0, "passed": 0, "stale_epoch": 1}
         s0 = self.step_of(t_obs)  # fractional step of point 0
-        first, last = math.ceil(s0 - 1e-9), math.floor(s0 + len(chunk) - 1 + 1e-9)
+        H = len(chunk)
+        first = math.ceil(s0 - 1e-9)
+        # the grid steps the chunk's span reaches; a step that falls inside the span's last
+        # period (after the last point, when the offset is fractional) holds the last point
+        # rather than losing it
+        last = math.ceil(s0 + H - 1 - 1e-9)
         added = passed = 0
         for n in range(first, last + 1):
-            x = n - s0  # position in chunk indices, in [0, H - 1]
-            i = min(int(math.floor(x + 1e-9)), len(chunk) - 1)
+            x = n - s0  # position in chunk indices, in [0, H)
+            i = min(int(math.floor(x + 1e-9)), H - 1)
             frac = x - i
             a = (
                 chunk[i]
-                if frac < 1e-9 or i + 1 >= len(chunk)
+                if frac < 1e-9 or i + 1 >= H
                 else (1 - frac) * chunk[i] + frac * chunk[i + 1]
             )
             if n < current_step:
@@ -109,6 +118,8 @@ class TemporalAggregator:
         if not preds:
             return None
         newest_id, newest = max(preds, key=lambda p: p[0])
+        if not self.aggregate:
+            return Command(newest.copy(), 1, 1.0)
         A = np.stack([a for _, a in preds])
         w = aggregation_weights(A, newest, ~self.gripper, self.temperature)
         out = newest.copy()

@@ -1,6 +1,8 @@
-"""The policy client: numpy arrays in, numpy arrays out, over websockets + msgpack (the wire
-format of ``pss.robot.wire``). It needs only numpy, msgpack and websockets, as openpi's
-``openpi-client`` does, so a robot computer can talk to ``pss serve`` without torch.
+"""The policy client: numpy arrays in, numpy arrays out, in openpi's websocket protocol (the wire
+format of ``pss.robot.wire``). It talks to ``pss serve`` and to any openpi-protocol server whose
+policy accepts ``"noise"`` in the observation dict (docs/remote-policies.md), and needs only
+numpy, msgpack and websockets, as openpi's ``openpi-client`` does, so a robot computer can use
+it without torch.
 
 Habits from openpi's users (docs/remote-policies.md): a connect deadline with backoff (the
 server may still be warming up); a receive timeout on every call, tied by the caller to its
@@ -38,8 +40,9 @@ class PolicyClient:
     """A connection to ``pss serve`` at ``url`` (``ws://host:port``).
 
     ``expect`` (field -> value, e.g. the task's dims or a normalization digest) is checked
-    against the server's metadata; a mismatch, a timeout or a dead server each raise one clear
-    error (:class:`PSSError`, :class:`InferenceTimeout`, :class:`PolicyDied`).
+    against the fields the server's metadata announces; a mismatch, a timeout or a dead server
+    each raise one clear error (:class:`PSSError`, :class:`InferenceTimeout`,
+    :class:`PolicyDied`).
     """
 
     def __init__(
@@ -78,22 +81,30 @@ class PolicyClient:
             raise PolicyDied(
                 f"policy server at {url} sent no metadata within {connect_timeout_s:.0f} s"
             ) from None
-        if not isinstance(meta, dict) or meta.get("type") != "metadata":
+        except PSSError as e:
+            raise PSSError(
+                f"policy server at {url} sent an unreadable metadata frame ({e})"
+            ) from None
+        if not isinstance(meta, dict):
             raise PSSError(f"policy server at {url} did not start with its metadata frame")
         self.meta = meta
-        bad = {k: (v, meta.get(k)) for k, v in (expect or {}).items() if meta.get(k) != v}
+        # a server that does not announce a field (a stock openpi server announces its own
+        # metadata) is not held to it; one that announces a different value is refused
+        bad = {k: (v, meta[k]) for k, v in (expect or {}).items() if k in meta and meta[k] != v}
         if bad:
             raise PSSError(
                 f"policy server at {url} does not match: "
                 + ", ".join(f"{k} expected {v!r}, server has {m!r}" for k, (v, m) in bad.items())
             )
-        self._id = 0
+        self.state_key = str(meta.get("state_key", "state"))
+        self.batched = bool(meta.get("batched", False))
+        """A PSS server decodes many rows per request; an openpi server one at a time."""
         self.last_timing: dict[str, float] = {}
 
     def _call(self, msg: dict) -> dict:
         try:
             self._ws.send(pack(msg))
-            reply = unpack(self._ws.recv(timeout=self.timeout_s))
+            raw = self._ws.recv(timeout=self.timeout_s)
         except TimeoutError:
             raise InferenceTimeout(
                 f"policy server at {self.url} did not answer within {self.timeout_s:.2f} s"
@@ -102,32 +113,59 @@ class PolicyClient:
             raise PolicyDied(
                 f"policy server at {self.url} closed the connection ({type(e).__name__})"
             ) from None
+        if isinstance(raw, str):  # openpi's error frame: text
+            raise PSSError(
+                f"policy server at {self.url}: {raw.strip().splitlines()[-1] if raw.strip() else 'error'}"
+            )
+        reply = unpack(raw)
         if not isinstance(reply, dict):
             raise PSSError(f"policy server at {self.url} sent a {type(reply).__name__}, not a map")
-        if reply.get("type") == "error":
-            raise PSSError(f"policy server at {self.url}: {reply.get('message')}")
         return reply
 
     def health(self) -> dict:
         return self._call({"type": "health"})
 
-    def infer(self, obs: np.ndarray, noise: np.ndarray) -> np.ndarray:
-        """``chunk [B, H, A]`` (float32) for ``obs [B, obs_dim]`` and ``noise [B, D]``."""
-        self._id += 1
-        reply = self._call(
-            {
-                "type": "infer",
-                "id": self._id,
-                "obs": np.ascontiguousarray(obs, np.float32),
-                "noise": np.ascontiguousarray(noise, np.float32),
-            }
-        )
-        if reply.get("id") != self._id:
+    def infer(
+        self, obs: np.ndarray, noise: np.ndarray, extra: dict[str, Any] | None = None
+    ) -> np.ndarray:
+        """``chunk [B, H, A]`` (float32) for normalized ``obs [B, obs_dim]`` and ``noise [B, D]``.
+
+        Sent as openpi observation dicts (``{"state": ..., "noise": [H, A] or [D]}`` plus
+        ``extra``): all rows at once to a batched (PSS) server, one request per row otherwise.
+        """
+        obs = np.ascontiguousarray(obs, np.float32)
+        noise = np.ascontiguousarray(noise, np.float32)
+        h, a = self.meta.get("horizon"), self.meta.get("action_dim")
+        shaped = h is not None and a is not None and noise.shape[-1] == int(h) * int(a)
+
+        def shape(w: np.ndarray) -> np.ndarray:
+            return w.reshape(*w.shape[:-1], int(h), int(a)) if shaped else w
+
+        if self.batched:
+            rows = [
+                self._actions({self.state_key: obs, "noise": shape(noise), **(extra or {})}, True)
+            ]
+        else:
+            rows = [
+                self._actions({self.state_key: o, "noise": shape(w), **(extra or {})}, False)[None]
+                for o, w in zip(obs, noise, strict=True)
+            ]
+        return np.concatenate(rows, 0)
+
+    def _actions(self, msg: dict, batched: bool) -> np.ndarray:
+        reply = self._call(msg)
+        if "actions" not in reply:
             raise PSSError(
-                f"policy server at {self.url} answered request {reply.get('id')}, not {self._id}"
+                f"policy server at {self.url} answered without 'actions' ({sorted(reply)})"
             )
-        self.last_timing = reply.get("timing", {})
-        return np.array(reply["chunk"], np.float32)
+        self.last_timing = dict(reply.get("server_timing") or {})
+        out = np.array(reply["actions"], np.float32)
+        if out.ndim != (3 if batched else 2):
+            raise PSSError(
+                f"policy server at {self.url} sent actions of shape {list(out.shape)}; expected "
+                f"{'[B, H, A]' if batched else '[H, A]'}"
+            )
+        return out
 
     def close(self) -> None:
         self._ws.close()

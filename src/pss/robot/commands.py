@@ -33,7 +33,7 @@ from pss.robot.faults import PolicyFaults
 from pss.robot.interface import Outcome
 from pss.robot.policy import TimedPolicy
 from pss.robot.sim_robot import LatencyModel, SimOperator, SimRobot, SimRobotConfig
-from pss.robot.state_machine import SessionConfig, TrainingSession
+from pss.robot.state_machine import SessionConfig, SessionFault, TrainingSession
 from pss.steering.latent_env import LatentMap
 from pss.tasks import task_spec
 from pss.utils.common import derive_seed, read_json, resolve_device, write_json
@@ -46,7 +46,13 @@ class SimArgs:
     """The simulated robot, its operator and the model's latency (shared by train and deploy)."""
 
     sim: str = "fetch-pick-place"
-    """Task the simulated robot runs (fetch-pick-place, robomimic-lift, ...)."""
+    """Task the simulated robot runs (fetch-pick-place, robomimic-lift, ...); with --robot, the
+    task whose base and preset are used."""
+    robot: str | None = None
+    """module:Class of a robot adapter implementing pss.robot.interface.Robot (docs/robot.md,
+    "Writing a robot adapter"); replaces the simulated robot."""
+    robot_config: Path | None = None
+    """JSON file handed to the --robot adapter (its connection, units, safety limits)."""
     virtual_clock: bool = operational(False)
     """Run on a virtual clock (a long session in seconds); otherwise in real time."""
     waypoint_s: float = operational(0.2)
@@ -73,6 +79,8 @@ class SimArgs:
     inference_timeout_s: float = operational(2.0)
     operator: Literal["sim", "console"] = operational("sim")
     """sim: labels from the task's success signal; console: a person at the keyboard."""
+    die_at_query: int | None = operational(None)
+    """The simulated policy dies at this query (a drill)."""
 
 
 @dataclass
@@ -84,7 +92,12 @@ class RobotTrainArgs(SimArgs):
     preset: str | None = None
     """Learning settings (default: the task's CPU preset, e.g. diffusion-fetch-pick-place-pss)."""
     checkpoint: Path | None = None
+    """Frozen base (default: the task's shipped long-chunk base, H = 8, where one ships, e.g.
+    Fetch pick-and-place; else the task's standard base)."""
     family: str = "diffusion"
+    waypoints_per_block: int = 5
+    """Waypoints each synchronous training query executes (the paper: five of 200 ms); one
+    block is one transition. At most the base's chunk length."""
     gradient_steps_per_block: float | None = None
     """SAC gradient steps owed per completed block (one block is one transition; default: the
     preset's rate per transition, i.e. its updates per vector step / n_envs)."""
@@ -100,8 +113,6 @@ class RobotTrainArgs(SimArgs):
     """SAC widths (default: the preset's)."""
     abort: tuple[int, ...] = operational(())
     """Attempts the simulated operator aborts half-way (a drill)."""
-    die_at_query: int | None = operational(None)
-    """The simulated policy dies at this query (a drill)."""
     seed: int = 0
     run_dir: Path | None = operational(None)
     """Session folder (default runs/robot/<task>-s<seed>)."""
@@ -119,8 +130,11 @@ class RobotDeployArgs(SimArgs):
     base: bool = False
     """Deploy the frozen base with prior noise instead of a trained actor."""
     checkpoint: Path | None = None
+    """Frozen base with --base (default: the task's shipped long-chunk base where one ships)."""
     family: str = "diffusion"
     episodes: int = 50
+    aggregate: bool = True
+    """Temporal aggregation of overlapping predictions (--no-aggregate: the newest chunk only)."""
     max_in_flight: int = 1
     temperature: float = 5.0
     deterministic: bool = False
@@ -195,7 +209,7 @@ def session_config(args: RobotTrainArgs) -> TrainConfig:
         cfg,
         seed=args.seed,
         family=args.family,  # type: ignore[arg-type]
-        checkpoint=args.checkpoint,
+        checkpoint=args.checkpoint or _robot_base(args.sim, args.family),
         sac=sac,
         device=args.device,
         threads=args.threads,
@@ -206,7 +220,18 @@ def session_config(args: RobotTrainArgs) -> TrainConfig:
     return cfg
 
 
-def _robot(args: SimArgs, clock, gen, seed: int) -> SimRobot:
+def _robot_base(task: str, family: str) -> Path:
+    from pss.generators.zoo import robot_base
+
+    return robot_base(task_spec(task).name, family)
+
+
+def _robot(args: SimArgs, clock, gen, seed: int):
+    """The simulated robot, or the ``--robot`` adapter (checked against the base)."""
+    if args.robot:
+        from pss.robot.plugin import load_robot
+
+        return load_robot(args.robot, args.robot_config, clock, gen)
     return SimRobot(
         args.sim,
         gen.normalization,
@@ -247,6 +272,7 @@ def _robot_record(args: RobotTrainArgs) -> dict:
 def _check_args(args: RobotTrainArgs) -> None:
     for name, ok, expected in (
         ("episodes", args.episodes >= 1, "an integer >= 1"),
+        ("waypoints_per_block", args.waypoints_per_block >= 1, "an integer >= 1"),
         (
             "gradient_steps_per_block",
             args.gradient_steps_per_block is None or args.gradient_steps_per_block >= 0,
@@ -273,6 +299,14 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
         torch.set_num_threads(args.threads)
     out = Path(args.run_dir or Path("runs") / "robot" / f"{task_spec(args.sim).name}-s{args.seed}")
     gen, ck = load_base(cfg, device)
+    if args.waypoints_per_block > gen.horizon:
+        raise PSSError(
+            f"field 'waypoints_per_block' is {args.waypoints_per_block}, but the base's chunks "
+            f"hold {gen.horizon} actions; pass --waypoints-per-block {gen.horizon} or a base "
+            "with a longer chunk (--checkpoint)"
+        )
+    clock = VirtualClock() if args.virtual_clock else RealClock()
+    robot = _robot(args, clock, gen, derive_seed(args.seed, "robot"))  # checked before writing
     out.mkdir(parents=True, exist_ok=True)
     lock = RunLock(out)
     try:
@@ -297,8 +331,6 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
     except BaseException:
         lock.release()
         raise
-    clock = VirtualClock() if args.virtual_clock else RealClock()
-    robot = _robot(args, clock, gen, derive_seed(args.seed, "robot"))
     if args.operator == "console":
         operator = ConsoleOperator()
     else:
@@ -319,6 +351,7 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
     )
     scfg = SessionConfig(
         episodes=args.episodes,
+        waypoints_per_block=args.waypoints_per_block,
         max_updates_per_reset=args.max_updates_per_reset,
         max_update_s=args.max_update_s,
         barrier_timeout_s=args.barrier_timeout_s,
@@ -357,8 +390,8 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
     if args.base:
         cfg = dataclasses.replace(
             preset(_default_preset(args.sim)),
-            family=args.family,
-            checkpoint=args.checkpoint,  # type: ignore[arg-type]
+            family=args.family,  # type: ignore[arg-type]
+            checkpoint=args.checkpoint or _robot_base(args.sim, args.family),
         )
         gen, _ = load_base(cfg, device)
         noise = prior_noise(gen.noise_dim, derive_seed(args.seed, "deploy-prior"))
@@ -387,32 +420,47 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
         decoder,
         clock,
         LatencyModel(args.latency_s, args.latency_jitter_s, args.spike_p, args.spike_s),
+        PolicyFaults(die_at=args.die_at_query),
         timeout_s=args.inference_timeout_s,
         seed=derive_seed(args.seed, "deploy-latency"),
     )
     out.mkdir(parents=True, exist_ok=True)
-    stats = run_deployment(
-        robot,
-        operator,
-        clock,
-        policy,
-        noise,
-        DeployConfig(args.episodes, args.max_in_flight, args.temperature),
-        out / "deploy.jsonl",
-    )
-    summary = {
-        **stats.summary(),
+    meta = {
         "latency_s": args.latency_s,
         "waypoint_s": args.waypoint_s,
         "max_in_flight": args.max_in_flight,
+        "aggregate": args.aggregate,
         "policy": "frozen base" if args.base else f"actor of {args.run_dir}",
+        "base": str(gen.metadata.get("checkpoint_hash", "")),
+        "horizon": int(gen.horizon),
         "clock": "virtual" if args.virtual_clock else "real",
     }
+    try:
+        stats = run_deployment(
+            robot,
+            operator,
+            clock,
+            policy,
+            noise,
+            DeployConfig(
+                args.episodes, args.max_in_flight, args.temperature, aggregate=args.aggregate
+            ),
+            out / "deploy.jsonl",
+        )
+    except SessionFault as e:  # deploy.json is written whatever happens, with the reason
+        partial = getattr(e, "stats", None)
+        write_json(
+            out / "deploy.json",
+            {**(partial.summary() if partial else {}), **meta, "stopped": str(e)},
+        )
+        raise
+    summary = {**stats.summary(), **meta}
     write_json(out / "deploy.json", summary)
     print(
         f"{summary['policy']}: success {summary['successes']}/{summary['episodes']} = {summary['success_rate']:.2f} "
-        f"[{summary['ci_low']:.2f}, {summary['ci_high']:.2f}]; {summary['idle_gaps']} idle gaps (largest "
-        f"{summary['largest_gap_steps']} steps), mean ESS {summary['mean_ess']:.2f} -> {out}/deploy.json"
+        f"[{summary['ci_low']:.2f}, {summary['ci_high']:.2f}] (Wilson 95%); {summary['idle_gaps']} idle gaps "
+        f"(largest {summary['largest_gap_steps']} steps), {summary['episodes_without_motion']} episodes without "
+        f"motion, mean ESS {summary['mean_ess']:.2f}, {summary['timeouts']} timeouts retried -> {out}/deploy.json"
     )
     return summary
 

@@ -28,6 +28,7 @@ import torch
 from pss.errors import PSSError
 from pss.robot.aggregation import TemporalAggregator
 from pss.robot.clock import Clock
+from pss.robot.faults import InferenceTimeout
 from pss.robot.interface import Operator, Outcome, Robot
 from pss.robot.policy import TimedPolicy
 from pss.robot.state_machine import SessionFault
@@ -40,12 +41,18 @@ NoiseFn = Callable[[np.ndarray], torch.Tensor]
 
 @dataclass
 class Result:
-    chunk: np.ndarray
+    chunk: np.ndarray | None
+    """None when the query timed out (the robot asks again)."""
     t_obs: float
     epoch: int
     chunk_id: int
     t_submit: float
     t_arrive: float
+    """When the chunk arrived, or when the query was given up on."""
+
+    @property
+    def timed_out(self) -> bool:
+        return self.chunk is None
 
 
 class VirtualWorker:
@@ -62,6 +69,11 @@ class VirtualWorker:
         now = self.clock.now()
         try:
             chunk, lat = self.policy.compute(state, w)
+        except InferenceTimeout:  # given up on after the timeout: the robot asks again then
+            self.pending.append(
+                Result(None, t_obs, epoch, chunk_id, now, now + self.policy.timeout_s)
+            )
+            return
         except PSSError as e:
             self.error = e
             return
@@ -99,6 +111,12 @@ class ThreadWorker:
         def go() -> None:
             try:
                 chunk, _ = self.policy.query(state, w)  # query waits out a simulated latency
+            except InferenceTimeout:  # query waited out the timeout: the robot asks again
+                with self._lock:
+                    self._done.append(
+                        Result(None, t_obs, epoch, chunk_id, t_submit, self.clock.now())
+                    )
+                return
             except BaseException as e:  # noqa: BLE001 - surfaced by the control loop
                 self.error = e
                 return
@@ -133,8 +151,12 @@ class DeployConfig:
     gripper_dims: tuple[int, ...] | None = None
     """Left out of the cosine and the average (default: the last action dimension)."""
     latency_window: int = 20
-    hold_timeout_s: float = 2.0
-    """Longest the robot holds waiting for a fresh chunk before the episode is abandoned (failure)."""
+    hold_timeout_s: float = 10.0
+    """Longest the robot holds waiting for a fresh chunk before the episode is abandoned
+    (failure); an inference timeout (the policy's, 2 s by default) is retried within it."""
+    aggregate: bool = True
+    """Temporal aggregation of overlapping predictions (False: the newest chunk's point only,
+    the ablation)."""
 
 
 @dataclass
@@ -149,6 +171,13 @@ class DeployStats:
     commands: int = 0
     first_waits: list[int] = field(default_factory=list)
     """Control steps each episode held before its first command (the first chunk's latency)."""
+    timeouts: int = 0
+    """Queries given up on after the inference timeout (and asked again)."""
+    jerk: list[float] = field(default_factory=list)
+    """Per episode: mean squared jerk of the executed commands (third difference of the
+    normalized, non-gripper command per control step)."""
+    stopped: str | None = None
+    """Why the deployment stopped early (a fault), or None."""
 
     def summary(self) -> dict[str, Any]:
         n = len(self.outcomes)
@@ -172,7 +201,19 @@ class DeployStats:
             "largest_first_wait_steps": max((abs(w) for w in self.first_waits), default=0),
             "ess_hist": _hist(self.ess),
             "latency_hist": _hist(self.latencies),
+            "timeouts": self.timeouts,
+            "mean_squared_jerk": float(np.mean(self.jerk)) if self.jerk else float("nan"),
+            "stopped": self.stopped,
         }
+
+
+def mean_squared_jerk(commands: list[np.ndarray], keep: np.ndarray) -> float | None:
+    """Mean over steps and dimensions of the squared third difference of ``commands [T, A]``
+    (the ``keep`` dimensions), or None for fewer than 4 commands."""
+    if len(commands) < 4:
+        return None
+    a = np.asarray(commands, np.float64)[:, keep]
+    return float(np.mean(np.diff(a, n=3, axis=0) ** 2))
 
 
 def _hist(x: list[float]) -> dict[str, list[float]]:
@@ -198,10 +239,26 @@ def run_deployment(
         VirtualWorker(policy, clock) if clock.virtual else ThreadWorker(policy, clock)
     )
     spec = robot.spec
-    agg = TemporalAggregator(spec.action_dim, spec.waypoint_s, cfg.gripper_dims, cfg.temperature)
+    agg = TemporalAggregator(
+        spec.action_dim, spec.waypoint_s, cfg.gripper_dims, cfg.temperature, cfg.aggregate
+    )
     stats = DeployStats()
+    try:
+        _deploy(robot, operator, clock, noise, cfg, log, worker, agg, stats)
+    except SessionFault as e:
+        stats.stopped = str(e)
+        e.stats = stats  # type: ignore[attr-defined]  # what ran before the fault, for deploy.json
+        raise
+    finally:
+        worker.close()
+    return stats
+
+
+def _deploy(robot, operator, clock, noise, cfg, log, worker, agg, stats) -> None:
+    spec = robot.spec
     window: deque[float] = deque(maxlen=cfg.latency_window)
     chunk_id = 0
+    keep = ~agg.gripper
 
     def ev(**kw: Any) -> None:
         log.write(t=clock.now(), **kw)
@@ -213,10 +270,15 @@ def run_deployment(
             agg.start_episode(epoch, clock.now())
             ev(event="episode", episode=episode, epoch=epoch)
             waypoints, gap, started, last_seq, last_fresh = 0, 0, False, None, clock.now()
+            executed: list[np.ndarray] = []
             outcome: Outcome | None = None
             while outcome is None:
                 step = round(agg.step_of(clock.now()))
                 for r in worker.poll():
+                    if r.timed_out:
+                        stats.timeouts += 1
+                        ev(event="timeout", chunk=r.chunk_id, after_s=r.t_arrive - r.t_submit)
+                        continue  # the worker is free again: the next pass asks anew
                     res = agg.add_chunk(r.chunk, r.t_obs, r.epoch, r.chunk_id, step)
                     window.append(r.t_arrive - r.t_submit)
                     stats.latencies.append(r.t_arrive - r.t_submit)
@@ -267,7 +329,7 @@ def run_deployment(
                 else:
                     stats.first_waits.append(gap)
                 started, gap = True, 0
-                robot.execute(cmd.action)
+                executed.append(robot.execute(cmd.action))
                 stats.commands += 1
                 stats.ess.append(cmd.ess)
                 waypoints += 1
@@ -280,6 +342,9 @@ def run_deployment(
             elif gap:
                 stats.gaps.append(gap)
             stats.outcomes.append(outcome.value)
+            msj = mean_squared_jerk(executed, keep)
+            if msj is not None:
+                stats.jerk.append(msj)
             ev(
                 event="label",
                 episode=episode,
@@ -287,8 +352,6 @@ def run_deployment(
                 waypoints=waypoints,
                 latency_window_s=float(np.mean(window)) if window else None,
             )
-    worker.close()
-    return stats
 
 
 def prior_noise(dim: int, seed: int) -> NoiseFn:

@@ -80,9 +80,17 @@ class TimedPolicy:
         return chunk, lat
 
     def query(self, obs: np.ndarray, noise: torch.Tensor) -> tuple[np.ndarray, float]:
-        """``compute``, with its latency passing on the clock (the robot waits for it)."""
+        """``compute``, with its latency passing on the clock (the robot waits for it); a query
+        past the timeout is given up on only once the timeout has passed."""
         t0 = time.perf_counter()
-        chunk, lat = self.compute(obs, noise)
+        try:
+            chunk, lat = self.compute(obs, noise)
+        except InferenceTimeout:
+            if self.clock.virtual:
+                self.clock.sleep(self.timeout_s)
+            else:
+                time.sleep(max(0.0, self.timeout_s - (time.perf_counter() - t0)))
+            raise
         if self.clock.virtual:
             self.clock.sleep(lat)
         else:  # a simulated latency longer than the real compute: wait the rest

@@ -1,5 +1,6 @@
 """A remote frozen policy as a :class:`~pss.generators.base.Generator`: the caller supplies the
-noise, so PSS steers a policy served elsewhere (``pss serve``) exactly like a local base."""
+noise, so PSS steers a policy served elsewhere (``pss serve``, or an openpi server whose policy
+takes ``"noise"``) exactly like a local base."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from pss.errors import PSSError
 from pss.generators.base import check_decode_inputs
 from pss.robot.client import MAX_BYTES, PolicyClient
 
@@ -27,7 +29,13 @@ class RemoteGenerator:
         max_bytes: int = MAX_BYTES,
     ) -> None:
         self.client = PolicyClient(url, expect, timeout_s, connect_timeout_s, max_bytes)
-        meta = self.client.meta
+        meta = {**(expect or {}), **self.client.meta}  # what the server does not announce
+        missing = [k for k in ("obs_dim", "noise_dim", "horizon", "action_dim") if k not in meta]
+        if missing:
+            raise PSSError(
+                f"policy server at {url} does not announce {missing}; pass them in expect "
+                "(pss robot takes them from the local base)"
+            )
         self.url = url
         self.obs_dim, self.noise_dim = int(meta["obs_dim"]), int(meta["noise_dim"])
         self.horizon, self.action_dim = int(meta["horizon"]), int(meta["action_dim"])

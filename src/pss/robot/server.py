@@ -1,21 +1,25 @@
-"""``pss serve``: any Generator over websockets, for robots and for :class:`~pss.robot.remote.
-RemoteGenerator`, which steers a remote frozen policy (a large VLA on a GPU box) exactly like a
+"""``pss serve``: any Generator over websockets, speaking openpi's policy protocol, for robots,
+for openpi clients (``openpi_client.websocket_client_policy.WebsocketClientPolicy``) and for
+:class:`~pss.robot.remote.RemoteGenerator`, which steers a remote frozen policy exactly like a
 local base: the caller supplies the noise. The client side lives in ``pss.robot.client``.
 
-Protocol (msgpack frames, ``pss.robot.wire``):
+Protocol (msgpack frames with openpi's array encoding, ``pss.robot.wire``; docs/remote-policies.md):
 
-- server -> client, first frame after the warm-up decode: ``{"type": "metadata", obs_dim,
-  noise_dim, horizon, action_dim, nfe, family, checkpoint_hash, normalization_hash}``;
-- client -> server ``{"type": "infer", "id", "obs" [B, obs_dim], "noise" [B, D]}`` ->
-  ``{"type": "result", "id", "chunk" [B, H, A], "timing": {"server_ms"}}``;
+- first frame, after a warm-up decode: the metadata ``{obs_dim, noise_dim, horizon,
+  action_dim, nfe, family, checkpoint_hash, normalization_hash, state_key: "state",
+  max_rows, batched: True, protocol: "openpi"}``;
+- a request is an observation dict: ``{"state": [obs_dim], "noise": [H, A] or [D]}`` ->
+  ``{"actions": [H, A], "server_timing": {"infer_ms"}}``. Without ``"noise"`` the server draws
+  from the prior. A leading batch dimension (``state [B, obs_dim]``, ``noise [B, H, A]`` or
+  ``[B, D]``) gives ``actions [B, H, A]``; other keys (images, a prompt) are ignored;
 - ``{"type": "health"}`` -> ``{"type": "health", "ok", "uptime_s", "served"}``; plain HTTP
   ``GET /healthz`` answers ``ok`` too;
-- a bad request gets ``{"type": "error", "message"}`` and the connection stays open.
+- an error is a *text* frame holding its message (what openpi clients expect); the connection
+  stays open, so the next request on it is answered.
 
-Habits from openpi's users: bounded ``max_size``; a receive timeout on every client call (tied
-to the control period by the caller); a connect deadline with backoff; keep-alive pings off so a
-long inference or slow start does not kill the connection; the loopback address by default.
-The sync server runs each connection on its own thread, so inference never blocks others.
+Habits from openpi's users: bounded ``max_size`` and rows per request; keep-alive pings off so a
+long inference or slow start does not kill the connection; the loopback address by default;
+each connection on its own thread, decodes one at a time under a lock.
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ from pss.robot.wire import WireError, pack, unpack
 
 MAX_ROWS = 256
 """Default upper bound on observations per request."""
+STATE_KEY = "state"
+"""The observation dict's key of the normalized state vector."""
 
 
 def normalization_hash(norm) -> str:
@@ -44,9 +50,10 @@ def normalization_hash(norm) -> str:
     return "" if norm is None else norm.digest()
 
 
-def metadata_of(gen) -> dict[str, Any]:
+def metadata_of(gen, max_rows: int = MAX_ROWS) -> dict[str, Any]:
+    import pss
+
     return {
-        "type": "metadata",
         "obs_dim": int(gen.obs_dim),
         "noise_dim": int(gen.noise_dim),
         "horizon": int(gen.horizon),
@@ -55,7 +62,56 @@ def metadata_of(gen) -> dict[str, Any]:
         "family": getattr(gen, "family", "?"),
         "checkpoint_hash": (getattr(gen, "metadata", {}) or {}).get("checkpoint_hash", ""),
         "normalization_hash": normalization_hash(getattr(gen, "normalization", None)),
+        "state_key": STATE_KEY,
+        "max_rows": int(max_rows),
+        "batched": True,
+        "protocol": "openpi",
+        "server": f"pss {pss.__version__}",
     }
+
+
+class RequestError(PSSError):
+    """A request the server answers with an error frame."""
+
+
+def observation_arrays(msg: Any, gen, max_rows: int) -> tuple[np.ndarray, np.ndarray | None, bool]:
+    """``(state [B, obs_dim], noise [B, D] or None, batched)`` of an observation dict."""
+    if not isinstance(msg, dict):
+        raise RequestError(
+            f"a request must be a map (an observation dict), got a {type(msg).__name__}"
+        )
+    if STATE_KEY not in msg:
+        raise RequestError(
+            f"the observation dict has no '{STATE_KEY}' (keys: {sorted(map(str, msg))}); expected "
+            f"'{STATE_KEY}': the normalized state, [{gen.obs_dim}] or [B, {gen.obs_dim}]"
+        )
+    state = np.asarray(msg[STATE_KEY])
+    if state.dtype.kind not in "iuf" or state.ndim not in (1, 2):
+        raise RequestError(
+            f"'{STATE_KEY}' must be numbers of shape [{gen.obs_dim}] or [B, {gen.obs_dim}], got "
+            f"{state.dtype} {list(state.shape)}"
+        )
+    batched = state.ndim == 2
+    state = np.array(state, np.float32).reshape(-1, state.shape[-1])  # a copy: never in place
+    if len(state) > max_rows:
+        # refused before the decode lock: a large request never delays anyone's small one
+        raise RequestError(
+            f"request has {len(state)} rows; this server decodes at most {max_rows} per request "
+            "(pss serve --max-rows)"
+        )
+    noise = msg.get("noise")
+    if noise is None:
+        return state, None, batched
+    w = np.asarray(noise)
+    D, H, A, B = gen.noise_dim, gen.horizon, gen.action_dim, len(state)
+    shapes = {(D,), (B, D)} | ({(H, A), (B, H, A)} if H * A == D else set())
+    if w.dtype.kind not in "iuf" or tuple(w.shape) not in shapes:
+        want = f"[{H}, {A}] or [{D}]" if H * A == D else f"[{D}]"
+        raise RequestError(
+            f"'noise' must be numbers of shape {want} (with a leading batch of {B} for a batched "
+            f"state), got {w.dtype} {list(w.shape)}"
+        )
+    return state, np.array(w, np.float32).reshape(B, D), batched
 
 
 class PolicyServer:
@@ -68,20 +124,22 @@ class PolicyServer:
         port: int = 8765,
         max_bytes: int = MAX_BYTES,
         max_rows: int = MAX_ROWS,
+        seed: int = 0,
     ) -> None:
         _, server, self._Closed = websockets_modules()
         if max_rows < 1:
             raise PSSError(f"field 'max_rows' must be an integer >= 1, got {max_rows}")
+        if not 0 <= int(port) <= 65535:
+            raise PSSError(f"field 'port' must be in 0..65535 (0: any free port), got {port}")
         self.gen, self.max_bytes, self.max_rows = gen, max_bytes, int(max_rows)
         # warm-up before the handshake: the first decode allocates and picks kernels
         with torch.no_grad():
             gen.decode(torch.zeros(1, gen.obs_dim), torch.zeros(1, gen.noise_dim))
-        self.meta = metadata_of(gen)
+        self.meta = metadata_of(gen, self.max_rows)
         self.started = time.time()
         self.served = 0
         self._lock = threading.Lock()
-        if not 0 <= int(port) <= 65535:
-            raise PSSError(f"field 'port' must be in 0..65535 (0: any free port), got {port}")
+        self._prior = torch.Generator().manual_seed(int(seed))  # noise when a request has none
         try:
             self._srv = server.serve(
                 self._handle,
@@ -104,50 +162,28 @@ class PolicyServer:
             return connection.respond(http.HTTPStatus.OK, "ok\n")
         return None
 
-    def _reply(self, msg: Any) -> dict:
-        if not isinstance(msg, dict):
-            return {
-                "type": "error",
-                "message": f"a request must be a map, got a {type(msg).__name__}",
-            }
-        kind = msg.get("type")
-        if kind == "health":
+    def reply(self, msg: Any) -> dict:
+        """The answer to one unpacked request (raises :class:`PSSError` for an error frame)."""
+        if isinstance(msg, dict) and msg.get("type") == "health":
             return {
                 "type": "health",
                 "ok": True,
                 "uptime_s": time.time() - self.started,
                 "served": self.served,
             }
-        if kind != "infer":
-            return {
-                "type": "error",
-                "message": f"unknown request type {kind!r}; expected infer or health",
-            }
         t0 = time.perf_counter()
-        try:
-            # the unpacked arrays are read-only views of the frame: copy, never change in place
-            obs, noise = (
-                np.array(msg[k]) if isinstance(msg.get(k), np.ndarray) else msg.get(k)
-                for k in ("obs", "noise")
-            )
-            rows = int(np.shape(obs)[0]) if np.ndim(obs) else 0
-            if rows > self.max_rows:
-                # refused before the decode lock: a large request never starves a small one
-                raise PSSError(
-                    f"request has {rows} rows; this server decodes at most {self.max_rows} per "
-                    "request (pss serve --max-rows)"
-                )
-            obs, noise = check_decode_inputs(self.gen, obs, noise)
-            with torch.no_grad(), self._lock:  # one decode at a time on this generator
-                chunk = self.gen.decode(obs, noise).cpu().numpy().astype(np.float32)
-        except PSSError as e:
-            return {"type": "error", "id": msg.get("id"), "message": str(e)}
+        state, noise, batched = observation_arrays(msg, self.gen, self.max_rows)
+        with torch.no_grad(), self._lock:  # one decode at a time on this generator
+            if noise is None:
+                w = torch.randn(len(state), self.gen.noise_dim, generator=self._prior)
+            else:
+                w = torch.from_numpy(noise)
+            obs, w = check_decode_inputs(self.gen, state, w)
+            chunk = self.gen.decode(obs, w).cpu().numpy().astype(np.float32)
         self.served += 1
         return {
-            "type": "result",
-            "id": msg.get("id"),
-            "chunk": chunk,
-            "timing": {"server_ms": 1e3 * (time.perf_counter() - t0)},
+            "actions": chunk if batched else chunk[0],
+            "server_timing": {"infer_ms": 1e3 * (time.perf_counter() - t0)},
         }
 
     def _handle(self, ws) -> None:
@@ -155,10 +191,9 @@ class PolicyServer:
         try:
             for frame in ws:
                 try:
-                    reply = self._reply(unpack(frame, self.max_bytes))
-                except WireError as e:
-                    reply = {"type": "error", "message": str(e)}
-                ws.send(pack(reply))
+                    ws.send(pack(self.reply(unpack(frame, self.max_bytes))))
+                except (PSSError, WireError) as e:  # a text frame: what openpi clients expect
+                    ws.send(f"pss serve: {e}")
         except self._Closed:
             pass
 
@@ -181,7 +216,7 @@ class PolicyServer:
 
 @dataclass
 class ServeArgs:
-    """Serve a frozen generator over websockets (msgpack, never pickle) for robots and clients."""
+    """Serve a frozen generator over websockets in openpi's protocol (msgpack, never pickle)."""
 
     checkpoint: Path | None = None
     """Generator checkpoint (PSS or DPPO format); default: the built-in base of --task."""
@@ -193,9 +228,11 @@ class ServeArgs:
     device: str = "cpu"
     max_bytes: int = MAX_BYTES
     """Largest message accepted."""
-    max_rows: int = 256
+    max_rows: int = MAX_ROWS
     """Most observations one request may ask to decode (a robot sends one); larger requests are
     refused before they take the decode lock, so they cannot delay anyone's control loop."""
+    seed: int = 0
+    """Seed of the prior noise drawn for requests that send none."""
 
 
 def run_serve(args: ServeArgs) -> None:
@@ -207,12 +244,12 @@ def run_serve(args: ServeArgs) -> None:
     gen, ck, task = load_frozen_base(
         args.task, args.checkpoint, args.family, None, resolve_device(args.device)
     )
-    srv = PolicyServer(gen, args.host, args.port, args.max_bytes, args.max_rows)
+    srv = PolicyServer(gen, args.host, args.port, args.max_bytes, args.max_rows, args.seed)
     m = srv.meta
     print(
-        f"serving {ck.name} ({m['family']}, {task}: obs {m['obs_dim']}, noise {m['noise_dim']}, "
+        f"serving {ck.name} ({m['family']}, {task}: state {m['obs_dim']}, noise {m['noise_dim']}, "
         f"chunk {m['horizon']}x{m['action_dim']}, {m['nfe']} NFE) on ws://{srv.host}:{srv.port} "
-        f"(health: http://{srv.host}:{srv.port}/healthz); Ctrl-C stops",
+        f"in openpi's protocol (health: http://{srv.host}:{srv.port}/healthz); Ctrl-C stops",
         flush=True,
     )
     srv.serve_forever()

@@ -37,6 +37,11 @@ class SimRobotConfig:
     obs_delay_s: float = 0.0
     """How far an observation's time stamp lags behind the clock."""
     seed: int = 0
+    workspace_radius_m: float = 0.3
+    """The object has left the workspace (a failure the operator declares) once it is this far,
+    horizontally, from where the reset put it ..."""
+    drop_m: float = 0.1
+    """... or this far below it (knocked off the table)."""
 
 
 class SimRobot:
@@ -75,6 +80,7 @@ class SimRobot:
         self.success = False
         self.waypoints = 0
         self.dropped = 0
+        self._object_start: np.ndarray | None = None
 
     # context manager: connect / disconnect
     def __enter__(self) -> SimRobot:
@@ -103,7 +109,40 @@ class SimRobot:
         self._moving = False
         self.success = False
         self.waypoints = 0
+        self._object_start = self._object()
         self._measure(obs)
+
+    def restore_scene(self, seed: int) -> None:
+        """Put back the scene a finished :meth:`reset_scene` left, for a resumed session: the
+        same state, its measurement already counted (the sequence number is restored)."""
+        obs, _ = self.env.reset(seed=int(seed))
+        self._last = None
+        self._moving = False
+        self.success = False
+        self.waypoints = 0
+        self._object_start = self._object()
+        self._state = np.asarray(obs, np.float32)
+
+    def _object(self) -> np.ndarray | None:
+        env = getattr(self.env, "unwrapped", self.env)
+        pos = env.object_position() if hasattr(env, "object_position") else None
+        return None if pos is None else np.asarray(pos, np.float64)
+
+    @property
+    def failed(self) -> str | None:
+        """Why the episode has failed for good, as an operator would see it (the object has left
+        the workspace: pushed too far away or knocked off the table), or None."""
+        if self._object_start is None:
+            return None
+        now = self._object()
+        if now is None:
+            return None
+        d = now - self._object_start
+        if float(np.hypot(d[0], d[1])) > self.cfg.workspace_radius_m:
+            return f"the object left the workspace ({np.hypot(d[0], d[1]):.2f} m from its start)"
+        if float(d[2]) < -self.cfg.drop_m:
+            return f"the object fell {-d[2]:.2f} m (off the table)"
+        return None
 
     def observe(self) -> Observation:
         if self._state is None:
@@ -149,7 +188,8 @@ class SimRobot:
 
 @dataclass
 class SimOperator:
-    """Labels from the task's success signal; resets take ``reset_s`` +/- ``reset_jitter_s``."""
+    """Labels from the task's success signal and declares a failure once the object has left
+    the workspace (``SimRobot.failed``); resets take ``reset_s`` +/- ``reset_jitter_s``."""
 
     clock: Clock
     reset_s: float = 15.0
@@ -162,16 +202,25 @@ class SimOperator:
         self.rng = np.random.default_rng(self.seed)
 
     def label(self, robot, episode: int, waypoints: int) -> Outcome | None:
+        """Abort (a drill), success (the task's signal), failure (the object has left the
+        workspace: the episode cannot succeed any more), or go on."""
         if episode in self.abort and waypoints >= self.abort[episode]:
             return Outcome.ABORT
         if getattr(robot, "success", False):
             return Outcome.SUCCESS
+        if getattr(robot, "failed", None):
+            return Outcome.FAILURE
         return None
 
     def scene_seed(self, episode: int) -> int:
         return derive_seed(self.seed, "scene", episode)
 
     def reset(self, robot, episode: int) -> None:
+        if not hasattr(robot, "reset_scene"):
+            raise PSSError(
+                f"the simulated operator resets the scene with robot.reset_scene(seed), which "
+                f"'{type(robot).__name__}' lacks; use --operator console (a person resets it)"
+            )
         dt = self.reset_s + self.rng.uniform(-self.reset_jitter_s, self.reset_jitter_s)
         self.clock.sleep(max(0.0, dt))
         robot.reset_scene(seed=self.scene_seed(episode))
@@ -179,7 +228,10 @@ class SimOperator:
     def restore(self, robot, episode: int) -> None:
         """Put back the scene a finished :meth:`reset` for ``episode`` left (a resumed session
         continues where the reset ended: no time passes, no draw is made)."""
-        robot.reset_scene(seed=self.scene_seed(episode))
+        if hasattr(robot, "restore_scene"):
+            robot.restore_scene(seed=self.scene_seed(episode))
+        else:
+            robot.reset_scene(seed=self.scene_seed(episode))
 
     def state(self) -> dict[str, Any]:
         return {"rng": self.rng.bit_generator.state}

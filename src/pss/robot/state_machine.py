@@ -55,8 +55,9 @@ class SessionFault(PSSError):
 class SessionConfig:
     episodes: int = 100
     """Episodes to run in this session (counted over resumes)."""
-    waypoints_per_block: int | None = None
-    """Waypoints executed per training query (default: the whole chunk, H)."""
+    waypoints_per_block: int | None = 5
+    """Waypoints executed per training query (the paper: 5); at most the chunk's length H.
+    None: the whole chunk."""
     max_updates_per_reset: int | None = None
     """Upper bound on gradient steps in one UPDATE (default: the whole debt)."""
     max_update_s: float = 30.0
@@ -125,6 +126,7 @@ class TrainingSession:
         self._learn_result: dict[str, float] = {}
         self._stop_learning = threading.Event()
         self._scene_ready = False
+        self._why: str | None = None
         self.lock: Any = None
         """The session folder's :class:`~pss.learning.run_folder.RunLock` (released by run)."""
 
@@ -265,6 +267,12 @@ class TrainingSession:
         waypoints, last_seq = 0, None
         spec = self.robot.spec
         per_block = self.cfg.waypoints_per_block or self.policy.horizon
+        if per_block > self.policy.horizon:
+            raise PSSError(
+                f"field 'waypoints_per_block' is {per_block}, but the base's chunks hold "
+                f"{self.policy.horizon} actions; pass --waypoints-per-block {self.policy.horizon} "
+                "or a base with a longer chunk"
+            )
         ob = self._fresh_observation(None)
         while True:
             if not self.robot.is_stationary():
@@ -303,6 +311,9 @@ class TrainingSession:
             blocks.append(Block(ob.state, z, reward, nxt.state, n))
             self.event("OBSERVE", dt=self.clock.now() - t0, obs_seq=nxt.seq)
             if outcome is not None or truncated:
+                self._why = (
+                    getattr(self.robot, "failed", None) if outcome is Outcome.FAILURE else None
+                )
                 return (outcome or Outcome.FAILURE), blocks, truncated
             ob = nxt
 
@@ -399,6 +410,7 @@ class TrainingSession:
             "LABEL",
             outcome=outcome.value,
             truncated=truncated,
+            reason=self._why if outcome is Outcome.FAILURE and not truncated else None,
             blocks=len(blocks),
             stored=len(blocks),
             waypoints=sum(b.waypoints for b in blocks),

@@ -248,8 +248,10 @@ class _Builder:
             "| generator | task | setting | full latent | PSS | PSS − full latent | verdict (PSS > full) | paper full / PSS | base |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
+        n_ev = max((len(r.rates) for r in self.runs), default=0)
+        up, down = (late_window(n_ev), late_window(n_ev, rounding="floor")) if n_ev else (0, 0)
         claims = [
-            "| generator | task | setting | condition | stable-80 step (per seed) | late std, 3 of 11 (2 of 11) | binomial noise | regressions (sum) |",
+            f"| generator | task | setting | condition | stable-80 step (per seed) | late std, last {up} of {n_ev} (last {down}) | binomial noise of one evaluation | regressions (sum) |",
             "|---|---|---|---|---|---|---|---|",
         ]
         for (task, fam, setting), groups in sorted(pairs.items(), key=lambda x: str(x[0])):
@@ -402,7 +404,14 @@ class _Builder:
                 d = len(rs_all[0].spectrum["energy"]) if rs_all[0].spectrum else None
                 ivs = {lab: self.interval(g[lab]) for lab in labels}
                 f = f"{kind}_{_slug(task)}_{_slug(fam)}_{_slug(str(setting))}.png"
-                fig_bars(labels, ivs, self.out / f, f"{title}: {fam} on {task} (D = {d})", key)
+                fig_bars(
+                    labels,
+                    ivs,
+                    self.out / f,
+                    f"{title}: {fam} on {task} (D = {d})",
+                    key,
+                    {lab: list(self.finals(g[lab]).values()) for lab in labels},
+                )
                 md += [
                     f"## {title}: {fam} on {task} ({_setting_title(rs_all)}, D = {d})",
                     "",
@@ -518,15 +527,10 @@ class _Builder:
             "| run | task | family | mode | k | basis | seed | evaluations | final-window | stable-80 | late std | regressions | last | base | history |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
-        key = lambda r: (
-            r.task,
-            r.family,
-            r.mode,
-            r.train["k"],
-            r.train["basis"],
-            r.seed,
-            str(r.path),
-        )  # noqa: E731
+
+        def key(r: Run) -> tuple:
+            return (r.task, r.family, r.mode, r.train["k"], r.train["basis"], r.seed, str(r.path))
+
         for r in sorted(self.runs, key=key):
             m = self.m[r.path]
             hist = (
@@ -608,6 +612,11 @@ def build_report(args: ReportArgs) -> Path:
     write_json(out / "claims.json", [asdict(c) for c in b.rep.claims])
     write_json(out / "aggregates.json", b.rep.aggregates)
     (out / "report.html").write_text(_html(md, out))
+    stale = {"curve.png", "spectra.png"} | {
+        p.name for pat in ("curves_*.png", "basis_*.png", "k_*.png") for p in out.glob(pat)
+    }
+    for name in stale - set(b.rep.figures):  # figures of an earlier report of other runs
+        (out / name).unlink(missing_ok=True)
     return out
 
 

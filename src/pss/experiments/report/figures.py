@@ -62,8 +62,8 @@ def fig_curves(groups: dict[str, list[Run]], path: Path, title: str, reps: int, 
             mean, lo, hi, method = curve_band([r.rates[:n] for r in rs], reps, seed)
             x = rs[0].steps[:n]
             ax.plot(x, mean, "-", lw=2.2, color=c, label=f"{label} (n={len(rs)})")
-            if len(rs) > 1:
-                ax.fill_between(x, lo, hi, color=c, alpha=0.18)
+            if len(rs) > 1:  # a success rate lies in [0, 1]: so does its band, drawn
+                ax.fill_between(x, np.clip(lo, 0, 1), np.clip(hi, 0, 1), color=c, alpha=0.18)
     if base:
         ax.axhline(
             float(np.mean(base)),
@@ -83,23 +83,41 @@ def fig_curves(groups: dict[str, list[Run]], path: Path, title: str, reps: int, 
 
 
 def fig_bars(
-    labels: list[str], ivs: dict[str, Interval | None], path: Path, title: str, xlabel: str
+    labels: list[str],
+    ivs: dict[str, Interval | None],
+    path: Path,
+    title: str,
+    xlabel: str,
+    values: dict[str, list[float]] | None = None,
 ) -> None:
     """Final-window means per condition with their labelled 95 % intervals and every seed as a
     dot (the paper's numbers go in a table beside it: another task and D)."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(5.0, 3.4))
+    fig, ax = plt.subplots(figsize=(5.0, 3.5))
     x = np.arange(len(labels))
     means = [ivs[k].mean if ivs.get(k) else np.nan for k in labels]
     lo = [ivs[k].mean - ivs[k].lo if ivs.get(k) and ivs[k].lo is not None else 0 for k in labels]
     hi = [ivs[k].hi - ivs[k].mean if ivs.get(k) and ivs[k].hi is not None else 0 for k in labels]
     methods = sorted({ivs[k].label for k in labels if ivs.get(k)})
-    ax.bar(x, means, 0.55, yerr=[lo, hi], capsize=3, color=PALETTE[0], label="mean, 95% CI")
+    ax.bar(x, means, 0.55, color=PALETTE[0], alpha=0.85, label="mean")
+    ax.errorbar(x, means, yerr=[lo, hi], fmt="none", ecolor="black", capsize=4, label="95% CI")
+    for i, k in enumerate(labels):
+        v = (values or {}).get(k) or []
+        if v:
+            jitter = np.linspace(-0.12, 0.12, len(v)) if len(v) > 1 else [0.0]
+            ax.plot(
+                i + np.asarray(jitter),
+                v,
+                "o",
+                ms=3,
+                color=PALETTE[1],
+                label="seeds" if i == 0 else None,
+            )
     ax.set_xticks(x, labels)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("final-window success")
-    ax.set_ylim(0, 1.05)
+    ax.set_ylim(0, 1.12)
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="upper left", ncol=3)
     ax.set_title(title + ("\n" + "; ".join(methods) if methods else ""), fontsize=8)
     save(fig, path)

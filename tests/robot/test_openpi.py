@@ -1,0 +1,171 @@
+"""openpi's wire, with real peers: openpi-client's WebsocketClientPolicy against `pss serve`, and
+PSS steering a policy behind a small openpi-protocol server assembled here from openpi-client's
+own msgpack_numpy and websockets -- the same chunks as decoding locally, for the same noise."""
+
+import threading
+import time
+import traceback
+
+import numpy as np
+import pytest
+import torch
+
+openpi_client = pytest.importorskip("openpi_client", reason="needs the dev extra (openpi-client)")
+from openpi_client import msgpack_numpy, websocket_client_policy  # noqa: E402
+
+pytest.importorskip("websockets", reason="needs the robot extra (websockets)")
+
+
+@pytest.fixture(scope="module")
+def base():
+    from pss.generators import load_generator
+    from pss.generators.zoo import builtin_checkpoint
+
+    return load_generator(builtin_checkpoint("fetch-pick-place", "diffusion"))
+
+
+@pytest.fixture(scope="module")
+def pss_server(base):
+    from pss.robot.server import PolicyServer
+
+    srv = PolicyServer(base, "127.0.0.1", 0).start()
+    yield srv
+    srv.stop()
+
+
+def test_openpis_client_gets_actions_from_pss_serve(pss_server, base):
+    policy = websocket_client_policy.WebsocketClientPolicy(host="127.0.0.1", port=pss_server.port)
+    meta = policy.get_server_metadata()
+    assert meta["state_key"] == "state" and (meta["horizon"], meta["action_dim"]) == (4, 4)
+    rng = np.random.default_rng(0)
+    state = rng.uniform(-1, 1, 28).astype(np.float32)
+    prior = policy.infer({"state": state})  # no noise: the server draws from the prior
+    assert prior["actions"].shape == (4, 4) and np.isfinite(prior["actions"]).all()
+    assert prior["server_timing"]["infer_ms"] > 0
+    w = rng.normal(size=(4, 4)).astype(np.float32)
+    a1 = policy.infer({"state": state, "noise": w})["actions"]
+    a2 = policy.infer({"state": state, "noise": w})["actions"]
+    np.testing.assert_array_equal(a1, a2)  # the same noise, the same chunk
+    local = base.decode(torch.from_numpy(state[None]), torch.from_numpy(w.reshape(1, 16)))[0]
+    np.testing.assert_allclose(a1, local.numpy(), atol=1e-6, rtol=0)
+    flat = policy.infer({"state": state, "noise": w.reshape(16)})["actions"]  # noise as [D]
+    np.testing.assert_array_equal(flat, a1)
+    with pytest.raises(RuntimeError, match="no 'state'"):  # openpi's way of reporting an error
+        policy.infer({"image": np.zeros((8, 8, 3), np.uint8)})
+    assert policy.infer({"state": state, "noise": w})["actions"].shape == (4, 4)  # still open
+
+
+class PolicyWithNoise:
+    """Stands in for an openpi ``Policy``: ``infer(obs, *, noise=None)`` (openpi's documented
+    signature) around a PSS base; noise [H, A], or prior noise when none is given."""
+
+    def __init__(self, gen) -> None:
+        self.gen = gen
+        self.rng = torch.Generator().manual_seed(0)
+
+    def infer(self, obs, *, noise=None):
+        s = torch.as_tensor(np.array(obs["state"], np.float32))[None]
+        if noise is None:
+            w = torch.randn(1, self.gen.noise_dim, generator=self.rng)
+        else:
+            w = torch.as_tensor(np.array(noise, np.float32)).reshape(1, -1)
+        return {"actions": self.gen.decode(s, w)[0].numpy()}
+
+
+class NoiseFromRequest:
+    """The wrapper an openpi server needs to pass the request's noise on (docs/remote-policies.md):
+    the stock server calls ``infer(obs)``."""
+
+    def __init__(self, policy) -> None:
+        self._policy = policy
+
+    def infer(self, obs):
+        obs = dict(obs)
+        noise = obs.pop("noise", None)
+        return self._policy.infer(obs, noise=noise)
+
+
+class OpenpiProtocolServer:
+    """openpi's WebsocketPolicyServer, reduced to its protocol: the metadata first, then for every
+    frame ``msgpack_numpy.unpackb`` -> ``policy.infer`` -> ``server_timing`` -> pack, and a
+    traceback as a text frame on error."""
+
+    def __init__(self, policy, metadata: dict) -> None:
+        from websockets.sync.server import serve
+
+        self.policy, self.metadata = policy, metadata
+        self._srv = serve(self._handle, "127.0.0.1", 0, compression=None, max_size=None)
+        self.port = self._srv.socket.getsockname()[1]
+        self._thread = threading.Thread(target=self._srv.serve_forever, daemon=True)
+        self._thread.start()
+
+    def _handle(self, ws) -> None:
+        packer = msgpack_numpy.Packer()
+        ws.send(packer.pack(self.metadata))
+        for frame in ws:
+            try:
+                t0 = time.monotonic()
+                action = self.policy.infer(msgpack_numpy.unpackb(frame))
+                action["server_timing"] = {"infer_ms": 1e3 * (time.monotonic() - t0)}
+                ws.send(packer.pack(action))
+            except Exception:  # noqa: BLE001 - openpi sends the traceback as text
+                ws.send(traceback.format_exc())
+
+    def stop(self) -> None:
+        self._srv.shutdown()
+        self._thread.join(timeout=5)
+
+
+@pytest.fixture(scope="module")
+def openpi_server(base):
+    srv = OpenpiProtocolServer(NoiseFromRequest(PolicyWithNoise(base)), {"policy": "pss base"})
+    yield srv
+    srv.stop()
+
+
+def _expect(base):
+    return {"obs_dim": 28, "noise_dim": 16, "horizon": 4, "action_dim": 4}
+
+
+def test_steering_through_an_openpi_server_equals_local_decoding(openpi_server, base):
+    from pss.robot.remote import RemoteGenerator
+
+    r = RemoteGenerator(f"ws://127.0.0.1:{openpi_server.port}", expect=_expect(base))
+    assert not r.client.batched  # a stock openpi server: one observation per request
+    obs = torch.randn(3, 28, generator=torch.Generator().manual_seed(2)).clamp(-1, 1)
+    w = torch.randn(3, 16, generator=torch.Generator().manual_seed(3))
+    torch.testing.assert_close(r.decode(obs, w), base.decode(obs, w), atol=1e-6, rtol=0)
+    assert r.last_timing["infer_ms"] > 0
+    with pytest.raises(Exception, match="policy server at .*: "):  # its traceback, as one line
+        r.client._actions({"not": "an observation"}, False)
+    r.close()
+
+
+def test_a_robot_session_through_an_openpi_server_equals_the_local_session(openpi_server, tmp_path):
+    pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra")
+    from pss.generators.zoo import builtin_checkpoint
+    from pss.robot.commands import RobotTrainArgs, build_training_session
+
+    def session(name, **kw):
+        s = build_training_session(
+            RobotTrainArgs(
+                sim="fetch-pick-place",
+                virtual_clock=True,
+                episodes=2,
+                hidden=(16, 16),
+                warmup_blocks=4,
+                max_waypoints=12,
+                run_dir=tmp_path / name,
+                checkpoint=builtin_checkpoint("fetch-pick-place", "diffusion"),
+                waypoints_per_block=4,
+                progress=False,
+                **kw,
+            )
+        )
+        s.run()
+        rb = s.learner.replay
+        return torch.cat([rb.obs[: len(rb)], rb.action[: len(rb)], rb.reward[: len(rb), None]], 1)
+
+    local = session("local")
+    remote = session("remote", server=f"ws://127.0.0.1:{openpi_server.port}")
+    torch.testing.assert_close(remote, local, atol=0, rtol=0)  # every block, decoded remotely
