@@ -77,3 +77,18 @@ class WrongDims(SomeRobot):
     def __init__(self, config: dict, *, clock, normalization) -> None:
         super().__init__(config, clock=clock, normalization=normalization)
         self.spec = RobotSpec(name="wrong", obs_dim=19, action_dim=7)
+
+
+class NotASpec(SomeRobot):
+    """A spec that is a plain dict, not a RobotSpec."""
+
+    def __init__(self, config: dict, *, clock, normalization) -> None:
+        super().__init__(config, clock=clock, normalization=normalization)
+        self.spec = {"obs_dim": 28, "action_dim": 4}  # type: ignore[assignment]
+
+
+class Raises:
+    """An adapter whose hardware is not there."""
+
+    def __init__(self, config: dict, *, clock, normalization) -> None:
+        raise ConnectionError("no arm on /dev/ttyUSB0")

@@ -39,6 +39,7 @@ def test_a_session_executes_five_waypoint_blocks_and_stores_the_last_as_executed
     labels = [e for e in ev if e["phase"] == "LABEL"]
     executed = [e["waypoints"] for e in ev if e["phase"] == "EXECUTE"]
     rb = s.learner.replay
+    assert any(lab["truncated"] for lab in labels)  # at least one time limit to check
     i = 0
     for lab in labels:
         n = lab["blocks"]
@@ -57,7 +58,7 @@ def test_too_long_a_block_for_the_chunk_is_one_line(tmp_path, capsys):
     assert main(cli) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "'waypoints_per_block' is 9" in err and "chunks hold 8" in err
-    assert not (tmp_path / "s" / "config.json").exists()  # refused before anything was written
+    assert not (tmp_path / "s").exists()  # refused before anything was written
 
 
 def test_the_operator_declares_a_failure_when_the_object_leaves_the_workspace(
@@ -77,6 +78,12 @@ def test_the_operator_declares_a_failure_when_the_object_leaves_the_workspace(
     assert "left the workspace" in robot.failed and op.label(robot, 0, 3) is Outcome.FAILURE
     monkeypatch.setattr(robot, "_object", lambda: start + np.array([0.0, 0.0, -0.3]))
     assert "fell" in robot.failed
+    monkeypatch.setattr(robot, "_object", lambda: start + np.array([0.0, 0.0, 0.3]))
+    assert robot.failed is None  # lifted is not fallen
+    monkeypatch.setattr(robot, "_object", lambda: start + np.array([0.25, 0.25, 0.0]))
+    assert "left the workspace" in robot.failed  # 0.35 m horizontally, though 0.25 per axis
+    monkeypatch.setattr(robot, "_object", lambda: start + np.array([0.2, 0.0, -0.05]))
+    assert robot.failed is None
     robot.env.close()
 
 
@@ -108,8 +115,9 @@ def test_a_declared_failure_is_stored_as_a_terminal_a_time_limit_is_not(tmp_path
     rb = s.learner.replay
     n = first["blocks"]
     assert n == 2 and rb.done[n - 1] == 1.0 and rb.done[: n - 1].sum() == 0  # terminal
-    second = labels[1]
-    if second["truncated"]:  # a time limit: bootstrapped
+    second = labels[1]  # no declared failure: a success or the time limit
+    assert second["reason"] is None and (second["truncated"] or second["outcome"] == "success")
+    if second["truncated"]:  # a time limit: bootstrapped, not a terminal
         assert rb.done[n + second["blocks"] - 1] == 0.0
 
 
@@ -119,9 +127,12 @@ def test_a_spike_past_the_timeout_is_retried_and_the_deployment_goes_on(tmp_path
         tmp_path, 0.3, episodes=3, faults=PolicyFaults(stall_at=5, stall_s=3.0), timeout_s=2.0
     )
     assert s["timeouts"] == 1 and s["episodes"] == 3 and s["stopped"] is None
-    t = next(e for e in log if e["event"] == "timeout")
-    assert t["chunk"] == 5 and t["after_s"] == pytest.approx(2.0)
-    assert any(e["event"] == "drop_points" and e["chunk"] > 5 for e in log)  # asked again
+    assert not any(e["event"] == "hold_timeout" for e in log)  # no episode given up
+    i = next(i for i, e in enumerate(log) if e["event"] == "timeout")
+    assert log[i]["chunk"] == 5 and log[i]["after_s"] == pytest.approx(2.0)
+    nxt = [e["event"] for e in log[i + 1 :]]
+    assert nxt.index("drop_points") < nxt.index("label")  # asked again within the episode
+    assert s["largest_gap_steps"] >= 3  # the robot held while it waited
 
 
 def test_deploy_json_is_written_when_a_fault_stops_the_deployment(tmp_path, capsys):
@@ -144,6 +155,7 @@ def test_at_the_defaults_deployment_combines_predictions(tmp_path, capsys):
     assert main(cli) == 0
     d = json.loads((out / "deploy.json").read_text())
     assert d["horizon"] >= 8 and d["mean_ess"] > 1.2 and d["idle_gaps"] == 0
+    assert d["stopped"] is None and d["aggregate"] is True
     printed = capsys.readouterr().out
     assert "episodes without motion" in printed and "mean ESS" in printed
     # the ablation: the newest chunk only, every command from one prediction
@@ -156,8 +168,46 @@ def test_at_the_defaults_deployment_combines_predictions(tmp_path, capsys):
 def test_without_aggregation_the_newest_chunk_commands_alone():
     agg = TemporalAggregator(2, 0.2, aggregate=False)
     agg.start_episode(1, 0.0)
-    agg.add_chunk(np.full((4, 2), 0.2), 0.0, epoch=1, chunk_id=0, current_step=0)
+    # the newest chunk (the larger id) arrives first: "newest" is by id, not by arrival
     agg.add_chunk(np.full((4, 2), 0.6), 0.0, epoch=1, chunk_id=1, current_step=0)
+    agg.add_chunk(np.full((4, 2), 0.2), 0.0, epoch=1, chunk_id=0, current_step=0)
     cmd = agg.command(1)
     np.testing.assert_allclose(cmd.action, [0.6, 0.6])
     assert cmd.ess == 1.0 and cmd.n_predictions == 1
+
+
+def test_mean_squared_jerk_is_the_squared_third_difference_without_the_gripper():
+    from pss.robot.deploy import mean_squared_jerk
+
+    t = np.arange(8, dtype=float)
+    rng = np.random.default_rng(0)
+    commands = [np.array([ti**3, 2 * ti**3, rng.uniform(-1, 1)]) for ti in t]  # gripper: noise
+    keep = np.array([True, True, False])
+    # the third difference of t^3 is 6 at every step: 36 and 144, averaged
+    assert mean_squared_jerk(commands, keep) == pytest.approx((36 + 144) / 2)
+    assert mean_squared_jerk(commands[:3], keep) is None
+
+
+def test_the_robots_default_base_falls_back_to_the_standard_one(tmp_path, monkeypatch):
+    import shutil
+
+    from pss.generators import zoo
+
+    shutil.copy(
+        zoo.bases_dir() / "fetch-pick-place_diffusion.pt",
+        tmp_path / "fetch-pick-place_diffusion.pt",
+    )
+    shutil.copy(
+        zoo.bases_dir() / "fetch-pick-place_diffusion_h8.pt",
+        tmp_path / "fetch-pick-place_diffusion_h8.pt",
+    )
+    shutil.copy(
+        zoo.bases_dir() / "fetch-pick-place_diffusion.pt", tmp_path / "fetch-push_diffusion.pt"
+    )
+    monkeypatch.setattr(zoo, "bases_dir", lambda: tmp_path)
+    assert zoo.robot_base("fetch-pick-place").name == "fetch-pick-place_diffusion_h8.pt"
+    assert zoo.robot_base("fetch-push").name == "fetch-push_diffusion.pt"  # no long-chunk base
+    with pytest.raises(
+        Exception, match=r"shipped: \['fetch-pick-place_diffusion', 'fetch-push_diffusion'\]"
+    ):
+        zoo.builtin_checkpoint("robomimic-lift")  # the list leaves the long-chunk variant out

@@ -41,6 +41,8 @@ def test_openpis_client_gets_actions_from_pss_serve(pss_server, base):
     state = rng.uniform(-1, 1, 28).astype(np.float32)
     prior = policy.infer({"state": state})  # no noise: the server draws from the prior
     assert prior["actions"].shape == (4, 4) and np.isfinite(prior["actions"]).all()
+    again = policy.infer({"state": state})["actions"]
+    assert not np.array_equal(again, prior["actions"])  # fresh prior noise every time
     assert prior["server_timing"]["infer_ms"] > 0
     w = rng.normal(size=(4, 4)).astype(np.float32)
     a1 = policy.infer({"state": state, "noise": w})["actions"]
@@ -62,8 +64,10 @@ class PolicyWithNoise:
     def __init__(self, gen) -> None:
         self.gen = gen
         self.rng = torch.Generator().manual_seed(0)
+        self.calls = 0
 
     def infer(self, obs, *, noise=None):
+        self.calls += 1
         s = torch.as_tensor(np.array(obs["state"], np.float32))[None]
         if noise is None:
             w = torch.randn(1, self.gen.noise_dim, generator=self.rng)
@@ -118,7 +122,9 @@ class OpenpiProtocolServer:
 
 @pytest.fixture(scope="module")
 def openpi_server(base):
-    srv = OpenpiProtocolServer(NoiseFromRequest(PolicyWithNoise(base)), {"policy": "pss base"})
+    inner = PolicyWithNoise(base)
+    srv = OpenpiProtocolServer(NoiseFromRequest(inner), {"policy": "pss base"})
+    srv.inner = inner
     yield srv
     srv.stop()
 
@@ -136,8 +142,12 @@ def test_steering_through_an_openpi_server_equals_local_decoding(openpi_server, 
     w = torch.randn(3, 16, generator=torch.Generator().manual_seed(3))
     torch.testing.assert_close(r.decode(obs, w), base.decode(obs, w), atol=1e-6, rtol=0)
     assert r.last_timing["infer_ms"] > 0
-    with pytest.raises(Exception, match="policy server at .*: "):  # its traceback, as one line
-        r.client._actions({"not": "an observation"}, False)
+    from pss.errors import PSSError
+
+    with pytest.raises(PSSError, match="policy server at .*: KeyError") as e:
+        r.client._actions({"not": "an observation"}, False)  # its traceback, as one line
+    assert "\n" not in str(e.value)
+    torch.testing.assert_close(r.decode(obs, w), base.decode(obs, w), atol=1e-6, rtol=0)  # open
     r.close()
 
 
@@ -145,6 +155,7 @@ def test_a_robot_session_through_an_openpi_server_equals_the_local_session(openp
     pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra")
     from pss.generators.zoo import builtin_checkpoint
     from pss.robot.commands import RobotTrainArgs, build_training_session
+    from pss.robot.remote import RemoteGenerator
 
     def session(name, **kw):
         s = build_training_session(
@@ -164,8 +175,12 @@ def test_a_robot_session_through_an_openpi_server_equals_the_local_session(openp
         )
         s.run()
         rb = s.learner.replay
-        return torch.cat([rb.obs[: len(rb)], rb.action[: len(rb)], rb.reward[: len(rb), None]], 1)
+        rows = torch.cat([rb.obs[: len(rb)], rb.action[: len(rb)], rb.reward[: len(rb), None]], 1)
+        return s, rows
 
-    local = session("local")
-    remote = session("remote", server=f"ws://127.0.0.1:{openpi_server.port}")
-    torch.testing.assert_close(remote, local, atol=0, rtol=0)  # every block, decoded remotely
+    _, local = session("local")
+    before = openpi_server.inner.calls
+    s, remote = session("remote", server=f"ws://127.0.0.1:{openpi_server.port}")
+    assert isinstance(s.policy.gen, RemoteGenerator)
+    assert openpi_server.inner.calls - before == len(remote)  # every query decoded remotely
+    torch.testing.assert_close(remote, local, atol=0, rtol=0)  # ... and the same blocks

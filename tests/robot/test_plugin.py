@@ -22,14 +22,39 @@ def _cli(tmp_path, robot, **cfg):
 
 
 def test_a_session_runs_on_a_plugged_in_robot(tmp_path):
-    assert main(_cli(tmp_path, "tests.plugins:SomeRobot")) == 0
+    import numpy as np
+
+    from pss.robot.commands import RobotTrainArgs, build_training_session
+    from tests.plugins import SomeRobot
+
+    assert main(_cli(tmp_path, "tests.plugins:SomeRobot")) == 0  # the command line
     ev = [json.loads(x) for x in open(tmp_path / "s" / "session.jsonl")]
     labels = [e for e in ev if e.get("phase") == "LABEL"]
-    assert len(labels) == 2 and all(e["waypoints"] <= 10 for e in labels)
-    rec = json.loads((tmp_path / "s" / "config.json").read_text())
-    assert rec["robot"]["robot"] == "tests.plugins:SomeRobot"
-    # the adapter's safety limit was applied to every action it was given
-    assert main(_cli(tmp_path, "tests.plugins:SomeRobot") + ["--episodes", "3"]) == 0  # resumes
+    assert len(labels) == 2 and all(e["waypoints"] <= 10 for e in labels)  # its config's limit
+    # in process, the same folder resumed for a third episode: the adapter runs the session
+    (tmp_path / "robot.json").write_text(json.dumps({"max_step": 0.5, "max_waypoints": 10}))
+    s = build_training_session(
+        RobotTrainArgs(
+            robot="tests.plugins:SomeRobot", robot_config=tmp_path / "robot.json", virtual_clock=True,
+            episodes=3, hidden=(16, 16), warmup_blocks=2, reset_s=1, run_dir=tmp_path / "s",
+            progress=False, waypoints_per_block=4,
+        )
+    )  # fmt: skip
+    from pss.learning.learner import load_run_checkpoint
+
+    assert isinstance(s.robot, SomeRobot)
+    before = load_run_checkpoint(tmp_path / "s" / "checkpoints" / "latest.pt")["counters"][
+        "env_steps"
+    ]
+    s.run()
+    sent = np.array(s.robot.sent)
+    assert len(sent) == s.learner.counters.env_steps - before  # every waypoint went through it
+    assert np.abs(sent).max() <= 0.5  # its safety limit, applied to what it was given
+    ev = [json.loads(x) for x in open(tmp_path / "s" / "session.jsonl")]
+    assert (
+        sum(e.get("phase") == "LABEL" for e in ev) == 3
+        and sum(e.get("phase") == "RESUME" for e in ev) == 1
+    )
 
 
 @pytest.mark.parametrize(
@@ -40,6 +65,8 @@ def test_a_session_runs_on_a_plugged_in_robot(tmp_path):
         ("tests.plugins:Missing", "module 'tests.plugins' has no class 'Missing'"),
         ("no_such_module:Arm", "cannot import module 'no_such_module'"),
         ("tests.plugins", "must be module:Class"),
+        ("tests.plugins:NotASpec", "has no spec of type pss.robot.interface.RobotSpec"),
+        ("tests.plugins:Raises", "failed to start (ConnectionError: no arm on /dev/ttyUSB0)"),
     ],
 )
 def test_an_adapter_that_breaks_the_protocol_is_one_line(robot, fragment, tmp_path, capsys):
@@ -55,3 +82,24 @@ def test_a_broken_robot_config_is_one_line(tmp_path, capsys):
     assert main(cli) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "robot_config" in err and "not valid JSON" in err
+
+
+def test_a_missing_robot_config_is_one_line(tmp_path, capsys):
+    cli = _cli(tmp_path, "tests.plugins:SomeRobot")
+    (tmp_path / "robot.json").unlink()
+    assert main(cli) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "robot_config" in err and "does not exist" in err
+    (tmp_path / "robot.json").write_text("[1, 2]")
+    assert main(cli) == 2
+    assert "must hold a JSON object" in capsys.readouterr().err
+
+
+def test_deploy_runs_on_a_plugged_in_robot(tmp_path):
+    (tmp_path / "robot.json").write_text(json.dumps({"max_step": 0.5, "max_waypoints": 10}))
+    out = tmp_path / "d"
+    cli = ["robot", "deploy", "--base", "--robot", "tests.plugins:SomeRobot", "--robot-config",
+           str(tmp_path / "robot.json"), "--virtual-clock", "--episodes", "2", "--out", str(out)]  # fmt: skip
+    assert main(cli) == 0
+    d = json.loads((out / "deploy.json").read_text())
+    assert d["episodes"] == 2 and d["commands"] > 0

@@ -72,8 +72,8 @@ def test_a_mismatch_a_bad_request_a_timeout_and_a_dead_server_each_give_one_erro
         RemoteGenerator(url, expect={"obs_dim": 19})
     r = RemoteGenerator(url)
     with pytest.raises(PSSError, match=r"noise"):
-        r.decode(torch.zeros(1, 28), torch.zeros(1, 5))  # the server's own input check, one line
-    assert r.decode(torch.zeros(1, 28), torch.zeros(1, 16)).shape == (1, 4, 4)  # still connected
+        r.decode(torch.zeros(1, 28), torch.zeros(1, 5))  # refused by the client's own check
+    assert r.decode(torch.zeros(1, 28), torch.zeros(1, 16)).shape == (1, 4, 4)
 
     class Slow:
         obs_dim, noise_dim, horizon, action_dim, nfe, family = 28, 16, 4, 4, 8, "slow"
@@ -100,11 +100,22 @@ def test_a_mismatch_a_bad_request_a_timeout_and_a_dead_server_each_give_one_erro
     assert time.time() - t0 < 10
 
 
+@pytest.mark.parametrize("dtype", ["|O", "<c16", "<U3", "|V4", "<M8[s]", "|S2"])
+def test_the_wire_refuses_non_numeric_dtypes_both_ways(dtype):
+    with pytest.raises(WireError, match="cannot be sent"):
+        pack({"x": np.zeros(2, dtype=np.dtype(dtype))})
+    for kind in (b"__ndarray__", b"__npgeneric__"):
+        forged = {kind: True, b"dtype": dtype, b"shape": [1], b"data": pickle.dumps([1])}
+        with pytest.raises(WireError, match="refused"):
+            unpack(pack({"x": forged}))
+
+
 def test_the_wire_tags_arrays_refuses_objects_and_never_unpickles():
     a = np.arange(6, dtype=np.float32).reshape(2, 3)
     back = unpack(pack({"x": a, "n": np.int64(3)}))
     np.testing.assert_array_equal(back["x"], a)
     assert back["x"].dtype == np.float32 and not back["x"].flags.writeable  # read-only view
+    assert back["n"] == 3 and type(back["n"]) is np.int64
     with pytest.raises(WireError, match="dtype object cannot be sent"):
         pack({"x": np.array([object()])})
     for keys in (
@@ -139,8 +150,9 @@ def test_a_training_session_can_decode_through_the_server(server, tmp_path):
             waypoints_per_block=4,
         )
     )
+    before = server.served
     res = s.run()
-    assert res["episodes"] == 2 and server.served >= 6
+    assert res["episodes"] == 2 and server.served - before == len(s.learner.replay)
 
 
 def _raw(url):
@@ -170,6 +182,66 @@ def test_any_frame_that_is_not_a_request_gets_an_error_and_the_connection_stays(
     ok = unpack(ws.recv(timeout=5))  # the next request on the same connection is answered
     assert ok["actions"].shape == (4, 4) and np.isfinite(ok["actions"]).all()
     ws.close()
+
+
+def test_a_large_request_is_refused_before_the_decode_lock(base):
+    """While a slow decode holds the lock, a request over the row cap is refused at once."""
+    import threading
+
+    from pss.robot.server import PolicyServer
+
+    gate = threading.Event()
+
+    class Gated:
+        obs_dim, noise_dim, horizon, action_dim, nfe, family = 28, 16, 4, 4, 8, "gated"
+        metadata, normalization = {}, None
+        device = torch.device("cpu")
+        warm = True
+
+        def decode(self, obs, noise):
+            if not self.warm:
+                gate.wait(10)
+            self.warm = False
+            return torch.zeros(obs.shape[0], 4, 4)
+
+    srv = PolicyServer(Gated(), "127.0.0.1", 0, max_rows=8).start()
+    try:
+        url = f"ws://127.0.0.1:{srv.port}"
+        slow, _ = _raw(url)
+        slow.send(pack({"state": np.zeros(28, np.float32)}))  # holds the lock until the gate opens
+        time.sleep(0.2)
+        big, _ = _raw(url)
+        big.send(pack({"state": np.zeros((9, 28), np.float32)}))
+        err = big.recv(timeout=2)  # answered while the gate is still closed
+        assert isinstance(err, str) and "9 rows" in err and not gate.is_set()
+        gate.set()
+        assert unpack(slow.recv(timeout=5))["actions"].shape == (4, 4)
+        slow.close()
+        big.close()
+    finally:
+        gate.set()
+        srv.stop()
+
+
+def test_a_long_chunk_base_is_served_with_its_own_shape():
+    from pss.generators import load_generator
+    from pss.generators.zoo import robot_base
+    from pss.robot.server import PolicyServer
+
+    gen = load_generator(robot_base("fetch-pick-place", "diffusion"))
+    srv = PolicyServer(gen, "127.0.0.1", 0).start()
+    try:
+        ws, meta = _raw(f"ws://127.0.0.1:{srv.port}")
+        assert (meta["horizon"], meta["action_dim"], meta["noise_dim"]) == (8, 4, 32)
+        w = np.random.default_rng(0).normal(size=(8, 4)).astype(np.float32)
+        ws.send(pack({"state": np.zeros(28, np.float32), "noise": w}))
+        got = unpack(ws.recv(timeout=5))["actions"]
+        local = gen.decode(torch.zeros(1, 28), torch.from_numpy(w.reshape(1, 32)))[0].numpy()
+        assert got.shape == (8, 4)
+        np.testing.assert_allclose(got, local, atol=1e-6, rtol=0)  # [H, A] read as H rows of A
+        ws.close()
+    finally:
+        srv.stop()
 
 
 def test_a_large_request_is_refused_and_cannot_starve_a_small_one(base):

@@ -301,7 +301,8 @@ def test_a_session_stores_the_runners_reward_formula_with_the_presets_scale(tmp_
     """One reward formula for both loops: a block's stored reward is
     reward_scale * (raw + reward_offset * waypoints), raw = the waypoints of a success's last
     block, 0 otherwise -- what the runner's formula gives for the same raw rewards. The first
-    episode is labelled a success at its 10th waypoint, so both branches are checked."""
+    episode is labelled a success at its 12th waypoint, in a last block of 2, so both branches
+    are checked and raw counts the block's own waypoints."""
     import dataclasses
 
     from pss.learning import presets
@@ -316,12 +317,12 @@ def test_a_session_stores_the_runners_reward_formula_with_the_presets_scale(tmp_
     real_label = SimOperator.label
 
     def label(self, robot, episode, waypoints):
-        if episode == 0 and waypoints >= 10:
+        if episode == 0 and waypoints >= 12:  # 5 + 5 + the 2 the 12-waypoint limit leaves
             return Outcome.SUCCESS
         return real_label(self, robot, episode, waypoints)
 
     monkeypatch.setattr(SimOperator, "label", label)
-    s = build_training_session(args(tmp_path, preset="scaled-fetch", episodes=3))
+    s = build_training_session(args(tmp_path, preset="scaled-fetch", episodes=3, max_waypoints=12))
     s.run()
     ev = phases(tmp_path / "s")
     executed = [e["waypoints"] for e in ev if e["phase"] == "EXECUTE"]
@@ -338,5 +339,6 @@ def test_a_session_stores_the_runners_reward_formula_with_the_presets_scale(tmp_
         i += lab["blocks"]
     assert i == len(rb)
     first_last = labels[0]["blocks"] - 1
-    assert float(rb.reward[first_last]) == pytest.approx(0.5 * 0.75 * executed[first_last])
-    assert float(rb.reward[first_last]) > 0  # the success's block: raw = its waypoints
+    assert executed[first_last] == 2 and float(rb.reward[first_last]) == pytest.approx(
+        0.5 * 0.75 * 2
+    )

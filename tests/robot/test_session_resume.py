@@ -174,6 +174,13 @@ def test_a_kill_inside_update_resumes_to_the_uninterrupted_session(
     r = build_training_session(session_args(tmp_path))
     r.run()
     check_same(r, tmp_path / "s", uninterrupted)
+    # the timing report counts each episode and reset once, and its wall time holds its parts
+    from pss.robot.timing import timing_profile
+
+    prof = timing_profile(tmp_path / "s")
+    assert prof["episodes"] == 4 and prof["resets"] == 4 and prof["attempts"] == 2
+    parts = prof["interaction_s"] + prof["reset_and_learning_s"]
+    assert prof["wall_s"] >= parts - 1e-6 and prof["other_s"] >= 0
 
 
 def test_a_barrier_timeout_exits_2_and_the_session_continues_with_a_larger_one(

@@ -33,7 +33,7 @@ from pss.robot.faults import PolicyFaults
 from pss.robot.interface import Outcome
 from pss.robot.policy import TimedPolicy
 from pss.robot.sim_robot import LatencyModel, SimOperator, SimRobot, SimRobotConfig
-from pss.robot.state_machine import SessionConfig, SessionFault, TrainingSession
+from pss.robot.state_machine import SessionConfig, TrainingSession
 from pss.steering.latent_env import LatentMap
 from pss.tasks import task_spec
 from pss.utils.common import derive_seed, read_json, resolve_device, write_json
@@ -447,11 +447,11 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
             ),
             out / "deploy.jsonl",
         )
-    except SessionFault as e:  # deploy.json is written whatever happens, with the reason
+    except BaseException as e:  # deploy.json is written whatever happens, with the reason
         partial = getattr(e, "stats", None)
+        stopped = partial.stopped if partial is not None else (str(e) or type(e).__name__)
         write_json(
-            out / "deploy.json",
-            {**(partial.summary() if partial else {}), **meta, "stopped": str(e)},
+            out / "deploy.json", {**(partial.summary() if partial else {}), **meta, "stopped": stopped}
         )
         raise
     summary = {**stats.summary(), **meta}

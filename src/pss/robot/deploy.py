@@ -245,9 +245,9 @@ def run_deployment(
     stats = DeployStats()
     try:
         _deploy(robot, operator, clock, noise, cfg, log, worker, agg, stats)
-    except SessionFault as e:
-        stats.stopped = str(e)
-        e.stats = stats  # type: ignore[attr-defined]  # what ran before the fault, for deploy.json
+    except BaseException as e:  # a fault, a robot error, Ctrl-C: deploy.json says what ran
+        stats.stopped = str(e).splitlines()[0] if str(e) else type(e).__name__
+        e.stats = stats  # type: ignore[attr-defined]
         raise
     finally:
         worker.close()

@@ -194,6 +194,8 @@ class PolicyServer:
                     ws.send(pack(self.reply(unpack(frame, self.max_bytes))))
                 except (PSSError, WireError) as e:  # a text frame: what openpi clients expect
                     ws.send(f"pss serve: {e}")
+                except Exception as e:  # noqa: BLE001 - a bug must not cost the robot its connection
+                    ws.send(f"pss serve: internal error ({type(e).__name__}: {e})")
         except self._Closed:
             pass
 
