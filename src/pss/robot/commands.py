@@ -451,7 +451,8 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
         partial = getattr(e, "stats", None)
         stopped = partial.stopped if partial is not None else (str(e) or type(e).__name__)
         write_json(
-            out / "deploy.json", {**(partial.summary() if partial else {}), **meta, "stopped": stopped}
+            out / "deploy.json",
+            {**(partial.summary() if partial else {}), **meta, "stopped": stopped},
         )
         raise
     summary = {**stats.summary(), **meta}
