@@ -12,8 +12,8 @@ the final-five window, stable-80 and late-training spread mean something), plus 
 on the first evaluation's episodes; ``fetch-main`` runs 10 seeds, ``fetch-basis`` and ``fetch-k``
 5. ``fetch-timelimit`` is ``fetch-main`` with DSRL's time-limit rule. ``can-main``: presets
 ``diffusion-can-{pss,full}-cpu`` (150k env steps) with a 100-episode evaluation every 15k (11
-points); ``can-cpu`` the same pair sized to finish in about 3 hours here (48k env steps, 9
-evaluations of 50 episodes, 300 warm-up vector steps).
+points); ``can-cpu`` the same pair at the smallest size that keeps 9 evaluations of 50 episodes
+(24k env steps, 300 warm-up vector steps; about 2 h per run here, see ``_CAN_CPU``).
 """
 
 from __future__ import annotations
@@ -116,15 +116,21 @@ _FETCH = {
 }
 _FETCH_PSS = "diffusion-fetch-pick-place-pss"
 _CAN_CPU = {
-    "total_env_steps": 48_000,
-    "eval_every": 6_000,
+    "total_env_steps": 24_000,
+    "eval_every": 3_000,
     "eval_episodes": 50,
     "eval_base": True,
     "warmup_steps": 300,
 }
-"""Can at a size whose 6 runs finish in about 3 hours on 2 cores (``--estimate-only``): 48k env
-steps, 9 evaluations of 50 episodes, and the Fetch preset's 300 warm-up vector steps (the CPU
-preset's 1,500 would spend half the budget on prior noise)."""
+"""Can at CPU scale: 24k env steps, 9 evaluations of 50 episodes (plus the frozen base's), and
+the Fetch preset's 300 warm-up vector steps (the CPU preset's 1,500 would spend a quarter of the
+budget on prior noise). Evaluation dominates the cost: a Can env step is 25 OSC-controlled
+physics steps in robosuite 1.5.2, and the frozen base's 50-episode evaluation measured 13,443 env
+steps in 1,431 s (9.4 steps/s) with two runs sharing this machine's 2 cores. A run is about
+160k env steps (10 evaluations of ~13.5k plus 24k of training) and takes about 2 h with a core
+to itself, so the six runs take about 6 h with two workers. The 3 h the campaign asked for is
+out of reach at 9 evaluations of 50 episodes: those evaluations alone are ~730k env steps, about
+3.6 h on both cores."""
 
 
 def _paper_main() -> Sweep:
@@ -240,7 +246,7 @@ def _registry() -> dict[str, Sweep]:
         ),
         Sweep(
             "can-cpu",
-            "CPU scale: full latent vs PSS k = 8 on the shipped Can diffusion base (48k env steps, 9 evaluations of 50 episodes)",
+            "CPU scale: full latent vs PSS k = 8 on the shipped Can diffusion base (24k env steps, 9 evaluations of 50 episodes)",
             tuple(
                 SweepRun(
                     m,
