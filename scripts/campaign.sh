@@ -31,6 +31,9 @@ commit() { # message, paths...: commit only these paths (other staged work is le
 watch() { # sweep, pid: commit each run of the sweep as it finishes, while the sweep runs
   local sw=$1 pid=$2 d run
   local -A seen=()
+  for d in docs/campaign/"$sw"/*/done.json; do # finished before this start: already committed
+    [ -f "$d" ] && seen[$(dirname "$d")]=1
+  done
   while kill -0 "$pid" 2>/dev/null; do
     sleep 60
     for d in docs/campaign/"$sw"/*/done.json; do
