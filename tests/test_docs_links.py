@@ -1,0 +1,31 @@
+"""The README and the docs pages link only to files that exist in the repository."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+LINK = re.compile(r"\]\(([^)\s]+)\)")
+
+
+def local_targets(page: Path) -> list[str]:
+    """Relative link targets of a markdown page, without their #anchors."""
+    out = []
+    for target in LINK.findall(page.read_text()):
+        if re.match(r"^[a-z]+://|^mailto:|^#", target):
+            continue
+        out.append(target.split("#", 1)[0])
+    return [t for t in out if t]
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
+def test_every_relative_link_resolves(page):
+    missing = [t for t in local_targets(page) if not (page.parent / t).exists()]
+    assert not missing, f"{page.relative_to(ROOT)} links to missing files: {missing}"
+
+
+def test_the_link_pattern_finds_links():
+    # a check that finds no links would pass on any page
+    assert local_targets(ROOT / "README.md"), "no relative links found in the README"
