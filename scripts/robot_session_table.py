@@ -65,13 +65,18 @@ def main(run: Path) -> str:
             f"{x['episodes_without_motion']} | {x['mean_squared_jerk']:.4f} | {x['timeouts']} |"
         )
 
-    learned = [u for u, n in zip(t["update_s_per_reset"], t["updates_per_reset"]) if n > 0]
+    learned = [
+        u for u, n in zip(t["update_s_per_reset"], t["updates_per_reset"], strict=True) if n > 0
+    ]
     learned_mean = sum(learned) / max(len(learned), 1)
     adapted = f"SAC + PSS (k = 8) after {episodes} training episodes"
+    b = d["deploy-base-aggregate"]
+    in_flight = "one query" if b["max_in_flight"] == 1 else f"{b['max_in_flight']} queries"
     rows = [
         f"Simulated Fetch pick-and-place robot, built-in diffusion base with chunks of H = {H}, "
-        f"200 ms waypoints, 300 ± 50 ms model latency, one query in flight, {trials} asynchronous "
-        "trials per row on the same scenes (virtual clock, trial seed 7):",
+        f"{1e3 * b['waypoint_s']:.0f} ms waypoints, {1e3 * b['latency_s']:.0f} ± 50 ms model "
+        f"latency, {in_flight} in flight, {trials} asynchronous trials per row on the same scenes "
+        f"({b['clock']} clock, the trial seed of scripts/robot_session.sh, 7):",
         "",
         "| policy | temporal aggregation | success | 95% Wilson CI | mean ESS | idle gaps | "
         "episodes without motion | mean squared jerk | timeouts retried |",

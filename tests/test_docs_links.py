@@ -29,3 +29,25 @@ def test_every_relative_link_resolves(page):
 def test_the_link_pattern_finds_links():
     # a check that finds no links would pass on any page
     assert local_targets(ROOT / "README.md"), "no relative links found in the README"
+
+
+def _fill_docs():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("fill_docs", ROOT / "scripts" / "fill_docs.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_a_fragment_s_links_are_rebased_onto_the_page():
+    rebase = _fill_docs().rebase
+    text = "see [r](robot.md#measured), ![t](robot/timing.png), [w](https://x.org/a.md), [h](#top)"
+    assert rebase(text, Path("docs"), Path(".")) == (
+        "see [r](docs/robot.md#measured), ![t](docs/robot/timing.png), "
+        "[w](https://x.org/a.md), [h](#top)"
+    )
+    # a docs/robot/ fragment on a docs/ page, and on a page in its own folder
+    assert rebase("[j](timing.json)", Path("docs/robot"), Path("docs")) == "[j](robot/timing.json)"
+    assert rebase("[j](timing.json)", Path("docs/robot"), Path("docs/robot")) == "[j](timing.json)"
+    assert rebase("[u](../README.md)", Path("docs"), Path(".")) == "[u](README.md)"
