@@ -269,3 +269,19 @@ def test_a_reused_copy_does_not_count_as_another_seed(campaign, tmp_path):
     assert "seeds 0–2 (n=3)" in json.loads((out / "claims.json").read_text())[0]["scale"]
     assert md.count("| pss-top-k8-s0 |") == 1
     assert "from 6 trained run(s)" in md
+
+
+def test_provenance_names_the_code_revision_of_each_seed(campaign, tmp_path):
+    # seeds 0-1 trained on one revision, seed 2 on another, one run without a record
+    for rd in (campaign / "fetch-main").iterdir():
+        if not (rd / "config.json").exists():
+            continue
+        rec = json.loads((rd / "config.json").read_text())
+        seed = rec["train"]["seed"]
+        if rd.name != "full-s0":
+            rec["git_revision"] = "aaaa111" if seed < 2 else "bbbb222"
+        write_json(rd / "config.json", rec)
+    md = build_report(ReportArgs((campaign,), out=tmp_path / "rep", reps=200)) / "report.md"
+    text = md.read_text()
+    assert "code revision aaaa111 (seeds 0, 1 (n=2)); bbbb222 (seeds 2 (n=1))" in text
+    assert "unrecorded (seeds 0 (n=1))" in text

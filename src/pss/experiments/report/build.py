@@ -91,9 +91,13 @@ def _provenance(rs: list[Run]) -> str:
     seeds = sorted({r.seed for r in rs})
     hashes = sorted({r.checkpoint_hash for r in rs})
     cmds = sorted({r.command for r in rs})
+    by_rev: dict[str, list[int]] = {}
+    for r in rs:
+        by_rev.setdefault(r.revision or "unrecorded", []).append(r.seed)
+    revs = "; ".join(f"{rev} ({_seeds_text(s)})" for rev, s in sorted(by_rev.items()))
     return (
         f"runs {', '.join(r.name() for r in rs)}; seeds {seeds}; checkpoint {', '.join(hashes)}; "
-        f"command `{'`, `'.join(cmds)}`"
+        f"command `{'`, `'.join(cmds)}`; code revision {revs}"
     )
 
 

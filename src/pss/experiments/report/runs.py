@@ -46,6 +46,8 @@ class Run:
     """The run was killed and resumed at least once (its metrics.jsonl holds a resume event)."""
     reused_from: str | None = None
     """The sweep copied this finished run from a sibling sweep instead of training it."""
+    revision: str = ""
+    """The git revision of the code that trained the run (config.json), or "" if unrecorded."""
 
     @property
     def seed(self) -> int:
@@ -174,6 +176,7 @@ def load_runs(dirs: tuple[Path, ...]) -> tuple[list[Run], list[dict]]:
                 else None,
                 resumed=_resumed(rd),
                 reused_from=_reused_from(rd),
+                revision=str(rec.get("git_revision") or ""),
             )
             sw = rd.parent / "sweep.json"
             if sw.exists():
