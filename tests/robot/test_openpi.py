@@ -151,28 +151,13 @@ def test_steering_through_an_openpi_server_equals_local_decoding(openpi_server, 
     r.close()
 
 
-def test_a_robot_session_through_an_openpi_server_equals_the_local_session(openpi_server, tmp_path):
-    pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra")
-    from pss.generators.zoo import builtin_checkpoint
-    from pss.robot.commands import RobotTrainArgs, build_training_session
+def test_a_robot_session_through_an_openpi_server_equals_the_local_session(
+    openpi_server, tiny_fetch_session, tmp_path
+):
     from pss.robot.remote import RemoteGenerator
 
     def session(name, **kw):
-        s = build_training_session(
-            RobotTrainArgs(
-                sim="fetch-pick-place",
-                virtual_clock=True,
-                episodes=2,
-                hidden=(16, 16),
-                warmup_blocks=4,
-                max_waypoints=12,
-                run_dir=tmp_path / name,
-                checkpoint=builtin_checkpoint("fetch-pick-place", "diffusion"),
-                waypoints_per_block=4,
-                progress=False,
-                **kw,
-            )
-        )
+        s = tiny_fetch_session(tmp_path / name, **kw)
         s.run()
         rb = s.learner.replay
         rows = torch.cat([rb.obs[: len(rb)], rb.action[: len(rb)], rb.reward[: len(rb), None]], 1)

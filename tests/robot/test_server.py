@@ -131,25 +131,8 @@ def test_the_wire_tags_arrays_refuses_objects_and_never_unpickles():
         unpack(b"\x00" * 100, max_bytes=10)
 
 
-def test_a_training_session_can_decode_through_the_server(server, tmp_path):
-    pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra")
-    from pss.generators.zoo import builtin_checkpoint
-    from pss.robot.commands import RobotTrainArgs, build_training_session
-
-    s = build_training_session(
-        RobotTrainArgs(
-            sim="fetch-pick-place",
-            virtual_clock=True,
-            episodes=2,
-            hidden=(16, 16),
-            warmup_blocks=4,
-            run_dir=tmp_path / "remote",
-            max_waypoints=12,
-            server=f"ws://127.0.0.1:{server.port}",
-            checkpoint=builtin_checkpoint("fetch-pick-place", "diffusion"),  # what is served
-            waypoints_per_block=4,
-        )
-    )
+def test_a_training_session_can_decode_through_the_server(server, tiny_fetch_session, tmp_path):
+    s = tiny_fetch_session(tmp_path / "remote", server=f"ws://127.0.0.1:{server.port}")
     before = server.served
     res = s.run()
     assert res["episodes"] == 2 and server.served - before == len(s.learner.replay)

@@ -1,0 +1,35 @@
+"""Shared pieces of the robot-runtime tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+
+@pytest.fixture
+def tiny_fetch_session():
+    """A factory for the small two-episode Fetch training session on a virtual clock that the
+    server tests decode through (locally, or through a server with ``server=URL``)."""
+    pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra")
+    from pss.generators.zoo import builtin_checkpoint
+    from pss.robot.commands import RobotTrainArgs, build_training_session
+
+    def make(run_dir: Path, **kw):
+        return build_training_session(
+            RobotTrainArgs(
+                sim="fetch-pick-place",
+                virtual_clock=True,
+                episodes=2,
+                hidden=(16, 16),
+                warmup_blocks=4,
+                max_waypoints=12,
+                run_dir=run_dir,
+                checkpoint=builtin_checkpoint("fetch-pick-place", "diffusion"),  # what is served
+                waypoints_per_block=4,
+                progress=False,
+                **kw,
+            )
+        )
+
+    return make
