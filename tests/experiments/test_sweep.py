@@ -247,6 +247,9 @@ def test_a_background_sweep_killed_with_9_leaves_no_orphan_and_no_duplicate_row(
     assert not any(
         (out / rid / "done.json").exists() for rid in runs
     )  # ... and they had not finished
+    for rid in runs:  # each stopped cleanly: one interruption line, no shutdown traceback
+        log = (out / rid / "log.txt").read_text()
+        assert "pss: interrupted" in log and "Traceback" not in log, log
     final = run_sweep(SweepArgs("fetch-smoke-long", workers=2, out=out, progress=False))
     assert {k: v["state"] for k, v in final.items()} == {rid: "done" for rid in runs}
     for rid in runs:

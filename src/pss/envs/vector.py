@@ -13,6 +13,8 @@ worker's own random stream, so a run is reproducible for a given seed and worker
 from __future__ import annotations
 
 import functools
+import os
+import signal
 from typing import Any
 
 import gymnasium as gym
@@ -30,6 +32,19 @@ def _make(task: str, normalization: dict | None, chunk: int | None, env_kwargs: 
     if chunk:
         env = ChunkEnv(env, chunk)
     return env
+
+
+def _make_in_worker(parent_pid: int, *args: Any) -> gym.Env:
+    """``_make`` for a subprocess worker, which also gives the worker the signals a worker
+    should have: the run owns its workers' lifetime, so a Ctrl-C (SIGINT, sent to the whole
+    process group) is left to the run, which closes them, and SIGTERM (the run's
+    ``close(terminate=True)``) ends a worker at once instead of running a handler inherited
+    from the run by ``fork``. Gymnasium also calls this once in the run itself (to read the
+    spaces), where the signals are left alone."""
+    if os.getpid() != parent_pid:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    return _make(*args)
 
 
 def make_vector_env(
@@ -54,10 +69,12 @@ def make_vector_env(
         chunk_horizon,
         env_kwargs,
     )
-    fns = [fn] * n_envs
     if asynchronous and n_envs > 1:
-        return AsyncVectorEnv(fns, context=context, autoreset_mode=AutoresetMode.SAME_STEP)
-    return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+        worker_fn = functools.partial(_make_in_worker, os.getpid(), *fn.args)
+        return AsyncVectorEnv(
+            [worker_fn] * n_envs, context=context, autoreset_mode=AutoresetMode.SAME_STEP
+        )
+    return SyncVectorEnv([fn] * n_envs, autoreset_mode=AutoresetMode.SAME_STEP)
 
 
 def episode_ends(terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:

@@ -134,6 +134,7 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write) -> Path:
         return obs
 
     bar = None
+    interrupted = False
     try:
         if c.env_steps < cfg.total_env_steps and cfg.progress:
             from pss.experiments.cost import estimate_cost, print_estimate
@@ -295,13 +296,18 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write) -> Path:
             schedule["wall"] = time.time() - t_start
             schedule["ep_success"] = ep_success
             learner.checkpoint({"schedule": schedule})
+    except BaseException:
+        # stopped (Ctrl-C, or the sweep's SIGTERM) or failed mid-step: a worker may still be
+        # stepping, so end the workers now instead of waiting for the step (or for __del__ at
+        # interpreter shutdown, which prints a traceback); the last checkpoint is the resume point
+        interrupted = True
+        raise
     finally:
         if bar is not None:
             bar.close()
         learner.close()
-        lenv.close()
-        for v in eval_envs:
-            v.close()
+        for v in (lenv, *eval_envs):
+            v.close(terminate=interrupted)
     if (out / "evals.csv").exists():
         plot_curves(
             {f"{cfg.mode} ({cfg.family})": out / "evals.csv"}, out / "curve.png", title=cfg.name

@@ -258,6 +258,9 @@ def _watch_parent() -> None:
     that started it goes away: by the death signal on Linux, by polling the parent elsewhere."""
 
     def stop(signum, frame):
+        # one stop only: the death signal and the poll below may both fire, and a second
+        # KeyboardInterrupt would cut the first one's cleanup (envs closed, lock released)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)
