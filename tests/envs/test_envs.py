@@ -1,5 +1,7 @@
 """Task environments: registry, observation layout, seeding, truncation, normalization, chunks, vectors."""
 
+import time
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -246,3 +248,27 @@ def test_vector_autoreset_exposes_final_obs_and_success(asynchronous):
     again, _ = v2.reset(seed=5)
     np.testing.assert_array_equal(again, first)
     v2.close()
+
+
+def test_async_workers_leave_ctrl_c_to_their_run_and_die_on_terminate():
+    """A Ctrl-C reaches the whole process group; the workers must go on stepping (the run decides
+    when they end), and ``close(terminate=True)`` must end them at once, mid-step or not. The
+    run's own signal handlers are untouched (Gymnasium also builds one env in the run)."""
+    import os
+    import signal
+
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    v = make_vector_env("fetch-pick-place", 2, chunk_horizon=4, horizon=10)
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+    v.reset(seed=0)
+    workers = list(v.unwrapped.processes)
+    for w in workers:
+        os.kill(w.pid, signal.SIGINT)
+    time.sleep(0.5)
+    assert all(w.is_alive() for w in workers)  # the Ctrl-C was not theirs to act on
+    obs, *_ = v.step(np.zeros((2, 4, 4)))  # ... and they still step
+    assert obs.shape == (2, 28)
+    v.unwrapped.step_async(np.zeros((2, 4, 4)))  # a step in flight, as when a run is stopped
+    t0 = time.time()
+    v.close(terminate=True)
+    assert time.time() - t0 < 10 and not any(w.is_alive() for w in workers)

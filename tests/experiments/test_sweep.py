@@ -260,6 +260,44 @@ def test_a_background_sweep_killed_with_9_leaves_no_orphan_and_no_duplicate_row(
         assert events.count("resume") == 1  # continued from its checkpoint, not from scratch
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_ctrl_c_on_a_sweep_stops_its_runs_and_their_workers_cleanly(tmp_path):
+    """Ctrl-C reaches the sweep; the sweep forwards it to each run's process group (the run and
+    its env workers). The workers leave the stop to their run, which ends them at once, writes
+    one interruption line and no traceback, and leaves nothing running."""
+    out = tmp_path / "ctrl-c"
+    cmd = [sys.executable, "-m", "pss.cli", "sweep", "fetch-smoke-long", "--workers", "2"]
+    p = subprocess.Popen(
+        [*cmd, "--out", str(out), "--no-progress"],
+        cwd=tmp_path,
+        start_new_session=True,  # its own process group, as a terminal's foreground job
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    runs = ("full-s0", "pss-top-k8-s0")
+    deadline = time.time() + 240
+    while time.time() < deadline:  # stop once both runs are training past their first checkpoint
+        if all((out / rid / "checkpoints" / "latest.pt").exists() for rid in runs):
+            break
+        if p.poll() is not None:
+            pytest.fail("the sweep ended before it could be stopped")
+        time.sleep(0.05)
+    time.sleep(1.0)
+    os.killpg(p.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
+    _, err = p.communicate(timeout=120)
+    assert p.returncode != 0
+    deadline = time.time() + 10
+    while _processes_mentioning(str(out)) and time.time() < deadline:
+        time.sleep(0.1)
+    assert _processes_mentioning(str(out)) == []  # no run and no env worker left
+    status = json.loads((out / "status.json").read_text())
+    assert {status[rid]["state"] for rid in runs} == {"killed"}
+    for rid in runs:
+        log = (out / rid / "log.txt").read_text()
+        assert log.count("pss: interrupted") == 1 and "Traceback" not in log, log
+    assert b"Traceback" not in err, err.decode()
+
+
 def test_identical_runs_are_reused_from_a_sibling_sweep(tmp_path, monkeypatch):
     import dataclasses
 

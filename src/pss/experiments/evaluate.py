@@ -85,6 +85,7 @@ def evaluate(
     t0 = time.time()
     obs, _ = venv.reset(seed=seed)
     bar = progress_bar(total=episodes, desc=f"eval {task}", unit="ep", disable=not progress)
+    interrupted = False
     try:
         while (done < quota).any():
             chunk = policy(obs)
@@ -103,10 +104,13 @@ def evaluate(
                 if on_episode is not None:
                     on_episode(len(lengths), episodes, succ)
             ep_len[ended] = 0
+    except BaseException:
+        interrupted = True  # a worker may be mid-step: end the workers instead of waiting
+        raise
     finally:
         bar.close()
         if own:
-            venv.close()
+            venv.close(terminate=interrupted)
     wall = time.time() - t0
     lo, hi = wilson_interval(succ, episodes)
     total = int(sum(lengths))

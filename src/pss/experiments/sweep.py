@@ -258,12 +258,16 @@ def _watch_parent() -> None:
     that started it goes away: by the death signal on Linux, by polling the parent elsewhere."""
 
     def stop(signum, frame):
-        # one stop only: the death signal and the poll below may both fire, and a second
-        # KeyboardInterrupt would cut the first one's cleanup (envs closed, lock released)
+        # one stop only: the sweep's SIGINT, the death signal and the poll below may all fire,
+        # and a second KeyboardInterrupt would cut the first one's cleanup (envs closed, lock
+        # released, the interruption reported)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        signal.signal(signal.SIGINT, stop)
     parent = os.getppid()
 
     def poll() -> None:

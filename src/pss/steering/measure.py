@@ -43,6 +43,7 @@ def probe_states(
     bar = progress_bar(
         total=min_episodes, desc="probe rollouts", unit="episode", disable=not progress
     )
+    interrupted = False
     try:
         obs, _ = venv.reset(seed=derive_seed(seed, "probe-episodes"))
         while episodes < min_episodes or len(seen) < n:
@@ -52,9 +53,12 @@ def probe_states(
             ended = int(episode_ends(term, trunc).sum())
             episodes += ended
             bar.update(min(ended, max(0, min_episodes - bar.n)))
+    except BaseException:
+        interrupted = True  # a worker may be mid-step: end the workers instead of waiting
+        raise
     finally:
         bar.close()
-        venv.close()
+        venv.close(terminate=interrupted)
     pool = np.concatenate(seen)
     rng = np.random.default_rng(derive_seed(seed, "probe-states"))
     idx = rng.choice(len(pool), size=n, replace=len(pool) < n)
