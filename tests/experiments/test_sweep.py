@@ -196,6 +196,26 @@ def _processes_mentioning(text: str) -> list[int]:
     return pids
 
 
+def _wait_until_training(p: subprocess.Popen, out: Path, runs: tuple[str, ...]) -> None:
+    """Return once every run of the sweep ``p`` is training past its first checkpoint."""
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        if all((out / rid / "checkpoints" / "latest.pt").exists() for rid in runs):
+            break
+        if p.poll() is not None:
+            pytest.fail("the sweep ended before it could be stopped")
+        time.sleep(0.05)
+    time.sleep(1.0)
+
+
+def _nothing_left_running(out: Path, timeout: float = 10.0) -> bool:
+    """Within ``timeout`` s, no live process (run or env worker) mentions the sweep folder."""
+    deadline = time.time() + timeout
+    while _processes_mentioning(str(out)) and time.time() < deadline:
+        time.sleep(0.1)
+    return _processes_mentioning(str(out)) == []
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_background_sweep_killed_with_9_leaves_no_orphan_and_no_duplicate_row(tmp_path):
     """Started as `&` starts it (SIGINT ignored, inherited by its children), then kill -9: the
@@ -228,22 +248,12 @@ def test_a_background_sweep_killed_with_9_leaves_no_orphan_and_no_duplicate_row(
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    deadline = time.time() + 240
-    while time.time() < deadline:  # kill once both runs are training past their first checkpoint
-        if all((out / rid / "checkpoints" / "latest.pt").exists() for rid in runs):
-            break
-        if p.poll() is not None:
-            pytest.fail("the sweep ended before it could be killed")
-        time.sleep(0.05)
-    time.sleep(1.0)
+    _wait_until_training(p, out, runs)
     children = [x for x in _processes_mentioning(str(out)) if x != p.pid]
     assert len(children) >= 2  # the two runs (and their env workers)
     p.send_signal(signal.SIGKILL)  # only the sweep: its runs are in their own sessions
     p.wait()
-    deadline = time.time() + 10
-    while _processes_mentioning(str(out)) and time.time() < deadline:
-        time.sleep(0.1)
-    assert _processes_mentioning(str(out)) == []  # nothing left running ...
+    assert _nothing_left_running(out)  # nothing left running ...
     assert not any(
         (out / rid / "done.json").exists() for rid in runs
     )  # ... and they had not finished
@@ -275,21 +285,11 @@ def test_ctrl_c_on_a_sweep_stops_its_runs_and_their_workers_cleanly(tmp_path):
         stderr=subprocess.PIPE,
     )
     runs = ("full-s0", "pss-top-k8-s0")
-    deadline = time.time() + 240
-    while time.time() < deadline:  # stop once both runs are training past their first checkpoint
-        if all((out / rid / "checkpoints" / "latest.pt").exists() for rid in runs):
-            break
-        if p.poll() is not None:
-            pytest.fail("the sweep ended before it could be stopped")
-        time.sleep(0.05)
-    time.sleep(1.0)
+    _wait_until_training(p, out, runs)
     os.killpg(p.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
     _, err = p.communicate(timeout=120)
     assert p.returncode != 0
-    deadline = time.time() + 10
-    while _processes_mentioning(str(out)) and time.time() < deadline:
-        time.sleep(0.1)
-    assert _processes_mentioning(str(out)) == []  # no run and no env worker left
+    assert _nothing_left_running(out)  # no run and no env worker left
     status = json.loads((out / "status.json").read_text())
     assert {status[rid]["state"] for rid in runs} == {"killed"}
     for rid in runs:
