@@ -224,10 +224,32 @@ def test_basis_and_k_ablations_beside_the_papers_numbers(tmp_path):
     )
     assert "Diffusion-Square, D = 28" in md
     claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
+    # every group ran seeds 0-1: the scale names them once
+    assert "seeds 0, 1 (n=2)" in claims["basis: top > random at k = 8"]["scale"]
+    assert "top:" not in claims["basis: top > random at k = 8"]["scale"]
     # identical seeds give a zero-spread difference: decided by its sign
     assert claims["basis: top > random at k = 8"]["verdict"] == "confirmed"
     assert claims["basis: least > random at k = 8"]["verdict"] == "confirmed"
     assert claims["the k sweep peaks at k = 8 (above both neighbours)"]["verdict"] == "confirmed"
+
+
+def test_a_claims_scale_names_each_groups_seeds_when_they_differ(tmp_path):
+    # k = 8 (from the basis sweep) ran seeds 0-3, its neighbours 0-1, random 0-1
+    root = tmp_path / "c"
+    for seed in range(4):
+        write_run(root / "fetch-basis" / f"pss-top-k8-s{seed}", seed, "pss", [0.9] * 11)
+    for seed in range(2):
+        write_run(
+            root / "fetch-basis" / f"pss-random-k8-s{seed}", seed, "pss", [0.5] * 11, basis="random"
+        )
+        for k in (4, 16):
+            write_run(root / "fetch-k" / f"pss-top-k{k}-s{seed}", seed, "pss", [0.6] * 11, k=k)
+    out = build_report(ReportArgs((root,), out=tmp_path / "rep", reps=200))
+    claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
+    basis = claims["basis: top > random at k = 8"]["scale"]
+    assert "top: seeds 0–3 (n=4); random: seeds 0, 1 (n=2)" in basis
+    k = claims["the k sweep peaks at k = 8 (above both neighbours)"]["scale"]
+    assert "k=4: seeds 0, 1 (n=2); k=8: seeds 0–3 (n=4); k=16: seeds 0, 1 (n=2)" in k
 
 
 def test_a_single_run_gets_its_metrics_and_curve(tmp_path, capsys):

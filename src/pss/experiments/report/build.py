@@ -108,8 +108,10 @@ def _seeds_text(seeds: list[int]) -> str:
     return f"seeds {', '.join(map(str, s))} (n={len(s)})"
 
 
-def _scale(rs: list[Run]) -> str:
-    """Task, budget, evaluation size and seeds of a group of runs, in words."""
+def _scale(rs: list[Run], groups: dict[str, list[Run]] | None = None) -> str:
+    """Task, budget, evaluation size and seeds of a group of runs, in words. With ``groups``
+    (label -> its runs) whose seeds differ, each group's seeds are named (e.g. the k = 8 runs
+    shared with a 10-seed sweep beside 5-seed neighbours)."""
     r0 = rs[0]
     t = r0.train
     bits = [
@@ -119,7 +121,11 @@ def _scale(rs: list[Run]) -> str:
     ]
     if t.get("time_limit_terminal"):
         bits.append("DSRL's time-limit rule")
-    bits.append(_seeds_text([r.seed for r in rs]))
+    seeds = {lab: sorted({r.seed for r in g}) for lab, g in (groups or {}).items()}
+    if len({tuple(x) for x in seeds.values()}) > 1:
+        bits.append("; ".join(f"{lab}: {_seeds_text(x)}" for lab, x in seeds.items()))
+    else:
+        bits.append(_seeds_text([r.seed for r in rs]))
     return ", ".join(bits)
 
 
@@ -462,7 +468,8 @@ class _Builder:
                     a.seed,
                 )
                 md += [self.figure(f"curves_{f}"), ""]
-                self.claims_ablation(kind, g, labels, _scale(rs_all), d)
+                named = {(f"k={lab}" if kind == "k" else lab): g[lab] for lab in labels}
+                self.claims_ablation(kind, g, labels, _scale(rs_all, named), d)
 
     def claims_ablation(self, kind: str, g, labels: list[str], scale: str, d: int | None) -> None:
         tests: list[PairedTest] = []
