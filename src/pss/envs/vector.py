@@ -12,9 +12,11 @@ worker's own random stream, so a run is reproducible for a given seed and worker
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import signal
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import gymnasium as gym
@@ -75,6 +77,22 @@ def make_vector_env(
             [worker_fn] * n_envs, context=context, autoreset_mode=AutoresetMode.SAME_STEP
         )
     return SyncVectorEnv([fn] * n_envs, autoreset_mode=AutoresetMode.SAME_STEP)
+
+
+@contextlib.contextmanager
+def workers_closed(venvs: Callable[[], Iterable[gym.vector.VectorEnv]]) -> Iterator[None]:
+    """Close the vector envs ``venvs()`` names (called at exit, so envs started inside the block
+    count) when the block ends. Leaving by an exception (Ctrl-C, a sweep's SIGTERM, a fault), a
+    worker may still be mid-step: its workers are ended at once (``terminate``) instead of
+    awaited, or left to ``__del__`` at interpreter shutdown, which prints a traceback. The
+    caller's last checkpoint is the resume point."""
+    failed = True
+    try:
+        yield
+        failed = False
+    finally:
+        for v in venvs():
+            v.close(terminate=failed)
 
 
 def episode_ends(terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:

@@ -17,7 +17,7 @@ import numpy as np
 import tyro
 
 from pss.data.normalization import Normalization
-from pss.envs.vector import episode_ends, info_field, make_vector_env
+from pss.envs.vector import episode_ends, info_field, make_vector_env, workers_closed
 from pss.errors import PSSError
 from pss.utils.common import progress_bar
 from pss.utils.stats import wilson_interval
@@ -85,32 +85,27 @@ def evaluate(
     t0 = time.time()
     obs, _ = venv.reset(seed=seed)
     bar = progress_bar(total=episodes, desc=f"eval {task}", unit="ep", disable=not progress)
-    interrupted = False
-    try:
-        while (done < quota).any():
-            chunk = policy(obs)
-            obs, _, term, trunc, info = venv.step(chunk)
-            ended = episode_ends(term, trunc)
-            steps = info_field(info, "steps", ended, 0)
-            success = info_field(info, "is_success", ended, False)
-            active = done < quota
-            ep_len += np.where(active, steps, 0)
-            for i in np.flatnonzero(ended & active):
-                succ += int(bool(success[i]))
-                lengths.append(int(ep_len[i]))
-                done[i] += 1
-                bar.set_postfix(success=f"{succ / len(lengths):.2f}")
-                bar.update(1)
-                if on_episode is not None:
-                    on_episode(len(lengths), episodes, succ)
-            ep_len[ended] = 0
-    except BaseException:
-        interrupted = True  # a worker may be mid-step: end the workers instead of waiting
-        raise
-    finally:
-        bar.close()
-        if own:
-            venv.close(terminate=interrupted)
+    with workers_closed(lambda: [venv] if own else []):
+        try:
+            while (done < quota).any():
+                chunk = policy(obs)
+                obs, _, term, trunc, info = venv.step(chunk)
+                ended = episode_ends(term, trunc)
+                steps = info_field(info, "steps", ended, 0)
+                success = info_field(info, "is_success", ended, False)
+                active = done < quota
+                ep_len += np.where(active, steps, 0)
+                for i in np.flatnonzero(ended & active):
+                    succ += int(bool(success[i]))
+                    lengths.append(int(ep_len[i]))
+                    done[i] += 1
+                    bar.set_postfix(success=f"{succ / len(lengths):.2f}")
+                    bar.update(1)
+                    if on_episode is not None:
+                        on_episode(len(lengths), episodes, succ)
+                ep_len[ended] = 0
+        finally:
+            bar.close()
     wall = time.time() - t0
     lo, hi = wilson_interval(succ, episodes)
     total = int(sum(lengths))

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pss.envs.vector import episode_ends, final_observations, make_vector_env
+from pss.envs.vector import episode_ends, final_observations, make_vector_env, workers_closed
 from pss.experiments.evaluate import EvalResult, evaluate, generator_policy
 from pss.learning.build import load_base, make_learner, prepare_basis
 from pss.learning.config import TrainConfig
@@ -134,180 +134,180 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write) -> Path:
         return obs
 
     bar = None
-    interrupted = False
-    try:
-        if c.env_steps < cfg.total_env_steps and cfg.progress:
-            from pss.experiments.cost import estimate_cost, print_estimate
+    with workers_closed(lambda: (lenv, *eval_envs)):
+        try:
+            if c.env_steps < cfg.total_env_steps and cfg.progress:
+                from pss.experiments.cost import estimate_cost, print_estimate
 
-            print_estimate(
-                estimate_cost(cfg, gen, device, eval_venv(), c.env_steps, schedule["next_eval"]),
-                cfg,
-                device,
-            )
-        bar = progress_bar(
-            total=cfg.total_env_steps,
-            initial=min(c.env_steps, cfg.total_env_steps),
-            unit="step",
-            desc=cfg.name,
-            disable=not cfg.progress,
-        )
-
-        def eval_progress(done: int, total: int, successes: int) -> None:
-            bar.set_postfix_str(
-                f"eval {done}/{total} episodes, success {successes / max(done, 1):.2f}"
-            )
-            bar.update(0)  # a redraw, rate-limited by the bar's mininterval
-
-        def run_eval(policy, index: int) -> EvalResult:
-            ep_seed, _ = eval_seeds(cfg, index)
-            return evaluate(
-                cfg.task,
-                policy,
-                H,
-                gen.normalization,
-                cfg.eval_episodes,
-                seed=ep_seed,
-                progress=False,
-                venv=eval_venv(),
-                on_episode=eval_progress if cfg.progress else None,
-            )
-
-        if cfg.eval_base and extra is None and not (out / "base_eval.json").exists():
-            base = run_eval(generator_policy(gen, eval_seeds(cfg, 0)[1]), 0)
-            write_json(out / "base_eval.json", base.to_dict())
-            hook("base")
-
-        t_start = time.time() - schedule["wall"]
-        last_eval = float("nan")
-        # episodes ended since the last train/* line (kept in the checkpoint, like the learner's
-        # metric sums, so a resumed run logs the same lines)
-        ep_success: list[float] = list(schedule.get("ep_success", []))
-
-        def next_log_after(steps: int) -> int:  # log lines on a fixed grid of env steps
-            return (steps // cfg.log_every + 1) * cfg.log_every
-
-        next_log = next_log_after(c.env_steps)
-        obs = reset_workers()
-        if extra is None:  # once per run: a resume must not draw from the restored streams
-            if (out / "base_eval.json").exists():
-                learner.write(
-                    "base",
-                    {"eval/base_success_rate": read_json(out / "base_eval.json")["success_rate"]},
+                print_estimate(
+                    estimate_cost(
+                        cfg, gen, device, eval_venv(), c.env_steps, schedule["next_eval"]
+                    ),
+                    cfg,
+                    device,
                 )
-            ent = learner.sac.entropy_estimate(
-                torch.as_tensor(obs, dtype=torch.float32, device=device)
+            bar = progress_bar(
+                total=cfg.total_env_steps,
+                initial=min(c.env_steps, cfg.total_env_steps),
+                unit="step",
+                desc=cfg.name,
+                disable=not cfg.progress,
             )
-            learner.write(
-                "init",
-                {
-                    "train/initial_entropy": ent,
-                    "train/survival_margin": survival_margin(cfg, H, learner.sac.alpha, ent),
-                },
-            )
-            warning = survival_warning(cfg, H, learner.sac.alpha, ent)
-            if warning:
-                learner.write("warning", {"message": warning})
-                print(f"pss: warning: {warning}", file=sys.stderr)
-        dirty = False  # steps taken since the last checkpoint
-        while True:
-            if c.env_steps >= schedule["next_eval"]:
-                index = schedule["segment"]
-                policy = ActorPolicy(learner.sac.actor, learner.latent, eval_seeds(cfg, index)[1])
-                res = run_eval(policy, index)
-                wall = time.time() - t_start
-                evals.append(res, c.env_steps, wall)
-                hook("evals")
+
+            def eval_progress(done: int, total: int, successes: int) -> None:
+                bar.set_postfix_str(
+                    f"eval {done}/{total} episodes, success {successes / max(done, 1):.2f}"
+                )
+                bar.update(0)  # a redraw, rate-limited by the bar's mininterval
+
+            def run_eval(policy, index: int) -> EvalResult:
+                ep_seed, _ = eval_seeds(cfg, index)
+                return evaluate(
+                    cfg.task,
+                    policy,
+                    H,
+                    gen.normalization,
+                    cfg.eval_episodes,
+                    seed=ep_seed,
+                    progress=False,
+                    venv=eval_venv(),
+                    on_episode=eval_progress if cfg.progress else None,
+                )
+
+            if cfg.eval_base and extra is None and not (out / "base_eval.json").exists():
+                base = run_eval(generator_policy(gen, eval_seeds(cfg, 0)[1]), 0)
+                write_json(out / "base_eval.json", base.to_dict())
+                hook("base")
+
+            t_start = time.time() - schedule["wall"]
+            last_eval = float("nan")
+            # episodes ended since the last train/* line (kept in the checkpoint, like the learner's
+            # metric sums, so a resumed run logs the same lines)
+            ep_success: list[float] = list(schedule.get("ep_success", []))
+
+            def next_log_after(steps: int) -> int:  # log lines on a fixed grid of env steps
+                return (steps // cfg.log_every + 1) * cfg.log_every
+
+            next_log = next_log_after(c.env_steps)
+            obs = reset_workers()
+            if extra is None:  # once per run: a resume must not draw from the restored streams
+                if (out / "base_eval.json").exists():
+                    learner.write(
+                        "base",
+                        {
+                            "eval/base_success_rate": read_json(out / "base_eval.json")[
+                                "success_rate"
+                            ]
+                        },
+                    )
+                ent = learner.sac.entropy_estimate(
+                    torch.as_tensor(obs, dtype=torch.float32, device=device)
+                )
                 learner.write(
-                    "eval",
+                    "init",
                     {
-                        "eval/success_rate": res.success_rate,
-                        "eval/ci_low": res.ci_low,
-                        "eval/ci_high": res.ci_high,
-                        "eval/mean_length": res.mean_length,
+                        "train/initial_entropy": ent,
+                        "train/survival_margin": survival_margin(cfg, H, learner.sac.alpha, ent),
                     },
                 )
-                hook("metrics")
-                last_eval = res.success_rate
-                if res.success_rate > schedule["best"]:
-                    schedule["best"] = res.success_rate
-                    atomic_torch_save(
-                        {
-                            "actor": learner.sac.actor.state_dict(),
-                            "env_steps": c.env_steps,
-                            "success_rate": res.success_rate,
-                        },
-                        out / "checkpoints" / "best_actor.pt",
+                warning = survival_warning(cfg, H, learner.sac.alpha, ent)
+                if warning:
+                    learner.write("warning", {"message": warning})
+                    print(f"pss: warning: {warning}", file=sys.stderr)
+            dirty = False  # steps taken since the last checkpoint
+            while True:
+                if c.env_steps >= schedule["next_eval"]:
+                    index = schedule["segment"]
+                    policy = ActorPolicy(
+                        learner.sac.actor, learner.latent, eval_seeds(cfg, index)[1]
                     )
-                    hook("best")
-                schedule["next_eval"] += cfg.eval_every
-                schedule["segment"] += 1
+                    res = run_eval(policy, index)
+                    wall = time.time() - t_start
+                    evals.append(res, c.env_steps, wall)
+                    hook("evals")
+                    learner.write(
+                        "eval",
+                        {
+                            "eval/success_rate": res.success_rate,
+                            "eval/ci_low": res.ci_low,
+                            "eval/ci_high": res.ci_high,
+                            "eval/mean_length": res.mean_length,
+                        },
+                    )
+                    hook("metrics")
+                    last_eval = res.success_rate
+                    if res.success_rate > schedule["best"]:
+                        schedule["best"] = res.success_rate
+                        atomic_torch_save(
+                            {
+                                "actor": learner.sac.actor.state_dict(),
+                                "env_steps": c.env_steps,
+                                "success_rate": res.success_rate,
+                            },
+                            out / "checkpoints" / "best_actor.pt",
+                        )
+                        hook("best")
+                    schedule["next_eval"] += cfg.eval_every
+                    schedule["segment"] += 1
+                    schedule["resets"] += 1
+                    schedule["wall"] = wall
+                    schedule["ep_success"] = ep_success
+                    learner.checkpoint({"schedule": schedule})
+                    dirty = False
+                    # cut the episodes in flight: the resumed run restarts from exactly here
+                    obs = reset_workers()
+                    bar.set_postfix_str(f"success {last_eval:.2f}")
+                if c.env_steps >= cfg.total_env_steps:
+                    break
+                # act, step, final observation, store, update, log
+                act = learner.act(obs)
+                nxt, r_sum, term, trunc, info = lenv.step(act)
+                ended = episode_ends(term, trunc)
+                steps = info["steps"]
+                terminal = term | (trunc & cfg.time_limit_terminal)
+                learner.observe(
+                    obs,
+                    act,
+                    shaped_reward(cfg, r_sum, steps),
+                    final_observations(nxt, info, ended),
+                    terminal,
+                    env_steps=int(steps.sum()),
+                    episodes_ended=int(ended.sum()),
+                )
+                dirty = True
+                ep_success.extend(float(info["is_success"][i]) for i in np.flatnonzero(ended))
+                obs = nxt
+                bar.update(int(steps.sum()))
+                learner.update()
+                if c.env_steps >= next_log:
+                    next_log = next_log_after(c.env_steps)
+                    wall = time.time() - t_start
+                    vals = learner.train_metrics()
+                    if ep_success:
+                        vals["train/episode_success"] = float(np.mean(ep_success))
+                    vals["time/env_steps_per_s"] = c.env_steps / max(wall, 1e-9)
+                    vals["time/update_s_share"] = c.update_seconds / max(wall, 1e-9)
+                    if "train/alpha" in vals:
+                        vals["train/survival_margin"] = survival_margin(
+                            cfg, H, vals["train/alpha"], vals["train/entropy"]
+                        )
+                    learner.write("train", vals)
+                    ep_success = []
+                    bar.set_postfix_str(
+                        f"success {last_eval:.2f}, {vals['time/env_steps_per_s']:.0f} steps/s"
+                    )
+            if dirty:
+                # the segment after the last evaluation: checkpointed, so the run is final and a
+                # rerun (or `pss eval RUN_DIR`) sees its last actor; an extended budget resumes
+                # from here with freshly reseeded workers
                 schedule["resets"] += 1
-                schedule["wall"] = wall
+                schedule["wall"] = time.time() - t_start
                 schedule["ep_success"] = ep_success
                 learner.checkpoint({"schedule": schedule})
-                dirty = False
-                # cut the episodes in flight: the resumed run restarts from exactly here
-                obs = reset_workers()
-                bar.set_postfix_str(f"success {last_eval:.2f}")
-            if c.env_steps >= cfg.total_env_steps:
-                break
-            # act, step, final observation, store, update, log
-            act = learner.act(obs)
-            nxt, r_sum, term, trunc, info = lenv.step(act)
-            ended = episode_ends(term, trunc)
-            steps = info["steps"]
-            terminal = term | (trunc & cfg.time_limit_terminal)
-            learner.observe(
-                obs,
-                act,
-                shaped_reward(cfg, r_sum, steps),
-                final_observations(nxt, info, ended),
-                terminal,
-                env_steps=int(steps.sum()),
-                episodes_ended=int(ended.sum()),
-            )
-            dirty = True
-            ep_success.extend(float(info["is_success"][i]) for i in np.flatnonzero(ended))
-            obs = nxt
-            bar.update(int(steps.sum()))
-            learner.update()
-            if c.env_steps >= next_log:
-                next_log = next_log_after(c.env_steps)
-                wall = time.time() - t_start
-                vals = learner.train_metrics()
-                if ep_success:
-                    vals["train/episode_success"] = float(np.mean(ep_success))
-                vals["time/env_steps_per_s"] = c.env_steps / max(wall, 1e-9)
-                vals["time/update_s_share"] = c.update_seconds / max(wall, 1e-9)
-                if "train/alpha" in vals:
-                    vals["train/survival_margin"] = survival_margin(
-                        cfg, H, vals["train/alpha"], vals["train/entropy"]
-                    )
-                learner.write("train", vals)
-                ep_success = []
-                bar.set_postfix_str(
-                    f"success {last_eval:.2f}, {vals['time/env_steps_per_s']:.0f} steps/s"
-                )
-        if dirty:
-            # the segment after the last evaluation: checkpointed, so the run is final and a
-            # rerun (or `pss eval RUN_DIR`) sees its last actor; an extended budget resumes
-            # from here with freshly reseeded workers
-            schedule["resets"] += 1
-            schedule["wall"] = time.time() - t_start
-            schedule["ep_success"] = ep_success
-            learner.checkpoint({"schedule": schedule})
-    except BaseException:
-        # stopped (Ctrl-C, or the sweep's SIGTERM) or failed mid-step: a worker may still be
-        # stepping, so end the workers now instead of waiting for the step (or for __del__ at
-        # interpreter shutdown, which prints a traceback); the last checkpoint is the resume point
-        interrupted = True
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-        learner.close()
-        for v in (lenv, *eval_envs):
-            v.close(terminate=interrupted)
+        finally:
+            if bar is not None:
+                bar.close()
+            learner.close()
     if (out / "evals.csv").exists():
         plot_curves(
             {f"{cfg.mode} ({cfg.family})": out / "evals.csv"}, out / "curve.png", title=cfg.name

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pss.envs.vector import episode_ends, make_vector_env
+from pss.envs.vector import episode_ends, make_vector_env, workers_closed
 from pss.errors import PSSError
 from pss.generators.policy import MLPGenerator
 from pss.steering.basis import BasisKind, make_basis
@@ -43,22 +43,18 @@ def probe_states(
     bar = progress_bar(
         total=min_episodes, desc="probe rollouts", unit="episode", disable=not progress
     )
-    interrupted = False
-    try:
-        obs, _ = venv.reset(seed=derive_seed(seed, "probe-episodes"))
-        while episodes < min_episodes or len(seen) < n:
-            seen.append(obs.copy())
-            chunk = gen.sample(obs.astype(np.float32), generator=g).cpu().numpy()
-            obs, _, term, trunc, _ = venv.step(chunk)
-            ended = int(episode_ends(term, trunc).sum())
-            episodes += ended
-            bar.update(min(ended, max(0, min_episodes - bar.n)))
-    except BaseException:
-        interrupted = True  # a worker may be mid-step: end the workers instead of waiting
-        raise
-    finally:
-        bar.close()
-        venv.close(terminate=interrupted)
+    with workers_closed(lambda: [venv]):
+        try:
+            obs, _ = venv.reset(seed=derive_seed(seed, "probe-episodes"))
+            while episodes < min_episodes or len(seen) < n:
+                seen.append(obs.copy())
+                chunk = gen.sample(obs.astype(np.float32), generator=g).cpu().numpy()
+                obs, _, term, trunc, _ = venv.step(chunk)
+                ended = int(episode_ends(term, trunc).sum())
+                episodes += ended
+                bar.update(min(ended, max(0, min_episodes - bar.n)))
+        finally:
+            bar.close()
     pool = np.concatenate(seen)
     rng = np.random.default_rng(derive_seed(seed, "probe-states"))
     idx = rng.choice(len(pool), size=n, replace=len(pool) < n)
