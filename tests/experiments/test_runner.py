@@ -77,6 +77,33 @@ def test_killed_run_resumes_to_the_same_evals(tmp_path, monkeypatch):
         torch.testing.assert_close(sa[k], sb[k], atol=0, rtol=0)
 
 
+def test_a_stop_request_swallowed_in_training_ends_the_run_at_the_next_step(tmp_path, monkeypatch):
+    """A sweep's stop signal that landed where Python ignores exceptions (a ``__del__``) leaves
+    only the request behind: the loop raises it at the next vector step, and evaluation at its
+    next chunk, so the run stops at its checkpoint instead of training on."""
+    import threading
+
+    from pss.utils import stopping
+
+    monkeypatch.setattr(stopping, "_requested", threading.Event())
+
+    def request_after_first_eval(name):
+        if name == "evals":
+            stopping._requested.set()  # as the handler does before its raise is swallowed
+
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny_fetch(tmp_path / "r"), on_write=request_after_first_eval)
+    assert len(list(csv.DictReader(open(tmp_path / "r" / "evals.csv")))) == 1
+    events = [json.loads(x)["event"] for x in open(tmp_path / "r" / "metrics.jsonl")]
+    assert "train" not in events  # stopped before any training step (one is logged every 80)
+
+    seen: list[str] = []
+    stopping._requested.set()  # set before the base evaluation's first chunk
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny_fetch(tmp_path / "b", eval_base=True), on_write=seen.append)
+    assert seen == [] and not (tmp_path / "b" / "base_eval.json").exists()
+
+
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     """One small trained run shared by the run-folder tests (two evaluations, 160 env steps)."""

@@ -19,6 +19,7 @@ import tyro
 from pss.data.normalization import Normalization
 from pss.envs.vector import episode_ends, info_field, make_vector_env, workers_closed
 from pss.errors import PSSError
+from pss.utils import stopping
 from pss.utils.common import progress_bar
 from pss.utils.stats import wilson_interval
 
@@ -88,6 +89,7 @@ def evaluate(
     with workers_closed(lambda: [venv] if own else []):
         try:
             while (done < quota).any():
+                stopping.check()  # a stop signal swallowed where it landed is raised here
                 chunk = policy(obs)
                 obs, _, term, trunc, info = venv.step(chunk)
                 ended = episode_ends(term, trunc)

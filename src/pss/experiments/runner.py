@@ -34,6 +34,7 @@ from pss.learning.policy import ActorPolicy
 from pss.learning.rewards import shaped_reward, survival_margin, survival_warning
 from pss.learning.run_folder import EvalLog, RunLock, check_resume, config_record
 from pss.steering.latent_env import LatentVectorEnv
+from pss.utils import stopping
 from pss.utils.checkpoint import atomic_torch_save
 from pss.utils.common import (
     derive_seed,
@@ -216,6 +217,7 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write) -> Path:
                     print(f"pss: warning: {warning}", file=sys.stderr)
             dirty = False  # steps taken since the last checkpoint
             while True:
+                stopping.check()  # a stop signal swallowed where it landed is raised here
                 if c.env_steps >= schedule["next_eval"]:
                     index = schedule["segment"]
                     policy = ActorPolicy(

@@ -42,6 +42,7 @@ import tyro
 
 from pss.errors import MissingExtraError, PSSError
 from pss.experiments.sweeps import Sweep, sweep
+from pss.utils import stopping
 from pss.utils.common import progress_bar, read_json, write_json
 
 SUMMARY_FILES = (
@@ -257,17 +258,12 @@ def _watch_parent() -> None:
     """In a run: stop like a Ctrl-C (SIGTERM -> KeyboardInterrupt, envs closed) when the sweep
     that started it goes away: by the death signal on Linux, by polling the parent elsewhere."""
 
-    def stop(signum, frame):
-        # one stop only: the sweep's SIGINT, the death signal and the poll below may all fire,
-        # and a second KeyboardInterrupt would cut the first one's cleanup (envs closed, lock
-        # released, the interruption reported)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, stop)
-    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
-        signal.signal(signal.SIGINT, stop)
+    # one stop only (the sweep's SIGINT, the death signal and the poll below may all fire); the
+    # training loop re-raises a swallowed one, and a hung cleanup is ended (pss.utils.stopping)
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        stopping.install((signal.SIGTERM,))
+    else:
+        stopping.install((signal.SIGTERM, signal.SIGINT))
     parent = os.getppid()
 
     def poll() -> None:
