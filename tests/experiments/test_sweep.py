@@ -198,12 +198,13 @@ def _processes_mentioning(text: str) -> list[int]:
 
 def _wait_until_training(p: subprocess.Popen, out: Path, runs: tuple[str, ...]) -> None:
     """Return once every run of the sweep ``p`` is training past its first checkpoint."""
-    deadline = time.time() + 240
-    while time.time() < deadline:
-        if all((out / rid / "checkpoints" / "latest.pt").exists() for rid in runs):
-            break
+    deadline = time.time() + 300
+    while not all((out / rid / "checkpoints" / "latest.pt").exists() for rid in runs):
         if p.poll() is not None:
             pytest.fail("the sweep ended before it could be stopped")
+        if time.time() > deadline:
+            p.kill()
+            pytest.fail(f"the runs reached no checkpoint in 300 s: {_processes_mentioning(str(out))}")
         time.sleep(0.05)
     time.sleep(1.0)
 
