@@ -3,12 +3,14 @@ ended, and a second signal does not cut the first one's cleanup (pss.utils.stopp
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Iterator
 
 import pytest
 
@@ -17,15 +19,23 @@ from pss.utils import stopping
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 
 
-def _start(body: str) -> subprocess.Popen:
-    """A Python process running ``body`` after installing the stop for SIGTERM and SIGINT."""
+@contextlib.contextmanager
+def _started(body: str) -> Iterator[subprocess.Popen]:
+    """A Python process running ``body`` (which installs the stop); killed if the test fails."""
     src = "import os, signal, sys, time\nfrom pss.utils import stopping\n" + textwrap.dedent(body)
-    return subprocess.Popen(
+    p = subprocess.Popen(
         [sys.executable, "-c", src],
+        stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
+    try:
+        yield p
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
 
 
 def _wait_for(p: subprocess.Popen, line: str, timeout: float = 60.0) -> None:
@@ -41,16 +51,16 @@ def _wait_for(p: subprocess.Popen, line: str, timeout: float = 60.0) -> None:
 
 
 def test_an_interrupt_swallowed_where_it_landed_is_raised_again_by_check():
-    # The signal is delivered inside a __del__ (it sends it to itself, so the landing place is
-    # certain): Python reports the exception as ignored and goes on; check() must raise it.
-    p = _start(
+    # The signal is delivered inside a __del__: os.kill to its own pid runs the handler before
+    # it returns, so the landing place is certain. Python goes on after an exception raised in
+    # a __del__; check() must raise it again.
+    with _started(
         """
         stopping.install((signal.SIGTERM, signal.SIGINT), grace_s=60)
 
         class LandsHere:
             def __del__(self):
                 os.kill(os.getpid(), signal.SIGTERM)
-                time.sleep(0.5)
 
         x = LandsHere()
         del x
@@ -61,15 +71,33 @@ def test_an_interrupt_swallowed_where_it_landed_is_raised_again_by_check():
         except KeyboardInterrupt:
             print("raised by check", flush=True)
         """
-    )
-    out, err = p.communicate(timeout=60)
+    ) as p:
+        out, err = p.communicate(timeout=60)
     assert p.returncode == 0, err
-    assert "Exception ignored" in err and "KeyboardInterrupt" in err  # it was swallowed ...
-    assert out.split() == ["went", "on", "raised", "by", "check"]  # ... and check raised it
+    assert out.split() == ["went", "on", "raised", "by", "check"]  # swallowed, then raised
+    # one line instead of Python's "Exception ignored ... Traceback" in the run's log
+    assert "Traceback" not in err and "landed where it is ignored" in err, err
+
+
+def test_an_unrelated_unraisable_exception_keeps_pythons_report():
+    with _started(
+        """
+        stopping.install((signal.SIGTERM,), grace_s=60)
+
+        class Broken:
+            def __del__(self):
+                raise ValueError("not a stop")
+
+        x = Broken()
+        del x
+        """
+    ) as p:
+        _, err = p.communicate(timeout=60)
+    assert "ValueError: not a stop" in err and "landed where" not in err, err
 
 
 def test_a_second_signal_does_not_cut_the_first_ones_cleanup():
-    p = _start(
+    with _started(
         """
         stopping.install((signal.SIGTERM, signal.SIGINT), grace_s=60)
         try:
@@ -78,23 +106,24 @@ def test_a_second_signal_does_not_cut_the_first_ones_cleanup():
                 time.sleep(0.05)
         except KeyboardInterrupt:
             print("cleaning", flush=True)
-            time.sleep(1.5)  # the second and third signals arrive in here
+            sys.stdin.readline()  # the cleanup lasts until the test has sent two more signals
             print("cleaned", flush=True)
             sys.exit(130)
         """
-    )
-    _wait_for(p, "ready")
-    p.send_signal(signal.SIGTERM)
-    _wait_for(p, "cleaning")
-    p.send_signal(signal.SIGTERM)
-    p.send_signal(signal.SIGINT)
-    out, err = p.communicate(timeout=60)
+    ) as p:
+        _wait_for(p, "ready")
+        p.send_signal(signal.SIGTERM)
+        _wait_for(p, "cleaning")
+        p.send_signal(signal.SIGTERM)
+        p.send_signal(signal.SIGINT)
+        time.sleep(0.5)  # delivered while the cleanup waits
+        out, err = p.communicate("go\n", timeout=60)
     assert out.split() == ["cleaned"] and p.returncode == 130, err
     assert "Traceback" not in err, err
 
 
 def test_a_hung_cleanup_is_ended_with_its_workers_after_the_grace_period():
-    p = _start(
+    with _started(
         """
         import multiprocessing as mp
 
@@ -113,18 +142,23 @@ def test_a_hung_cleanup_is_ended_with_its_workers_after_the_grace_period():
         except KeyboardInterrupt:
             time.sleep(600)  # a cleanup that never ends (a worker that never answers)
         """
-    )
-    child = int(p.stdout.readline())
-    t0 = time.time()
-    p.send_signal(signal.SIGTERM)
-    out, err = p.communicate(timeout=60)
-    assert p.returncode == stopping.EXIT_CODE
-    assert time.time() - t0 < 30
-    assert "still running 1 s after SIGTERM" in err, err
-    deadline = time.time() + 10
-    while _alive(child) and time.time() < deadline:
-        time.sleep(0.05)
-    assert not _alive(child), f"the worker {child} outlived its run"
+    ) as p:
+        child = int(p.stdout.readline())
+        try:
+            t0 = time.time()
+            p.send_signal(signal.SIGTERM)
+            p.wait(timeout=60)
+            assert p.returncode == stopping.EXIT_CODE
+            assert time.time() - t0 < 30
+            deadline = time.time() + 10
+            while _alive(child) and time.time() < deadline:
+                time.sleep(0.05)
+            assert not _alive(child), f"the worker {child} outlived its run"
+            # read once the worker, which shares the pipe, is gone (EOF)
+            assert "still running 1 s after SIGTERM" in p.stderr.read()
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(child, signal.SIGKILL)
 
 
 def _alive(pid: int) -> bool:

@@ -85,3 +85,31 @@ def test_the_policys_actions_are_what_executes():
         progress=False,
     )
     assert res.successes == 0 and res.env_steps == 4 * 12  # negative actions never succeed
+
+
+def test_a_stop_requested_during_evaluation_ends_it_at_the_next_chunk(monkeypatch):
+    """A sweep's stop signal swallowed where it landed leaves only the request: evaluation raises
+    it before the next chunk, not after its remaining episodes (pss.utils.stopping)."""
+    import threading
+
+    from pss.utils import stopping
+
+    monkeypatch.setattr(stopping, "_requested", threading.Event())
+    calls = []
+
+    def requesting_policy(obs):
+        calls.append(1)
+        stopping._requested.set()  # as the handler does before its raise is swallowed
+        return zero_policy(obs)
+
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(
+            "fixed",
+            requesting_policy,
+            4,
+            None,
+            episodes=20,
+            venv=venv_of(None, None),
+            progress=False,
+        )
+    assert len(calls) == 1  # 20 never-successful episodes would take 30 chunks

@@ -79,8 +79,9 @@ def test_killed_run_resumes_to_the_same_evals(tmp_path, monkeypatch):
 
 def test_a_stop_request_swallowed_in_training_ends_the_run_at_the_next_step(tmp_path, monkeypatch):
     """A sweep's stop signal that landed where Python ignores exceptions (a ``__del__``) leaves
-    only the request behind: the loop raises it at the next vector step, and evaluation at its
-    next chunk, so the run stops at its checkpoint instead of training on."""
+    only the request behind: the training loop raises it at the top of its next iteration (one
+    vector step after the evaluation that set it here), and the base evaluation before its first
+    chunk, so the run stops at its checkpoint instead of training on."""
     import threading
 
     from pss.utils import stopping

@@ -1,6 +1,7 @@
 """`pss sweep`: named sweeps, a local pool that survives a kill, a local Ray instance, reuse of
 identical runs, and one-line errors for bad input."""
 
+import contextlib
 import csv
 import json
 import os
@@ -203,8 +204,16 @@ def _wait_until_training(p: subprocess.Popen, out: Path, runs: tuple[str, ...]) 
         if p.poll() is not None:
             pytest.fail("the sweep ended before it could be stopped")
         if time.time() > deadline:
-            p.kill()
-            pytest.fail(f"the runs reached no checkpoint in 300 s: {_processes_mentioning(str(out))}")
+            for pid in [p.pid, *_processes_mentioning(str(out))]:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+            p.wait()
+            logs = {
+                d.name: (d / "log.txt").read_text()[-500:]
+                for d in out.glob("*/")
+                if (d / "log.txt").exists()
+            }
+            pytest.fail(f"the runs reached no checkpoint in 300 s; their logs end: {logs}")
         time.sleep(0.05)
     time.sleep(1.0)
 

@@ -6,9 +6,9 @@ lock released, one interruption line. Two ways a bare ``raise`` in a handler can
 covered here:
 
 - the interrupt is swallowed: the handler runs between any two bytecodes, so it may land in a
-  ``__del__``, a weakref callback or a library's ``except BaseException``, where Python prints
-  "Exception ignored" and goes on. :func:`check` (called by the training loop at every vector
-  step) raises it again at the next safe point;
+  ``__del__``, a weakref callback or a library's ``except BaseException``, where Python goes on
+  (a one-line note replaces its "Exception ignored" traceback). :func:`check` (called by the
+  training loop at every vector step and by evaluation at every chunk) raises it again;
 - the cleanup hangs (a worker that never answers): a watchdog ends the process, and the
   multiprocessing children it still has, ``grace_s`` seconds after the first signal, so a stopped
   sweep never leaves a run training on.
@@ -30,19 +30,36 @@ EXIT_CODE = 130  # what a shell reports for a process ended by SIGINT
 
 
 def install(signals: tuple[int, ...], grace_s: float = 60.0) -> None:
-    """Make each of ``signals`` request the stop (raise once, then only count)."""
+    """Make each of ``signals`` request the stop (raise once, then only record it).
+
+    For a process that is one run (a sweep's run): the request is never withdrawn. The
+    watchdog starts here, not in the handler (starting a thread takes a lock the interrupted
+    code may hold). A swallowed ``KeyboardInterrupt`` of a requested stop is reported in one
+    line instead of Python's "Exception ignored" traceback.
+    """
+    _requested.clear()
 
     def stop(signum, frame):
         if _requested.is_set():
             return
+        _signal_name[0] = signal.Signals(signum).name
         _requested.set()
-        threading.Thread(
-            target=_end_after, args=(grace_s, signum), name="pss-stop-watchdog", daemon=True
-        ).start()
         raise KeyboardInterrupt
 
     for s in signals:
         signal.signal(s, stop)
+    threading.Thread(
+        target=_end_after, args=(grace_s,), name="pss-stop-watchdog", daemon=True
+    ).start()
+    previous = sys.unraisablehook
+
+    def unraisable(info):
+        if _requested.is_set() and info.exc_type is KeyboardInterrupt:
+            _write("pss: the stop signal landed where it is ignored; stopping at the next step\n")
+        else:
+            previous(info)
+
+    sys.unraisablehook = unraisable
 
 
 def requested() -> bool:
@@ -56,15 +73,29 @@ def check() -> None:
         raise KeyboardInterrupt
 
 
-def _end_after(grace_s: float, signum: int) -> None:
+_signal_name = ["a stop signal"]
+
+
+def _write(msg: str) -> None:
+    """Unbuffered stderr: the main thread may be stuck holding ``sys.stderr``'s lock."""
+    try:
+        os.write(2, msg.encode())
+    except OSError:
+        pass
+
+
+def _end_after(grace_s: float) -> None:
+    _requested.wait()
     time.sleep(grace_s)
-    name = signal.Signals(signum).name
-    print(
-        f"pss: still running {grace_s:g} s after {name}; ending it and its workers now "
-        "(the last checkpoint is the resume point)",
-        file=sys.stderr,
-        flush=True,
-    )
-    for child in multiprocessing.active_children():
-        child.kill()
-    os._exit(EXIT_CODE)
+    try:
+        _write(
+            f"pss: still running {grace_s:g} s after {_signal_name[0]}; ending it and its "
+            "workers now (the last checkpoint is the resume point)\n"
+        )
+        for child in multiprocessing.active_children():
+            try:
+                child.kill()
+            except Exception:  # noqa: BLE001 - closed or already reaped by the main thread
+                pass
+    finally:
+        os._exit(EXIT_CODE)
