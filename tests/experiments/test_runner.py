@@ -80,8 +80,8 @@ def test_killed_run_resumes_to_the_same_evals(tmp_path, monkeypatch):
 def test_a_stop_request_swallowed_in_training_ends_the_run_at_the_next_step(tmp_path, monkeypatch):
     """A sweep's stop signal that landed where Python ignores exceptions (a ``__del__``) leaves
     only the request behind: the training loop raises it at the top of its next iteration (one
-    vector step after the evaluation that set it here), and the base evaluation before its first
-    chunk, so the run stops at its checkpoint instead of training on."""
+    vector step after the evaluation that set it here), so the run stops at its checkpoint
+    instead of training on. Evaluation's own check: tests/experiments/test_evaluate.py."""
     import threading
 
     from pss.utils import stopping
@@ -97,12 +97,6 @@ def test_a_stop_request_swallowed_in_training_ends_the_run_at_the_next_step(tmp_
     assert len(list(csv.DictReader(open(tmp_path / "r" / "evals.csv")))) == 1
     events = [json.loads(x)["event"] for x in open(tmp_path / "r" / "metrics.jsonl")]
     assert "train" not in events  # stopped before any training step (one is logged every 80)
-
-    seen: list[str] = []
-    stopping._requested.set()  # set before the base evaluation's first chunk
-    with pytest.raises(KeyboardInterrupt):
-        train(tiny_fetch(tmp_path / "b", eval_base=True), on_write=seen.append)
-    assert seen == [] and not (tmp_path / "b" / "base_eval.json").exists()
 
 
 @pytest.fixture(scope="module")
