@@ -260,10 +260,9 @@ def _watch_parent() -> None:
 
     # one stop only (the sweep's SIGINT, the death signal and the poll below may all fire); the
     # training loop re-raises a swallowed one, and a hung cleanup is ended (pss.utils.stopping)
-    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-        stopping.install((signal.SIGTERM,))
-    else:
-        stopping.install((signal.SIGTERM, signal.SIGINT))
+    # a run started from a background sweep (SIGINT ignored) keeps ignoring Ctrl-C
+    background = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    stopping.install((signal.SIGTERM,) if background else (signal.SIGTERM, signal.SIGINT))
     parent = os.getppid()
 
     def poll() -> None:

@@ -26,6 +26,7 @@ import threading
 import time
 
 _requested = threading.Event()
+_signal_name = "a stop signal"  # the first stop signal's name, for the watchdog's line
 EXIT_CODE = 130  # what a shell reports for a process ended by SIGINT
 
 
@@ -40,9 +41,10 @@ def install(signals: tuple[int, ...], grace_s: float = 60.0) -> None:
     _requested.clear()
 
     def stop(signum, frame):
+        global _signal_name
         if _requested.is_set():
             return
-        _signal_name[0] = signal.Signals(signum).name
+        _signal_name = signal.Signals(signum).name
         _requested.set()
         raise KeyboardInterrupt
 
@@ -73,9 +75,6 @@ def check() -> None:
         raise KeyboardInterrupt
 
 
-_signal_name = ["a stop signal"]
-
-
 def _write(msg: str) -> None:
     """Unbuffered stderr: the main thread may be stuck holding ``sys.stderr``'s lock."""
     try:
@@ -89,7 +88,7 @@ def _end_after(grace_s: float) -> None:
     time.sleep(grace_s)
     try:
         _write(
-            f"pss: still running {grace_s:g} s after {_signal_name[0]}; ending it and its "
+            f"pss: still running {grace_s:g} s after {_signal_name}; ending it and its "
             "workers now (the last checkpoint is the resume point)\n"
         )
         for child in multiprocessing.active_children():
