@@ -6,12 +6,19 @@
 # skipped, killed runs resume from their checkpoints.
 #   scripts/campaign.sh [SWEEP ...]     default: can-cpu fetch-main fetch-k fetch-basis fetch-timelimit
 #   env: WORKERS (2); FRESH="fetch-main ..." removes those sweep folders first (a rerun on new code);
-#        CAMPAIGN_ROOT: the checkout whose docs/campaign receives the results (default: this one).
+#        CAMPAIGN_ROOT: the checkout whose docs/campaign receives the results (default: this one);
+#        POLL_S (60): seconds between looks for newly finished runs.
+# A sweep that ends unfinished (stopped, or a run failed) ends the campaign with the sweep's exit
+# code: its finished runs are committed, its report is not regenerated, and no unfinished run is
+# committed. SIGTERM or Ctrl-C on this script stops the running sweep the same way (its runs
+# resume when the script is rerun).
 #   To run a fixed revision while the checkout changes: git worktree add --detach /tmp/code REV, then
 #   CAMPAIGN_ROOT=$PWD PYTHONPATH=/tmp/code/src bash /tmp/code/scripts/campaign.sh ...
 set -uo pipefail
 cd "${CAMPAIGN_ROOT:-$(dirname "$0")/..}"
 WORKERS=${WORKERS:-2}
+POLL_S=${POLL_S:-60}
+pid=
 SWEEPS=("$@")
 [ ${#SWEEPS[@]} -eq 0 ] && SWEEPS=(can-cpu fetch-main fetch-k fetch-basis fetch-timelimit)
 
@@ -29,13 +36,17 @@ commit() { # message, paths...: commit only these paths (other staged work is le
 }
 
 watch() { # sweep, pid: commit each run of the sweep as it finishes, while the sweep runs
-  local sw=$1 pid=$2 d run
+  local sw=$1 pid=$2 d run alive=1
   local -A seen=()
   for d in docs/campaign/"$sw"/*/done.json; do # finished before this start: already committed
     [ -f "$d" ] && seen[$(dirname "$d")]=1
   done
-  while kill -0 "$pid" 2>/dev/null; do
-    sleep 60
+  while [ "$alive" = 1 ]; do
+    kill -0 "$pid" 2>/dev/null || alive=0 # one more look once the sweep has ended
+    if [ "$alive" = 1 ]; then
+      sleep "$POLL_S" &
+      wait $! # (not a bare sleep: a signal to this script is handled at once, not after it)
+    fi
     for d in docs/campaign/"$sw"/*/done.json; do
       [ -f "$d" ] || continue
       run=$(dirname "$d")
@@ -46,6 +57,17 @@ watch() { # sweep, pid: commit each run of the sweep as it finishes, while the s
   done
 }
 
+stop() { # the sweep stops its runs (they checkpoint) and exits; this script follows it
+  trap - TERM INT
+  if [ -n "$pid" ]; then
+    kill -TERM "$pid" 2>/dev/null
+    wait "$pid"
+  fi
+  echo "campaign: stopped; rerun the same command to resume" >&2
+  exit 130
+}
+trap stop TERM INT
+
 for sw in ${FRESH:-}; do
   rm -rf "docs/campaign/$sw"
   commit "Campaign: remove $sw's runs of an older code revision (rerun on the current code)" "docs/campaign/$sw"
@@ -55,6 +77,12 @@ for sw in "${SWEEPS[@]}"; do
   pid=$!
   watch "$sw" "$pid"
   wait "$pid"
+  rc=$?
+  pid=
+  if [ "$rc" -ne 0 ]; then # unfinished: a partial report, or a commit of unfinished runs, would mislead
+    echo "campaign: sweep $sw ended unfinished (exit $rc); its finished runs are committed, the report is unchanged; rerun to resume" >&2
+    exit "$rc"
+  fi
   .venv/bin/python scripts/campaign_summary.py >/dev/null 2>&1 || true
   commit "Campaign: $sw done; report and docs/campaign.md regenerated" docs/campaign docs/campaign.md
 done
