@@ -13,7 +13,7 @@ on the first evaluation's episodes; ``fetch-main`` runs 10 seeds, ``fetch-basis`
 5. ``fetch-timelimit`` is ``fetch-main`` with DSRL's time-limit rule. ``can-main``: presets
 ``diffusion-can-{pss,full}-cpu`` (150k env steps) with a 100-episode evaluation every 15k (11
 points); ``can-cpu`` the same pair at the smallest size that keeps 9 evaluations of 50 episodes
-(24k env steps, 300 warm-up vector steps; about 2 h per run here, see ``_CAN_CPU``).
+(24k env steps, 300 warm-up vector steps; about 2.7 h per run here, see ``_CAN_CPU``).
 """
 
 from __future__ import annotations
@@ -125,12 +125,13 @@ _CAN_CPU = {
 """Can at CPU scale: 24k env steps, 9 evaluations of 50 episodes (plus the frozen base's), and
 the Fetch preset's 300 warm-up vector steps (the CPU preset's 1,500 would spend a quarter of the
 budget on prior noise). Evaluation dominates the cost: a Can env step is 25 OSC-controlled
-physics steps in robosuite 1.5.2, and the frozen base's 50-episode evaluation measured 13,443 env
-steps in 1,431 s (9.4 steps/s) with two runs sharing this machine's 2 cores. A run is about
-160k env steps (10 evaluations of ~13.5k plus 24k of training) and takes about 2 h with a core
-to itself, so the six runs take about 6 h with two workers. The 3 h the campaign asked for is
-out of reach at 9 evaluations of 50 episodes: those evaluations alone are ~730k env steps, about
-3.6 h on both cores."""
+physics steps in robosuite 1.5.2. Measured on seed 0's pair, run side by side on this machine's
+2 cores: the frozen base's 50-episode evaluation took 840 s and 855 s (13,443 env steps, 16 steps/s),
+and training plus the 9 evaluations 8,958 s (full latent) and 8,812 s (PSS). A run is about
+160k env steps (10 evaluations of ~13.5k plus 24k of training) and takes about 2.7 h, so the six
+runs take about 8 h with two workers. The 3 h the campaign asked for is out of reach at 9
+evaluations of 50 episodes: those evaluations alone are ~730k env steps, about 6 h of the
+sweep."""
 
 
 def _paper_main() -> Sweep:
