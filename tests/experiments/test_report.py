@@ -185,6 +185,7 @@ def test_tables_hold_the_closed_form_metrics(campaign, tmp_path):
         np.mean([[float(a > b) + 0.5 * float(a == b) for b in full_final] for a in pss_final]),
         abs=1e-6,
     )
+    assert poi[1:] == [None, None]  # 3 and 2 seeds: no bootstrap interval
 
 
 def test_html_is_self_contained(campaign, tmp_path):
@@ -252,6 +253,61 @@ def test_a_claims_scale_names_each_groups_seeds_when_they_differ(tmp_path):
     assert "k=4: seeds 0, 1 (n=2); k=8: seeds 0–3 (n=4); k=16: seeds 0, 1 (n=2)" in k
 
 
+def test_one_seed_per_mode_gets_no_interval_and_no_verdict(tmp_path):
+    # a bootstrap over one seed per side returns that seed every time: a point, not an interval
+    # (and below 10 seeds a side the report gives no bootstrap interval at all)
+    sw = tmp_path / "c" / "can-cpu"
+    write_run(sw / "full-s0", 0, "full", FULL[0])
+    write_run(sw / "pss-s0", 0, "pss", PSS[0])
+    runs = [{"id": "full-s0", "label": "full latent"}, {"id": "pss-s0", "label": "PSS"}]
+    write_json(sw / "sweep.json", {"sweep": "can-cpu", "kind": "main", "seeds": [0], "runs": runs})
+    out = build_report(ReportArgs((tmp_path / "c",), out=tmp_path / "rep", reps=200))
+    md = (out / "report.md").read_text()
+    line = next(x for x in md.splitlines() if x.startswith("P(PSS > full latent)"))
+    # PSS[0] beats FULL[0] in the final window: the point estimate stays, the interval goes
+    assert line == (
+        "P(PSS > full latent) over seeds, final-window means: 1.00 "
+        "(n = 1 and 1; no interval below 10 seeds a side, where a bootstrap only resamples "
+        "the seeds' spread: the paired test in Table II decides)."
+    )
+    agg = json.loads((out / "aggregates.json").read_text())
+    poi = next(v for k, v in agg.items() if k.startswith("poi diffusion fetch-pick-place"))
+    assert poi == [1.0, None, None]
+    claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
+    main_claim = claims["PSS ≥ full latent (final-window mean)"]
+    assert main_claim["verdict"] == "too few seeds"
+    assert "seed 0 (n=1)" in main_claim["scale"]
+
+
+def test_from_ten_seeds_a_side_the_probability_of_improvement_has_its_bootstrap_interval(
+    tmp_path,
+):
+    sw = tmp_path / "c" / "fetch-main"
+    runs = []
+    for seed in range(10):
+        # PSS ahead on 7 of 10 seeds, behind on 3: P(PSS > full) is neither 0 nor 1
+        gap = 0.05 if seed < 7 else -0.05
+        write_run(sw / f"full-s{seed}", seed, "full", [0.7 + 0.01 * seed] * 11)
+        write_run(sw / f"pss-s{seed}", seed, "pss", [0.7 + 0.01 * seed + gap] * 11)
+        runs += [
+            {"id": f"full-s{seed}", "label": "full latent"},
+            {"id": f"pss-s{seed}", "label": "PSS"},
+        ]
+    write_json(
+        sw / "sweep.json",
+        {"sweep": "fetch-main", "kind": "main", "seeds": list(range(10)), "runs": runs},
+    )
+    out = build_report(ReportArgs((tmp_path / "c",), out=tmp_path / "rep", reps=200))
+    agg = json.loads((out / "aggregates.json").read_text())
+    p, lo, hi = next(v for k, v in agg.items() if k.startswith("poi diffusion fetch-pick-place"))
+    assert 0 < lo < p < hi < 1
+    md = (out / "report.md").read_text()
+    assert (
+        f"P(PSS > full latent) over seeds, final-window means: {p:.2f} [{lo:.2f}, {hi:.2f}] "
+        "(rliable, stratified bootstrap, n = 10 and 10)." in md
+    )
+
+
 def test_a_single_run_gets_its_metrics_and_curve(tmp_path, capsys):
     write_run(tmp_path / "one", 0, "pss", PSS[0])
     assert (
@@ -305,5 +361,5 @@ def test_provenance_names_the_code_revision_of_each_seed(campaign, tmp_path):
         write_json(rd / "config.json", rec)
     md = build_report(ReportArgs((campaign,), out=tmp_path / "rep", reps=200)) / "report.md"
     text = md.read_text()
-    assert "code revision aaaa111 (seeds 0, 1 (n=2)); bbbb222 (seeds 2 (n=1))" in text
-    assert "unrecorded (seeds 0 (n=1))" in text
+    assert "code revision aaaa111 (seeds 0, 1 (n=2)); bbbb222 (seed 2 (n=1))" in text
+    assert "unrecorded (seed 0 (n=1))" in text

@@ -105,7 +105,7 @@ def _seeds_text(seeds: list[int]) -> str:
     s = sorted(set(seeds))
     if s and s == list(range(s[0], s[-1] + 1)) and len(s) > 2:
         return f"seeds {s[0]}–{s[-1]} (n={len(s)})"
-    return f"seeds {', '.join(map(str, s))} (n={len(s)})"
+    return f"seed{'s' if len(s) != 1 else ''} {', '.join(map(str, s))} (n={len(s)})"
 
 
 def _scale(rs: list[Run], groups: dict[str, list[Run]] | None = None) -> str:
@@ -307,12 +307,21 @@ class _Builder:
                     a.reps,
                     a.seed,
                 )
+                n_pss, n_full = len(self.finals(pss)), len(self.finals(full))
+                # as for means (T_BELOW): a bootstrap over a few seeds only resamples their own
+                # spread (one seed a side, or every PSS seed above every full one, gives
+                # [1.00, 1.00]), so below T_BELOW the point estimate stands alone
+                if min(n_pss, n_full) >= T_BELOW:
+                    ci = f"[{lo:.2f}, {hi:.2f}] (rliable, stratified bootstrap, n = {n_pss} and {n_full})"
+                else:
+                    lo = hi = None
+                    ci = (
+                        f"(n = {n_pss} and {n_full}; no interval below {T_BELOW} seeds a side, "
+                        "where a bootstrap only resamples the seeds' spread: the paired test in "
+                        "Table II decides)"
+                    )
                 self.rep.aggregates[f"poi {fam} {task} {setting}"] = (p, lo, hi)
-                md += [
-                    f"P(PSS > full latent) over seeds, final-window means: {p:.2f} [{lo:.2f}, {hi:.2f}] "
-                    f"(rliable, stratified bootstrap, n = {len(self.finals(pss))} and {len(self.finals(full))}).",
-                    "",
-                ]
+                md += [f"P(PSS > full latent) over seeds, final-window means: {p:.2f} {ci}.", ""]
                 self.claims_main(fam, task, full, pss, test, paper)
         md += ["Table II: final-window mean over seeds (`*`: includes partial runs).", ""]
         md += table + ["", "Per condition: stable-80, late-training variability, regressions.", ""]
