@@ -15,53 +15,74 @@
 #   To run a fixed revision while the checkout changes: git worktree add --detach /tmp/code REV, then
 #   CAMPAIGN_ROOT=$PWD PYTHONPATH=/tmp/code/src bash /tmp/code/scripts/campaign.sh ...
 set -uo pipefail
-cd "${CAMPAIGN_ROOT:-$(dirname "$0")/..}"
+cd "${CAMPAIGN_ROOT:-$(dirname "$0")/..}" || exit 2
 WORKERS=${WORKERS:-2}
 POLL_S=${POLL_S:-60}
-pid=
+pid=      # the running sweep
+sleeper=  # the watcher's current sleep
 SWEEPS=("$@")
 [ ${#SWEEPS[@]} -eq 0 ] && SWEEPS=(can-cpu fetch-main fetch-k fetch-basis fetch-timelimit)
 
 commit() { # message, paths...: commit only these paths (other staged work is left alone)
-  local msg=$1
+  local msg=$1 p err
   shift
-  for _ in 1 2 3 4 5 6 7 8; do
-    if git add -A -- "$@" 2>/dev/null; then
-      git diff --cached --quiet -- "$@" && return 0
-      git commit -q -m "$msg" -- "$@" 2>/dev/null && return 0
-    fi
-    sleep 7 # another git command holds the index lock
+  local paths=()
+  for p in "$@"; do # `git add` refuses the whole call for one path that neither exists nor is tracked
+    if [ -e "$p" ] || git ls-files --error-unmatch -- "$p" >/dev/null 2>&1; then paths+=("$p"); fi
   done
-  echo "campaign: could not commit $*" >&2
+  [ ${#paths[@]} -eq 0 ] && return 0
+  for _ in 1 2 3 4 5 6 7 8; do
+    if err=$(git add -A -- "${paths[@]}" 2>&1); then
+      git diff --cached --quiet -- "${paths[@]}" && return 0
+      err=$(git commit -q -m "$msg" -- "${paths[@]}" 2>&1) && return 0
+    fi
+    [ -e "$(git rev-parse --git-dir)/index.lock" ] || break # only a held lock is worth waiting for
+    sleep 7
+  done
+  echo "campaign: could not commit ${paths[*]}: $err" >&2
 }
 
-watch() { # sweep, pid: commit each run of the sweep as it finishes, while the sweep runs
-  local sw=$1 pid=$2 d run alive=1
-  local -A seen=()
-  for d in docs/campaign/"$sw"/*/done.json; do # finished before this start: already committed
-    [ -f "$d" ] && seen[$(dirname "$d")]=1
+committed() { # run folder: its done.json is committed and nothing in it differs from HEAD
+  git ls-files --error-unmatch -- "$1/done.json" >/dev/null 2>&1 && [ -z "$(git status --porcelain -- "$1")" ]
+}
+
+look() { # sweep: commit each finished run not yet committed (seen: the runs this start committed)
+  local sw=$1 d run
+  for d in docs/campaign/"$sw"/*/done.json; do
+    [ -f "$d" ] || continue
+    run=$(dirname "$d")
+    [ -n "${seen[$run]:-}" ] && continue
+    seen[$run]=1
+    commit "Campaign $sw: $(basename "$run") finished" "$run" "docs/campaign/$sw/status.json" "docs/campaign/$sw/sweep.json"
+  done
+}
+
+declare -A seen=()
+watch() { # sweep: commit each run of the sweep as it finishes, while the sweep ($pid) runs
+  local sw=$1 d alive=1
+  seen=()
+  for d in docs/campaign/"$sw"/*/done.json; do # finished and committed before this start
+    [ -f "$d" ] && committed "$(dirname "$d")" && seen[$(dirname "$d")]=1
   done
   while [ "$alive" = 1 ]; do
     kill -0 "$pid" 2>/dev/null || alive=0 # one more look once the sweep has ended
     if [ "$alive" = 1 ]; then
       sleep "$POLL_S" &
-      wait $! # (not a bare sleep: a signal to this script is handled at once, not after it)
+      sleeper=$!
+      wait "$sleeper" # (not a bare sleep: a signal to this script is handled at once, not after it)
+      sleeper=
     fi
-    for d in docs/campaign/"$sw"/*/done.json; do
-      [ -f "$d" ] || continue
-      run=$(dirname "$d")
-      [ -n "${seen[$run]:-}" ] && continue
-      seen[$run]=1
-      commit "Campaign $sw: $(basename "$run") finished" "$run" "docs/campaign/$sw/status.json" "docs/campaign/$sw/sweep.json"
-    done
+    look "$sw"
   done
 }
 
-stop() { # the sweep stops its runs (they checkpoint) and exits; this script follows it
+stop() { # the sweep stops its runs (they checkpoint), then exits; this script follows it
   trap - TERM INT
+  [ -n "$sleeper" ] && kill "$sleeper" 2>/dev/null # it would hold this script's output open
   if [ -n "$pid" ]; then
     kill -TERM "$pid" 2>/dev/null
-    wait "$pid"
+    wait "$pid" 2>/dev/null
+    look "$sw" # runs that finished since the last look
   fi
   echo "campaign: stopped; rerun the same command to resume" >&2
   exit 130
@@ -75,7 +96,7 @@ done
 for sw in "${SWEEPS[@]}"; do
   .venv/bin/pss sweep "$sw" --workers "$WORKERS" --out "docs/campaign/$sw" --no-progress &
   pid=$!
-  watch "$sw" "$pid"
+  watch "$sw"
   wait "$pid"
   rc=$?
   pid=

@@ -185,7 +185,8 @@ def test_tables_hold_the_closed_form_metrics(campaign, tmp_path):
         np.mean([[float(a > b) + 0.5 * float(a == b) for b in full_final] for a in pss_final]),
         abs=1e-6,
     )
-    assert poi[1:] == [None, None]  # 3 and 2 seeds: no bootstrap interval
+    # 3 and 3 seeds (the partial full-s2 has all its evaluations): no bootstrap interval
+    assert poi[1:] == [None, None]
 
 
 def test_html_is_self_contained(campaign, tmp_path):
@@ -279,20 +280,21 @@ def test_one_seed_per_mode_gets_no_interval_and_no_verdict(tmp_path):
     assert "seed 0 (n=1)" in main_claim["scale"]
 
 
-def test_from_ten_seeds_a_side_the_probability_of_improvement_has_its_bootstrap_interval(
-    tmp_path,
+@pytest.mark.parametrize("n_pss,n_full", [(10, 10), (10, 9), (9, 10)])
+def test_the_probability_of_improvement_has_a_bootstrap_interval_only_from_ten_seeds_a_side(
+    tmp_path, n_pss, n_full
 ):
     sw = tmp_path / "c" / "fetch-main"
     runs = []
     for seed in range(10):
-        # PSS ahead on 7 of 10 seeds, behind on 3: P(PSS > full) is neither 0 nor 1
-        gap = 0.05 if seed < 7 else -0.05
-        write_run(sw / f"full-s{seed}", seed, "full", [0.7 + 0.01 * seed] * 11)
-        write_run(sw / f"pss-s{seed}", seed, "pss", [0.7 + 0.01 * seed + gap] * 11)
-        runs += [
-            {"id": f"full-s{seed}", "label": "full latent"},
-            {"id": f"pss-s{seed}", "label": "PSS"},
-        ]
+        # PSS ahead on 7 of 10 seeds, behind on 3 (offsets chosen so that no two finals tie)
+        gap = 0.055 if seed < 7 else -0.045
+        if seed < n_full:
+            write_run(sw / f"full-s{seed}", seed, "full", [0.7 + 0.01 * seed] * 11)
+            runs.append({"id": f"full-s{seed}", "label": "full latent"})
+        if seed < n_pss:
+            write_run(sw / f"pss-s{seed}", seed, "pss", [0.7 + 0.01 * seed + gap] * 11)
+            runs.append({"id": f"pss-s{seed}", "label": "PSS"})
     write_json(
         sw / "sweep.json",
         {"sweep": "fetch-main", "kind": "main", "seeds": list(range(10)), "runs": runs},
@@ -300,12 +302,20 @@ def test_from_ten_seeds_a_side_the_probability_of_improvement_has_its_bootstrap_
     out = build_report(ReportArgs((tmp_path / "c",), out=tmp_path / "rep", reps=200))
     agg = json.loads((out / "aggregates.json").read_text())
     p, lo, hi = next(v for k, v in agg.items() if k.startswith("poi diffusion fetch-pick-place"))
-    assert 0 < lo < p < hi < 1
-    md = (out / "report.md").read_text()
-    assert (
-        f"P(PSS > full latent) over seeds, final-window means: {p:.2f} [{lo:.2f}, {hi:.2f}] "
-        "(rliable, stratified bootstrap, n = 10 and 10)." in md
+    line = next(
+        x for x in (out / "report.md").read_text().splitlines() if x.startswith("P(PSS > full")
     )
+    assert 0 < p < 1
+    if min(n_pss, n_full) == 10:
+        assert 0 < lo < p < hi < 1
+        assert line == (
+            f"P(PSS > full latent) over seeds, final-window means: {p:.2f} [{lo:.2f}, {hi:.2f}] "
+            "(rliable, stratified bootstrap, n = 10 and 10)."
+        )
+    else:
+        assert lo is None and hi is None
+        assert f"(n = {n_pss} and {n_full}; no interval below 10 seeds a side" in line
+        assert "[" not in line
 
 
 def test_a_single_run_gets_its_metrics_and_curve(tmp_path, capsys):

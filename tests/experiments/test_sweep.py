@@ -308,6 +308,39 @@ def test_ctrl_c_on_a_sweep_stops_its_runs_and_their_workers_cleanly(tmp_path):
     assert b"Traceback" not in err, err.decode()
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigterm_on_a_background_sweep_stops_its_runs_before_it_exits(tmp_path):
+    """A background sweep (SIGINT ignored, as `&` leaves it) stopped with `kill`: it must not end
+    before its runs (a prompt rerun would find their folders in use), but stop them like a
+    Ctrl-C, wait for them, mark them killed and exit 130."""
+    out = tmp_path / "term"
+    cmd = [sys.executable, "-m", "pss.cli", "sweep", "fetch-smoke-long", "--workers", "2"]
+
+    def like_a_background_job():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    p = subprocess.Popen(
+        [*cmd, "--out", str(out), "--no-progress"],
+        cwd=tmp_path,
+        preexec_fn=like_a_background_job,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    runs = ("full-s0", "pss-top-k8-s0")
+    _wait_until_training(p, out, runs)
+    p.send_signal(signal.SIGTERM)  # the sweep only, as `kill PID` does
+    _, err = p.communicate(timeout=120)
+    # the runs were gone when the sweep exited, not merely soon after
+    assert _processes_mentioning(str(out)) == []
+    assert p.returncode == 130, err.decode()
+    status = json.loads((out / "status.json").read_text())
+    assert {status[rid]["state"] for rid in runs} == {"killed"}
+    for rid in runs:
+        log = (out / rid / "log.txt").read_text()
+        assert log.count("pss: interrupted") == 1 and "Traceback" not in log, log
+    assert b"Traceback" not in err, err.decode()
+
+
 def test_identical_runs_are_reused_from_a_sibling_sweep(tmp_path, monkeypatch):
     import dataclasses
 

@@ -485,9 +485,36 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+class _TermAsInterrupt:
+    """While the sweep runs, its first SIGTERM acts as a Ctrl-C (``KeyboardInterrupt``): the pool
+    forwards the stop to every run, waits until each has checkpointed and ended its env workers,
+    and marks it killed. Without it a ``kill`` (or a campaign script stopping the sweep) would end
+    the sweep at once while its runs were still stopping, and a prompt rerun would find their
+    folders in use. Later SIGTERMs are ignored: they would cut that wait short."""
+
+    def __enter__(self) -> _TermAsInterrupt:
+        self.previous = None
+        if threading.current_thread() is threading.main_thread():
+            fired = threading.Event()
+
+            def handler(signum, frame):
+                if not fired.is_set():
+                    fired.set()
+                    raise KeyboardInterrupt
+
+            self.previous = signal.signal(signal.SIGTERM, handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGTERM, self.previous)
+
+
 def run_sweep_command(args: SweepArgs) -> int:
-    """``pss sweep``: run, print every run's state; exit 1 when a run failed."""
-    status = run_sweep(args)
+    """``pss sweep``: run, print every run's state; exit 1 when a run failed, 130 when stopped
+    (Ctrl-C or SIGTERM; a rerun resumes)."""
+    with _TermAsInterrupt():
+        status = run_sweep(args)
     print("\n".join(summary_lines(status)))
     failed = [rid for rid, st in status.items() if st["state"] == "failed"]
     if failed:
