@@ -280,6 +280,16 @@ def test_a_background_sweep_killed_with_9_leaves_no_orphan_and_no_duplicate_row(
         assert events.count("resume") == 1  # continued from its checkpoint, not from scratch
 
 
+def _assert_each_run_was_stopped_cleanly(out: Path, runs: tuple[str, ...], err: bytes) -> None:
+    """Each run is marked killed and wrote one interruption line; no traceback anywhere."""
+    status = json.loads((out / "status.json").read_text())
+    assert {status[rid]["state"] for rid in runs} == {"killed"}
+    for rid in runs:
+        log = (out / rid / "log.txt").read_text()
+        assert log.count("pss: interrupted") == 1 and "Traceback" not in log, log
+    assert b"Traceback" not in err, err.decode()
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_ctrl_c_on_a_sweep_stops_its_runs_and_their_workers_cleanly(tmp_path):
     """Ctrl-C reaches the sweep; the sweep forwards it to each run's process group (the run and
@@ -300,12 +310,7 @@ def test_ctrl_c_on_a_sweep_stops_its_runs_and_their_workers_cleanly(tmp_path):
     _, err = p.communicate(timeout=120)
     assert p.returncode != 0
     assert _nothing_left_running(out)  # no run and no env worker left
-    status = json.loads((out / "status.json").read_text())
-    assert {status[rid]["state"] for rid in runs} == {"killed"}
-    for rid in runs:
-        log = (out / rid / "log.txt").read_text()
-        assert log.count("pss: interrupted") == 1 and "Traceback" not in log, log
-    assert b"Traceback" not in err, err.decode()
+    _assert_each_run_was_stopped_cleanly(out, runs, err)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
@@ -333,12 +338,7 @@ def test_sigterm_on_a_background_sweep_stops_its_runs_before_it_exits(tmp_path):
     # the runs were gone when the sweep exited, not merely soon after
     assert _processes_mentioning(str(out)) == []
     assert p.returncode == 130, err.decode()
-    status = json.loads((out / "status.json").read_text())
-    assert {status[rid]["state"] for rid in runs} == {"killed"}
-    for rid in runs:
-        log = (out / rid / "log.txt").read_text()
-        assert log.count("pss: interrupted") == 1 and "Traceback" not in log, log
-    assert b"Traceback" not in err, err.decode()
+    _assert_each_run_was_stopped_cleanly(out, runs, err)
 
 
 def test_identical_runs_are_reused_from_a_sibling_sweep(tmp_path, monkeypatch):
