@@ -280,10 +280,36 @@ def test_a_background_sweep_killed_with_9_leaves_no_orphan_and_no_duplicate_row(
         assert events.count("resume") == 1  # continued from its checkpoint, not from scratch
 
 
+def _what_the_sweep_left(out: Path, err: bytes) -> str:
+    """The sweep's status, stderr and each run's log tail: the message of a failed check."""
+    logs = {
+        d.name: (d / "log.txt").read_text()[-800:]
+        for d in out.glob("*/")
+        if (d / "log.txt").exists()
+    }
+    status = (out / "status.json").read_text() if (out / "status.json").exists() else "none"
+    return f"status: {status}\nsweep stderr: {err.decode()[-1500:]}\nrun logs: {logs}"
+
+
+def _wait_for_the_stop(p: subprocess.Popen, out: Path, timeout: float = 120.0) -> bytes:
+    """The stopped sweep's stderr, once it exits; a failure naming what it left if it does not."""
+    try:
+        return p.communicate(timeout=timeout)[1]
+    except subprocess.TimeoutExpired:
+        for pid in [p.pid, *_processes_mentioning(str(out))]:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        err = p.communicate()[1] or b""
+        pytest.fail(
+            f"the sweep had not exited {timeout:.0f} s after the stop; "
+            + _what_the_sweep_left(out, err)
+        )
+
+
 def _assert_each_run_was_stopped_cleanly(out: Path, runs: tuple[str, ...], err: bytes) -> None:
     """Each run is marked killed and wrote one interruption line; no traceback anywhere."""
     status = json.loads((out / "status.json").read_text())
-    assert {status[rid]["state"] for rid in runs} == {"killed"}
+    assert {status[rid]["state"] for rid in runs} == {"killed"}, _what_the_sweep_left(out, err)
     for rid in runs:
         log = (out / rid / "log.txt").read_text()
         assert log.count("pss: interrupted") == 1 and "Traceback" not in log, log
@@ -307,9 +333,9 @@ def test_ctrl_c_on_a_sweep_stops_its_runs_and_their_workers_cleanly(tmp_path):
     runs = ("full-s0", "pss-top-k8-s0")
     _wait_until_training(p, out, runs)
     os.killpg(p.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
-    _, err = p.communicate(timeout=120)
-    assert p.returncode != 0
-    assert _nothing_left_running(out)  # no run and no env worker left
+    err = _wait_for_the_stop(p, out)
+    assert p.returncode != 0, _what_the_sweep_left(out, err)
+    assert _nothing_left_running(out), _what_the_sweep_left(out, err)  # no run, no env worker
     _assert_each_run_was_stopped_cleanly(out, runs, err)
 
 
@@ -334,7 +360,7 @@ def test_sigterm_on_a_background_sweep_stops_its_runs_before_it_exits(tmp_path):
     runs = ("full-s0", "pss-top-k8-s0")
     _wait_until_training(p, out, runs)
     p.send_signal(signal.SIGTERM)  # the sweep only, as `kill PID` does
-    _, err = p.communicate(timeout=120)
+    err = _wait_for_the_stop(p, out)
     # the runs were gone when the sweep exited, not merely soon after
     assert _processes_mentioning(str(out)) == []
     assert p.returncode == 130, err.decode()
