@@ -31,6 +31,20 @@ def test_three_seeds_get_a_t_interval_wider_than_their_range_and_say_so():
     assert "(t 95% CI, n=3)" in iv.text() and iv.range_text() == "0.910–0.950"
 
 
+def test_a_t_interval_past_the_success_rate_range_is_cut_to_it_and_says_so():
+    # two seeds: mean 0.368, t(0.975, 1) = 12.706, s = 0.1245 -> [-0.750, 1.486] before the cut
+    iv = mean_interval([0.456, 0.280])
+    assert (iv.lo, iv.hi) == (0.0, 1.0) and iv.clipped
+    assert iv.text() == "0.368 [0.000, 1.000] (t 95% CI, clipped to [0, 1], n=2)"
+    # one side only: the other bound is the t bound, untouched
+    near_one = mean_interval([0.99, 0.95, 0.97])
+    half = 4.302653 * 0.02 / np.sqrt(3)
+    assert near_one.hi == 1.0 and near_one.lo == pytest.approx(0.97 - half, abs=1e-6)
+    assert "clipped to [0, 1]" in near_one.text()
+    inside = mean_interval([0.91, 0.93, 0.95])
+    assert not inside.clipped and "clipped" not in inside.text()
+
+
 def test_from_ten_seeds_the_interval_is_rliables_stratified_bootstrap():
     from pss.experiments.report.stats import aggregate
 

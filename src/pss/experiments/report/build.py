@@ -183,7 +183,8 @@ class _Builder:
             "final 20 % of the evaluations, rounded up (3 of 11), with the rounded-down window (2 of 11) "
             f"beside it; regressions = evaluations below {a.threshold} after the first one at or above it.",
             "",
-            f"Over seeds: an interval is a Student-t 95 % interval of the mean below {T_BELOW} runs and rliable's "
+            f"Over seeds: an interval is a Student-t 95 % interval of the mean below {T_BELOW} runs (cut to [0, 1] "
+            "where it runs past a success rate's range, and then labelled so) and rliable's "
             f"stratified bootstrap ({a.reps} resamples) from {T_BELOW} on, labelled with its method and n; the "
             "range of the seeds is shown as a range, never as an interval; the IQM is shown from "
             f'{IQM_MIN} runs. A claim "A > B" is tested on the seeds both ran: the mean difference with a '

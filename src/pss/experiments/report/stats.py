@@ -94,17 +94,27 @@ class Interval:
             return f"{self.mean:.{nd}f} (n={self.n})"
         return f"{self.mean:.{nd}f} [{self.lo:.{nd}f}, {self.hi:.{nd}f}] ({self.label})"
 
+    clipped: bool = False
+    """The t interval ran past the metric's range and was cut to it (said in the label)."""
+
     @property
     def label(self) -> str:
-        return f"{self.method} 95% CI, n={self.n}" if self.lo is not None else f"n={self.n}"
+        if self.lo is None:
+            return f"n={self.n}"
+        cut = ", clipped to [0, 1]" if self.clipped else ""
+        return f"{self.method} 95% CI{cut}, n={self.n}"
 
     def range_text(self, nd: int = 3) -> str:
         return f"{self.low:.{nd}f}–{self.high:.{nd}f}" if self.n > 1 else f"{self.low:.{nd}f}"
 
 
 def mean_interval(values: list[float], reps: int = 2000, seed: int = 0) -> Interval:
-    """The mean of ``values`` (one per run) with a Student-t 95 % interval below :data:`T_BELOW`
-    runs and rliable's stratified-bootstrap interval from it on."""
+    """The mean of ``values`` (one success rate per run, in [0, 1]) with a Student-t 95 % interval
+    below :data:`T_BELOW` runs and rliable's stratified-bootstrap interval from it on.
+
+    A t interval of few seeds can run past [0, 1] (two seeds: t = 12.7 times the standard
+    error); it is cut to [0, 1], where every success rate lies, and its label says so, so a
+    reader never sees a success rate of -0.75 or 1.49 printed as a bound."""
     x = np.asarray(values, float)
     n = len(x)
     if n == 0:
@@ -115,7 +125,9 @@ def mean_interval(values: list[float], reps: int = 2000, seed: int = 0) -> Inter
     if n < T_BELOW:
         st = _scipy_stats()
         half = float(st.t.ppf(1 - ALPHA / 2, n - 1) * x.std(ddof=1) / np.sqrt(n))
-        return Interval(m, m - half, m + half, n, "t", low, high)
+        lo, hi = m - half, m + half
+        clipped = lo < 0.0 or hi > 1.0
+        return Interval(m, max(lo, 0.0), min(hi, 1.0), n, "t", low, high, clipped)
     a = aggregate({"x": list(x)}, reps, seed)["x"]
     return Interval(m, a["mean_lo"], a["mean_hi"], n, "stratified bootstrap", low, high)
 
