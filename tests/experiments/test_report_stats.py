@@ -41,8 +41,26 @@ def test_a_t_interval_past_the_success_rate_range_is_cut_to_it_and_says_so():
     half = 4.302653 * 0.02 / np.sqrt(3)
     assert near_one.hi == 1.0 and near_one.lo == pytest.approx(0.97 - half, abs=1e-6)
     assert "clipped to [0, 1]" in near_one.text()
+    near_zero = mean_interval([0.01, 0.03, 0.05])  # only the low side runs past the range
+    assert near_zero.lo == 0.0 and near_zero.hi == pytest.approx(0.03 + half, abs=1e-6)
+    assert near_zero.clipped and near_zero.label == "t 95% CI, clipped to [0, 1], n=3"
     inside = mean_interval([0.91, 0.93, 0.95])
     assert not inside.clipped and "clipped" not in inside.text()
+    at_one = mean_interval([1.0, 1.0])  # a bound on the edge is not past it
+    assert (at_one.lo, at_one.hi) == (1.0, 1.0) and not at_one.clipped
+
+
+def test_a_paired_interval_past_the_range_of_a_difference_is_cut_to_it_and_says_so():
+    # differences +0.8 and -0.7: mean +0.05, s = 1.0607, half = 12.706 * s / sqrt(2) = 9.53
+    t = paired_test({0: 0.9, 1: 0.1}, {0: 0.1, 1: 0.8}, ("a", "b"))
+    assert (t.lo, t.hi) == (-1.0, 1.0) and t.clipped and t.verdict == "not distinguishable"
+    assert "[-1.000, +1.000] (paired t 95% CI, clipped to [-1, 1], n=2;" in t.text()
+    # differences -0.8, -0.9, -1.0: mean -0.9, half = 4.3027 * 0.1 / sqrt(3) = 0.248 (low side only)
+    low = paired_test({0: 0.2, 1: 0.1, 2: 0.0}, {0: 1.0, 1: 1.0, 2: 1.0}, ("a", "b"))
+    assert low.lo == -1.0 and low.hi == pytest.approx(-0.9 + 0.24842, abs=1e-4) and low.clipped
+    assert low.verdict == "contradicted"
+    inside = paired_test({0: 0.9, 1: 0.8, 2: 0.85}, {0: 0.7, 1: 0.65, 2: 0.7}, ("a", "b"))
+    assert not inside.clipped and "clipped" not in inside.text() and inside.lo > 0
 
 
 def test_from_ten_seeds_the_interval_is_rliables_stratified_bootstrap():

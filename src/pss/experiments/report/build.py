@@ -188,7 +188,8 @@ class _Builder:
             f"stratified bootstrap ({a.reps} resamples) from {T_BELOW} on, labelled with its method and n; the "
             "range of the seeds is shown as a range, never as an interval; the IQM is shown from "
             f'{IQM_MIN} runs. A claim "A > B" is tested on the seeds both ran: the mean difference with a '
-            "paired-by-seed t interval and p-value, Welch's p beside it; the verdict is *confirmed* when the "
+            "paired-by-seed t interval (cut to [-1, 1] where it runs past it, and then labelled so) "
+            "and p-value, Welch's p beside it; the verdict is *confirmed* when the "
             "interval lies above 0, *contradicted* when it lies below, *not distinguishable* otherwise.",
             "",
         ]

@@ -161,13 +161,17 @@ class PairedTest:
     verdict: str
     """confirmed (the interval lies above 0), contradicted (below 0), not distinguishable, or
     too few seeds (fewer than 2 pairs)."""
+    clipped: bool = False
+    """The interval ran past [-1, 1], the range of a difference of two rates, and was cut to it."""
 
     def text(self, nd: int = 3) -> str:
         if self.verdict == "too few seeds":
             return f"{self.a} − {self.b}: n={self.n} paired seeds, too few to test"
+        cut = ", clipped to [-1, 1]" if self.clipped else ""
         return (
             f"{self.a} − {self.b} = {self.diff:+.{nd}f} [{self.lo:+.{nd}f}, {self.hi:+.{nd}f}] "
-            f"(paired t 95% CI, n={self.n}; paired p = {self.p_paired:.3g}, Welch p = {self.p_welch:.3g})"
+            f"(paired t 95% CI{cut}, n={self.n}; paired p = {self.p_paired:.3g}, "
+            f"Welch p = {self.p_welch:.3g})"
         )
 
 
@@ -183,7 +187,9 @@ def verdict(lo: float, hi: float, n: int) -> str:
 
 
 def paired_test(a: dict[int, float], b: dict[int, float], names: tuple[str, str]) -> PairedTest:
-    """Test "a > b" on the seeds both ran (``seed -> value``)."""
+    """Test "a > b" on the seeds both ran (``seed -> value``, each a rate in [0, 1]). The paired
+    interval is cut to [-1, 1] where it runs past it (few seeds) and then says so; the verdict,
+    which reads only the interval's sign, is the same either way."""
     st = _scipy_stats()
     seeds = sorted(set(a) & set(b))
     n = len(seeds)
@@ -204,7 +210,9 @@ def paired_test(a: dict[int, float], b: dict[int, float], names: tuple[str, str]
         pw = float(st.ttest_ind(xa, xb, equal_var=False).pvalue)
     else:
         pw = float("nan")
-    return PairedTest(*names, n, m, lo, hi, p, pw, verdict(lo, hi, n))
+    clipped = lo < -1.0 or hi > 1.0
+    lo, hi = max(lo, -1.0), min(hi, 1.0)
+    return PairedTest(*names, n, m, lo, hi, p, pw, verdict(lo, hi, n), clipped)
 
 
 def sign_test(wins: int, losses: int) -> float:
