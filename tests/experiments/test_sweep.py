@@ -323,10 +323,18 @@ def test_ctrl_c_on_a_sweep_stops_its_runs_and_their_workers_cleanly(tmp_path):
     one interruption line and no traceback, and leaves nothing running."""
     out = tmp_path / "ctrl-c"
     cmd = [sys.executable, "-m", "pss.cli", "sweep", "fetch-smoke-long", "--workers", "2"]
+
+    def like_a_foreground_job():
+        # a terminal's foreground job takes Ctrl-C at its default, whatever this test runner
+        # inherited: under `nohup make test &` pytest ignores SIGINT, and a sweep started with
+        # that inheritance is rightly a background one that keeps ignoring it
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
     p = subprocess.Popen(
         [*cmd, "--out", str(out), "--no-progress"],
         cwd=tmp_path,
         start_new_session=True,  # its own process group, as a terminal's foreground job
+        preexec_fn=like_a_foreground_job,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )
