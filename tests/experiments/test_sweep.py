@@ -197,6 +197,14 @@ def _processes_mentioning(text: str) -> list[int]:
     return pids
 
 
+def _kill_the_sweep(p: subprocess.Popen, out: Path) -> bytes:
+    """Kill the sweep ``p`` and every process mentioning ``out``; its stderr (if piped)."""
+    for pid in [p.pid, *_processes_mentioning(str(out))]:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    return p.communicate()[1] or b""
+
+
 def _wait_until_training(p: subprocess.Popen, out: Path, runs: tuple[str, ...]) -> None:
     """Return once every run of the sweep ``p`` is training past its first checkpoint."""
     deadline = time.time() + 300
@@ -204,16 +212,9 @@ def _wait_until_training(p: subprocess.Popen, out: Path, runs: tuple[str, ...]) 
         if p.poll() is not None:
             pytest.fail("the sweep ended before it could be stopped")
         if time.time() > deadline:
-            for pid in [p.pid, *_processes_mentioning(str(out))]:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(pid, signal.SIGKILL)
-            p.wait()
-            logs = {
-                d.name: (d / "log.txt").read_text()[-500:]
-                for d in out.glob("*/")
-                if (d / "log.txt").exists()
-            }
-            pytest.fail(f"the runs reached no checkpoint in 300 s; their logs end: {logs}")
+            err = _kill_the_sweep(p, out)
+            msg = "the runs reached no checkpoint in 300 s; "
+            pytest.fail(msg + _what_the_sweep_left(out, err))
         time.sleep(0.05)
     time.sleep(1.0)
 
@@ -296,10 +297,7 @@ def _wait_for_the_stop(p: subprocess.Popen, out: Path, timeout: float = 120.0) -
     try:
         return p.communicate(timeout=timeout)[1]
     except subprocess.TimeoutExpired:
-        for pid in [p.pid, *_processes_mentioning(str(out))]:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
-        err = p.communicate()[1] or b""
+        err = _kill_the_sweep(p, out)
         pytest.fail(
             f"the sweep had not exited {timeout:.0f} s after the stop; "
             + _what_the_sweep_left(out, err)

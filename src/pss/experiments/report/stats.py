@@ -88,14 +88,13 @@ class Interval:
     low: float
     high: float
     """The range of the runs (min, max): shown as a range, never as an interval."""
+    clipped: bool = False
+    """The t interval ran past [0, 1] and was cut to it (said in the label)."""
 
     def text(self, nd: int = 3) -> str:
         if self.lo is None:
             return f"{self.mean:.{nd}f} (n={self.n})"
         return f"{self.mean:.{nd}f} [{self.lo:.{nd}f}, {self.hi:.{nd}f}] ({self.label})"
-
-    clipped: bool = False
-    """The t interval ran past the metric's range and was cut to it (said in the label)."""
 
     @property
     def label(self) -> str:
@@ -106,6 +105,11 @@ class Interval:
 
     def range_text(self, nd: int = 3) -> str:
         return f"{self.low:.{nd}f}–{self.high:.{nd}f}" if self.n > 1 else f"{self.low:.{nd}f}"
+
+
+def _cut(lo: float, hi: float, floor: float, ceil: float) -> tuple[float, float, bool]:
+    """``(lo, hi)`` cut to ``[floor, ceil]``, and whether anything was cut."""
+    return max(lo, floor), min(hi, ceil), lo < floor or hi > ceil
 
 
 def mean_interval(values: list[float], reps: int = 2000, seed: int = 0) -> Interval:
@@ -125,9 +129,8 @@ def mean_interval(values: list[float], reps: int = 2000, seed: int = 0) -> Inter
     if n < T_BELOW:
         st = _scipy_stats()
         half = float(st.t.ppf(1 - ALPHA / 2, n - 1) * x.std(ddof=1) / np.sqrt(n))
-        lo, hi = m - half, m + half
-        clipped = lo < 0.0 or hi > 1.0
-        return Interval(m, max(lo, 0.0), min(hi, 1.0), n, "t", low, high, clipped)
+        lo, hi, clipped = _cut(m - half, m + half, 0.0, 1.0)
+        return Interval(m, lo, hi, n, "t", low, high, clipped)
     a = aggregate({"x": list(x)}, reps, seed)["x"]
     return Interval(m, a["mean_lo"], a["mean_hi"], n, "stratified bootstrap", low, high)
 
@@ -210,8 +213,7 @@ def paired_test(a: dict[int, float], b: dict[int, float], names: tuple[str, str]
         pw = float(st.ttest_ind(xa, xb, equal_var=False).pvalue)
     else:
         pw = float("nan")
-    clipped = lo < -1.0 or hi > 1.0
-    lo, hi = max(lo, -1.0), min(hi, 1.0)
+    lo, hi, clipped = _cut(lo, hi, -1.0, 1.0)
     return PairedTest(*names, n, m, lo, hi, p, pw, verdict(lo, hi, n), clipped)
 
 
