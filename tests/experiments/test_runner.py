@@ -313,6 +313,33 @@ def test_estimate_only_prints_the_cost_and_suggests_the_cpu_variant(tmp_path, ca
     assert not (tmp_path / "r").exists()  # nothing written
 
 
+def test_the_estimate_counts_the_frozen_base_evaluation_of_a_run_not_yet_begun(tmp_path):
+    pytest.importorskip("robosuite", reason="needs the robomimic extra (robosuite)")
+    from pss.experiments.cost import describe, estimate_cost
+    from pss.generators.checkpoint import load_generator
+
+    ck, _ = _tiny_checkpoint(tmp_path, "robomimic-can", "diffusion")
+    gen = load_generator(ck, device="cpu")
+    cfg = dataclasses.replace(preset("diffusion-can-pss-cpu"), checkpoint=ck, eval_base=True)
+    fresh = estimate_cost(cfg, gen, torch.device("cpu"))
+    assert fresh.base_evaluations == 1
+    n = fresh.evaluations
+    assert fresh.eval_s == pytest.approx((n + 1) * cfg.eval_episodes * fresh.eval_episode_s)
+    assert (
+        f"{n} evaluations x {cfg.eval_episodes} episodes (plus one of the frozen base)"
+        in (describe(fresh, cfg, torch.device("cpu"))[0])
+    )
+    # a resumed run evaluated its base before its first vector step, a run without eval_base
+    # never does, and the runner says when the base is evaluated already (or shared by its sweep)
+    resumed = estimate_cost(cfg, gen, torch.device("cpu"), done_env_steps=4000)
+    without = estimate_cost(dataclasses.replace(cfg, eval_base=False), gen, torch.device("cpu"))
+    done = estimate_cost(cfg, gen, torch.device("cpu"), base_pending=False)
+    for est in (resumed, without, done):
+        assert est.base_evaluations == 0
+        assert "frozen base" not in describe(est, cfg, torch.device("cpu"))[0]
+        assert est.eval_s == pytest.approx(est.evaluations * cfg.eval_episodes * est.eval_episode_s)
+
+
 # What differs between presets in code: the task (simulator), the family (sampler), the mode
 # (latent map) and the bound; these five runs cover each value at least once.
 SMOKE = [

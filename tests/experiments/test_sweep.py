@@ -399,6 +399,29 @@ def test_identical_runs_are_reused_from_a_sibling_sweep(tmp_path, monkeypatch):
     ).read_text()
 
 
+def test_the_runs_of_a_sweep_evaluate_their_shared_base_once(tmp_path, monkeypatch):
+    import dataclasses
+
+    import pss.experiments.sweeps as sweeps
+
+    base = sweep("fetch-smoke")
+    with_base = dataclasses.replace(
+        base,
+        name="fetch-smoke-base",
+        runs=tuple(
+            dataclasses.replace(r, overrides={**r.overrides, "eval_base": True}) for r in base.runs
+        ),
+    )
+    monkeypatch.setitem(sweeps.SWEEPS, with_base.name, with_base)
+    out = tmp_path / "s"
+    st = run_sweep(SweepArgs(with_base.name, workers=2, out=out, progress=False))
+    assert {v["state"] for v in st.values()} == {"done"}
+    full, pss = (json.loads((out / r / "base_eval.json").read_text()) for r in st)
+    # one run evaluated, the other copied
+    assert full == pss and full["computed_in"] in {f"s/{r}" for r in st}
+    assert len(list((out / "base-evals").glob("*/base_eval.json"))) == 1
+
+
 def test_a_failing_run_is_reported_and_the_rest_go_on(tmp_path, monkeypatch):
     import dataclasses
 

@@ -37,6 +37,8 @@ class CostEstimate:
     """Measured seconds per vector step (decode + env workers); nan if not measured."""
     eval_episode_s: float
     """Upper bound of seconds per evaluation episode (the task's time limit)."""
+    base_evaluations: int = 0
+    """1 when the frozen base is still to be evaluated (``eval_base``, a run not yet begun)."""
 
     @property
     def learn_s(self) -> float:
@@ -48,7 +50,7 @@ class CostEstimate:
 
     @property
     def eval_s(self) -> float:
-        return self.evaluations * self.eval_episodes * self.eval_episode_s
+        return (self.evaluations + self.base_evaluations) * self.eval_episodes * self.eval_episode_s
 
     @property
     def total_s(self) -> float:
@@ -102,11 +104,13 @@ def estimate_cost(
     venv=None,
     done_env_steps: int = 0,
     next_eval: int | None = None,
+    base_pending: bool | None = None,
 ) -> CostEstimate:
     """Counts from ``cfg`` (a :class:`~pss.learning.config.TrainConfig`) and times measured
     here, for the part of the run after ``done_env_steps`` whose next evaluation is due at
     ``next_eval`` env steps. ``venv`` (evaluation workers, ``ChunkEnv``) is used for the env
-    timing when given."""
+    timing when given. ``base_pending``: whether the frozen base is still to be evaluated (the
+    runner knows; default: ``eval_base`` on a run not yet begun)."""
     from pss.envs.vector import make_vector_env
 
     spec = task_spec(cfg.task)
@@ -122,6 +126,10 @@ def estimate_cost(
     if next_eval is None:
         next_eval = 0 if cfg.eval_at_start else cfg.eval_every
     evaluations = scheduled_evaluations(cfg.total_env_steps, cfg.eval_every, next_eval)
+    # the frozen base's evaluation runs once, before the first vector step (runner)
+    if base_pending is None:
+        base_pending = cfg.eval_base and done_env_steps == 0
+    base_evaluations = int(base_pending)
     act_dim = cfg.k if cfg.mode == "pss" else gen.noise_dim
     update_s = _time_updates(cfg, act_dim, spec.obs_dim, device) if gradient_steps else 0.0
     own = venv is None
@@ -147,6 +155,7 @@ def estimate_cost(
         update_s,
         vector_step_s,
         eval_episode_s,
+        base_evaluations,
     )
 
 
@@ -175,7 +184,8 @@ def describe(est: CostEstimate, cfg, device: torch.device) -> list[str]:
         f"{cfg.name}: {est.env_steps:,} env steps to go (~{est.vector_steps:,} vector steps of "
         f"{cfg.n_envs} envs), ~{est.gradient_steps:,} gradient steps ({unit}, after "
         f"{cfg.warmup_steps:,} warm-up vector steps), {est.evaluations} evaluations x "
-        f"{est.eval_episodes} episodes",
+        f"{est.eval_episodes} episodes"
+        + (" (plus one of the frozen base)" if est.base_evaluations else ""),
         f"  measured here: {est.update_s * 1e3:.1f} ms per gradient step "
         f"({'x'.join(str(h) for h in cfg.sac.hidden)} networks, batch {cfg.sac.batch_size}), "
         f"{est.vector_step_s * 1e3:.0f} ms per vector step -> about {human(est.total_s)} "

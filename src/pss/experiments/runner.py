@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from pss.envs.vector import episode_ends, final_observations, make_vector_env, workers_closed
+from pss.experiments.base_eval import SharedBaseEval, base_eval_key
 from pss.experiments.evaluate import EvalResult, evaluate, generator_policy
 from pss.learning.build import load_base, make_learner, prepare_basis
 from pss.learning.config import TrainConfig
@@ -54,8 +55,14 @@ def eval_seeds(cfg: TrainConfig, index: int) -> tuple[int, int]:
     )
 
 
-def train(cfg: TrainConfig, on_write: WriteHook | None = None) -> Path:
+def train(
+    cfg: TrainConfig, on_write: WriteHook | None = None, base_eval_cache: Path | None = None
+) -> Path:
     """Run or resume a training run; returns the run folder.
+
+    ``base_eval_cache``: a folder shared by the runs of a sweep, where the frozen base's
+    evaluation (``eval_base``) is published once per key and copied by every run that would
+    repeat it (:mod:`pss.experiments.base_eval`); ``None`` evaluates in the run.
 
     ``on_write(name)`` is called after every write the run makes to its folder (``evals``,
     ``metrics``, ``best``, and the checkpoint's ``replay``, ``manifest``, ``cleanup``): the tests'
@@ -81,12 +88,14 @@ def train(cfg: TrainConfig, on_write: WriteHook | None = None) -> Path:
             check_resume(read_json(out / "config.json", "run configuration"), record)
         write_json(out / "config.json", record)  # validated: only now does the folder change
         basis = prepare_basis(cfg, gen, out)
-        return _train(cfg, gen, basis, out, device, hook, on_write)
+        norm = gen.normalization.digest() if gen.normalization is not None else ""
+        shared = SharedBaseEval(base_eval_cache, base_eval_key(cfg, record, norm, str(device)))
+        return _train(cfg, gen, basis, out, device, hook, on_write, shared)
     finally:
         lock.release()
 
 
-def _train(cfg, gen, basis, out: Path, device, hook, on_write) -> Path:
+def _train(cfg, gen, basis, out: Path, device, hook, on_write, shared: SharedBaseEval) -> Path:
     H = gen.horizon
     evals = EvalLog(out / "evals.csv")
     learner = make_learner(cfg, gen, basis, out, device, loop="sim", on_write=on_write)
@@ -134,6 +143,8 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write) -> Path:
         obs, _ = lenv.reset(seed=derive_seed(cfg.seed, "train-env", schedule["resets"]))
         return obs
 
+    # the frozen base is evaluated once per run, before its first vector step (never on resume)
+    base_pending = cfg.eval_base and extra is None and not (out / "base_eval.json").exists()
     bar = None
     with workers_closed(lambda: (lenv, *eval_envs)):
         try:
@@ -142,7 +153,13 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write) -> Path:
 
                 print_estimate(
                     estimate_cost(
-                        cfg, gen, device, eval_venv(), c.env_steps, schedule["next_eval"]
+                        cfg,
+                        gen,
+                        device,
+                        eval_venv(),
+                        c.env_steps,
+                        schedule["next_eval"],
+                        base_pending=base_pending and shared.pending(),
                     ),
                     cfg,
                     device,
@@ -175,9 +192,12 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write) -> Path:
                     on_episode=eval_progress if cfg.progress else None,
                 )
 
-            if cfg.eval_base and extra is None and not (out / "base_eval.json").exists():
-                base = run_eval(generator_policy(gen, eval_seeds(cfg, 0)[1]), 0)
-                write_json(out / "base_eval.json", base.to_dict())
+            if base_pending:
+                with shared:  # another run of the sweep may have evaluated the same base
+                    if shared.result is None:
+                        base = run_eval(generator_policy(gen, eval_seeds(cfg, 0)[1]), 0)
+                        shared.publish(base.to_dict(), computed_in=f"{out.parent.name}/{out.name}")
+                    write_json(out / "base_eval.json", shared.result)
                 hook("base")
 
             t_start = time.time() - schedule["wall"]

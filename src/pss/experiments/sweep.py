@@ -172,7 +172,7 @@ def run_one(out: Path, run_id: str) -> dict:
 
     cfg = config_for(out, run_id)
     t0 = time.time()
-    run_dir = train(cfg)
+    run_dir = train(cfg, base_eval_cache=out / "base-evals")
     rows = (run_dir / "evals.csv").read_text().splitlines()
     last = dict(zip(rows[0].split(","), rows[-1].split(","), strict=True)) if len(rows) > 1 else {}
     done = {

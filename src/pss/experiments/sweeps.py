@@ -129,7 +129,9 @@ physics steps in robosuite 1.5.2. Measured on seed 0's pair, run side by side on
 2 cores: the frozen base's 50-episode evaluation took 840 s and 855 s (13,443 env steps, 16 steps/s),
 and training plus the 9 evaluations 8,958 s (full latent) and 8,812 s (PSS). A run is about
 160k env steps (10 evaluations of ~13.5k plus 24k of training) and takes about 2.7 h, so the six
-runs take about 8 h with two workers. The 3 h the campaign asked for is out of reach at 9
+runs take about 8 h with two workers (the campaign's runs, begun before a sweep shared the
+frozen base's evaluation between the runs of a seed, each evaluated it; a new sweep evaluates it
+3 times, not 6: ``pss.experiments.base_eval``). The 3 h the campaign asked for is out of reach at 9
 evaluations of 50 episodes: those evaluations alone are ~730k env steps, about 6 h of the
 sweep."""
 
