@@ -10,6 +10,7 @@
 # The paper trains 3000 epochs; on 2 CPU cores the RoboMimic bases get fewer (documented in the README).
 #
 # Resumable: each step is skipped when its output exists, and pss demos / pss pretrain resume.
+# An evaluation writes eval.json only when it has finished (a cut one is redone, not skipped).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PSS=${PSS:-.venv/bin/pss}
@@ -27,8 +28,8 @@ robot_base() { # the robot runtime's long-chunk base (diffusion, H = 8), shipped
   [ -f "$data/demos.json" ] || $PSS demos --task fetch-pick-place --out "$data" --episodes 300 --no-progress > /dev/null
   [ -f "$out/summary.json" ] || $PSS pretrain --data "$data" --out "$out" --arch small --family diffusion --horizon 8 \
     --epochs "$EPOCHS_ROBOT" --task fetch-pick-place --device cpu --no-progress > "$out.log" 2>&1
-  [ -f "$out/eval.json" ] || $PSS eval --checkpoint "$out/best.pt" --task fetch-pick-place --episodes "$EVAL_EPISODES" \
-    --n-envs 2 --no-progress --json > "$out/eval.json"
+  [ -f "$out/eval.json" ] || { $PSS eval --checkpoint "$out/best.pt" --task fetch-pick-place --episodes "$EVAL_EPISODES" \
+    --n-envs 2 --no-progress --json > "$out/eval.json.tmp"; mv "$out/eval.json.tmp" "$out/eval.json"; }
   cp "$out/best.pt" src/pss/assets/bases/fetch-pick-place_diffusion_h8.pt
 }
 
@@ -55,8 +56,8 @@ for task in "${TASKS[@]}"; do
   wait
   for fam in diffusion flow; do
     out=outputs/bases/${task}_$fam
-    [ -f "$out/eval.json" ] || $PSS eval --checkpoint "$out/best.pt" --task "$task" --episodes "$EVAL_EPISODES" \
-      --n-envs 2 --no-progress --json > "$out/eval.json"
+    [ -f "$out/eval.json" ] || { $PSS eval --checkpoint "$out/best.pt" --task "$task" --episodes "$EVAL_EPISODES" \
+      --n-envs 2 --no-progress --json > "$out/eval.json.tmp"; mv "$out/eval.json.tmp" "$out/eval.json"; }
     case "$task" in  # the bases that ship inside the package (EMA weights only)
       fetch-pick-place|robomimic-lift|robomimic-can|robomimic-square) cp "$out/best.pt" "src/pss/assets/bases/${task}_$fam.pt" ;;
     esac
