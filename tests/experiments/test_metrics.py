@@ -66,8 +66,15 @@ def test_late_variability_is_the_population_std_of_the_final_20_percent():
     assert late_variability([0.0] * 6 + [0.5, 0.9]) == pytest.approx(0.2)
     # 15 checkpoints: ceil(3.0) = 3 of them
     assert late_variability([0.0] * 12 + [0.2, 0.5, 0.8]) == pytest.approx(np.std([0.2, 0.5, 0.8]))
-    assert late_variability([0.7]) == 0.0
     assert math.isnan(late_variability([]))
+
+
+def test_a_late_window_of_one_evaluation_has_no_spread_rather_than_a_spread_of_zero():
+    nine = [0.2, 0.3, 0.5, 0.6, 0.5, 0.4, 0.3, 0.1, 0.9]
+    assert late_variability(nine) == pytest.approx(0.4)  # ceil(1.8) = 2: {0.1, 0.9}
+    assert math.isnan(late_variability(nine, rounding="floor"))  # floor(1.8) = 1 evaluation
+    assert math.isnan(late_variability([0.7]))
+    assert math.isnan(late_variability([0.1, 0.9, 0.5, 0.3, 0.7]))  # 20 % of 5 = 1
 
 
 def test_post_threshold_regressions_count_drops_after_the_first_crossing():

@@ -373,3 +373,55 @@ def test_provenance_names_the_code_revision_of_each_seed(campaign, tmp_path):
     text = md.read_text()
     assert "code revision aaaa111 (seeds 0, 1 (n=2)); bbbb222 (seed 2 (n=1))" in text
     assert "unrecorded (seed 0 (n=1))" in text
+
+
+def test_a_late_window_of_one_evaluation_is_named_and_not_tested(tmp_path):
+    # Can at CPU scale: 9 evaluations, so 20 % is 2 rounded up and 1 rounded down, and no seed
+    # reaches 0.8. The one-evaluation window has no spread (not a spread of 0), and "tied" on
+    # stable-80 means neither got there
+    sw = tmp_path / "c" / "can-cpu"
+    pss = [
+        [0.1, 0.5, 0.7, 0.6, 0.5, 0.4, 0.3, 0.1, 0.2],
+        [0.2, 0.3, 0.5, 0.6, 0.5, 0.5, 0.4, 0.3, 0.4],
+    ]
+    full = [
+        [0.3, 0.4, 0.6, 0.5, 0.6, 0.3, 0.2, 0.3, 0.1],
+        [0.2, 0.4, 0.5, 0.5, 0.6, 0.3, 0.2, 0.2, 0.1],
+    ]
+    runs = []
+    for seed in range(2):
+        write_run(sw / f"full-s{seed}", seed, "full", full[seed], total=24_000)
+        write_run(sw / f"pss-s{seed}", seed, "pss", pss[seed], total=24_000)
+        runs += [
+            {"id": f"full-s{seed}", "label": "full latent"},
+            {"id": f"pss-s{seed}", "label": "PSS"},
+        ]
+    write_json(
+        sw / "sweep.json", {"sweep": "can-cpu", "kind": "main", "seeds": [0, 1], "runs": runs}
+    )
+    out = build_report(ReportArgs((tmp_path / "c",), out=tmp_path / "rep", reps=200))
+    md = (out / "report.md").read_text()
+    claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
+    late = claims["PSS varies less late in training (late std)"]
+    p2 = np.mean([np.std(c[-2:]) for c in pss])
+    f2 = np.mean([np.std(c[-2:]) for c in full])
+    assert late["result"].startswith(
+        f"late std, last 2 of 9 evaluations: PSS {p2:.3f}, full {f2:.3f}; "
+        "last 1: one evaluation, no spread, not tested; binomial noise"
+    )
+    assert late["test"].startswith("last 2: full latent − PSS") and "last 1" not in late["test"]
+    d = np.array([np.std(f[-2:]) - np.std(p[-2:]) for f, p in zip(full, pss, strict=True)])
+    assert late["test"].startswith(f"last 2: full latent − PSS = {d.mean():+.3f}")
+    assert late["verdict"] in ("confirmed", "contradicted", "not distinguishable")
+    assert "(last" not in late["verdict"]
+    # the per-condition table and each run's row show the one-evaluation window as "—"
+    row = _row(
+        md, "diffusion", "fetch-pick-place", "24,000 env steps, 100-episode evaluations", "PSS k=8"
+    )
+    assert row[5] == f"{p2:.3f} (—)"
+    assert _row(md, "pss-s0")[10] == f"{np.std(pss[0][-2:]):.3f}"
+    stable = claims["PSS reaches stable-80 earlier"]
+    assert stable["result"] == (
+        "earlier on 0, later on 0, the same step on 0, reached by neither on 2 of 2 seeds"
+    )
+    assert "nan" not in md

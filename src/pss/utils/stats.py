@@ -80,11 +80,14 @@ def late_variability(
     rates: Sequence[float], fraction: float = 0.2, rounding: str = "ceil"
 ) -> float:
     """Population std over the final ``fraction`` of evaluated checkpoints (the paper's
-    late-training variability), the window rounded as :func:`late_window` says."""
+    late-training variability), the window rounded as :func:`late_window` says; ``nan`` when the
+    window holds fewer than two evaluations (one evaluation has no spread to measure: its std
+    of 0 would read as a perfectly stable policy)."""
     r = np.asarray(rates, dtype=float)
-    if r.size == 0:
+    k = late_window(r.size, fraction, rounding) if r.size else 0
+    if k < 2:
         return float("nan")
-    return float(np.std(r[-late_window(r.size, fraction, rounding) :]))
+    return float(np.std(r[-k:]))
 
 
 def binomial_noise(p: float, episodes: int) -> float:

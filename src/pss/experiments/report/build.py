@@ -181,7 +181,7 @@ class _Builder:
             f"(Flow-Lift: at or before 2e6 steps); stable-{int(a.threshold * 100)} = the env step of the third "
             f"of the first three consecutive evaluations >= {a.threshold}; late std = population std over the "
             "final 20 % of the evaluations, rounded up (3 of 11), with the rounded-down window (2 of 11) "
-            f"beside it; regressions = evaluations below {a.threshold} after the first one at or above it.",
+            "beside it (a window of one evaluation has no spread: shown as —, never tested); regressions = evaluations below {a.threshold} after the first one at or above it.",
             "",
             f"Over seeds: an interval is a Student-t 95 % interval of the mean below {T_BELOW} runs (cut to [0, 1] "
             "where it runs past a success rate's range, and then labelled so) and rliable's "
@@ -299,7 +299,8 @@ class _Builder:
                 claims.append(
                     f"| {fam} | {task} | {_setting_title(rs)} | {lab} | "
                     f"{', '.join('never' if x.stable is None else f'{x.stable:,}' for x in ms)} | "
-                    f"{np.mean([x.late_std for x in ms]):.3f} ({np.mean([x.late_std_floor for x in ms]):.3f}) | "
+                    f"{_fmt(float(np.mean([x.late_std for x in ms])))} "
+                    f"({_fmt(float(np.mean([x.late_std_floor for x in ms])))}) | "
                     f"{noise:.3f} | {sum(x.regressions for x in ms)} |"
                 )
             if test is not None:
@@ -351,6 +352,7 @@ class _Builder:
         inf = float("inf")
         wins = sum(1 for s in seeds if (sp[s] or inf) < (sf[s] or inf))
         losses = sum(1 for s in seeds if (sp[s] or inf) > (sf[s] or inf))
+        neither = sum(1 for s in seeds if sp[s] is None and sf[s] is None)
         p = sign_test(wins, losses)
         v = (
             "too few seeds"
@@ -366,37 +368,55 @@ class _Builder:
                 "PSS reaches stable-80 earlier",
                 "earlier in all four non-ceiling pairs, the same checkpoint in the ceiling one",
                 scale,
-                f"earlier on {wins}, later on {losses}, tied on {len(seeds) - wins - losses} of {len(seeds)} seeds",
+                f"earlier on {wins}, later on {losses}, the same step on "
+                f"{len(seeds) - wins - losses - neither}, reached by neither on {neither} of "
+                f"{len(seeds)} seeds",
                 f"sign test p = {p:.3g} (n = {wins + losses} untied seeds)",
                 v,
             )
         )
-        # late variability: full - PSS > 0 means PSS varies less
-        lf = {r.seed: self.m[r.path].late_std for r in full}
-        lp = {r.seed: self.m[r.path].late_std for r in pss}
-        lt = paired_test(lf, lp, ("full latent", "PSS"))
-        ff = {r.seed: self.m[r.path].late_std_floor for r in full}
-        fp = {r.seed: self.m[r.path].late_std_floor for r in pss}
-        lt2 = paired_test(ff, fp, ("full latent", "PSS"))
-        k_up, k_down = (
-            late_window(len(pss[0].rates)),
-            late_window(len(pss[0].rates), rounding="floor"),
-        )
+        # late variability: full - PSS > 0 means PSS varies less. A window of one evaluation has
+        # no spread (late_variability gives nan): it is named as such, never tested
+        n_ev = len(pss[0].rates)
+        windows = [
+            (k, attr)
+            for k, attr in (
+                (late_window(n_ev), "late_std"),
+                (late_window(n_ev, rounding="floor"), "late_std_floor"),
+            )
+            if k >= 2
+        ]
         noise = binomial_noise(
             float(np.mean([self.m[r.path].late_mean for r in pss])), pss[0].n_episodes
         )
+        stds, tests, verdicts = [], [], []
+        for k, attr in windows:
+            lf = {r.seed: getattr(self.m[r.path], attr) for r in full}
+            lp = {r.seed: getattr(self.m[r.path], attr) for r in pss}
+            lt = paired_test(lf, lp, ("full latent", "PSS"))
+            stds.append(
+                f"last {k} of {n_ev} evaluations: PSS {np.mean(list(lp.values())):.3f}, "
+                f"full {np.mean(list(lf.values())):.3f}"
+            )
+            tests.append(f"last {k}: {lt.text()}")
+            verdicts.append((k, lt.verdict))
+        one = [k for k in (late_window(n_ev), late_window(n_ev, rounding="floor")) if k < 2]
+        if one:
+            stds.append("last 1: one evaluation, no spread, not tested")
+        if not verdicts:
+            verdict = f"too few evaluations ({n_ev}) for a late window of 2"
+        elif len({v for _, v in verdicts}) == 1:
+            verdict = verdicts[0][1]
+        else:
+            verdict = f"{verdicts[0][1]} (last {verdicts[1][0]}: {verdicts[1][1]})"
         self.rep.claims.append(
             Claim(
                 "PSS varies less late in training (late std)",
                 "lower late std in four of five pairs, fewer regressions in all five",
                 scale,
-                f"late std over the last {k_up} of {len(pss[0].rates)} evaluations: PSS {np.mean(list(lp.values())):.3f}, "
-                f"full {np.mean(list(lf.values())):.3f} (last {k_down}: PSS {np.mean(list(fp.values())):.3f}, full "
-                f"{np.mean(list(ff.values())):.3f}); binomial noise of one evaluation {noise:.3f}",
-                f"last {k_up}: {lt.text()}; last {k_down}: {lt2.text()}",
-                lt.verdict
-                if lt.verdict == lt2.verdict
-                else f"{lt.verdict} (last {k_down}: {lt2.verdict})",
+                f"late std, {'; '.join(stds)}; binomial noise of one evaluation {noise:.3f}",
+                "; ".join(tests) if tests else "—",
+                verdict,
             )
         )
 
@@ -567,7 +587,7 @@ class _Builder:
                 f"| {r.name()}{'*' if r.partial else ''} | {r.task} | {r.family} | {r.mode} | "
                 f"{r.train['k'] if r.mode == 'pss' else '—'} | {r.train['basis'] if r.mode == 'pss' else '—'} | {r.seed} | "
                 f"{len(r.steps)}/{r.expected_evals} | {_fmt(m.final) if m.final is not None else 'n/a: ' + m.final_note} | "
-                f"{'never' if m.stable is None else f'{m.stable:,}'} | {m.late_std:.3f} | {m.regressions} | "
+                f"{'never' if m.stable is None else f'{m.stable:,}'} | {_fmt(m.late_std)} | {m.regressions} | "
                 f"{_fmt(float(r.rates[-1])) if len(r.rates) else '—'} | {_fmt(r.base_rate)} | {hist} |"
             )
         if len(self.runs) == 1:
