@@ -425,3 +425,89 @@ def test_a_late_window_of_one_evaluation_is_named_and_not_tested(tmp_path):
         "earlier on 0, later on 0, the same step on 0, reached by neither on 2 of 2 seeds"
     )
     assert "nan" not in md
+
+
+def _pair_sweep(tmp_path, pss, full, total=30_000, partial=()):
+    sw = tmp_path / "c" / "fetch-main"
+    runs = []
+    for seed in range(len(pss)):
+        for mode, curves in (("full", full), ("pss", pss)):
+            rid = f"{mode}-s{seed}"
+            write_run(sw / rid, seed, mode, curves[seed], total=total, done=rid not in partial)
+            runs.append({"id": rid, "label": "PSS" if mode == "pss" else "full latent"})
+    seeds = list(range(len(pss)))
+    write_json(
+        sw / "sweep.json", {"sweep": "fetch-main", "kind": "main", "seeds": seeds, "runs": runs}
+    )
+    out = build_report(ReportArgs((tmp_path / "c",), out=tmp_path / "rep", reps=200))
+    claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
+    return (out / "report.md").read_text(), claims
+
+
+def test_two_late_windows_that_disagree_give_both_verdicts_and_stable_80_counts_each_case(
+    tmp_path,
+):
+    from pss.experiments.report.stats import paired_test
+
+    ramp = [0.1, 0.2, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9]  # >= 0.8 from the third: stable at 12,000
+    pss = [ramp + [0.9, 0.9, 0.9], [0.3] * 8 + [0.31, 0.3, 0.3], ramp + [0.9, 0.9, 0.9]]
+    full = [
+        ramp + [0.5, 0.9, 0.9],  # the same stable-80 step as PSS
+        [0.3] * 8 + [0.4, 0.75, 0.75],  # neither side reaches 0.8
+        [0.1, 0.2, 0.3, 0.4, 0.9, 0.9, 0.9, 0.9, 0.9, 0.5, 0.9],  # later: 18,000
+    ]
+    md, claims = _pair_sweep(tmp_path, pss, full)
+    late = claims["PSS varies less late in training (late std)"]
+    v = {}
+    for k in (3, 2):
+        lf = {s: float(np.std(c[-k:])) for s, c in enumerate(full)}
+        lp = {s: float(np.std(c[-k:])) for s, c in enumerate(pss)}
+        v[k] = paired_test(lf, lp, ("full latent", "PSS")).verdict
+        assert f"last {k} of 11 evaluations: PSS {np.mean(list(lp.values())):.3f}" in late["result"]
+        assert (
+            f"last {k}: full latent − PSS = {np.mean([lf[s] - lp[s] for s in lf]):+.3f}"
+            in (late["test"])
+        )
+    assert v[3] != v[2]  # the data were chosen so: the 3-window is consistent, the 2-window not
+    assert late["verdict"] == f"{v[3]} (last 2: {v[2]})"
+    assert "last 1" not in late["result"]
+    stable = claims["PSS reaches stable-80 earlier"]
+    assert stable["result"] == (
+        "earlier on 1, later on 0, the same step on 1, reached by neither on 1 of 3 seeds"
+    )
+    assert "regressions = evaluations below 0.8 after the first one at or above it" in md
+
+
+def test_runs_too_short_for_a_late_window_of_two_are_not_tested_and_show_no_number(tmp_path):
+    # 5 evaluations: 20 % is one evaluation either way; a partial run of 4 drops out alike
+    pss = [[0.1, 0.3, 0.5, 0.6, 0.7], [0.2, 0.3, 0.4, 0.6, 0.6]]
+    full = [[0.1, 0.2, 0.4, 0.5, 0.6], [0.2, 0.2, 0.3, 0.5, 0.4]]
+    md, claims = _pair_sweep(tmp_path, pss, full, total=12_000)
+    late = claims["PSS varies less late in training (late std)"]
+    assert late["verdict"] == "too few evaluations (5) for a late window of 2"
+    assert late["test"] == "—"
+    assert late["result"].startswith("late std, last 1: one evaluation, no spread, not tested;")
+    assert _row(md, "pss-s0")[10] == "—" and _row(md, "full-s1")[10] == "—"
+    row = _row(
+        md, "diffusion", "fetch-pick-place", "12,000 env steps, 100-episode evaluations", "PSS k=8"
+    )
+    assert row[5] == "— (—)"
+    assert "nan" not in md and "nan" not in json.dumps(late)
+
+
+def test_a_partial_run_without_a_late_window_drops_out_of_the_late_std_test(tmp_path):
+    ramp = [0.1, 0.3, 0.5, 0.6, 0.5, 0.4, 0.3, 0.4]
+    pss = [ramp + [0.5, 0.4, 0.3], ramp + [0.6, 0.3, 0.3], [0.1, 0.3, 0.5, 0.6]]
+    full = [ramp + [0.2, 0.6, 0.3], ramp + [0.1, 0.5, 0.2], ramp + [0.3, 0.6, 0.1]]
+    md, claims = _pair_sweep(tmp_path, pss, full, partial=("pss-s2",))
+    late = claims["PSS varies less late in training (late std)"]
+    # pss-s2 has 4 evaluations (its own 20 %: one): seeds 0 and 1 are tested, and only they
+    # are averaged
+    lp3 = np.mean([np.std(c[-3:]) for c in pss[:2]])
+    lf3 = np.mean([np.std(c[-3:]) for c in full[:2]])
+    assert (
+        f"last 3 of 11 evaluations, shorter runs over their own last 20 %: PSS {lp3:.3f}, "
+        f"full {lf3:.3f}" in late["result"]
+    )
+    assert "(paired t 95% CI, n=2" in late["test"]
+    assert "nan" not in json.dumps(late)

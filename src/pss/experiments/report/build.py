@@ -181,7 +181,8 @@ class _Builder:
             f"(Flow-Lift: at or before 2e6 steps); stable-{int(a.threshold * 100)} = the env step of the third "
             f"of the first three consecutive evaluations >= {a.threshold}; late std = population std over the "
             "final 20 % of the evaluations, rounded up (3 of 11), with the rounded-down window (2 of 11) "
-            "beside it (a window of one evaluation has no spread: shown as —, never tested); regressions = evaluations below {a.threshold} after the first one at or above it.",
+            "beside it (a window of one evaluation has no spread: shown as —, never tested); "
+            f"regressions = evaluations below {a.threshold} after the first one at or above it.",
             "",
             f"Over seeds: an interval is a Student-t 95 % interval of the mean below {T_BELOW} runs (cut to [0, 1] "
             "where it runs past a success rate's range, and then labelled so) and rliable's "
@@ -375,9 +376,12 @@ class _Builder:
                 v,
             )
         )
-        # late variability: full - PSS > 0 means PSS varies less. A window of one evaluation has
-        # no spread (late_variability gives nan): it is named as such, never tested
-        n_ev = len(pss[0].rates)
+        # late variability: full - PSS > 0 means PSS varies less. Each run's std is over its own
+        # final 20 %; a window of one evaluation has no spread (late_variability gives nan): it is
+        # named as such and never tested, and a run without one (a short partial run) drops out.
+        # The means shown are over the seeds the paired test uses.
+        lengths = {len(r.rates) for r in full + pss}
+        n_ev = max(lengths)
         windows = [
             (k, attr)
             for k, attr in (
@@ -393,11 +397,16 @@ class _Builder:
         for k, attr in windows:
             lf = {r.seed: getattr(self.m[r.path], attr) for r in full}
             lp = {r.seed: getattr(self.m[r.path], attr) for r in pss}
+            both = sorted(s for s in set(lf) & set(lp) if np.isfinite(lf[s]) and np.isfinite(lp[s]))
+            lf, lp = {s: lf[s] for s in both}, {s: lp[s] for s in both}
             lt = paired_test(lf, lp, ("full latent", "PSS"))
-            stds.append(
-                f"last {k} of {n_ev} evaluations: PSS {np.mean(list(lp.values())):.3f}, "
-                f"full {np.mean(list(lf.values())):.3f}"
+            shown = (
+                f"PSS {np.mean(list(lp.values())):.3f}, full {np.mean(list(lf.values())):.3f}"
+                if both
+                else "no seed with this window on both sides"
             )
+            own = ", shorter runs over their own last 20 %" if len(lengths) > 1 else ""
+            stds.append(f"last {k} of {n_ev} evaluations{own}: {shown}")
             tests.append(f"last {k}: {lt.text()}")
             verdicts.append((k, lt.verdict))
         one = [k for k in (late_window(n_ev), late_window(n_ev, rounding="floor")) if k < 2]
