@@ -382,14 +382,8 @@ class _Builder:
         # The means shown are over the seeds the paired test uses.
         lengths = {len(r.rates) for r in full + pss}
         n_ev = max(lengths)
-        windows = [
-            (k, attr)
-            for k, attr in (
-                (late_window(n_ev), "late_std"),
-                (late_window(n_ev, rounding="floor"), "late_std_floor"),
-            )
-            if k >= 2
-        ]
+        up, down = late_window(n_ev), late_window(n_ev, rounding="floor")  # down <= up
+        windows = [(k, attr) for k, attr in ((up, "late_std"), (down, "late_std_floor")) if k >= 2]
         noise = binomial_noise(
             float(np.mean([self.m[r.path].late_mean for r in pss])), pss[0].n_episodes
         )
@@ -409,8 +403,7 @@ class _Builder:
             stds.append(f"last {k} of {n_ev} evaluations{own}: {shown}")
             tests.append(f"last {k}: {lt.text()}")
             verdicts.append((k, lt.verdict))
-        one = [k for k in (late_window(n_ev), late_window(n_ev, rounding="floor")) if k < 2]
-        if one:
+        if down < 2:
             stds.append("last 1: one evaluation, no spread, not tested")
         if not verdicts:
             verdict = f"too few evaluations ({n_ev}) for a late window of 2"
