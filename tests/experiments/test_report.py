@@ -511,3 +511,39 @@ def test_a_partial_run_without_a_late_window_drops_out_of_the_late_std_test(tmp_
     )
     assert "(paired t 95% CI, n=2" in late["test"]
     assert "nan" not in json.dumps(late)
+
+
+def test_the_final_window_claim_pairs_its_means_and_names_a_seed_only_one_side_has(tmp_path):
+    from pss.experiments.report.stats import mean_interval
+
+    sw = tmp_path / "c" / "fetch-main"
+    runs = []
+    for seed in range(3):
+        write_run(sw / f"full-s{seed}", seed, "full", FULL[seed])
+        runs.append({"id": f"full-s{seed}", "label": "full latent"})
+        if seed < 2:  # the third PSS seed has not run yet
+            write_run(sw / f"pss-s{seed}", seed, "pss", PSS[seed])
+        runs.append({"id": f"pss-s{seed}", "label": "PSS"})
+    write_json(
+        sw / "sweep.json", {"sweep": "fetch-main", "kind": "main", "seeds": [0, 1, 2], "runs": runs}
+    )
+    out = build_report(ReportArgs((tmp_path / "c",), out=tmp_path / "rep", reps=200))
+    claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
+    main_claim = claims["PSS ≥ full latent (final-window mean)"]
+    pf = [float(np.mean(c[-5:])) for c in PSS[:2]]
+    ff = [float(np.mean(c[-5:])) for c in FULL]
+    # the two means are over seeds 0 and 1, the test's pairs: their difference is its estimate
+    ip, iff = mean_interval(pf, 200, 0), mean_interval(ff[:2], 200, 0)
+    assert main_claim["result"] == (
+        f"PSS {ip.text()} vs full {iff.text()}, over the paired seeds; "
+        f"unpaired: full seed 2 ({ff[2]:.3f})"
+    )
+    assert "n=2" in ip.text() and f"{np.mean(ff):.3f}" not in main_claim["result"]
+    d = np.mean(pf) - np.mean(ff[:2])
+    assert main_claim["test"].startswith(f"PSS − full latent = {d:+.3f}")
+    assert "paired t 95% CI, n=2" in main_claim["test"]
+    # Table II keeps every seed of each side
+    md = (out / "report.md").read_text()
+    row = _row(md, "diffusion", "fetch-pick-place")
+    assert row[3].startswith(f"{np.mean(ff):.3f}") and "n=3" in row[3]
+    assert row[4].startswith(f"{np.mean(pf):.3f}") and "n=2" in row[4]

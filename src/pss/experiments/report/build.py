@@ -333,7 +333,21 @@ class _Builder:
 
     def claims_main(self, fam, task, full, pss, test: PairedTest, paper) -> None:
         scale = _scale(full + pss)
-        pf, pp = self.interval(pss), self.interval(full)
+        # the means beside the paired test are over the seeds it pairs, so that their difference
+        # is the test's; a seed only one side has a final window for is named apart (Table II keeps every
+        # seed of each side)
+        fp, ff = self.finals(pss), self.finals(full)
+        both = sorted(set(fp) & set(ff))
+        ip = mean_interval([fp[s] for s in both], self.args.reps, self.args.seed) if both else None
+        iff = mean_interval([ff[s] for s in both], self.args.reps, self.args.seed) if both else None
+        alone = [
+            f"{name} seed {s} ({vals[s]:.3f})"
+            for name, vals in (("PSS", fp), ("full", ff))
+            for s in sorted(set(vals) - set(both))
+        ]
+        measured = f"PSS {ip.text() if ip else 'n/a'} vs full {iff.text() if iff else 'n/a'}"
+        if alone:
+            measured += f", over the paired seeds; unpaired: {', '.join(alone)}"
         self.rep.claims.append(
             Claim(
                 "PSS ≥ full latent (final-window mean)",
@@ -341,7 +355,7 @@ class _Builder:
                 if paper
                 else "Diffusion PSS 0.981 / 0.884 / 0.878 vs full 0.981 / 0.831 / 0.716 (Lift / Can / Square, D = 28)",
                 scale,
-                f"PSS {pf.text() if pf else 'n/a'} vs full {pp.text() if pp else 'n/a'}",
+                measured,
                 test.text(),
                 test.verdict,
             )
