@@ -11,6 +11,7 @@ import pytest
 
 from pss.cli import main
 from pss.experiments.report import ReportArgs, build_report
+from pss.experiments.report.stats import mean_interval
 from pss.utils.common import write_json
 
 pytest.importorskip("rliable", reason="needs the report extra (rliable)")
@@ -164,6 +165,9 @@ def test_tables_hold_the_closed_form_metrics(campaign, tmp_path):
     main = next(c for c in claims if c["claim"].startswith("PSS ≥ full latent"))
     assert "seeds 0–2 (n=3)" in main["scale"] and "100-episode evaluations" in main["scale"]
     assert main["verdict"] == row[6]
+    # both sides have seeds 0-2: no unpaired note, and the never-run s3 is not named
+    pi, fi = mean_interval(pss_final, 500, 0), mean_interval(full_final, 500, 0)
+    assert main["result"] == f"PSS {pi.text()} vs full {fi.text()}"
     stable = next(c for c in claims if "stable-80" in c["claim"])
     assert (
         stable["result"].startswith("earlier on 3, later on 0")
@@ -514,8 +518,6 @@ def test_a_partial_run_without_a_late_window_drops_out_of_the_late_std_test(tmp_
 
 
 def test_the_final_window_claim_pairs_its_means_and_names_a_seed_only_one_side_has(tmp_path):
-    from pss.experiments.report.stats import mean_interval
-
     sw = tmp_path / "c" / "fetch-main"
     runs = []
     for seed in range(3):
@@ -538,7 +540,11 @@ def test_the_final_window_claim_pairs_its_means_and_names_a_seed_only_one_side_h
         f"PSS {ip.text()} vs full {iff.text()}, over the paired seeds; "
         f"unpaired: full seed 2 ({ff[2]:.3f})"
     )
-    assert "n=2" in ip.text() and f"{np.mean(ff):.3f}" not in main_claim["result"]
+    # the same, pinned as text (t intervals over two seeds: mean ± 12.706 · sd / √2)
+    assert main_claim["result"] == (
+        "PSS 0.917 [0.879, 0.955] (t 95% CI, n=2) vs full 0.840 [0.789, 0.891] (t 95% CI, n=2), "
+        "over the paired seeds; unpaired: full seed 2 (0.784)"
+    )
     d = np.mean(pf) - np.mean(ff[:2])
     assert main_claim["test"].startswith(f"PSS − full latent = {d:+.3f}")
     assert "paired t 95% CI, n=2" in main_claim["test"]
