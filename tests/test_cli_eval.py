@@ -82,9 +82,9 @@ def test_dppo_checkpoint_evaluates_on_robomimic_lift(dppo_fixtures, capsys):
     assert res["family"] == "diffusion"
 
 
-@pytest.mark.parametrize("task", ["lift", "can"])
+@pytest.mark.parametrize("task", ["lift", "can", "square"])
 def test_shipped_robomimic_bases_load_by_task_alone_and_evaluate(task, capsys):
-    """`pss eval --task can` works on a fresh clone: the Lift and Can bases ship in the package."""
+    """`pss eval --task can` works on a fresh clone: the Lift, Can and Square bases ship in the package."""
     pytest.importorskip("robosuite", reason="needs the robomimic extra (robosuite)")
     from pss.generators.bases import load_frozen_base
     from pss.tasks import task_spec
