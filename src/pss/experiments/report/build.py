@@ -337,13 +337,13 @@ class _Builder:
         # is the test's; a seed only one side has a final window for is named apart (Table II keeps every
         # seed of each side)
         fp, ff = self.finals(pss), self.finals(full)
-        both = sorted(set(fp) & set(ff))
-        ip = mean_interval([fp[s] for s in both], self.args.reps, self.args.seed) if both else None
-        iff = mean_interval([ff[s] for s in both], self.args.reps, self.args.seed) if both else None
+        both = set(fp) & set(ff)
+        ip = self.interval([r for r in pss if r.seed in both])
+        iff = self.interval([r for r in full if r.seed in both])
         alone = [
             f"{name} seed {s} ({vals[s]:.3f})"
             for name, vals in (("PSS", fp), ("full", ff))
-            for s in sorted(set(vals) - set(both))
+            for s in sorted(set(vals) - both)
         ]
         measured = f"PSS {ip.text() if ip else 'n/a'} vs full {iff.text() if iff else 'n/a'}"
         if alone:
