@@ -5,14 +5,26 @@ evaluations (without wall times) and the SAC metrics of every `train` log line a
 refactor must leave unchanged; `tests/experiments/test_behaviour.py` reruns it and compares.
 
     python scripts/behaviour_reference.py tests/reference/train_smoke.json   # write
+
+The run goes in a child process whose environment pins the numerics that vary between machines
+(``PINNED_ENV``): Intel MKL, torch's CPU matrix library, picks its kernels by the processor
+(AVX-512 ones on Intel, others on AMD), and at 4 evaluation episodes a last-digit difference in
+a decoded chunk can turn a success into a failure. ``MKL_CBWR=COMPATIBLE`` is MKL's conditional
+numerical reproducibility mode: the same results on every x86 processor at a fixed thread
+count. The reference records the library versions it was written with (``platform``); the test
+compares only on the same versions, since a new MuJoCo or Gymnasium may move the physics.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import os
+import platform as _platform
+import subprocess
 import sys
 import tempfile
+from importlib import metadata
 from pathlib import Path
 
 FLAGS = [
@@ -33,10 +45,38 @@ FLAGS = [
     "--device", "cpu",
 ]  # fmt: skip
 PRESET = "diffusion-fetch-pick-place-pss"
+# MKL reads these when it starts, so they are set in a fresh process, never by changing os.environ
+# of one that may already have run a matrix product. One thread: CBWR's guarantee is per count.
+PINNED_ENV = {"MKL_CBWR": "COMPATIBLE", "MKL_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+# the libraries whose numerics the run's figures depend on (physics, decoder, SAC)
+VERSIONED = ("torch", "numpy", "mujoco", "gymnasium", "gymnasium-robotics")
+
+
+def platform_record() -> dict:
+    """The library versions, processor and pinned settings of this process (the reference's
+    ``platform``): ``versions`` decides whether two runs can be compared, the rest explains."""
+    import torch
+
+    cpu = _platform.processor() or _platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "versions": {name: metadata.version(name) for name in VERSIONED},
+        "cpu": cpu,
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "pinned_env": {k: os.environ.get(k, "") for k in PINNED_ENV},
+    }
 
 
 def run_smoke(run_dir: Path) -> dict:
-    """Run the smoke configuration into ``run_dir``; its evaluations and train metrics."""
+    """Run the smoke configuration into ``run_dir`` in this process; its evaluations, train
+    metrics and platform. Numerics are pinned only if this process started with PINNED_ENV:
+    use :func:`run_smoke_pinned` to compare with the reference."""
     from pss.cli import main
 
     rc = main(["train", PRESET, *FLAGS, "--run-dir", str(run_dir)])
@@ -53,13 +93,35 @@ def run_smoke(run_dir: Path) -> dict:
             train.append(
                 {k: v for k, v in rec.items() if k not in ("time",) and not k.startswith("time/")}
             )
-    return {"command": f"pss train {PRESET} " + " ".join(FLAGS), "evals": evals, "train": train}
+    return {
+        "command": f"pss train {PRESET} " + " ".join(FLAGS),
+        "platform": platform_record(),
+        "evals": evals,
+        "train": train,
+    }
+
+
+def run_smoke_pinned(run_dir: Path) -> dict:
+    """:func:`run_smoke` in a child process started with PINNED_ENV (the only way the pins take
+    effect once torch has run in this one)."""
+    out = run_dir.parent / f"{run_dir.name}.smoke.json"
+    env = {**os.environ, **PINNED_ENV}
+    root = Path(__file__).resolve().parents[1]
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(run_dir), str(out)]
+    done = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"the smoke run failed (exit {done.returncode}):\n{done.stderr[-4000:]}")
+    return json.loads(out.read_text())
 
 
 if __name__ == "__main__":
-    out = Path(sys.argv[1])
+    if sys.argv[1] == "--child":  # run_smoke_pinned's child: run, then write the result
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+        Path(sys.argv[3]).write_text(json.dumps(run_smoke(Path(sys.argv[2]))))
+        raise SystemExit(0)
+    target = Path(sys.argv[1])
     with tempfile.TemporaryDirectory() as d:
-        ref = run_smoke(Path(d) / "run")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(ref, indent=1) + "\n")
-    print(f"wrote {out}: {len(ref['evals'])} evaluations, {len(ref['train'])} log lines")
+        ref = run_smoke_pinned(Path(d) / "run")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(json.dumps(ref, indent=1) + "\n")
+    print(f"wrote {target}: {len(ref['evals'])} evaluations, {len(ref['train'])} log lines")
