@@ -38,8 +38,14 @@ def test_named_sweeps_list_the_papers_experiments():
             # at least 10 evaluations after the first, so the curve metrics mean something
             assert cfg.total_env_steps // cfg.eval_every >= 10, rid
             assert cfg.seed == seed and cfg.eval_base
-    for rid, _, _, cfg in SWEEPS["can-cpu"].configs():  # the Can sweep sized for this CPU
-        assert cfg.total_env_steps // cfg.eval_every >= 8 and cfg.eval_episodes >= 50, rid
+    for name, family in (("can-cpu", "diffusion"), ("can-flow-cpu", "flow")):
+        for rid, _, _, cfg in SWEEPS[name].configs():  # the Can sweeps sized for this CPU
+            assert cfg.total_env_steps // cfg.eval_every >= 8 and cfg.eval_episodes >= 50, rid
+            assert cfg.task == "robomimic-can" and cfg.family == family and cfg.eval_base, rid
+        assert sorted(r.preset for r in SWEEPS[name].runs) == [
+            f"{family}-can-full-cpu",
+            f"{family}-can-pss-cpu",
+        ]
     assert sweep("fetch-main").seeds == tuple(range(10))
     assert sweep("fetch-k").seeds == sweep("fetch-basis").seeds == tuple(range(5))
     assert all(cfg.time_limit_terminal for *_, cfg in SWEEPS["fetch-timelimit"].configs())

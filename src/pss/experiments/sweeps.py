@@ -13,7 +13,8 @@ on the first evaluation's episodes; ``fetch-main`` runs 10 seeds, ``fetch-basis`
 5. ``fetch-timelimit`` is ``fetch-main`` with DSRL's time-limit rule. ``can-main``: presets
 ``diffusion-can-{pss,full}-cpu`` (150k env steps) with a 100-episode evaluation every 15k (11
 points); ``can-cpu`` the same pair at the smallest size that keeps 9 evaluations of 50 episodes
-(24k env steps, 300 warm-up vector steps; about 2.7 h per run here, see ``_CAN_CPU``).
+(24k env steps, 300 warm-up vector steps; about 2.7 h per run here, see ``_CAN_CPU``), and
+``can-flow-cpu`` the same on the shipped Can flow base.
 """
 
 from __future__ import annotations
@@ -254,6 +255,22 @@ def _registry() -> dict[str, Sweep]:
                 SweepRun(
                     m,
                     f"diffusion-can-{m}-cpu",
+                    _CAN_CPU,
+                    label="PSS" if m == "pss" else "full latent",
+                )
+                for m in ("full", "pss")
+            ),
+            "main",
+            seeds=(0, 1, 2),
+            scale="cpu",
+        ),
+        Sweep(
+            "can-flow-cpu",
+            "CPU scale: can-cpu on the shipped Can flow base (24k env steps, 9 evaluations of 50 episodes)",
+            tuple(
+                SweepRun(
+                    m,
+                    f"flow-can-{m}-cpu",
                     _CAN_CPU,
                     label="PSS" if m == "pss" else "full latent",
                 )
