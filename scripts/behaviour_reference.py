@@ -7,12 +7,17 @@ refactor must leave unchanged; `tests/experiments/test_behaviour.py` reruns it a
     python scripts/behaviour_reference.py tests/reference/train_smoke.json   # write
 
 The run goes in a child process whose environment pins the numerics that vary between machines
-(``PINNED_ENV``): Intel MKL, torch's CPU matrix library, picks its kernels by the processor
-(AVX-512 ones on Intel, others on AMD), and at 4 evaluation episodes a last-digit difference in
-a decoded chunk can turn a success into a failure. ``MKL_CBWR=COMPATIBLE`` is MKL's conditional
-numerical reproducibility mode: the same results on every x86 processor at a fixed thread
-count. The reference records the library versions it was written with (``platform``); the test
-compares only on the same versions, since a new MuJoCo or Gymnasium may move the physics.
+(``PINNED_ENV``, after dropping any inherited setting of the same libraries): Intel MKL, torch's
+CPU matrix library, picks its kernels by the processor (AVX-512 ones on Intel, others on AMD),
+and at 4 evaluation episodes a last-digit difference in a decoded chunk can turn a success into
+a failure. ``MKL_CBWR=COMPATIBLE`` is MKL's conditional numerical reproducibility mode (the same
+results on every x86 processor for one MKL build and thread count); ``ATEN_CPU_CAPABILITY=avx2``
+makes torch's own vectorised kernels the AVX2 ones on AVX-512 machines too (on AMD EPYC with
+AVX-512 both gave byte-identical runs here; the scalar ``default`` kernels did not). oneDNN and
+numpy's OpenBLAS are not pinned: this preset's path does not reach them (the top basis needs no
+QR). The reference records the library versions it was written with (``platform``); the test
+compares only on the same versions, since a new MuJoCo or Gymnasium may move the physics, and
+``scripts/constraints-dev.txt`` holds the test install at those versions.
 """
 
 from __future__ import annotations
@@ -45,11 +50,26 @@ FLAGS = [
     "--device", "cpu",
 ]  # fmt: skip
 PRESET = "diffusion-fetch-pick-place-pss"
-# MKL reads these when it starts, so they are set in a fresh process, never by changing os.environ
-# of one that may already have run a matrix product. One thread: CBWR's guarantee is per count.
-PINNED_ENV = {"MKL_CBWR": "COMPATIBLE", "MKL_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+# Read when each library starts, so they are set in a fresh process, never by changing os.environ
+# of one that may already have run a matrix product. Threads: the runner sets torch's count from
+# TrainConfig.threads (1); the two variables keep MKL's own pool at the one CBWR's guarantee needs.
+PINNED_ENV = {
+    "MKL_CBWR": "COMPATIBLE",
+    "ATEN_CPU_CAPABILITY": "avx2",
+    "MKL_NUM_THREADS": "1",
+    "OMP_NUM_THREADS": "1",
+}
+# inherited settings of the numerical libraries that would change the child's kernels
+_DROPPED_PREFIXES = ("MKL_", "ATEN_", "OMP_", "KMP_", "DNNL_", "ONEDNN_", "OPENBLAS_", "NPY_")
 # the libraries whose numerics the run's figures depend on (physics, decoder, SAC)
 VERSIONED = ("torch", "numpy", "mujoco", "gymnasium", "gymnasium-robotics")
+CHILD_TIMEOUT_S = 600
+
+
+def library_versions() -> dict[str, str]:
+    """The public versions of VERSIONED in this environment (``2.13.0+cpu`` -> ``2.13.0``: the
+    local build tag names the accelerator, not the CPU numerics)."""
+    return {name: metadata.version(name).split("+")[0] for name in VERSIONED}
 
 
 def platform_record() -> dict:
@@ -66,9 +86,12 @@ def platform_record() -> dict:
     except OSError:
         pass
     return {
-        "versions": {name: metadata.version(name) for name in VERSIONED},
+        "versions": library_versions(),
         "cpu": cpu,
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "torch_threads": torch.get_num_threads(),
+        "mkl": torch.backends.mkl.is_available(),
+        "pid": os.getpid(),
         "pinned_env": {k: os.environ.get(k, "") for k in PINNED_ENV},
     }
 
@@ -103,25 +126,37 @@ def run_smoke(run_dir: Path) -> dict:
 
 def run_smoke_pinned(run_dir: Path) -> dict:
     """:func:`run_smoke` in a child process started with PINNED_ENV (the only way the pins take
-    effect once torch has run in this one)."""
+    effect once torch has run in this one); ``run_dir`` must not hold an earlier run."""
+    run_dir = Path(run_dir).resolve()
     out = run_dir.parent / f"{run_dir.name}.smoke.json"
-    env = {**os.environ, **PINNED_ENV}
-    root = Path(__file__).resolve().parents[1]
+    out.unlink(missing_ok=True)
+    env = {k: v for k, v in os.environ.items() if not k.startswith(_DROPPED_PREFIXES)}
+    env.update(PINNED_ENV)
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(run_dir), str(out)]
-    done = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True)
+    try:
+        done = subprocess.run(
+            cmd,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            timeout=CHILD_TIMEOUT_S,
+        )
+    except subprocess.TimeoutExpired as e:
+        raise RuntimeError(f"the smoke run took over {CHILD_TIMEOUT_S} s:\n{e.output or ''}") from e
     if done.returncode != 0:
-        raise RuntimeError(f"the smoke run failed (exit {done.returncode}):\n{done.stderr[-4000:]}")
+        raise RuntimeError(f"the smoke run failed (exit {done.returncode}):\n{done.stdout[-4000:]}")
     return json.loads(out.read_text())
 
 
 if __name__ == "__main__":
     if sys.argv[1] == "--child":  # run_smoke_pinned's child: run, then write the result
-        sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
         Path(sys.argv[3]).write_text(json.dumps(run_smoke(Path(sys.argv[2]))))
         raise SystemExit(0)
     target = Path(sys.argv[1])
     with tempfile.TemporaryDirectory() as d:
         ref = run_smoke_pinned(Path(d) / "run")
+    del ref["platform"]["pid"]  # the child's, only for the test's own check
     target.parent.mkdir(parents=True, exist_ok=True)
     target.write_text(json.dumps(ref, indent=1) + "\n")
     print(f"wrote {target}: {len(ref['evals'])} evaluations, {len(ref['train'])} log lines")

@@ -2,11 +2,13 @@
 committed reference (tests/reference/train_smoke.json, written by
 scripts/behaviour_reference.py) evaluation for evaluation and log line for log line.
 
-Both sides run with MKL's numerics pinned (MKL_CBWR=COMPATIBLE, one thread), so the processor
-does not decide; they are compared only on the library versions the reference was written with."""
+Both sides run in a child process with MKL's reproducible mode and torch's AVX2 kernels pinned
+(scripts/behaviour_reference.py says why), and they are compared only on the library versions
+the reference was written with; scripts/constraints-dev.txt holds the test install at those."""
 
 import json
 import math
+import os
 from pathlib import Path
 
 import pytest
@@ -17,36 +19,42 @@ REFERENCE = Path(__file__).resolve().parents[1] / "reference" / "train_smoke.jso
 
 
 @pytest.fixture(scope="module")
-def smoke(tmp_path_factory):
-    from scripts.behaviour_reference import run_smoke_pinned
+def reference() -> dict:
+    return json.loads(REFERENCE.read_text())
 
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory, reference):
+    from scripts.behaviour_reference import VERSIONED, library_versions, run_smoke_pinned
+
+    now, was = library_versions(), reference["platform"]["versions"]
+    moved = {n: (was.get(n), now.get(n)) for n in VERSIONED if was.get(n) != now.get(n)}
+    if moved:  # decided before the run: the child imports the same installed libraries
+        pytest.skip(
+            "the reference was written with other library versions ("
+            + ", ".join(f"{name} {a} -> {b}" for name, (a, b) in moved.items())
+            + "); install with scripts/constraints-dev.txt, or rewrite the reference with "
+            "scripts/behaviour_reference.py on a commit whose behaviour is known"
+        )
     return run_smoke_pinned(tmp_path_factory.mktemp("behaviour") / "run")
 
 
-def test_the_smoke_run_pins_mkl_numerics_in_its_own_process(smoke):
+def test_the_smoke_run_applies_the_pins_in_a_child_process(smoke):
     from scripts.behaviour_reference import PINNED_ENV
 
-    assert smoke["platform"]["pinned_env"] == PINNED_ENV  # the child saw the pins
+    seen = smoke["platform"]
+    assert seen["pid"] != os.getpid()  # a fresh process: MKL and ATen read the pins at start
+    assert seen["pinned_env"] == PINNED_ENV
+    assert seen["torch_cpu_capability"] == "AVX2"  # ATen took the pinned kernels
+    assert seen["mkl"] and seen["torch_threads"] == 1
 
 
-def test_a_seeded_smoke_run_reproduces_the_committed_reference(smoke):
+def test_a_seeded_smoke_run_reproduces_the_committed_reference(smoke, reference):
     from scripts.behaviour_reference import FLAGS, PRESET
 
-    ref = json.loads(REFERENCE.read_text())
+    ref, now = reference, smoke
     assert ref["command"] == f"pss train {PRESET} " + " ".join(FLAGS)  # the same run
-    assert ref["platform"]["pinned_env"] == smoke["platform"]["pinned_env"]
-    now = smoke
-    moved = {
-        name: (was, now["platform"]["versions"].get(name))
-        for name, was in ref["platform"]["versions"].items()
-        if now["platform"]["versions"].get(name) != was
-    }
-    if moved:
-        pytest.skip(
-            "the reference was written with other library versions ("
-            + ", ".join(f"{name} {was} -> {is_}" for name, (was, is_) in moved.items())
-            + "); rewrite it with scripts/behaviour_reference.py on a commit whose behaviour is known"
-        )
+    assert ref["platform"]["pinned_env"] == now["platform"]["pinned_env"]
     where = f"reference on {ref['platform']['cpu']}, this run on {now['platform']['cpu']}"
     assert now["evals"] == ref["evals"], where  # success, intervals, lengths at the same steps
     assert len(now["train"]) == len(ref["train"])
