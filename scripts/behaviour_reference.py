@@ -26,9 +26,11 @@ import csv
 import json
 import os
 import platform as _platform
+import signal
 import subprocess
 import sys
 import tempfile
+from collections.abc import Mapping
 from importlib import metadata
 from pathlib import Path
 
@@ -59,7 +61,9 @@ PINNED_ENV = {
     "MKL_NUM_THREADS": "1",
     "OMP_NUM_THREADS": "1",
 }
-# inherited settings of the numerical libraries that would change the child's kernels
+# inherited settings of the numerical libraries that would change the child's kernels (KMP_: Intel
+# OpenMP's, as the ATen parallel backend; a conda build that needs KMP_DUPLICATE_LIB_OK is not
+# this project's x86 pip install)
 _DROPPED_PREFIXES = ("MKL_", "ATEN_", "OMP_", "KMP_", "DNNL_", "ONEDNN_", "OPENBLAS_", "NPY_")
 # the libraries whose numerics the run's figures depend on (physics, decoder, SAC)
 VERSIONED = ("torch", "numpy", "mujoco", "gymnasium", "gymnasium-robotics")
@@ -74,8 +78,14 @@ def library_versions() -> dict[str, str]:
 
 def platform_record() -> dict:
     """The library versions, processor and pinned settings of this process (the reference's
-    ``platform``): ``versions`` decides whether two runs can be compared, the rest explains."""
+    ``platform``), read before the run sets any thread count: ``versions`` decides whether two
+    runs can be compared, the rest explains and lets the test check that the pins took."""
     import torch
+
+    mkl_threads = -1  # torch reports MKL's own pool only in its parallel_info text
+    for line in torch.__config__.parallel_info().splitlines():
+        if "mkl_get_max_threads()" in line:
+            mkl_threads = int(line.rsplit(":", 1)[1])
 
     cpu = _platform.processor() or _platform.machine()
     try:
@@ -90,9 +100,12 @@ def platform_record() -> dict:
         "cpu": cpu,
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "torch_threads": torch.get_num_threads(),
+        "mkl_threads": mkl_threads,
         "mkl": torch.backends.mkl.is_available(),
         "pid": os.getpid(),
         "pinned_env": {k: os.environ.get(k, "") for k in PINNED_ENV},
+        # every setting of the pinned libraries this process saw (the pins and nothing inherited)
+        "numerics_env": {k: v for k, v in os.environ.items() if k.startswith(_DROPPED_PREFIXES)},
     }
 
 
@@ -102,6 +115,7 @@ def run_smoke(run_dir: Path) -> dict:
     use :func:`run_smoke_pinned` to compare with the reference."""
     from pss.cli import main
 
+    platform = platform_record()  # before the runner sets torch's thread count
     rc = main(["train", PRESET, *FLAGS, "--run-dir", str(run_dir)])
     if rc != 0:
         raise SystemExit(f"pss train exited {rc}")
@@ -118,10 +132,17 @@ def run_smoke(run_dir: Path) -> dict:
             )
     return {
         "command": f"pss train {PRESET} " + " ".join(FLAGS),
-        "platform": platform_record(),
+        "platform": platform,
         "evals": evals,
         "train": train,
     }
+
+
+def child_env(environ: Mapping[str, str]) -> dict[str, str]:
+    """``environ`` without any setting of the numerical libraries (``_DROPPED_PREFIXES``), plus
+    PINNED_ENV: the smoke child's environment."""
+    env = {k: v for k, v in environ.items() if not k.startswith(_DROPPED_PREFIXES)}
+    return {**env, **PINNED_ENV}
 
 
 def run_smoke_pinned(run_dir: Path) -> dict:
@@ -130,22 +151,27 @@ def run_smoke_pinned(run_dir: Path) -> dict:
     run_dir = Path(run_dir).resolve()
     out = run_dir.parent / f"{run_dir.name}.smoke.json"
     out.unlink(missing_ok=True)
-    env = {k: v for k, v in os.environ.items() if not k.startswith(_DROPPED_PREFIXES)}
-    env.update(PINNED_ENV)
+    env = child_env(os.environ)
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(run_dir), str(out)]
+    # its own process group, so a timeout ends the env workers with it
+    child = subprocess.Popen(
+        cmd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     try:
-        done = subprocess.run(
-            cmd,
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            timeout=CHILD_TIMEOUT_S,
-        )
-    except subprocess.TimeoutExpired as e:
-        raise RuntimeError(f"the smoke run took over {CHILD_TIMEOUT_S} s:\n{e.output or ''}") from e
-    if done.returncode != 0:
-        raise RuntimeError(f"the smoke run failed (exit {done.returncode}):\n{done.stdout[-4000:]}")
+        said, _ = child.communicate(timeout=CHILD_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        os.killpg(child.pid, signal.SIGKILL)
+        said, _ = child.communicate()
+        raise RuntimeError(
+            f"the smoke run took over {CHILD_TIMEOUT_S} s:\n{said[-4000:]}"
+        ) from None
+    if child.returncode != 0:
+        raise RuntimeError(f"the smoke run failed (exit {child.returncode}):\n{said[-4000:]}")
     return json.loads(out.read_text())
 
 
@@ -156,7 +182,7 @@ if __name__ == "__main__":
     target = Path(sys.argv[1])
     with tempfile.TemporaryDirectory() as d:
         ref = run_smoke_pinned(Path(d) / "run")
-    del ref["platform"]["pid"]  # the child's, only for the test's own check
+    del ref["platform"]["pid"], ref["platform"]["numerics_env"]  # only for the test's checks
     target.parent.mkdir(parents=True, exist_ok=True)
     target.write_text(json.dumps(ref, indent=1) + "\n")
     print(f"wrote {target}: {len(ref['evals'])} evaluations, {len(ref['train'])} log lines")

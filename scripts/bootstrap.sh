@@ -17,10 +17,10 @@ PY="$VENV/bin/python"
 PIP=("$PY" -m pip --disable-pip-version-check -q)
 
 stamp="$VENV/.pss-stamp"
-CONSTRAINTS=()
+CONSTRAINTS=""  # a plain string: an empty array under `set -u` aborts bash before 4.4 (macOS)
 # the tests' numerical stack is held at the versions the behaviour reference was written with
-case ",$EXTRAS," in *,dev,*) CONSTRAINTS=(-c scripts/constraints-dev.txt) ;; esac
-want="$(cat pyproject.toml "${CONSTRAINTS[@]:1}" | sha256sum | cut -c1-16) extras=$EXTRAS"
+case ",$EXTRAS," in *,dev,*) CONSTRAINTS=scripts/constraints-dev.txt ;; esac
+want="$(cat pyproject.toml $CONSTRAINTS | sha256sum | cut -c1-16) extras=$EXTRAS"
 if [ -f "$stamp" ] && grep -qxF "$want" "$stamp"; then
   exit 0
 fi
@@ -32,5 +32,5 @@ if ! "$PY" -c "import torch" >/dev/null 2>&1; then
   "${PIP[@]}" install "torch==2.13.0" || echo "[bootstrap] torch==2.13.0 unavailable; using the project's torch range"
 fi
 echo "[bootstrap] installing pss[$EXTRAS]"
-"${PIP[@]}" install -e ".[$EXTRAS]" "${CONSTRAINTS[@]}"
+"${PIP[@]}" install -e ".[$EXTRAS]" ${CONSTRAINTS:+-c "$CONSTRAINTS"}
 echo "$want" >> "$stamp"

@@ -42,10 +42,15 @@ def test_named_sweeps_list_the_papers_experiments():
         for rid, _, _, cfg in SWEEPS[name].configs():  # the Can sweeps sized for this CPU
             assert cfg.total_env_steps // cfg.eval_every >= 8 and cfg.eval_episodes >= 50, rid
             assert cfg.task == "robomimic-can" and cfg.family == family and cfg.eval_base, rid
-        assert sorted(r.preset for r in SWEEPS[name].runs) == [
-            f"{family}-can-full-cpu",
-            f"{family}-can-pss-cpu",
+        runs = SWEEPS[name].runs  # each run's preset is its own mode's
+        assert [(r.name, r.preset) for r in runs] == [
+            (m, f"{family}-can-{m}-cpu") for m in ("full", "pss")
         ]
+    # the flow sweep is can-cpu on the other family: the same sizes, seeds and evaluation
+    assert [r.overrides for r in SWEEPS["can-flow-cpu"].runs] == [
+        r.overrides for r in SWEEPS["can-cpu"].runs
+    ]
+    assert SWEEPS["can-flow-cpu"].seeds == SWEEPS["can-cpu"].seeds == (0, 1, 2)
     assert sweep("fetch-main").seeds == tuple(range(10))
     assert sweep("fetch-k").seeds == sweep("fetch-basis").seeds == tuple(range(5))
     assert all(cfg.time_limit_terminal for *_, cfg in SWEEPS["fetch-timelimit"].configs())
