@@ -59,12 +59,19 @@ def evaluate(
     progress: bool = True,
     venv=None,
     on_episode: Callable[[int, int, int], None] | None = None,
+    on_step: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+    | None = None,
 ) -> EvalResult:
     """Run ``episodes`` episodes of ``policy`` on ``task``; success rate with a Wilson 95 % CI.
 
     ``venv`` may be an existing vector env of :class:`~pss.envs.base.ChunkEnv` (it is reset, not
     closed); otherwise one is made and closed here. ``on_episode(done, total, successes)`` is
     called after every counted episode (the training bar shows evaluation progress with it).
+    ``on_step(rewards [n], steps [n], ended [n], success [n], counted [n])`` is called after every
+    vector step with each worker's summed chunk reward, its executed low-level steps, whether its
+    episode ended (and succeeded), and whether that worker's episode counts (it is within its
+    quota): what a diagnostic
+    that follows the policy's queries (:class:`pss.learning.diagnostics.ValueCheck`) needs.
     """
     if episodes < 1:
         raise PSSError(f"field 'episodes' must be an integer >= 1, got {episodes}")
@@ -91,11 +98,13 @@ def evaluate(
             while (done < quota).any():
                 stopping.check()  # a stop signal swallowed where it landed is raised here
                 chunk = policy(obs)
-                obs, _, term, trunc, info = venv.step(chunk)
+                obs, rewards, term, trunc, info = venv.step(chunk)
                 ended = episode_ends(term, trunc)
                 steps = info_field(info, "steps", ended, 0)
                 success = info_field(info, "is_success", ended, False)
                 active = done < quota
+                if on_step is not None:
+                    on_step(np.asarray(rewards), np.asarray(steps), ended, success, active)
                 ep_len += np.where(active, steps, 0)
                 for i in np.flatnonzero(ended & active):
                     succ += int(bool(success[i]))

@@ -30,9 +30,15 @@ from pss.experiments.base_eval import SharedBaseEval, base_eval_key
 from pss.experiments.evaluate import EvalResult, evaluate, generator_policy
 from pss.learning.build import load_base, make_learner, prepare_basis
 from pss.learning.config import TrainConfig
+from pss.learning.diagnostics import ValueCheck
 from pss.learning.learner import WriteHook
 from pss.learning.policy import ActorPolicy
-from pss.learning.rewards import shaped_reward, survival_margin, survival_warning
+from pss.learning.rewards import (
+    reward_shaping,
+    shaped_reward,
+    survival_margin,
+    survival_warning,
+)
 from pss.learning.run_folder import EvalLog, RunLock, check_resume, config_record
 from pss.steering.latent_env import LatentVectorEnv
 from pss.utils import stopping
@@ -178,7 +184,7 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write, shared: SharedBas
                 )
                 bar.update(0)  # a redraw, rate-limited by the bar's mininterval
 
-            def run_eval(policy, index: int) -> EvalResult:
+            def run_eval(policy, index: int, on_step=None) -> EvalResult:
                 ep_seed, _ = eval_seeds(cfg, index)
                 return evaluate(
                     cfg.task,
@@ -190,6 +196,7 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write, shared: SharedBas
                     progress=False,
                     venv=eval_venv(),
                     on_episode=eval_progress if cfg.progress else None,
+                    on_step=on_step,
                 )
 
             if base_pending:
@@ -240,10 +247,7 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write, shared: SharedBas
                 stopping.check()  # a stop signal swallowed where it landed is raised here
                 if c.env_steps >= schedule["next_eval"]:
                     index = schedule["segment"]
-                    policy = ActorPolicy(
-                        learner.sac.actor, learner.latent, eval_seeds(cfg, index)[1]
-                    )
-                    res = run_eval(policy, index)
+                    res, diagnostics = _evaluate_actor(cfg, learner, index, run_eval)
                     wall = time.time() - t_start
                     evals.append(res, c.env_steps, wall)
                     hook("evals")
@@ -254,6 +258,7 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write, shared: SharedBas
                             "eval/ci_low": res.ci_low,
                             "eval/ci_high": res.ci_high,
                             "eval/mean_length": res.mean_length,
+                            **diagnostics,
                         },
                     )
                     hook("metrics")
@@ -335,6 +340,28 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write, shared: SharedBas
             {f"{cfg.mode} ({cfg.family})": out / "evals.csv"}, out / "curve.png", title=cfg.name
         )
     return out
+
+
+def _evaluate_actor(cfg: TrainConfig, learner, index: int, run_eval) -> tuple[EvalResult, dict]:
+    """The ``index``-th evaluation of the learner's actor by ``cfg.eval_policy``: the result that
+    evals.csv records, and the diagnostics logged beside it (the critic's value against the
+    episodes' returns for a stochastic evaluation; the mean action's success with ``both``)."""
+    seed = eval_seeds(cfg, index)[1]
+    mean_only = cfg.eval_policy == "mean"
+    policy = ActorPolicy(learner.sac.actor, learner.latent, seed, deterministic=mean_only)
+    if mean_only:
+        return run_eval(policy, index), {}
+    check = ValueCheck(
+        policy, learner.sac.critic, learner.sac.alpha, cfg.sac.gamma, reward_shaping(cfg)
+    )
+    res = run_eval(check, index, on_step=check.on_step)
+    diagnostics = check.summary()
+    if cfg.eval_policy == "both":
+        mean = run_eval(
+            ActorPolicy(learner.sac.actor, learner.latent, seed, deterministic=True), index
+        )
+        diagnostics["eval/mean_action_success_rate"] = mean.success_rate
+    return res, diagnostics
 
 
 def run_train_command(cfg: TrainConfig) -> None:

@@ -48,7 +48,8 @@ class Sweep:
     description: str
     runs: tuple[SweepRun, ...]
     kind: str
-    """main (full vs PSS), basis (top / random / least), k (dimension sweep) or smoke."""
+    """main (full vs PSS), basis (top / random / least), k (dimension sweep), ablation (one
+    factor at a time from a baseline) or smoke."""
     seeds: tuple[int, ...] = (0,)
     """Default seeds (``pss sweep NAME --seeds ...`` overrides them)."""
     scale: str = "paper"
@@ -135,6 +136,52 @@ frozen base's evaluation between the runs of a seed, each evaluated it; a new sw
 3 times, not 6: ``pss.experiments.base_eval``). The 3 h the campaign asked for is out of reach at 9
 evaluations of 50 episodes: those evaluations alone are ~730k env steps, about 6 h of the
 sweep."""
+
+
+_CAN_DIAGNOSIS = {
+    "total_env_steps": 24_000,
+    "eval_every": 6_000,
+    "eval_episodes": 25,
+    "eval_base": True,
+    "warmup_steps": 300,
+    "log_every": 1_000,
+}
+"""The collapse of ``can-flow-cpu`` reproduced at its cheapest (docs/robomimic.md): its training
+(24k env steps, 300 warm-up vector steps, the ``flow-can-pss-cpu`` learner) with evaluations four
+times sparser and half as large (5 of 25 episodes, every 6k env steps), train/* lines every 1k.
+Every run of seed 0 had risen by 9k-15k and fallen by 18k-24k in ``can-flow-cpu``."""
+
+CAN_DIAGNOSIS_ABLATIONS: tuple[tuple[str, dict[str, Any], str], ...] = (
+    ("baseline", {"eval_policy": "both"}, "the -cpu learner (mean-action evaluation beside)"),
+    ("utd20", {"updates_per_vector_step": 20.0}, "the paper's 20 gradient steps per vector step"),
+    ("bound1", {"bound": 1.0}, "latent bound 1.0"),
+    ("critic-lr-1e-4", {"sac": {"critic_lr": 1e-4}}, "critic learning rate 1e-4"),
+    ("target-entropy-half-k", {"sac": {"target_entropy": -4.0}}, "target entropy -k/2 = -4"),
+    (
+        "fixed-alpha-0.3",
+        {"sac": {"init_temperature": 0.3, "alpha_lr": 0.0}},
+        "a fixed temperature 0.3 (the runs' alpha while they peaked)",
+    ),
+    ("mlp512", {"sac": {"hidden": (512, 512, 512)}}, "512x3 networks"),
+    ("warmup600", {"warmup_steps": 600}, "warm-up 600 vector steps (9.6k env steps)"),
+    ("mlp1024", {"sac": {"hidden": (1024, 1024, 1024)}}, "1024x3 networks"),
+)
+"""One factor at a time from ``_CAN_DIAGNOSIS`` (name, overrides, what it changes)."""
+
+
+def _can_diagnosis() -> Sweep:
+    return Sweep(
+        "can-flow-diagnosis",
+        "The Can collapse at its cheapest (flow PSS, seed 0, 24k env steps, 5 evaluations of 25 "
+        "episodes): the -cpu learner and one factor changed at a time",
+        tuple(
+            SweepRun(name, "flow-can-pss-cpu", {**_CAN_DIAGNOSIS, **over}, label=name)
+            for name, over, _ in CAN_DIAGNOSIS_ABLATIONS
+        ),
+        "ablation",
+        seeds=(0,),
+        scale="cpu",
+    )
 
 
 def _paper_main() -> Sweep:
@@ -301,6 +348,7 @@ def _registry() -> dict[str, Sweep]:
             seeds=(0, 1, 2),
             scale="cpu",
         ),
+        _can_diagnosis(),
         _smoke(
             "fetch-smoke",
             160,

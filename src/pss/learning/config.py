@@ -51,6 +51,11 @@ class TrainConfig:
     eval_episodes: int = 200
     eval_n_envs: int = operational(4)
     eval_at_start: bool = True
+    eval_policy: Literal["stochastic", "mean", "both"] = "stochastic"
+    """stochastic: evaluations score samples of the actor (the paper's protocol); mean: the
+    Gaussian's mean (the deterministic action); both: evals.csv stays stochastic and a mean-action
+    evaluation on the same episodes is logged beside it (eval/mean_action_success_rate), at twice
+    the evaluation cost."""
     eval_base: bool = False
     """Also evaluate the frozen base (prior noise) on the first evaluation's episode seeds and log
     it as eval/base_success_rate: the reference the curve should beat."""

@@ -32,12 +32,16 @@ class ActorPolicy:
         )
         self.device = next(actor.parameters()).device
         self.g = torch.Generator(device=self.device).manual_seed(derive_seed(seed, "actor"))
+        self.last: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+        """``(obs [B, o], z [B, a], log pi [B])`` of the latest query (unit-box log-density;
+        what :class:`pss.learning.diagnostics.ValueCheck` reads)."""
 
     @torch.no_grad()
     def latent_action(self, obs: np.ndarray) -> torch.Tensor:
         """``z [B, k or D]`` sampled (or the mean, when deterministic) at ``obs [B, o]``."""
         o = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=self.device)
-        a, _ = self.actor.sample(o, self.deterministic, self.g)
+        a, logp = self.actor.sample(o, self.deterministic, self.g)
+        self.last = (o, a, logp)
         return a
 
     @torch.no_grad()

@@ -158,6 +158,18 @@ class SquashedGaussianActor(nn.Module):
         ``eps`` (standard normal, ``[B, a]``) may be drawn by the caller: the learner draws all of
         an update call's noise at once, which keeps the compiled update free of RNG state.
         """
+        action, logp, _, _ = self.sample_stats(obs, deterministic, generator, eps)
+        return action, logp
+
+    def sample_stats(
+        self,
+        obs: Tensor,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
+        eps: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """:meth:`sample` plus the Gaussian's ``mean [B, a]`` and ``log_std [B, a]`` before the
+        squash (what the update's diagnostics read: saturation and spread)."""
         mean, log_std = self.dist_params(obs)
         if deterministic:
             u = mean
@@ -173,4 +185,4 @@ class SquashedGaussianActor(nn.Module):
         ).sum(-1)
         # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), numerically stable
         logp = logp - (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
-        return self.bound * torch.tanh(u), logp
+        return self.bound * torch.tanh(u), logp, mean, log_std

@@ -182,7 +182,23 @@ class SAC:
         return float(-logp.mean())
 
     # learning ---------------------------------------------------------------------------------
-    METRICS = ("critic_loss", "actor_loss", "alpha", "entropy", "q", "target_q")
+    METRICS = (
+        "critic_loss",
+        "actor_loss",
+        "alpha",
+        "entropy",
+        "q",
+        "target_q",
+        # diagnostics of a collapse (docs/robomimic.md): they read the step, never change it
+        "target_q_spread",
+        "near_bound",
+        "mean_near_bound",
+        "std",
+        "critic_grad_norm",
+        "actor_grad_norm",
+    )
+    NEAR_BOUND = 0.95
+    """A unit-box action coordinate with ``|x| > 0.95`` counts as at the bound (within 5 %)."""
 
     @property
     def compiled(self) -> bool:
@@ -241,18 +257,28 @@ class SAC:
         eps_next: Tensor,
         eps_cur: Tensor,
     ) -> Tensor:
-        """One gradient step of critics, actor and temperature; returns the metrics ``[6]``."""
+        """One gradient step of critics, actor and temperature; returns :attr:`METRICS` ``[12]``.
+
+        Besides the losses: ``target_q_spread`` is the mean gap between the largest and the
+        smallest target critic at ``(s', a')``; ``near_bound`` the fraction of sampled unit-box
+        action coordinates within 5 % of the bound and ``mean_near_bound`` the same for the
+        Gaussian's mean (the deterministic action); ``std`` the Gaussian's mean standard
+        deviation before the squash; the gradient norms are the global L2 norms of the step.
+        """
         cfg = self.cfg
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():
             a2, logp2 = self.actor.sample(next_obs, eps=eps_next)
-            q_next = self.critic_target(next_obs, a2).min(0).values
+            q_next_all = self.critic_target(next_obs, a2)
+            spread = (q_next_all.max(0).values - q_next_all.min(0).values).mean()
+            q_next = q_next_all.min(0).values
             if cfg.backup_entropy:
                 q_next = q_next - alpha * logp2
             y = reward + cfg.gamma * (1.0 - done) * q_next
         q = self.critic(obs, action)
         critic_loss = ((q - y) ** 2).mean(-1).sum()
         grads = torch.autograd.grad(critic_loss, self._critic_params)
+        critic_norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
         for p, g in zip(self._critic_params, grads, strict=True):
             p.grad = g
         self.critic_opt.step()
@@ -260,11 +286,12 @@ class SAC:
         # the actor's gradient flows through the critic to the action only: asking autograd for
         # the actor's parameters alone spares the critic's weight gradients (no requires_grad
         # toggles, which would break a captured graph)
-        a, logp = self.actor.sample(obs, eps=eps_cur)
+        a, logp, mean, log_std = self.actor.sample_stats(obs, eps=eps_cur)
         frozen = {k: v.detach() for k, v in self._critic_named}  # views: no copy, no grads
         q_pi = torch.func.functional_call(self.critic, frozen, (obs, a)).min(0).values
         actor_loss = (alpha * logp - q_pi).mean()
         grads = torch.autograd.grad(actor_loss, self._actor_params)
+        actor_norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
         for p, g in zip(self._actor_params, grads, strict=True):
             p.grad = g
         self.actor_opt.step()
@@ -284,6 +311,12 @@ class SAC:
                     -logp.detach().mean(),
                     q.detach().mean(),
                     y.mean(),
+                    spread,
+                    ((a.detach() / self.bound).abs() > self.NEAR_BOUND).float().mean(),
+                    (torch.tanh(mean.detach()).abs() > self.NEAR_BOUND).float().mean(),
+                    log_std.detach().exp().mean(),
+                    critic_norm,
+                    actor_norm,
                 ]
             )
 
