@@ -174,7 +174,25 @@ def test_tables_hold_the_closed_form_metrics(campaign, tmp_path):
         and stable["verdict"] == "not distinguishable"
     )
     assert "sign test p = 0.25" in stable["test"]  # 3 of 3 seeds: 2 x 0.5^3
-    assert (out / "claims.md").read_text().count("\n") == 2 + len(claims)
+    # each condition against the base it steers, paired by seed (bases 0.40, 0.45, 0.50)
+    from pss.experiments.report.stats import paired_test
+
+    bases = {s: 0.4 + 0.05 * s for s in range(3)}
+    for lab, finals in (("PSS", pss_final), ("full latent", full_final)):
+        c = next(c for c in claims if c["claim"].startswith(f"{lab} > the frozen base"))
+        t = paired_test(dict(enumerate(finals)), bases, (lab, "frozen base"))
+        assert c["p"] == pytest.approx(t.p_paired) and c["n"] == 3
+        assert c["effect"] == pytest.approx(np.mean(finals) - 0.45)
+        assert c["result"] == f"{lab} {np.mean(finals):.3f} vs base 0.450 over seeds 0–2 (n=3)"
+        assert c["family"] == "fetch-main" and c["p_sign_flip"] is not None
+    # the family's Holm adjustment: every paired-t row of the sweep, none of the sign test's
+    tested = [c for c in claims if c["p"] is not None]
+    assert {c["family"] for c in tested} == {"fetch-main"} and stable["p"] is None
+    from pss.experiments.report.stats import holm
+
+    assert [c["p_holm"] for c in tested] == pytest.approx(holm([c["p"] for c in tested]))
+    # header, one row a claim, then a blank line and the line naming the Holm families
+    assert (out / "claims.md").read_text().count("\n") == 2 + len(claims) + 2
     # missing and partial runs are marked
     assert "| pss-top-k8-s3 | missing (sweep fetch-main) | 0 |" in md
     assert re.search(r"\| full-s2 \| partial \(partial\) \| 11 of 11 \|", md)

@@ -148,3 +148,69 @@ def test_binomial_noise_of_an_evaluation():
     assert binomial_noise(0.5, 50) == pytest.approx(0.07071, abs=1e-5)
     assert binomial_noise(1.2, 100) == 0.0 == binomial_noise(0.0, 100)  # clamped to [0, 1]
     assert np.isnan(binomial_noise(0.5, 0))
+
+
+# ------------------------------------------------------------------------------ family tests
+def test_holm_matches_its_step_down_definition():
+    from pss.experiments.report.stats import holm
+
+    # sorted 0.01, 0.02, 0.04 of m = 3: 0.03, max(0.03, 0.04), max(0.04, 0.04)
+    assert holm([0.04, 0.01, 0.02]) == pytest.approx([0.04, 0.03, 0.04])
+    assert holm([0.5, 0.6]) == pytest.approx([1.0, 1.0])  # capped at 1, kept monotone
+    out = holm([float("nan"), 0.01])
+    assert np.isnan(out[0]) and out[1] == pytest.approx(0.01)  # a family of one
+
+
+def test_the_sign_flip_p_is_exact_with_its_floor_at_two_over_two_to_the_n():
+    from pss.experiments.report.stats import sign_flip_p
+
+    assert sign_flip_p([0.1, 0.2, 0.3]) == pytest.approx(0.25)  # all positive: 2 of 8 patterns
+    assert sign_flip_p([0.1, 0.2, 0.3, 0.1, 0.2]) == pytest.approx(0.0625)
+    # one negative of three: |mean| of +-0.1 +-0.2 +-0.3 >= |0.1 + 0.2 - 0.3| = 0 for every pattern
+    assert sign_flip_p([0.1, 0.2, -0.3]) == pytest.approx(1.0)
+    # [0.3, 0.2, -0.1]: patterns with |sum| >= 0.4: +++ (0.6), ++- (0.4) and their mirrors
+    assert sign_flip_p([0.3, 0.2, -0.1]) == pytest.approx(4 / 8)
+
+
+def test_paired_tests_carry_the_sign_flip_p_only_up_to_five_pairs():
+    from pss.experiments.report.stats import paired_test
+
+    a = {s: 0.5 + 0.1 * s for s in range(5)}
+    b = {s: 0.4 + 0.1 * s + 0.01 * (s % 2) for s in range(5)}
+    assert paired_test(a, b, ("a", "b")).p_sign_flip == pytest.approx(0.0625)
+    a6 = {**a, 5: 1.0}
+    b6 = {**b, 5: 0.9}
+    assert paired_test(a6, b6, ("a", "b")).p_sign_flip is None
+
+
+def test_adjusting_a_family_recomputes_its_verdicts_and_marks_the_sign_flip_disagreement():
+    from pss.experiments.report.build import Claim, adjust
+
+    def claim(p, effect, family, flip=None):
+        return Claim("c", "", "", "", "", "confirmed", family, p, None, flip, effect, 3)
+
+    # one family of three: 0.01 -> 0.03 (confirmed), 0.02 -> 0.04, 0.04 -> 0.04; another of one
+    a, b, c = claim(0.01, 0.1, "s1", 0.25), claim(0.04, 0.1, "s1"), claim(0.02, -0.2, "s1")
+    d = claim(0.04, 0.1, "s2")
+    untested = Claim("stable", "", "", "", "", "not distinguishable", "s1")
+    adjust([a, b, c, d, untested])
+    assert (a.p_holm, b.p_holm, c.p_holm, d.p_holm) == pytest.approx((0.03, 0.04, 0.04, 0.04))
+    assert a.verdict == "confirmed" and c.verdict == "contradicted" and d.verdict == "confirmed"
+    assert a.sign_flip_disagrees  # 0.25 at n = 3 cannot reach 0.05
+    assert untested.p_holm is None and untested.verdict == "not distinguishable"
+    e = claim(0.03, 0.1, "s3")
+    f = claim(0.04, 0.1, "s3")
+    adjust([e, f])  # 0.03 x 2 = 0.06: no longer below 0.05 once the family is counted
+    assert e.verdict == "not distinguishable" and f.verdict == "not distinguishable"
+
+
+def test_newcombe_difference_matches_his_worked_example():
+    from pss.utils.stats import newcombe_difference
+
+    # Newcombe (1998), Table II example (a): 56/70 vs 48/80 -> 0.2000, [0.0524, 0.3339]
+    d, lo, hi = newcombe_difference(56, 70, 48, 80)
+    assert d == pytest.approx(0.2) and lo == pytest.approx(0.0524, abs=1e-4)
+    assert hi == pytest.approx(0.3339, abs=1e-4)
+    # a difference of 0 with equal counts is symmetric around 0
+    d, lo, hi = newcombe_difference(10, 20, 10, 20)
+    assert d == 0 and lo == pytest.approx(-hi)

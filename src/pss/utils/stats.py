@@ -106,3 +106,22 @@ def post_threshold_regressions(rates: Sequence[float], threshold: float = 0.8) -
         if x >= threshold:
             return sum(1 for y in r[i + 1 :] if y < threshold)
     return 0
+
+
+def newcombe_difference(
+    s1: int, n1: int, s2: int, n2: int, z: float = 1.959963984540054
+) -> tuple[float, float, float]:
+    """``p1 - p2`` of two independent binomial samples with Newcombe's hybrid score interval
+    (his method 10, built from the two Wilson intervals; 95 % by default): ``(diff, lo, hi)``.
+
+    Used where one seed's evaluations are compared, episode by episode (docs/robomimic.md):
+    it is a statement about those episodes, not about seeds."""
+    if n1 <= 0 or n2 <= 0:
+        raise PSSError("newcombe_difference needs at least one episode on each side")
+    p1, p2 = s1 / n1, s2 / n2
+    l1, u1 = wilson_interval(s1, n1, z)
+    l2, u2 = wilson_interval(s2, n2, z)
+    d = p1 - p2
+    lo = d - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2)
+    hi = d + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2)
+    return d, max(-1.0, lo), min(1.0, hi)

@@ -27,15 +27,19 @@ from pss.experiments.report.paper import (
 )
 from pss.experiments.report.runs import CurveMetrics, Run, _shown, curve_metrics, load_runs
 from pss.experiments.report.stats import (
+    ALPHA,
     IQM_MIN,
+    SIGN_FLIP_MAX_N,
     T_BELOW,
     Interval,
     PairedTest,
+    holm,
     iqm,
     mean_interval,
     paired_test,
     probability_of_improvement,
     sign_test,
+    verdict_from_p,
 )
 from pss.utils.common import write_json
 from pss.utils.stats import binomial_noise, late_window
@@ -76,6 +80,66 @@ class Claim:
     result: str
     test: str
     verdict: str
+    family: str = ""
+    """The sweep(s) whose runs the claim tests: the family its p-value is Holm-adjusted in."""
+    p: float | None = None
+    """The raw paired-t p-value the verdict reads (None: a claim with no paired t test)."""
+    p_holm: float | None = None
+    """``p`` Holm-adjusted within ``family``; the verdict reads this one."""
+    p_sign_flip: float | None = None
+    """The exact sign-flip permutation p beside the t test (n <= 5 pairs)."""
+    effect: float = 0.0
+    """The tested difference's mean (its sign decides confirmed / contradicted)."""
+    n: int = 0
+    """Pairs behind ``p``."""
+    verdict_note: str = ""
+    """What the verdict adds after the adjusted one (a second late window's verdict)."""
+    sign_flip_disagrees: bool = False
+    """The sign-flip p and the adjusted t verdict disagree about significance at 0.05."""
+
+    @classmethod
+    def tested(cls, claim: str, paper: str, scale: str, result: str, t: PairedTest, family: str):
+        """A claim decided by one paired t test (its verdict recomputed by :func:`adjust`)."""
+        return cls(
+            claim,
+            paper,
+            scale,
+            result,
+            t.text(),
+            t.verdict,
+            family,
+            None if t.verdict == "too few seeds" else t.p_paired,
+            None,
+            t.p_sign_flip,
+            t.diff,
+            t.n,
+        )
+
+
+def adjust(claims: list[Claim]) -> None:
+    """Holm-adjust the paired-t p-values within each family and recompute those claims'
+    verdicts from the adjusted p; mark where the sign-flip check disagrees."""
+    families: dict[str, list[Claim]] = defaultdict(list)
+    for c in claims:
+        if c.p is not None:
+            families[c.family].append(c)
+    for members in families.values():
+        for c, q in zip(members, holm([c.p for c in members]), strict=True):  # type: ignore[misc]
+            c.p_holm = q
+            v = verdict_from_p(q, c.effect, c.n)
+            c.verdict = f"{v} ({c.verdict_note})" if c.verdict_note else v
+            if c.p_sign_flip is not None:
+                c.sign_flip_disagrees = (c.p_sign_flip < ALPHA) != (q < ALPHA)
+
+
+def _base_mean(rs: list[Run]) -> float | None:
+    """The frozen base's mean success over the runs' own base evaluations (None without any)."""
+    b = [r.base_rate for r in rs if r.base_rate is not None]
+    return float(np.mean(b)) if b else None
+
+
+def _family(rs: list[Run]) -> str:
+    return " + ".join(sorted({r.sweep or "(no sweep)" for r in rs}))
 
 
 @dataclass
@@ -348,18 +412,20 @@ class _Builder:
         measured = f"PSS {ip.text() if ip else 'n/a'} vs full {iff.text() if iff else 'n/a'}"
         if alone:
             measured += f", over the paired seeds; unpaired: {', '.join(alone)}"
+        family = _family(full + pss)
         self.rep.claims.append(
-            Claim(
+            Claim.tested(
                 "PSS ≥ full latent (final-window mean)",
                 f"{fam.title()}-{task}: PSS {paper[1]:.3f} vs full {paper[0]:.3f}"
                 if paper
                 else "Diffusion PSS 0.981 / 0.884 / 0.878 vs full 0.981 / 0.831 / 0.716 (Lift / Can / Square, D = 28)",
                 scale,
                 measured,
-                test.text(),
-                test.verdict,
+                test,
+                family,
             )
         )
+        self.claims_base(fam, task, full, pss, scale, family)
         # stable-80: earlier on how many seeds (never = later than any step), sign test
         sf = {r.seed: self.m[r.path].stable for r in full}
         sp = {r.seed: self.m[r.path].stable for r in pss}
@@ -388,6 +454,7 @@ class _Builder:
                 f"{len(seeds)} seeds",
                 f"sign test p = {p:.3g} (n = {wins + losses} untied seeds)",
                 v,
+                family,
             )
         )
         # late variability: full - PSS > 0 means PSS varies less. Each run's std is over its own
@@ -402,12 +469,14 @@ class _Builder:
             float(np.mean([self.m[r.path].late_mean for r in pss])), pss[0].n_episodes
         )
         stds, tests, verdicts = [], [], []
+        first: PairedTest | None = None
         for k, attr in windows:
             lf = {r.seed: getattr(self.m[r.path], attr) for r in full}
             lp = {r.seed: getattr(self.m[r.path], attr) for r in pss}
             both = sorted(s for s in set(lf) & set(lp) if np.isfinite(lf[s]) and np.isfinite(lp[s]))
             lf, lp = {s: lf[s] for s in both}, {s: lp[s] for s in both}
             lt = paired_test(lf, lp, ("full latent", "PSS"))
+            first = first or lt
             shown = (
                 f"PSS {np.mean(list(lp.values())):.3f}, full {np.mean(list(lf.values())):.3f}"
                 if both
@@ -419,22 +488,58 @@ class _Builder:
             verdicts.append((k, lt.verdict))
         if down < 2:
             stds.append("last 1: one evaluation, no spread, not tested")
+        note = ""
         if not verdicts:
             verdict = f"too few evaluations ({n_ev}) for a late window of 2"
         elif len({v for _, v in verdicts}) == 1:
             verdict = verdicts[0][1]
         else:
             verdict = f"{verdicts[0][1]} (last {verdicts[1][0]}: {verdicts[1][1]})"
-        self.rep.claims.append(
-            Claim(
-                "PSS varies less late in training (late std)",
-                "lower late std in four of five pairs, fewer regressions in all five",
-                scale,
-                f"late std, {'; '.join(stds)}; binomial noise of one evaluation {noise:.3f}",
-                "; ".join(tests) if tests else "—",
-                verdict,
-            )
+            note = f"last {verdicts[1][0]}: {verdicts[1][1]}"
+        claim = Claim(
+            "PSS varies less late in training (late std)",
+            "lower late std in four of five pairs, fewer regressions in all five",
+            scale,
+            f"late std, {'; '.join(stds)}; binomial noise of one evaluation {noise:.3f}",
+            "; ".join(tests) if tests else "—",
+            verdict,
+            family,
         )
+        if first is not None and first.verdict != "too few seeds":
+            claim.p, claim.p_sign_flip, claim.effect, claim.n = (
+                first.p_paired,
+                first.p_sign_flip,
+                first.diff,
+                first.n,
+            )
+            claim.verdict_note = note
+        self.rep.claims.append(claim)
+
+    def claims_base(self, fam, task, full, pss, scale: str, family: str) -> None:
+        """Each condition against the frozen base it steers: the final-window mean minus the
+        base's success on the first evaluation's episodes, paired by seed (the user's question:
+        did RL make the policy better?)."""
+        for lab, rs in (("PSS", pss), ("full latent", full)):
+            finals = self.finals(rs)
+            base = {r.seed: r.base_rate for r in rs if r.base_rate is not None}
+            both = sorted(set(finals) & set(base))
+            if not both:
+                continue
+            t = paired_test(
+                {s: finals[s] for s in both}, {s: base[s] for s in both}, (lab, "frozen base")
+            )
+            f_mean = float(np.mean([finals[s] for s in both]))
+            b_mean = float(np.mean([base[s] for s in both]))
+            self.rep.claims.append(
+                Claim.tested(
+                    f"{lab} > the frozen base (final-window mean − base)",
+                    "the paper's curves start at the base and rise above it",
+                    scale,
+                    f"{lab} {f_mean:.3f} vs base {b_mean:.3f} over {_seeds_text(both)}",
+                    t,
+                    family,
+                )
+            )
 
     def ablations(self) -> None:
         a, md = self.args, self.rep.md
@@ -468,6 +573,7 @@ class _Builder:
                     f"{title}: {fam} on {task} (D = {d})",
                     key,
                     {lab: list(self.finals(g[lab]).values()) for lab in labels},
+                    _base_mean(rs_all),
                 )
                 md += [
                     f"## {title}: {fam} on {task} ({_setting_title(rs_all)}, D = {d})",
@@ -530,15 +636,16 @@ class _Builder:
             means = ", ".join(
                 f"{lab} {self.interval(g[lab]).text()}" for lab in labels if self.interval(g[lab])
             )
+            family = _family([r for lab in labels for r in g[lab]])
             for t in tests:
                 self.rep.claims.append(
-                    Claim(
+                    Claim.tested(
                         f"basis: {t.a} > {t.b} at k = 8",
                         f"top 0.838, least 0.498, random 0.346 (Diffusion-Square, D = {PAPER_TABLE_III_D})",
                         scale + (f", D = {d}" if d else ""),
                         means,
-                        t.text(),
-                        t.verdict,
+                        t,
+                        family,
                     )
                 )
         else:
@@ -564,16 +671,24 @@ class _Builder:
             means = ", ".join(
                 f"k={lab} {self.interval(g[lab]).text()}" for lab in labels if self.interval(g[lab])
             )
-            self.rep.claims.append(
-                Claim(
-                    "the k sweep peaks at k = 8 (above both neighbours)",
-                    f"k=2 0.519, k=4 0.714, k=8 0.838, k=16 0.129, k=28 0.445 (Diffusion-Square, D = {PAPER_TABLE_III_D})",
-                    scale + (f", D = {d}" if d else ""),
-                    means,
-                    "; ".join(t.text() for t in tests),
-                    v,
-                )
+            claim = Claim(
+                "the k sweep peaks at k = 8 (above both neighbours)",
+                f"k=2 0.519, k=4 0.714, k=8 0.838, k=16 0.129, k=28 0.445 (Diffusion-Square, D = {PAPER_TABLE_III_D})",
+                scale + (f", D = {d}" if d else ""),
+                means,
+                "; ".join(t.text() for t in tests),
+                v,
+                _family([r for lab in labels for r in g[lab]]),
             )
+            if tests and "too few seeds" not in vs:
+                # "above both" is an intersection of two one-sided claims: its p is the larger
+                # of the two (intersection-union test), its effect the smaller difference
+                worst = min(tests, key=lambda t: t.diff)
+                claim.p = max(t.p_paired for t in tests) if worst.diff > 0 else worst.p_paired
+                claim.effect, claim.n = worst.diff, min(t.n for t in tests)
+                flips = [t.p_sign_flip for t in tests]
+                claim.p_sign_flip = max(flips) if None not in flips else None  # type: ignore[type-var]
+            self.rep.claims.append(claim)
 
     def every_run(self) -> None:
         md = self.rep.md
@@ -629,16 +744,40 @@ class _Builder:
         self.rep.md += [""]
 
 
+def _p(x: float | None) -> str:
+    return "—" if x is None or not math.isfinite(x) else f"{x:.3g}"
+
+
 def claims_table(claims: list[Claim]) -> list[str]:
-    """The claims as a markdown table (what ``claims.md`` and the README's table hold)."""
+    """The claims as a markdown table (what ``claims.md`` and the README's table hold), then the
+    families their p-values were adjusted in."""
     rows = [
-        "| the paper's claim | paper (its scale) | scale here | result here | test | verdict |",
-        "|---|---|---|---|---|---|",
+        "| the paper's claim | paper (its scale) | scale here | result here | test | p (paired t) "
+        f"| p (Holm, family) | sign-flip p (n ≤ {SIGN_FLIP_MAX_N}) | verdict | family |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in claims:
+        flip = _p(c.p_sign_flip) + (" (disagrees)" if c.sign_flip_disagrees else "")
         rows.append(
-            f"| {c.claim} | {c.paper} | {c.scale} | {c.result} | {c.test} | **{c.verdict}** |"
+            f"| {c.claim} | {c.paper} | {c.scale} | {c.result} | {c.test} | {_p(c.p)} | "
+            f"{_p(c.p_holm)} | {flip} | **{c.verdict}** | {c.family or '—'} |"
         )
+    families: dict[str, int] = defaultdict(int)
+    for c in claims:
+        if c.p is not None:
+            families[c.family] += 1
+    if families:
+        rows += [
+            "",
+            "Verdicts read the paired-t p Holm-adjusted within its family (the rows one sweep "
+            f"tests; α = {ALPHA}): "
+            + "; ".join(f"{f}: {n} tested row{'s' if n != 1 else ''}" for f, n in families.items())
+            + ". Stable-80 rows keep their sign test, outside the families; a late-std row's second "
+            "window, in brackets, is its unadjusted verdict. The sign-flip p is "
+            f"exact over the 2^n sign patterns; its floor is 2/2^n (0.25 at n = 3, 0.0625 at "
+            f"n = 5), so below n = 6 it cannot reach {ALPHA}: 'disagrees' marks a row where it "
+            "and the adjusted t verdict differ about significance.",
+        ]
     return rows
 
 
@@ -661,6 +800,7 @@ def build_report(args: ReportArgs) -> Path:
     b.spectra()
     b.main_comparison()
     b.ablations()
+    adjust(b.rep.claims)
     b.claims_section()
     b.every_run()
     b.provenance()

@@ -89,9 +89,11 @@ def fig_bars(
     title: str,
     xlabel: str,
     values: dict[str, list[float]] | None = None,
+    base: float | None = None,
 ) -> None:
     """Final-window means per condition with their labelled 95 % intervals and every seed as a
-    dot (the paper's numbers go in a table beside it: another task and D)."""
+    dot (the paper's numbers go in a table beside it: another task and D); ``base``, the frozen
+    base's mean success over the runs' own base evaluations, as a dashed line."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.0, 3.5))
     x = np.arange(len(labels))
@@ -113,6 +115,8 @@ def fig_bars(
                 color=PALETTE[1],
                 label="seeds" if i == 0 else None,
             )
+    if base is not None and np.isfinite(base):
+        ax.axhline(base, color="grey", ls="--", lw=1, label=f"frozen base {base:.2f}")
     ax.set_xticks(x, labels)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("final-window success")

@@ -166,6 +166,8 @@ class PairedTest:
     too few seeds (fewer than 2 pairs)."""
     clipped: bool = False
     """The interval ran past [-1, 1], the range of a difference of two rates, and was cut to it."""
+    p_sign_flip: float | None = None
+    """Exact sign-flip permutation p of the paired differences, for 2 <= n <= SIGN_FLIP_MAX_N."""
 
     def text(self, nd: int = 3) -> str:
         if self.verdict == "too few seeds":
@@ -214,7 +216,51 @@ def paired_test(a: dict[int, float], b: dict[int, float], names: tuple[str, str]
     else:
         pw = float("nan")
     lo, hi, clipped = _cut(lo, hi, -1.0, 1.0)
-    return PairedTest(*names, n, m, lo, hi, p, pw, verdict(lo, hi, n), clipped)
+    flip = sign_flip_p(list(d)) if n <= SIGN_FLIP_MAX_N else None
+    return PairedTest(*names, n, m, lo, hi, p, pw, verdict(lo, hi, n), clipped, flip)
+
+
+SIGN_FLIP_MAX_N = 5
+"""Up to this many pairs the report gives the exact sign-flip permutation p beside the t test:
+a check that leans on no normality, with a floor of ``2 / 2^n`` (0.25 at n = 3, 0.0625 at
+n = 5), so below n = 6 it can never reach 0.05 and a seed more is worth more than a weaker test."""
+
+
+def sign_flip_p(diffs: list[float]) -> float:
+    """Exact two-sided sign-flip permutation p of "the mean of the paired differences is 0":
+    the share of the ``2^n`` sign patterns whose mean is at least as far from 0 as the observed
+    one (the observed pattern among them, so the floor is ``2 / 2^n`` for untied data)."""
+    d = np.asarray(diffs, float)
+    n = len(d)
+    if n == 0:
+        return float("nan")
+    signs = np.array(np.meshgrid(*([[-1.0, 1.0]] * n), indexing="ij")).reshape(n, -1).T
+    means = np.abs(signs @ np.abs(d)) / n
+    observed = abs(float(d.mean()))
+    return float(np.mean(means >= observed - 1e-12))
+
+
+def holm(pvalues: list[float]) -> list[float]:
+    """Holm's step-down adjustment of a family of p-values (NaN ones are left out and stay NaN):
+    the i-th smallest of m becomes ``max_{j <= i} min(1, (m - j + 1) p_(j))``."""
+    p = np.asarray(pvalues, float)
+    out = np.full(p.shape, np.nan)
+    idx = [i for i in range(len(p)) if np.isfinite(p[i])]
+    m = len(idx)
+    running = 0.0
+    for rank, i in enumerate(sorted(idx, key=lambda i: p[i])):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        out[i] = running
+    return out.tolist()
+
+
+def verdict_from_p(p: float, effect: float, n: int, min_n: int = 2) -> str:
+    """The verdict on "a > b" from a (family-adjusted) p-value and the sign of the effect."""
+    if n < min_n or not np.isfinite(p):
+        return "too few seeds"
+    if p < ALPHA:
+        return "confirmed" if effect > 0 else "contradicted"
+    return "not distinguishable"
 
 
 def sign_test(wins: int, losses: int) -> float:
