@@ -6,6 +6,7 @@ fragment the one line must contain)."""
 
 from __future__ import annotations
 
+import json
 import shutil
 import socket
 from pathlib import Path
@@ -261,6 +262,165 @@ TINY = [
     "--replay-capacity", "2000", "--no-progress", "--device", "cpu",
 ]  # fmt: skip
 
+
+def _snapshot(root: Path) -> dict[str, str]:
+    import hashlib
+
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "/"
+        for p in sorted(root.rglob("*"))
+    }
+
+
+def _fetch_hash() -> str:
+    from pss.generators import load_generator
+    from pss.generators.zoo import builtin_checkpoint
+
+    return load_generator(builtin_checkpoint("fetch-pick-place", "diffusion")).metadata[
+        "checkpoint_hash"
+    ]
+
+
+def _basis_file(path: Path, poison: str | None = None) -> Path:
+    """A well-formed basis.npz for the built-in Fetch base (D = 16), or one whose ``poison``
+    array holds a NaN (which passes an orthonormality test: a NaN comparison is False)."""
+    from pss.steering.basis import make_basis
+    from pss.steering.probe import ResponseSpectrum
+
+    rng = np.random.default_rng(0)
+    q, _ = np.linalg.qr(rng.standard_normal((16, 16)))
+    lam = np.sort(rng.random(16))[::-1]
+    spec = ResponseSpectrum(lam, q, (q * lam) @ q.T, 8, 0.05, _fetch_hash())
+    make_basis(spec, 8).save(path)
+    if poison:
+        with np.load(path) as f:
+            arrays = {k: f[k] for k in f.files}
+        arrays[poison] = arrays[poison].astype(np.float64)
+        arrays[poison].flat[0] = np.nan
+        np.savez(path, **arrays)
+    return path
+
+
+def forged_npz_size(tmp):
+    """A 256-byte basis file whose header declares 1e11 floats (745 GiB)."""
+    import io
+    import zipfile
+
+    from numpy.lib import format as npy
+
+    buf = io.BytesIO()
+    npy.write_array_header_1_0(buf, {"descr": "<f8", "fortran_order": False, "shape": (10**11,)})
+    buf.write(b"\0" * 16)
+    with zipfile.ZipFile(tmp / "forged.npz", "w") as z:
+        z.writestr("V.npy", buf.getvalue())
+    return [
+        "train",
+        "diffusion-fetch-pick-place-pss",
+        *TINY,
+        "--basis-file",
+        str(tmp / "forged.npz"),
+        "--run-dir",
+        str(tmp / "new"),
+    ]
+
+
+def nan_basis_file(tmp):
+    bad = _basis_file(tmp / "nan.npz", poison="V")
+    return [
+        "train",
+        "diffusion-fetch-pick-place-pss",
+        *TINY,
+        "--basis-file",
+        str(bad),
+        "--run-dir",
+        str(tmp / "new"),
+    ]
+
+
+def nan_spectrum_file(tmp):
+    bad = _basis_file(tmp / "nan.npz", poison="eigenvalues")
+    return [
+        "train",
+        "diffusion-fetch-pick-place-pss",
+        *TINY,
+        "--basis-file",
+        str(bad),
+        "--run-dir",
+        str(tmp / "new"),
+    ]
+
+
+def nan_basis_in_run(tmp):
+    run = _run_folder(tmp)
+    _basis_file(run / "basis.npz", poison="V")
+    return [
+        "train",
+        "diffusion-fetch-pick-place-pss",
+        *TINY,
+        "--total-env-steps",
+        "400",
+        "--run-dir",
+        str(run),
+    ]
+
+
+def k_above_d_new_folder(tmp):
+    return [
+        "train",
+        "diffusion-fetch-pick-place-pss",
+        *TINY,
+        "--k",
+        "99",
+        "--run-dir",
+        str(tmp / "new"),
+    ]
+
+
+def k_above_d_estimate(tmp):
+    return [
+        "train",
+        "diffusion-fetch-pick-place-pss",
+        "--k",
+        "99",
+        "--estimate-only",
+        "--run-dir",
+        str(tmp / "new"),
+    ]
+
+
+def _demos(tmp, damage) -> list[str]:
+    out = tmp / "demos"
+    argv = [
+        "demos",
+        "--task",
+        "fetch-pick-place",
+        "--episodes",
+        "2",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    if "demos" not in SHARED:  # one real collection, copied by every demos row
+        pristine = tmp / "pristine"
+        assert main([*argv[:-2], str(pristine), "--no-progress"]) == 0
+        SHARED["demos"] = pristine
+    shutil.copytree(SHARED["demos"], out, dirs_exist_ok=True)
+    damage(out / ".parts")
+    return argv
+
+
+def demos_line_not_an_object(tmp):
+    def damage(parts):
+        lines = (parts / "attempts.jsonl").read_text().splitlines()
+        (parts / "attempts.jsonl").write_text("\n".join(["[1, 2]", *lines]) + "\n")
+
+    return _demos(tmp, damage)
+
+
+def demos_collection_truncated(tmp):
+    return _demos(tmp, lambda parts: _truncate(parts / "collection.json", 20))
+
+
 CASES = [
     ("replay.npz with object arrays", replay_object, "replay file"),
     ("truncated replay.npz", replay_truncated, "replay file"),
@@ -289,6 +449,22 @@ CASES = [
     ("an unknown command", unknown_command, "unknown command 'tarin'"),
     ("a flag value of the wrong type", bad_flag_value, "Error parsing --k"),
     ("a misspelled flag", misspelled_flag, "perhaps you meant --k"),
+    ("an npz declaring more than it holds", forged_npz_size, "declares shape (100000000000,)"),
+    ("a basis file with NaN vectors", nan_basis_file, "NaN or infinite values in ['V']"),
+    (
+        "a basis file with a NaN spectrum",
+        nan_spectrum_file,
+        "NaN or infinite values in ['eigenvalues']",
+    ),
+    ("a NaN basis copied into a run folder", nan_basis_in_run, "NaN or infinite"),
+    ("--k above D for a new folder", k_above_d_new_folder, "field 'k' must be <="),
+    ("--k above D with --estimate-only", k_above_d_estimate, "field 'k' must be <="),
+    (
+        "a demos log line that is not an object",
+        demos_line_not_an_object,
+        "line 1 is not an attempt record",
+    ),
+    ("a truncated demos collection.json", demos_collection_truncated, "collection record"),
 ]
 
 
@@ -312,10 +488,12 @@ def small_run(tmp_path_factory):
 @pytest.mark.parametrize("case,make,fragment", CASES, ids=[c[0] for c in CASES])
 def test_bad_input_is_one_line_and_exit_2(case, make, fragment, tmp_path, capsys):
     argv = make(tmp_path)
+    before = _snapshot(tmp_path)
     capsys.readouterr()
     rc = main(argv)
     out, err = capsys.readouterr()
     assert rc == 2, (case, err)
+    assert _snapshot(tmp_path) == before, case  # a refused command changes nothing on disk
     lines = [x for x in err.splitlines() if x.strip()]
     assert len(lines) == 1 and lines[0].startswith("pss: error: "), (case, err)
     assert fragment in lines[0], (case, lines[0])
@@ -341,3 +519,56 @@ def test_no_committed_evals_csv_repeats_a_step():
         if len(steps) != len(set(steps)):
             bad.append(str(f.relative_to(root)))
     assert not bad, bad
+
+
+@pytest.mark.parametrize("damage", ["a cut last line", "a damaged part"])
+def test_a_demos_collection_cut_by_a_kill_resumes_and_redoes_only_what_was_lost(
+    damage, tmp_path, capsys
+):
+    argv = _demos(tmp_path, lambda parts: None)
+    parts = tmp_path / "demos" / ".parts"
+    log = parts / "attempts.jsonl"
+    recs = [json.loads(x) for x in log.read_text().splitlines()]
+    ok = [r for r in recs if r["success"]]
+    if damage == "a cut last line":
+        text = log.read_text()
+        log.write_text(text[: len(text) - 7])  # the kill landed mid-line
+        lost = recs[-1]["attempt"]
+    else:
+        lost = ok[0]["attempt"]
+        _truncate(parts / f"attempt_{lost:06d}.npz")
+    capsys.readouterr()
+    assert main(argv) == 0, capsys.readouterr().err
+    again = [json.loads(x) for x in log.read_text().splitlines()]  # every line whole again
+    assert len({r["attempt"] for r in again}) == len(again)
+    done = json.loads((tmp_path / "demos" / "demos.json").read_text())
+    assert done["demonstrations"] == 2
+    for r in again:
+        if r["success"]:  # every logged success has a readable part
+            with np.load(parts / f"attempt_{r['attempt']:06d}.npz") as f:
+                assert len(f["actions"]) == r["length"]
+    if damage == "a damaged part":
+        assert lost not in {r["attempt"] for r in again}  # dropped, then collected anew
+
+
+def test_sigterm_stops_a_standalone_train_with_one_line_and_no_worker_traceback(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    run = tmp_path / "run"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "pss.cli", "train", "diffusion-fetch-pick-place-pss", *TINY,
+         "--total-env-steps", "20000", "--run-dir", str(run)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.time() + 120
+    while not (run / "evals.csv").exists() and time.time() < deadline and p.poll() is None:
+        time.sleep(0.2)
+    time.sleep(1.0)  # mid-training, its env workers busy
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=90)
+    assert p.returncode == 143, err
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert lines == ["pss: stopped by SIGTERM; rerun the same command to resume"], err

@@ -138,6 +138,11 @@ def _one_line(text: str) -> str:
     if not body:
         return "invalid arguments"
     msg = body[0]
+    if msg.startswith("Missing from") or msg.startswith("Required"):
+        # name what is missing: the option rows (``--out PATH``), their help lines left out
+        missing = [r for r in body[1:] if r.startswith("-") or r.isupper()]
+        if missing:
+            msg = f"missing required option(s): {', '.join(missing)}"
     if "Perhaps you meant:" in body:
         i = body.index("Perhaps you meant:")
         if i + 1 < len(body):
@@ -178,8 +183,24 @@ def main(argv: list[str] | None = None) -> int:
             if e.code in (0, None):
                 return 0
             return _error(f"{_one_line(err.getvalue())}; see `pss {' '.join(argv[:1])} --help`")
+        from pss.utils.fields import check_ranges
+
+        check_ranges(cfg)  # every numeric option against the range its --help states
+        if name != "sweep":  # the sweep installs its own stop (it forwards it to its runs)
+            import signal
+
+            from pss.utils import stopping
+
+            # SIGTERM (a `kill`, a scheduler's stop) leaves by Ctrl-C's path: workers closed,
+            # lock released, one line, instead of a silent 143 and a traceback per env worker
+            stopping.install((signal.SIGTERM,))
         rc = _load(cmd.handler)(cfg)
     except KeyboardInterrupt:
+        from pss.utils import stopping
+
+        if stopping.requested() and stopping.signal_name() == "SIGTERM":
+            print("pss: stopped by SIGTERM; rerun the same command to resume", file=sys.stderr)
+            return 143
         print("pss: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130
     except Exception as e:  # noqa: BLE001 - PSS errors are one line; others are bugs: re-raise

@@ -256,3 +256,59 @@ def test_a_large_request_is_refused_and_cannot_starve_a_small_one(base):
         small.close()
     finally:
         srv.stop()
+
+
+def test_empty_wrong_width_and_non_finite_states_get_an_error_frame_not_an_internal_one(server):
+    ws, _ = _raw(f"ws://127.0.0.1:{server.port}")
+    for state in (
+        np.zeros(0, np.float32),
+        np.zeros((0, 28), np.float32),
+        np.zeros(27, np.float32),
+        np.full(28, np.nan, np.float32),
+    ):
+        ws.send(pack({"state": state}))
+        reply = ws.recv(timeout=5)
+        assert isinstance(reply, str) and reply.startswith("pss serve: "), reply
+        assert "internal error" not in reply and "'state' must be finite numbers" in reply, reply
+    ws.close()
+
+
+def test_the_error_for_a_map_without_state_names_a_bounded_number_of_keys(server):
+    from pss.robot.server import ECHO_CHARS, ECHO_KEYS
+
+    ws, _ = _raw(f"ws://127.0.0.1:{server.port}")
+    huge = {("k" * 1000) + str(i): i for i in range(5_000)}  # 5 MB of key text if echoed
+    ws.send(pack(huge))
+    reply = ws.recv(timeout=10)
+    assert reply.startswith("pss serve: ") and "no 'state'" in reply
+    assert len(reply) < 300 + ECHO_KEYS * (ECHO_CHARS + 4)  # a line, not the request back
+    assert f"and {5_000 - ECHO_KEYS} more" in reply
+    ws.close()
+
+
+def test_connections_past_the_cap_are_refused_with_one_line_and_the_others_kept(base):
+    from pss.robot.server import PolicyServer
+
+    srv = PolicyServer(base, "127.0.0.1", 0, max_connections=2).start()
+    try:
+        url = f"ws://127.0.0.1:{srv.port}"
+        a, _ = _raw(url)
+        b, _ = _raw(url)
+        from websockets.sync.client import connect
+
+        c = connect(url, ping_interval=None, compression=None, proxy=None)
+        first = c.recv(timeout=5)
+        assert isinstance(first, str) and "refused" in first and "--max-connections" in first
+        c.close()
+        a.send(pack({"state": np.zeros(28, np.float32)}))  # the admitted ones are still served
+        assert unpack(a.recv(timeout=5))["actions"].shape == (4, 4)
+        a.close()
+        deadline = time.time() + 5
+        while srv.connections > 1 and time.time() < deadline:
+            time.sleep(0.05)
+        d, meta = _raw(url)  # a slot freed: a new client is admitted again
+        assert meta["protocol"] == "openpi"
+        d.close()
+        b.close()
+    finally:
+        srv.stop()

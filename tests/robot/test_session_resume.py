@@ -232,3 +232,19 @@ def test_a_learning_field_still_refuses_to_resume(tmp_path, capsys):
     assert main(cli + ["--episodes", "2", "--max-waypoints", "12"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "robot.max_waypoints" in err
+
+
+def test_rerunning_a_finished_session_changes_nothing_and_its_log_still_ends_in_done(
+    tiny_fetch_session, tmp_path
+):
+    run = tmp_path / "s"
+    first = tiny_fetch_session(run)
+    first.run()
+    first.lock.release()
+    log = (run / "session.jsonl").read_bytes()
+    assert json.loads(log.splitlines()[-1])["phase"] == "DONE"
+    again = tiny_fetch_session(run)
+    out = again.run()
+    again.lock.release()
+    assert out["episodes"] == 2
+    assert (run / "session.jsonl").read_bytes() == log  # no RESUME line, the DONE kept

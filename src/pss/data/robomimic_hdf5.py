@@ -26,6 +26,8 @@ import tyro
 from pss.data.normalization import Normalization
 from pss.data.npz import DatasetError, Trajectories, save_npz, split_trajectories
 from pss.tasks import task_spec
+from pss.utils.fields import ranged
+from pss.utils.paths import check_output_dir
 
 OBS_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
 
@@ -40,12 +42,12 @@ class ConvertConfig:
     """Task it belongs to (lift, can, square or the robomimic-* names)."""
     out: Path
     """Output folder for train.npz, val.npz (when split) and normalization.npz."""
-    val_split: float = 0.0
+    val_split: ranged(float, ge=0, lt=1) = 0.0
     """Fraction of demos held out as val.npz (DPPO's pipeline: 0, every demo trains)."""
     use_mask: bool = False
     """Hold out the file's mask/valid demos as val.npz (off by default: DPPO, and the paper,
     train on all 300 MH demos; the mask would move about 30 of them out of training)."""
-    max_episodes: int = 0
+    max_episodes: ranged(int, ge=0) = 0
     """Keep only the first N demos (0 = all)."""
     seed: int = 0
 
@@ -64,6 +66,7 @@ def convert_robomimic(cfg: ConvertConfig) -> dict:
     except ImportError as e:  # pragma: no cover
         raise DatasetError("h5py is required to read robomimic files") from e
     spec = task_spec(cfg.task)
+    check_output_dir(cfg.out, "out")  # before the file is read: a bad folder costs no work
     path = Path(cfg.file)
     if not path.is_file():
         raise DatasetError(f"robomimic file '{path}' does not exist")
@@ -168,8 +171,6 @@ def convert_robomimic(cfg: ConvertConfig) -> dict:
     else:
         tr, va = np.arange(len(eps)), np.zeros(0, np.int64)
     out = Path(cfg.out)
-    if out.exists() and not out.is_dir():
-        raise DatasetError(f"field 'out': '{out}' is a file; expected a folder")
     out.mkdir(parents=True, exist_ok=True)
     save_npz(out / "train.npz", normed.select(tr))
     files = ["train.npz", "normalization.npz"]

@@ -91,8 +91,13 @@ def workers_closed(venvs: Callable[[], Iterable[gym.vector.VectorEnv]]) -> Itera
         yield
         failed = False
     finally:
-        for v in venvs():
-            v.close(terminate=failed)
+        import warnings
+
+        with warnings.catch_warnings():
+            # ending workers mid-step is what this does on purpose: gymnasium's note on it is noise
+            warnings.filterwarnings("ignore", message=".*while waiting for a pending call")
+            for v in venvs():
+                v.close(terminate=failed)
 
 
 def episode_ends(terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ from pss.experiments.runner import train
 from pss.learning.build import load_base
 from pss.learning.presets import fetch_preset
 from pss.utils.common import derive_seed, resolve_device, write_json
+from pss.utils.fields import ranged
 from pss.utils.figures import plot_curves
 
 
@@ -31,11 +32,11 @@ class DemoConfig:
     family: Literal["diffusion", "flow"] = "diffusion"
     """Which built-in base to steer."""
     mode: Literal["pss", "full"] = "pss"
-    budget: int | None = None
+    budget: ranged(int | None, ge=1) = None
     """Env steps of SAC (default: the preset's)."""
-    k: int | None = None
+    k: ranged(int | None, ge=1) = None
     """Controlled directions (default: the preset's 8)."""
-    eval_episodes: int = 200
+    eval_episodes: ranged(int, ge=1) = 200
     """Episodes of the before and after evaluations (same seeds)."""
     seed: int = 0
     run_dir: Path = Path("runs/demo")

@@ -21,6 +21,7 @@ from pss.envs.vector import episode_ends, info_field, make_vector_env, workers_c
 from pss.errors import PSSError
 from pss.utils import stopping
 from pss.utils.common import progress_bar
+from pss.utils.fields import ranged
 from pss.utils.stats import wilson_interval
 
 ChunkPolicy = Callable[[np.ndarray], np.ndarray]
@@ -237,8 +238,8 @@ class EvalArgs:
     """Task to evaluate on (default: the task recorded in the checkpoint or run)."""
     family: str = "diffusion"
     """Built-in base family when --checkpoint is omitted (diffusion or flow)."""
-    episodes: int = 200
-    n_envs: int = 4
+    episodes: ranged(int, ge=1) = 200
+    n_envs: ranged(int, ge=1) = 4
     """Parallel environment workers."""
     seed: int = 0
     best: bool = False

@@ -8,6 +8,8 @@ from pathlib import Path
 
 from pss.errors import PSSError
 from pss.steering.basis import BasisKind
+from pss.utils.fields import ranged
+from pss.utils.paths import check_output_dir
 
 
 @dataclass
@@ -22,17 +24,17 @@ class ProbeConfig:
     """Task whose rollouts provide the probe states (default: the checkpoint's)."""
     family: str = "diffusion"
     """Built-in base family when --checkpoint is omitted."""
-    n: int = 64
+    n: ranged(int, ge=1) = 64
     """Probe states N."""
-    delta: float = 0.05
+    delta: ranged(float, gt=0) = 0.05
     """Finite-difference step."""
-    k: int = 8
+    k: ranged(int, ge=1) = 8
     """Controlled directions marked on the plot and kept in basis.npz."""
     basis: BasisKind = "top"
     """Basis kind saved in basis.npz: top, random or least."""
     seed: int = 0
-    n_envs: int = 4
-    max_batch: int = 8192
+    n_envs: ranged(int, ge=1) = 4
+    max_batch: ranged(int, ge=1) = 8192
     """Largest decode batch (bounds memory); N (D + 1) rows are split into such chunks. On a
     GPU the probe raises it to what the device's free memory holds."""
     device: str = "cpu"
@@ -57,8 +59,7 @@ def run_probe_command(cfg: ProbeConfig) -> dict:
     ):
         if not ok:
             raise PSSError(f"field '{name}' must be {expected}, got {getattr(cfg, name)!r}")
-    if Path(cfg.out).exists() and not Path(cfg.out).is_dir():
-        raise PSSError(f"field 'out': '{cfg.out}' is a file; expected a folder (new or existing)")
+    check_output_dir(cfg.out, "out")
     gen, _, task = load_frozen_base(
         cfg.task, cfg.checkpoint, cfg.family, None, resolve_device(cfg.device)
     )

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from pss.envs.vector import episode_ends, final_observations, make_vector_env, workers_closed
+from pss.errors import PSSError
 from pss.experiments.base_eval import SharedBaseEval, base_eval_key
 from pss.experiments.evaluate import EvalResult, evaluate, generator_policy
 from pss.learning.build import load_base, make_learner, prepare_basis
@@ -39,7 +40,13 @@ from pss.learning.rewards import (
     survival_margin,
     survival_warning,
 )
-from pss.learning.run_folder import EvalLog, RunLock, check_resume, config_record
+from pss.learning.run_folder import (
+    EvalLog,
+    FolderChanges,
+    RunLock,
+    check_resume,
+    config_record,
+)
 from pss.steering.latent_env import LatentVectorEnv
 from pss.utils import stopping
 from pss.utils.checkpoint import atomic_torch_save
@@ -51,6 +58,7 @@ from pss.utils.common import (
     write_json,
 )
 from pss.utils.figures import plot_curves
+from pss.utils.paths import check_output_dir
 
 
 def eval_seeds(cfg: TrainConfig, index: int) -> tuple[int, int]:
@@ -81,27 +89,39 @@ def train(
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     out = cfg.resolved_dir()
+    if not cfg.estimate_only:
+        check_output_dir(out, "run_dir")
     gen, ck = load_base(cfg, device)
+    if (
+        cfg.mode == "pss" and cfg.k > gen.noise_dim
+    ):  # an estimate of an impossible run is refused too
+        raise PSSError(
+            f"field 'k' must be <= the base's noise dimension D={gen.noise_dim}, got {cfg.k}"
+        )
     if cfg.estimate_only:
         print_estimate(estimate_cost(cfg, gen, device), cfg, device)
         return out
     hook = on_write or (lambda name: None)
-    out.mkdir(parents=True, exist_ok=True)
-    lock = RunLock(out)  # a second writer (an orphan, a parallel rerun) is refused here
-    try:
-        record = config_record(cfg, ck, gen)
-        if (out / "config.json").exists() and (out / "checkpoints" / "latest.pt").exists():
-            check_resume(read_json(out / "config.json", "run configuration"), record)
-        write_json(out / "config.json", record)  # validated: only now does the folder change
-        basis = prepare_basis(cfg, gen, out)
-        norm = gen.normalization.digest() if gen.normalization is not None else ""
-        shared = SharedBaseEval(base_eval_cache, base_eval_key(cfg, record, norm, str(device)))
-        return _train(cfg, gen, basis, out, device, hook, on_write, shared)
-    finally:
-        lock.release()
+    changes = FolderChanges(out)  # a refusal before the first step leaves the folder as it was
+    with changes:
+        out.mkdir(parents=True, exist_ok=True)
+        lock = RunLock(out)  # a second writer (an orphan, a parallel rerun) is refused here
+        try:
+            record = config_record(cfg, ck, gen)
+            if (out / "config.json").exists() and (out / "checkpoints" / "latest.pt").exists():
+                check_resume(read_json(out / "config.json", "run configuration"), record)
+            write_json(out / "config.json", record)
+            basis = prepare_basis(cfg, gen, out)
+            norm = gen.normalization.digest() if gen.normalization is not None else ""
+            shared = SharedBaseEval(base_eval_cache, base_eval_key(cfg, record, norm, str(device)))
+            return _train(cfg, gen, basis, out, device, hook, on_write, shared, changes.commit)
+        finally:
+            lock.release()
 
 
-def _train(cfg, gen, basis, out: Path, device, hook, on_write, shared: SharedBaseEval) -> Path:
+def _train(
+    cfg, gen, basis, out: Path, device, hook, on_write, shared: SharedBaseEval, started=None
+) -> Path:
     H = gen.horizon
     evals = EvalLog(out / "evals.csv")
     learner = make_learner(cfg, gen, basis, out, device, loop="sim", on_write=on_write)
@@ -126,6 +146,8 @@ def _train(cfg, gen, basis, out: Path, device, hook, on_write, shared: SharedBas
     venv = make_vector_env(
         cfg.task, cfg.n_envs, gen.normalization, chunk_horizon=H, end_on_success=cfg.end_on_success
     )
+    if started is not None:
+        started()  # resumed and the workers are up: from here a failure is not a refusal
     lenv = LatentVectorEnv(venv, learner.latent)
     eval_envs: list = []
 

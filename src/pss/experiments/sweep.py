@@ -44,6 +44,8 @@ from pss.errors import MissingExtraError, PSSError
 from pss.experiments.sweeps import Sweep, sweep
 from pss.utils import stopping
 from pss.utils.common import progress_bar, read_json, write_json
+from pss.utils.fields import ranged
+from pss.utils.paths import check_output_dir
 
 SUMMARY_FILES = (
     "config.json",
@@ -67,13 +69,13 @@ class SweepArgs:
     """Sweep name: paper-main, paper-basis, paper-k, fetch-main, fetch-basis, fetch-k, fetch-timelimit, can-main, can-cpu, can-flow-cpu, fetch-smoke."""
     seeds: tuple[int, ...] | None = None
     """Seeds to run (default: the sweep's own, e.g. 0-9 for fetch-main, 0-4 for fetch-k)."""
-    workers: int | None = None
+    workers: ranged(int | None, ge=1) = None
     """Runs at once in the local pool (default: one per CPU core)."""
     ray_address: str | None = None
     """Address of an existing Ray cluster (host:port, or 'auto'); one Ray task per run."""
-    cpus_per_run: float = 2.0
+    cpus_per_run: ranged(float, gt=0) = 2.0
     """Ray: CPUs each run asks for (its learner thread and env workers)."""
-    gpus_per_run: float = 0.0
+    gpus_per_run: ranged(float, ge=0) = 0.0
     """Ray: GPUs each run asks for (set with --device cuda runs)."""
     out: Path | None = None
     """Sweep folder (default runs/sweeps/<name>)."""
@@ -410,7 +412,9 @@ def run_sweep(args: SweepArgs) -> dict[str, dict]:
     seeds = tuple(args.seeds) if args.seeds else sw.seeds
     if args.workers is not None and args.workers < 1:
         raise PSSError(f"field 'workers' must be >= 1, got {args.workers}")
-    out = Path(args.out) if args.out is not None else Path("runs") / "sweeps" / sw.name
+    out = check_output_dir(
+        Path(args.out) if args.out is not None else Path("runs") / "sweeps" / sw.name, "out"
+    )
     out.mkdir(parents=True, exist_ok=True)
     lock = _lock(out)
     defn = prepare_folder(sw, seeds, out)

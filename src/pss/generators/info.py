@@ -7,6 +7,8 @@ from pathlib import Path
 
 import tyro
 
+from pss.utils.fields import ranged
+
 
 @dataclass
 class InfoArgs:
@@ -16,7 +18,7 @@ class InfoArgs:
     """Path of the checkpoint (.pt)."""
     json: bool = False
     """Print JSON instead of a table."""
-    denoising_steps: int | None = None
+    denoising_steps: ranged(int | None, ge=1) = None
     """DPPO checkpoints only: DDPM steps T (default 20, or 100 with Square's observation encoder)."""
     normalization: Path | None = None
     """DPPO checkpoints only: normalization.npz (default: the file next to the checkpoint)."""

@@ -51,6 +51,8 @@ from pss.utils.common import (
     resolve_device,
     write_json,
 )
+from pss.utils.fields import ranged
+from pss.utils.paths import check_output_dir
 
 # Fields that may change between a run and its resumption without invalidating it.
 _RESUMABLE_CHANGES = {"epochs", "progress", "device", "val_every", "save_every", "snapshot_every"}
@@ -68,33 +70,33 @@ class PretrainConfig:
     """Generator family: diffusion (DDPM epsilon + DDIM) or flow (linear path + Euler)."""
     arch: str = "lift"
     """Backbone: lift / can (td 16, 512x3), square (td 32, 1024x3, cond [512, 64]), small (256x3)."""
-    horizon: int = 4
+    horizon: ranged(int, ge=1) = 4
     """Action-chunk length H."""
-    denoising_steps: int | None = None
+    denoising_steps: ranged(int | None, ge=1) = None
     """DDPM steps T (default: the architecture's, 20 or 100)."""
-    ddim_steps: int = 8
+    ddim_steps: ranged(int, ge=1) = 8
     """Diffusion sampler steps (NFE)."""
-    flow_steps: int = 8
+    flow_steps: ranged(int, ge=1) = 8
     """Flow Euler steps (NFE)."""
-    epochs: int = 3000
+    epochs: ranged(int, ge=1) = 3000
     """Passes over all training windows."""
-    batch_size: int = 256
-    lr: float = 1e-4
-    weight_decay: float = 1e-6
-    warmup_steps: int = 100
+    batch_size: ranged(int, ge=1) = 256
+    lr: ranged(float, gt=0) = 1e-4
+    weight_decay: ranged(float, ge=0) = 1e-6
+    warmup_steps: ranged(int, ge=0) = 100
     """Linear learning-rate warm-up, in optimizer steps; cosine decay afterwards."""
-    min_lr: float = 1e-5
+    min_lr: ranged(float, ge=0) = 1e-5
     """Learning rate at the end of the cosine decay."""
-    ema_decay: float = 0.995
-    val_split: float = 0.1
+    ema_decay: ranged(float, ge=0, lt=1) = 0.995
+    val_split: ranged(float, ge=0, lt=1) = 0.1
     """Fraction of trajectories held out when the folder has no val.npz."""
-    val_every: int = 50
+    val_every: ranged(int, ge=1) = 50
     """Epochs between open-loop validations (and the final epoch)."""
-    val_windows: int = 2048
+    val_windows: ranged(int, ge=1) = 2048
     """Validation windows decoded per validation (evenly spaced, fixed noise)."""
-    save_every: int = 25
+    save_every: ranged(int, ge=1) = 25
     """Epochs between resumable state saves."""
-    snapshot_every: int = 500
+    snapshot_every: ranged(int, ge=1) = 500
     """Epochs between kept snapshots in checkpoints/ (0 = none)."""
     seed: int = 0
     device: str = "auto"
@@ -140,6 +142,7 @@ def _validate(cfg: PretrainConfig) -> None:
     for name, ok, expected in checks:
         if not ok:
             raise PSSError(f"field '{name}' must be {expected}, got {getattr(cfg, name)!r}")
+    check_output_dir(cfg.out, "out")
 
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:

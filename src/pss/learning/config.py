@@ -16,7 +16,7 @@ from pss.errors import PSSError
 from pss.rl.sac import SACConfig
 from pss.steering.basis import BasisKind
 from pss.tasks import task_spec
-from pss.utils.fields import operational
+from pss.utils.fields import operational, ranged
 
 
 @dataclass
@@ -33,23 +33,23 @@ class TrainConfig:
     """DPPO checkpoints: normalization.npz (default: next to the checkpoint)."""
     mode: Literal["pss", "full"] = "pss"
     """pss: SAC acts on z in R^k, complement resampled; full: SAC acts on w in R^D (DSRL)."""
-    k: int = 8
+    k: ranged(int, ge=1) = 8
     """Controlled directions (PSS)."""
     basis: BasisKind = "top"
     """top (leading response eigenvectors), random (Haar) or least."""
     basis_seed: int = 0
     basis_file: Path | None = None
     """Use this basis.npz instead of probing (must belong to the same checkpoint)."""
-    probe_n: int = 64
-    probe_delta: float = 0.05
-    bound: float = 1.5
+    probe_n: ranged(int, ge=1) = 64
+    probe_delta: ranged(float, gt=0) = 0.05
+    bound: ranged(float, gt=0) = 1.5
     """Latent action bound b: actions in [-b, b] (DSRL 1.5; the paper's Flow-Square PSS uses 1)."""
-    n_envs: int = 4
-    total_env_steps: int = 2_000_000
-    eval_every: int = 48_000
+    n_envs: ranged(int, ge=1) = 4
+    total_env_steps: ranged(int, ge=1) = 2_000_000
+    eval_every: ranged(int, ge=1) = 48_000
     """Env steps between evaluations (48k Lift/Can, 64k Square); a checkpoint follows each."""
-    eval_episodes: int = 200
-    eval_n_envs: int = operational(4)
+    eval_episodes: ranged(int, ge=1) = 200
+    eval_n_envs: ranged(int, ge=1) = operational(4)
     eval_at_start: bool = True
     eval_policy: Literal["stochastic", "mean", "both"] = "stochastic"
     """stochastic: evaluations score samples of the actor (the paper's protocol); mean: the
@@ -59,18 +59,18 @@ class TrainConfig:
     eval_base: bool = False
     """Also evaluate the frozen base (prior noise) on the first evaluation's episode seeds and log
     it as eval/base_success_rate: the reference the curve should beat."""
-    warmup_steps: int = 1500
+    warmup_steps: ranged(int, ge=0) = 1500
     """Vector steps acting with prior noise (clipped to the bound) before SAC acts and learns."""
-    updates_per_vector_step: float = 30.0
+    updates_per_vector_step: ranged(float, ge=0) = 30.0
     """SAC gradient steps per *vector* step of n_envs transitions: DSRL's `utd`, which the paper
     reports as "updates per transition" (30 Lift, 20 otherwise; with 4 envs that is 7.5 / 5
     gradient steps per collected transition). Ignored when --updates-per-transition is set."""
-    updates_per_transition: float | None = None
+    updates_per_transition: ranged(float | None, ge=0) = None
     """The paper's wording read literally: this many gradient steps per collected transition,
     i.e. x n_envs per vector step (4x DSRL's updates and learner time). Unset by default."""
     reward_offset: float = -1.0
     """Added to the reward of every executed low-level step (DSRL's success - 1)."""
-    reward_scale: float = 1.0
+    reward_scale: ranged(float, gt=0) = 1.0
     end_on_success: bool = False
     """End a training episode at its first success. False (DSRL/DPPO): episodes run to the time
     limit and the reward stays at 1 + reward_offset while success holds. Evaluation always ends
@@ -79,15 +79,15 @@ class TrainConfig:
     """Store a training episode's time limit as a terminal (no bootstrap), as DSRL's chunk
     wrapper and SB3 do. Default: bootstrap through it (a time limit is not a termination)."""
     sac: SACConfig = field(default_factory=SACConfig)
-    replay_capacity: int = 1_000_000
+    replay_capacity: ranged(int, ge=1) = 1_000_000
     seed: int = 0
     device: str = operational("auto")
-    threads: int = operational(1)
+    threads: ranged(int, ge=0) = operational(1)
     """torch CPU threads of the learner (1 is fastest on 2 cores next to the env workers)."""
     run_dir: Path | None = operational(None)
     """Run folder (default runs/<name>-s<seed>)."""
     name: str = "diffusion-lift-pss"
-    log_every: int = operational(2000)
+    log_every: ranged(int, ge=1) = operational(2000)
     """Env steps between train/* log lines."""
     progress: bool = operational(True)
     estimate_only: bool = operational(False)

@@ -74,6 +74,53 @@ class RunLock:
         self.release()
 
 
+class FolderChanges:
+    """Undo what a refused command wrote to a run folder (docs/run-folder.md: a refused command
+    changes nothing on disk).
+
+    Taken before the first write: which entries the folder held and the bytes of its
+    ``config.json``. If a :class:`~pss.errors.PSSError` ends the command before :meth:`commit`
+    (a damaged checkpoint, replay or basis found on resume, a bad ``--k`` or basis for a new
+    folder), every entry the command added is removed, ``config.json`` gets its old bytes back,
+    and a folder the command created is removed whole.
+    """
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+        self.existed = self.folder.exists()
+        self.entries = {p.name for p in self.folder.iterdir()} if self.existed else set()
+        cfg = self.folder / "config.json"
+        self.config = cfg.read_bytes() if cfg.is_file() else None
+        self.committed = False
+
+    def commit(self) -> None:
+        """The command has started its work: from here on nothing is undone."""
+        self.committed = True
+
+    def undo(self) -> None:
+        import shutil
+
+        if not self.existed:
+            shutil.rmtree(self.folder, ignore_errors=True)
+            return
+        for p in self.folder.iterdir():
+            if p.name not in self.entries:
+                if p.is_dir() and not p.is_symlink():
+                    shutil.rmtree(p, ignore_errors=True)
+                else:
+                    p.unlink(missing_ok=True)
+        cfg = self.folder / "config.json"
+        if self.config is not None and cfg.exists() and cfg.read_bytes() != self.config:
+            cfg.write_bytes(self.config)
+
+    def __enter__(self) -> FolderChanges:
+        return self
+
+    def __exit__(self, exc_type: type | None, exc: BaseException | None, tb: object) -> None:
+        if exc_type is not None and issubclass(exc_type, PSSError) and not self.committed:
+            self.undo()
+
+
 # ---------------------------------------------------------------------------------- config
 def train_record(cfg: TrainConfig) -> dict[str, Any]:
     """``cfg`` in the JSON form ``config.json`` keeps (paths as strings)."""

@@ -28,6 +28,7 @@ from pss.errors import PSSError
 from pss.rl.networks import EnsembleCritic, SquashedGaussianActor
 from pss.rl.replay import Batch
 from pss.utils.common import derive_seed
+from pss.utils.fields import ranged
 
 
 @dataclass(frozen=True)
@@ -35,19 +36,19 @@ class SACConfig:
     """SAC hyper-parameters. Defaults: the paper's (lr, tau, batch, gamma) and DSRL's (networks
     3 x 2048 with LayerNorm + Tanh, initial temperature 1, target entropy 0)."""
 
-    hidden: tuple[int, ...] = (2048, 2048, 2048)
+    hidden: tuple[ranged(int, ge=1), ...] = (2048, 2048, 2048)
     """Hidden widths of actor and critics."""
     activation: str = "Tanh"
     layernorm: bool = True
-    n_critics: int = 2
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
-    alpha_lr: float = 3e-4
-    gamma: float = 0.99
+    n_critics: ranged(int, ge=1) = 2
+    actor_lr: ranged(float, gt=0) = 3e-4
+    critic_lr: ranged(float, gt=0) = 3e-4
+    alpha_lr: ranged(float, ge=0) = 3e-4
+    gamma: ranged(float, gt=0, le=1) = 0.99
     """Discount, applied once per generator query."""
-    tau: float = 0.005
-    batch_size: int = 256
-    init_temperature: float = 1.0
+    tau: ranged(float, gt=0, le=1) = 0.005
+    batch_size: ranged(int, ge=1) = 256
+    init_temperature: ranged(float, gt=0) = 1.0
     target_entropy: float | None = 0.0
     """Target of -E log pi in the unit box [-1, 1]^a (nats per query; None means -(action dims))."""
     backup_entropy: bool = True

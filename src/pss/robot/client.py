@@ -36,6 +36,22 @@ def websockets_modules():
     return client, server, ConnectionClosed
 
 
+def check_server_url(url: str, field: str = "server") -> str:
+    """``url`` if it is a websocket address ``ws://HOST:PORT`` (or ``wss://``); otherwise one
+    :class:`PSSError` line naming ``field`` (what websockets' InvalidURI traceback said)."""
+    from urllib.parse import urlsplit
+
+    expected = "ws://HOST:PORT (or wss://HOST:PORT)"
+    try:
+        u = urlsplit(url)
+        u.port  # noqa: B018 - parsing the port raises on a bad one
+    except ValueError as e:
+        raise PSSError(f"field '{field}' must be {expected}, got {url!r} ({e})") from None
+    if u.scheme not in ("ws", "wss") or not u.hostname:
+        raise PSSError(f"field '{field}' must be {expected}, got {url!r}")
+    return url
+
+
 class PolicyClient:
     """A connection to ``pss serve`` at ``url`` (``ws://host:port``).
 
@@ -53,6 +69,7 @@ class PolicyClient:
         connect_timeout_s: float = 10.0,
         max_bytes: int = MAX_BYTES,
     ) -> None:
+        check_server_url(url)
         client, _, self._Closed = websockets_modules()
         self.url, self.timeout_s = url, float(timeout_s)
         deadline, delay = time.monotonic() + connect_timeout_s, 0.1

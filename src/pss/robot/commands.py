@@ -28,6 +28,7 @@ from pss.learning.config import TrainConfig
 from pss.learning.presets import preset
 from pss.learning.rewards import reward_shaping
 from pss.learning.run_folder import RunLock, check_resume, config_record
+from pss.robot.client import check_server_url
 from pss.robot.clock import RealClock, VirtualClock
 from pss.robot.faults import PolicyFaults
 from pss.robot.interface import Outcome
@@ -37,7 +38,8 @@ from pss.robot.state_machine import SessionConfig, TrainingSession
 from pss.steering.latent_env import LatentMap
 from pss.tasks import task_spec
 from pss.utils.common import derive_seed, read_json, resolve_device, write_json
-from pss.utils.fields import operational
+from pss.utils.fields import operational, ranged
+from pss.utils.paths import check_output_dir
 from pss.utils.stats import wilson_interval
 
 
@@ -55,31 +57,31 @@ class SimArgs:
     """JSON file handed to the --robot adapter (its connection, units, safety limits)."""
     virtual_clock: bool = operational(False)
     """Run on a virtual clock (a long session in seconds); otherwise in real time."""
-    waypoint_s: float = operational(0.2)
+    waypoint_s: ranged(float, gt=0) = operational(0.2)
     """Duration of one waypoint on the robot (seconds)."""
-    settle_s: float = operational(0.5)
+    settle_s: ranged(float, ge=0) = operational(0.5)
     """Settle after a training block before the next state is recorded (seconds)."""
-    latency_s: float = operational(0.3)
+    latency_s: ranged(float, ge=0) = operational(0.3)
     """Model latency per query (simulated; with --server the real one adds to it)."""
-    latency_jitter_s: float = operational(0.05)
-    spike_p: float = operational(0.0)
+    latency_jitter_s: ranged(float, ge=0) = operational(0.05)
+    spike_p: ranged(float, ge=0, le=1) = operational(0.0)
     """Probability of an inference spike of --spike-s."""
-    spike_s: float = operational(2.0)
-    reset_s: float = operational(15.0)
+    spike_s: ranged(float, ge=0) = operational(2.0)
+    reset_s: ranged(float, ge=0) = operational(15.0)
     """Time the simulated operator takes to reset the scene."""
-    reset_jitter_s: float = operational(3.0)
-    obs_dropout: float = operational(0.0)
+    reset_jitter_s: ranged(float, ge=0) = operational(3.0)
+    obs_dropout: ranged(float, ge=0, lt=1) = operational(0.0)
     """Probability that an observation is dropped (a drill: the previous one comes back)."""
-    obs_delay_s: float = operational(0.0)
+    obs_delay_s: ranged(float, ge=0) = operational(0.0)
     """How far observation time stamps lag (a drill)."""
-    max_waypoints: int | None = None
+    max_waypoints: ranged(int | None, ge=1) = None
     """Episode limit in waypoints (default: the task's horizon)."""
     server: str | None = operational(None)
     """ws://host:port of `pss serve`: decode remotely instead of with the local base."""
-    inference_timeout_s: float = operational(2.0)
+    inference_timeout_s: ranged(float, gt=0) = operational(2.0)
     operator: Literal["sim", "console"] = operational("sim")
     """sim: labels from the task's success signal; console: a person at the keyboard."""
-    die_at_query: int | None = operational(None)
+    die_at_query: ranged(int | None, ge=0) = operational(None)
     """The simulated policy dies at this query (a drill)."""
 
 
@@ -87,7 +89,7 @@ class SimArgs:
 class RobotTrainArgs(SimArgs):
     """A whole PSS training session on a simulated robot: RESET || UPDATE, READY, INFER ⇄ EXECUTE, LABEL."""
 
-    episodes: int = 100
+    episodes: ranged(int, ge=1) = 100
     """Labelled episodes in the session (counted over resumes; may grow on resume)."""
     preset: str | None = None
     """Learning settings (default: the task's CPU preset, e.g. diffusion-fetch-pick-place-pss)."""
@@ -95,29 +97,29 @@ class RobotTrainArgs(SimArgs):
     """Frozen base (default: the task's shipped long-chunk base, H = 8, where one ships, e.g.
     Fetch pick-and-place; else the task's standard base)."""
     family: str = "diffusion"
-    waypoints_per_block: int = 5
+    waypoints_per_block: ranged(int, ge=1) = 5
     """Waypoints each synchronous training query executes (the paper: five of 200 ms); one
     block is one transition. At most the base's chunk length."""
-    gradient_steps_per_block: float | None = None
+    gradient_steps_per_block: ranged(float | None, ge=0) = None
     """SAC gradient steps owed per completed block (one block is one transition; default: the
     preset's rate per transition, i.e. its updates per vector step / n_envs)."""
-    warmup_blocks: int | None = None
+    warmup_blocks: ranged(int | None, ge=0) = None
     """Blocks acting with prior noise before the actor acts (default: the preset's warm-up
     transitions, i.e. its warm-up vector steps x n_envs)."""
-    max_updates_per_reset: int | None = None
-    max_update_s: float = operational(30.0)
+    max_updates_per_reset: ranged(int | None, ge=0) = None
+    max_update_s: ranged(float, gt=0) = operational(30.0)
     """Longest one UPDATE may run; the debt left is paid at later resets."""
-    barrier_timeout_s: float = operational(60.0)
+    barrier_timeout_s: ranged(float, gt=0) = operational(60.0)
     """Longest READY waits for the learner after the reset; beyond it the robot holds."""
-    hidden: tuple[int, ...] | None = None
+    hidden: tuple[ranged(int, ge=1), ...] | None = None
     """SAC widths (default: the preset's)."""
-    abort: tuple[int, ...] = operational(())
+    abort: tuple[ranged(int, ge=0), ...] = operational(())
     """Attempts the simulated operator aborts half-way (a drill)."""
     seed: int = 0
     run_dir: Path | None = operational(None)
     """Session folder (default runs/robot/<task>-s<seed>)."""
     device: str = operational("cpu")
-    threads: int = operational(1)
+    threads: ranged(int, ge=0) = operational(1)
     progress: bool = operational(True)
 
 
@@ -132,11 +134,11 @@ class RobotDeployArgs(SimArgs):
     checkpoint: Path | None = None
     """Frozen base with --base (default: the task's shipped long-chunk base where one ships)."""
     family: str = "diffusion"
-    episodes: int = 50
+    episodes: ranged(int, ge=1) = 50
     aggregate: bool = True
     """Temporal aggregation of overlapping predictions (--no-aggregate: the newest chunk only)."""
-    max_in_flight: int = 1
-    temperature: float = 5.0
+    max_in_flight: ranged(int, ge=1) = 1
+    temperature: ranged(float, ge=0) = 5.0
     deterministic: bool = False
     seed: int = 1
     out: Path | None = None
@@ -270,6 +272,8 @@ def _robot_record(args: RobotTrainArgs) -> dict:
 
 
 def _check_args(args: RobotTrainArgs) -> None:
+    if args.server:
+        check_server_url(args.server)
     for name, ok, expected in (
         ("episodes", args.episodes >= 1, "an integer >= 1"),
         ("waypoints_per_block", args.waypoints_per_block >= 1, "an integer >= 1"),
@@ -297,7 +301,10 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
     device = resolve_device(args.device)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    out = Path(args.run_dir or Path("runs") / "robot" / f"{task_spec(args.sim).name}-s{args.seed}")
+    out = check_output_dir(
+        args.run_dir or Path("runs") / "robot" / f"{task_spec(args.sim).name}-s{args.seed}",
+        "run_dir",
+    )
     gen, ck = load_base(cfg, device)
     if args.waypoints_per_block > gen.horizon:
         raise PSSError(
@@ -407,6 +414,9 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
             ta.actor, latent, derive_seed(args.seed, "deploy-actor"), args.deterministic
         )
         out = Path(args.out or Path(args.run_dir) / "deploy")  # type: ignore[arg-type]
+    out = check_output_dir(out, "out")
+    if args.server:
+        check_server_url(args.server)
     decoder = _remote(args, gen) if args.server else gen
     robot = _robot(args, clock, gen, derive_seed(args.seed, "deploy-robot"))
     operator = (

@@ -38,8 +38,10 @@ from pss.errors import PSSError
 from pss.generators.base import check_decode_inputs
 from pss.robot.client import MAX_BYTES, websockets_modules
 from pss.robot.wire import WireError, pack, unpack
+from pss.utils.fields import ranged
 
 MAX_ROWS = 256
+MAX_CONNECTIONS = 64
 """Default upper bound on observations per request."""
 STATE_KEY = "state"
 """The observation dict's key of the normalized state vector."""
@@ -74,6 +76,17 @@ class RequestError(PSSError):
     """A request the server answers with an error frame."""
 
 
+ECHO_KEYS, ECHO_CHARS = 8, 40
+"""An error frame names at most this many of a request's keys, each cut to this many characters:
+the reply to a 15 MB request with a million keys stays a line."""
+
+
+def _keys_text(msg: dict) -> str:
+    keys = sorted(str(k)[:ECHO_CHARS] for k in list(msg)[: 10 * ECHO_KEYS])[:ECHO_KEYS]
+    more = len(msg) - len(keys)
+    return ", ".join(repr(k) for k in keys) + (f" and {more} more" if more > 0 else "")
+
+
 def observation_arrays(msg: Any, gen, max_rows: int) -> tuple[np.ndarray, np.ndarray | None, bool]:
     """``(state [B, obs_dim], noise [B, D] or None, batched)`` of an observation dict."""
     if not isinstance(msg, dict):
@@ -82,7 +95,7 @@ def observation_arrays(msg: Any, gen, max_rows: int) -> tuple[np.ndarray, np.nda
         )
     if STATE_KEY not in msg:
         raise RequestError(
-            f"the observation dict has no '{STATE_KEY}' (keys: {sorted(map(str, msg))}); expected "
+            f"the observation dict has no '{STATE_KEY}' (keys: {_keys_text(msg)}); expected "
             f"'{STATE_KEY}': the normalized state, [{gen.obs_dim}] or [B, {gen.obs_dim}]"
         )
     state = np.asarray(msg[STATE_KEY])
@@ -90,6 +103,12 @@ def observation_arrays(msg: Any, gen, max_rows: int) -> tuple[np.ndarray, np.nda
         raise RequestError(
             f"'{STATE_KEY}' must be numbers of shape [{gen.obs_dim}] or [B, {gen.obs_dim}], got "
             f"{state.dtype} {list(state.shape)}"
+        )
+    if state.shape[-1] != gen.obs_dim or state.size == 0 or not np.isfinite(state).all():
+        raise RequestError(
+            f"'{STATE_KEY}' must be finite numbers of shape [{gen.obs_dim}] or [B >= 1, "
+            f"{gen.obs_dim}], got {list(state.shape)}"
+            + ("" if state.size == 0 or state.shape[-1] != gen.obs_dim else " holding NaN or inf")
         )
     batched = state.ndim == 2
     state = np.array(state, np.float32).reshape(-1, state.shape[-1])  # a copy: never in place
@@ -125,8 +144,15 @@ class PolicyServer:
         max_bytes: int = MAX_BYTES,
         max_rows: int = MAX_ROWS,
         seed: int = 0,
+        max_connections: int = MAX_CONNECTIONS,
     ) -> None:
         _, server, self._Closed = websockets_modules()
+        if max_connections < 1:
+            raise PSSError(
+                f"field 'max_connections' must be an integer >= 1, got {max_connections}"
+            )
+        self.max_connections, self.connections = int(max_connections), 0
+        self._conn_lock = threading.Lock()
         if max_rows < 1:
             raise PSSError(f"field 'max_rows' must be an integer >= 1, got {max_rows}")
         if not 0 <= int(port) <= 65535:
@@ -187,6 +213,28 @@ class PolicyServer:
         }
 
     def _handle(self, ws) -> None:
+        with self._conn_lock:
+            full = self.connections >= self.max_connections
+            if not full:
+                self.connections += 1
+        if full:
+            # refused before the metadata: a client sees one clear line, then the close
+            try:
+                ws.send(
+                    f"pss serve: refused: {self.max_connections} connections are open, the most "
+                    "this server takes (pss serve --max-connections); retry later"
+                )
+                ws.close(1013, "too many connections")
+            except self._Closed:
+                pass
+            return
+        try:
+            self._serve_connection(ws)
+        finally:
+            with self._conn_lock:
+                self.connections -= 1
+
+    def _serve_connection(self, ws) -> None:
         ws.send(pack(self.meta))
         try:
             for frame in ws:
@@ -226,15 +274,18 @@ class ServeArgs:
     family: str = "diffusion"
     host: str = "127.0.0.1"
     """Address to bind (loopback by default; bind 0.0.0.0 only on a trusted network)."""
-    port: int = 8765
+    port: ranged(int, ge=0, le=65535) = 8765
     device: str = "cpu"
-    max_bytes: int = MAX_BYTES
+    max_bytes: ranged(int, ge=1024) = MAX_BYTES
     """Largest message accepted."""
-    max_rows: int = MAX_ROWS
+    max_rows: ranged(int, ge=1) = MAX_ROWS
     """Most observations one request may ask to decode (a robot sends one); larger requests are
     refused before they take the decode lock, so they cannot delay anyone's control loop."""
     seed: int = 0
     """Seed of the prior noise drawn for requests that send none."""
+    max_connections: ranged(int, ge=1) = MAX_CONNECTIONS
+    """Most clients served at once (each holds a thread); one more is refused with a text frame
+    and closed (1013, try again later)."""
 
 
 def run_serve(args: ServeArgs) -> None:
@@ -246,7 +297,9 @@ def run_serve(args: ServeArgs) -> None:
     gen, ck, task = load_frozen_base(
         args.task, args.checkpoint, args.family, None, resolve_device(args.device)
     )
-    srv = PolicyServer(gen, args.host, args.port, args.max_bytes, args.max_rows, args.seed)
+    srv = PolicyServer(
+        gen, args.host, args.port, args.max_bytes, args.max_rows, args.seed, args.max_connections
+    )
     m = srv.meta
     print(
         f"serving {ck.name} ({m['family']}, {task}: state {m['obs_dim']}, noise {m['noise_dim']}, "

@@ -168,13 +168,19 @@ class TrainingSession:
             _load_state(obj, s.get(name))
         self._scene_ready = bool(s.get("scene_ready", False))
         self.acting = self.learner.actor_snapshot()
-        self.event(
-            "RESUME",
-            from_episode=self.episode,
-            owed_updates=self.learner.owed,
-            scene_ready=self._scene_ready,
-        )
+        if not self.finished:  # a finished session's log stays ending in its DONE line
+            self.event(
+                "RESUME",
+                from_episode=self.episode,
+                owed_updates=self.learner.owed,
+                scene_ready=self._scene_ready,
+            )
         return True
+
+    @property
+    def finished(self) -> bool:
+        """Every episode labelled and no update owed: a rerun has nothing to do."""
+        return self.episode >= self.cfg.episodes and not self.learner.owed
 
     def checkpoint(self, scene_ready: bool) -> None:
         session: dict[str, Any] = {
@@ -324,7 +330,7 @@ class TrainingSession:
 
         try:
             resumed = self.resume()
-            if resumed and self.episode >= self.cfg.episodes and not self.learner.owed:
+            if resumed and self.finished:
                 # already finished: nothing to do, nothing to log
                 return {
                     "episodes": self.episode,
@@ -343,6 +349,8 @@ class TrainingSession:
             finally:
                 bar.close()
             self.event("DONE", successes=self.successes)
+            # the manifest covers the DONE line, so a rerun's resume does not cut it back
+            self.checkpoint(scene_ready=False)
             return {
                 "episodes": self.episode,
                 "successes": self.successes,

@@ -18,6 +18,7 @@ import tyro
 
 from pss.errors import PSSError
 from pss.utils.common import write_json
+from pss.utils.paths import check_output_dir
 
 
 @dataclass
@@ -215,8 +216,8 @@ def plot_timing(prof: dict, path: Path, title: str = "") -> None:
 
 
 def run_robot_report(args: RobotReportArgs) -> dict:
+    out = check_output_dir(args.out or args.session_dir, "out")
     prof = timing_profile(args.session_dir)
-    out = Path(args.out or args.session_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "timing.json", prof)
     plot_timing(prof, out / "timing.png", _title(Path(args.session_dir), prof))

@@ -26,7 +26,10 @@ from pss.errors import PSSError
 from pss.scripted.base import Expert
 from pss.scripted.operators import OPERATORS, Operator, operator
 from pss.tasks import task_spec
-from pss.utils.common import derive_seed, progress_bar, write_json
+from pss.utils.common import derive_seed, load_npz, progress_bar, read_json, write_json
+from pss.utils.common import save_npz as save_arrays
+from pss.utils.fields import ranged
+from pss.utils.paths import check_output_dir
 
 
 def expert_class(task: str) -> type[Expert]:
@@ -56,11 +59,11 @@ class DemosConfig:
     """Task name (robomimic-lift, robomimic-can, robomimic-square, fetch-pick-place, fetch-push)."""
     out: Path
     """Output folder (DPPO layout); rerunning the same command resumes."""
-    episodes: int = 300
+    episodes: ranged(int, ge=1) = 300
     """Successful demonstrations to keep, split evenly over the operators (RoboMimic MH: 300)."""
     operators: tuple[str, ...] = tuple(op.name for op in OPERATORS)
     """Operator profiles to use (default: all six)."""
-    max_attempts_factor: float = 30.0
+    max_attempts_factor: ranged(float, ge=1) = 30.0
     """Give up on an operator after quota * factor attempts."""
     seed: int = 0
     progress: bool = True
@@ -107,9 +110,7 @@ def collect_demos(cfg: DemosConfig) -> dict:
     except KeyError as e:
         raise PSSError(str(e.args[0])) from None
     expert_cls = expert_class(cfg.task)
-    out = Path(cfg.out)
-    if out.exists() and not out.is_dir():
-        raise PSSError(f"field 'out': '{out}' is a file; expected a folder (new or existing)")
+    out = check_output_dir(cfg.out, "out")
     parts = out / ".parts"
     parts.mkdir(parents=True, exist_ok=True)
     log_path = parts / "attempts.jsonl"
@@ -120,11 +121,16 @@ def collect_demos(cfg: DemosConfig) -> dict:
         "operators": [o.name for o in ops],
         "seed": cfg.seed,
     }
-    if meta_path.exists() and json.loads(meta_path.read_text()) != meta:
-        raise PSSError(
-            f"'{out}' holds a collection with different settings {json.loads(meta_path.read_text())}; "
-            "use a new --out"
-        )
+    if meta_path.exists():
+        held = read_json(meta_path, "collection record (resume)")
+        if held != meta:
+            raise PSSError(
+                f"'{out}' holds a collection with different settings {str(held)[:200]}; "
+                "use a new --out"
+            )
+    records = _read_attempts(
+        log_path, parts
+    )  # before anything is written: a refusal changes nothing
     write_json(meta_path, meta)
 
     quotas = _quotas(cfg.episodes, ops)
@@ -132,19 +138,17 @@ def collect_demos(cfg: DemosConfig) -> dict:
     successes = {o.name: 0 for o in ops}
     lengths: dict[str, list[int]] = {o.name: [] for o in ops}
     next_attempt = 0
-    if log_path.exists():
-        for line in log_path.read_text().splitlines():
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if rec["success"] and not (parts / f"attempt_{rec['attempt']:06d}.npz").exists():
-                continue  # killed between logging and writing: redo
-            attempts[rec["operator"]] += 1
-            successes[rec["operator"]] += int(rec["success"])
-            if rec["success"]:
-                lengths[rec["operator"]].append(rec["length"])
-            next_attempt = max(next_attempt, rec["attempt"] + 1)
+    for rec in records:
+        if rec["operator"] not in attempts:
+            raise PSSError(
+                f"'{log_path}' names operator '{rec['operator']}', not one of this collection's "
+                f"{list(attempts)}; it is damaged"
+            )
+        attempts[rec["operator"]] += 1
+        successes[rec["operator"]] += int(rec["success"])
+        if rec["success"]:
+            lengths[rec["operator"]].append(rec["length"])
+        next_attempt = max(next_attempt, rec["attempt"] + 1)
 
     env = make_env(spec.name)
     bar = progress_bar(
@@ -171,8 +175,8 @@ def collect_demos(cfg: DemosConfig) -> dict:
             expert = expert_cls(op, np.random.default_rng([cfg.seed, next_attempt]))
             ep, ok = run_episode(env, expert, seed)
             steps += len(ep["actions"])
-            if ok:
-                np.savez(parts / f"attempt_{next_attempt:06d}.npz", **ep)
+            if ok:  # the part first, by one rename; then its line: a kill never logs a lost part
+                save_arrays(parts / f"attempt_{next_attempt:06d}.npz", **ep)
             with open(log_path, "a") as f:
                 f.write(
                     json.dumps(
@@ -201,12 +205,66 @@ def collect_demos(cfg: DemosConfig) -> dict:
     return _assemble(out, spec.name, ops, attempts, successes, lengths, log_path, cfg)
 
 
+_RECORD = {"attempt": int, "operator": str, "seed": int, "success": bool, "length": int}
+
+
+def _read_attempts(log_path: Path, parts: Path) -> list[dict]:
+    """The attempts a killed collection logged, made whole for its resume.
+
+    A last line cut by the kill is dropped; a successful attempt whose part file is missing or
+    unreadable is dropped with it (and the part deleted), so it is collected again. The log is
+    rewritten to what is kept, so the next line never lands on a cut one. Any other line that is
+    not one of this command's records means a damaged log: one :class:`PSSError` line.
+    """
+    if not log_path.exists():
+        return []
+    try:
+        text = log_path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise PSSError(f"attempt log '{log_path}' cannot be read ({type(e).__name__})") from None
+    lines = text.splitlines()
+    kept: list[dict] = []
+    changed = bool(text) and not text.endswith("\n")
+    for i, line in enumerate(lines):
+        try:
+            rec = json.loads(line)
+            ok = isinstance(rec, dict) and all(
+                isinstance(rec.get(k), t) and (t is not int or not isinstance(rec.get(k), bool))
+                for k, t in _RECORD.items()
+            )
+        except json.JSONDecodeError:
+            ok = False
+        if not ok:
+            if i == len(lines) - 1:  # cut by a kill mid-write: the attempt is simply redone
+                changed = True
+                continue
+            raise PSSError(
+                f"attempt log '{log_path}' line {i + 1} is not an attempt record (expected a JSON "
+                "object with attempt, operator, seed, success, length); it is damaged: use a new "
+                "--out or delete the folder"
+            )
+        if rec["success"]:
+            part = parts / f"attempt_{rec['attempt']:06d}.npz"
+            try:
+                load_npz(part, "demonstration part", ("states", "actions"))
+            except PSSError:
+                part.unlink(missing_ok=True)
+                changed = True
+                continue
+        kept.append(rec)
+    if changed:
+        tmp = log_path.with_name(log_path.name + ".tmp")
+        tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
+        tmp.replace(log_path)
+    return kept
+
+
 def _assemble(out, task, ops, attempts, successes, lengths, log_path, cfg) -> dict:
     recs = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
     ok = sorted({r["attempt"] for r in recs if r["success"]})
     if not ok:
         raise PSSError(f"no successful demonstration for task '{task}'; nothing written")
-    eps = [dict(np.load(out / ".parts" / f"attempt_{a:06d}.npz")) for a in ok]
+    eps = [load_npz(out / ".parts" / f"attempt_{a:06d}.npz", "demonstration part") for a in ok]
     raw = Trajectories(
         np.concatenate([e["states"] for e in eps]).astype(np.float64),
         np.concatenate([e["actions"] for e in eps]).astype(np.float64),

@@ -51,6 +51,8 @@ class SteeringBasis:
             raise PSSError(f"basis matrix must be square [D, D], got {self.V.shape}")
         if not 1 <= self.k <= d:
             raise PSSError(f"field 'k' must be in [1, D={d}], got {self.k}")
+        if not np.isfinite(self.V).all():  # a NaN comparison is False: test finiteness first
+            raise PSSError("basis matrix holds NaN or infinite values")
         if np.abs(self.V.T @ self.V - np.eye(d)).max() > 1e-5:
             raise PSSError("basis matrix is not orthonormal")
 
@@ -102,6 +104,14 @@ class SteeringBasis:
         path = Path(path)
         keys = ("V", "k", "kind", "checkpoint_hash", "seed", "eigenvalues", "eigenvectors", "gram")
         f = load_npz(path, "basis file", keys)
+        bad = [
+            k for k in ("V", "eigenvalues", "eigenvectors", "gram") if not np.isfinite(f[k]).all()
+        ]
+        if bad:
+            raise PSSError(
+                f"basis file '{path}' holds NaN or infinite values in {bad}; expected the basis.npz "
+                "pss probe writes (probe again, or delete a damaged copy in a run folder)"
+            )
         try:
             V = np.asarray(f["V"], np.float64)
             spec = None

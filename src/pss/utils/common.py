@@ -105,6 +105,7 @@ def load_npz(path: str | Path, what: str, keys: tuple[str, ...] = ()) -> dict[st
     path = Path(path)
     if not path.is_file():
         raise PSSError(f"{what} '{path}' does not exist")
+    _check_declared_sizes(path, what)
     try:
         with np.load(path, allow_pickle=False) as f:
             out = {k: f[k] for k in f.files}
@@ -129,6 +130,61 @@ def load_npz(path: str | Path, what: str, keys: tuple[str, ...] = ()) -> dict[st
     if bad:
         raise PSSError(f"{what} '{path}' has arrays of unexpected type {bad}; expected numbers")
     return out
+
+
+DEFLATE_MAX_RATIO = 1032
+"""The largest expansion deflate can give (1032:1): a member that claims more is lying."""
+
+
+def _check_declared_sizes(path: Path, what: str) -> None:
+    """Refuse an ``.npz`` whose members declare more data than the file can hold, before numpy
+    allocates it: each ``.npy`` header's shape x itemsize must fit the member's stated size,
+    and that size must fit the bytes really stored (a 200-byte file declaring 1e11 floats would
+    otherwise ask for 745 GiB). Damage that this cannot read is left to numpy's own errors."""
+    import zipfile
+
+    from numpy.lib import format as npy
+
+    try:
+        zf = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError, EOFError):
+        return  # not a zip: np.load's own error says so
+    size = path.stat().st_size
+    with zf:
+        for info in zf.infolist():
+            stored = info.compress_size
+            if stored > size or (
+                info.compress_type == zipfile.ZIP_STORED and info.file_size != stored
+            ):
+                raise PSSError(
+                    f"{what} '{path}': member '{info.filename}' claims {info.file_size:,} bytes "
+                    f"but the file holds {size:,}; it is damaged or forged"
+                )
+            if info.file_size > DEFLATE_MAX_RATIO * max(stored, 1) + 1024:
+                raise PSSError(
+                    f"{what} '{path}': member '{info.filename}' claims {info.file_size:,} bytes "
+                    f"from {stored:,} compressed, more than deflate can give; it is forged"
+                )
+            if not info.filename.endswith(".npy"):
+                continue
+            try:
+                with zf.open(info) as f:
+                    version = npy.read_magic(f)
+                    shape, _, dtype = (
+                        npy.read_array_header_1_0(f)
+                        if version == (1, 0)
+                        else npy.read_array_header_2_0(f)
+                    )
+                    header = f.tell()
+            except Exception:  # noqa: BLE001 - an unreadable header: numpy's error names it
+                return
+            declared = int(np.prod(shape, dtype=np.float64) * max(dtype.itemsize, 1))
+            if declared > info.file_size - header:
+                raise PSSError(
+                    f"{what} '{path}': array '{info.filename[:-4]}' declares shape "
+                    f"{tuple(shape)} ({declared:,} bytes) but its member holds "
+                    f"{max(info.file_size - header, 0):,}; it is damaged or forged"
+                )
 
 
 class JsonlLog:

@@ -64,6 +64,11 @@ def install(signals: tuple[int, ...], grace_s: float = 60.0) -> None:
     sys.unraisablehook = unraisable
 
 
+def signal_name() -> str:
+    """The name of the first stop signal this process received (``a stop signal`` before any)."""
+    return _signal_name
+
+
 def requested() -> bool:
     """A stop signal has arrived in this process."""
     return _requested.is_set()

@@ -42,6 +42,8 @@ from pss.experiments.report.stats import (
     verdict_from_p,
 )
 from pss.utils.common import write_json
+from pss.utils.fields import ranged
+from pss.utils.paths import check_output_dir
 from pss.utils.stats import binomial_noise, late_window
 
 
@@ -53,11 +55,11 @@ class ReportArgs:
     """Run folders, sweep folders, or folders holding them (searched recursively)."""
     out: Path = Path("report")
     """Output folder for report.md, report.html, claims.md and the figures."""
-    window: int = 5
+    window: ranged(int, ge=1) = 5
     """Final-window length (the paper: the last five evaluations)."""
-    threshold: float = 0.8
+    threshold: ranged(float, gt=0, le=1) = 0.8
     """Success threshold of the stable step and the regressions (the paper: 0.8)."""
-    reps: int = 2000
+    reps: ranged(int, ge=100) = 2000
     """Bootstrap resamples (the stratified bootstrap from 10 runs on; the probability of improvement)."""
     seed: int = 0
 
@@ -789,8 +791,7 @@ def build_report(args: ReportArgs) -> Path:
     ):
         if not ok:
             raise PSSError(f"field '{name}' must be {expected}, got {getattr(args, name)!r}")
-    if Path(args.out).exists() and not Path(args.out).is_dir():
-        raise PSSError(f"field 'out': '{args.out}' is a file; expected a folder")
+    check_output_dir(args.out, "out")
     runs, missing = load_runs(tuple(args.dirs))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
