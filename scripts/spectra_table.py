@@ -32,7 +32,8 @@ def main() -> None:
     for base in sorted(p.parent for p in Path("docs/spectra").glob("*/spectrum.json")):
         files = sorted((base / "seeds").glob("s*/spectrum.json"))
         seeds = [int(p.parent.name[1:]) for p in files]
-        if not files:
+        stale = not files
+        if stale:  # not yet probed over seeds on the current code: the committed spectrum
             files, seeds = [base / "spectrum.json"], [0]
         ds = [json.loads(p.read_text()) for p in files]
         D = ds[0]["D"]
@@ -40,7 +41,8 @@ def main() -> None:
         s_text = f"{min(seeds)}–{max(seeds)}" if len(seeds) > 1 else str(seeds[0])
         cmd = f'scripts/spectra_seeds.sh "{" ".join(map(str, sorted(seeds)))}" {base.name}'
         print(
-            f"| {base.name} | {D} | {len(ds)} (seeds {s_text}) | {_cell([d['energy'][0] for d in ds])} | "
+            f"| {base.name} | {D} | {len(ds)} (seed {s_text}{', committed earlier' if stale else ''}) | "
+            f"{_cell([d['energy'][0] for d in ds])} | "
             f"{_cell([d['energy'][7] for d in ds])} | {_cell([d['eigenvalues'][0] for d in ds])} | "
             f"{8 / D:.3f} | {np.mean([d['seconds'] for d in ds]):.2f} | `{cmd}` |"
         )

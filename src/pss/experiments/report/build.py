@@ -129,7 +129,8 @@ def adjust(claims: list[Claim]) -> None:
         for c, q in zip(members, holm([c.p for c in members]), strict=True):  # type: ignore[misc]
             c.p_holm = q
             v = verdict_from_p(q, c.effect, c.n)
-            c.verdict = f"{v} ({c.verdict_note})" if c.verdict_note else v
+            same = c.verdict_note.endswith(f": {v}")  # the other window agrees: said once
+            c.verdict = f"{v} ({c.verdict_note})" if c.verdict_note and not same else v
             if c.p_sign_flip is not None:
                 c.sign_flip_disagrees = (c.p_sign_flip < ALPHA) != (q < ALPHA)
 
