@@ -150,6 +150,21 @@ def _one_line(text: str) -> str:
     return msg
 
 
+PINNED_NUMERICS = {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "avx2"}
+"""What ``pss demo`` pins on x86 before torch loads (docs/demo.md): MKL's conditional numerical
+reproducibility mode and torch's AVX2 kernels, the settings under which the behaviour reference
+gave byte-identical runs on AMD (AVX-512) and AVX2 machines. Without them MKL and ATen pick
+kernels by processor, and the demo's SAC updates differ in the last digits between machines."""
+
+
+def pin_numerics(environ: dict[str, str], torch_loaded: bool, machine: str) -> dict[str, str]:
+    """The settings of :data:`PINNED_NUMERICS` to add to ``environ``: none once torch is loaded
+    (too late to matter), off x86, or for a setting the user chose."""
+    if torch_loaded or machine.lower() not in ("x86_64", "amd64"):
+        return {}
+    return {k: v for k, v in PINNED_NUMERICS.items() if k not in environ}
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
@@ -164,6 +179,11 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         return _error(f"unknown command '{name}'; known commands: {', '.join(COMMANDS)}")
     cmd = COMMANDS[name]
+    if name == "demo":
+        import os
+        import platform
+
+        os.environ.update(pin_numerics(dict(os.environ), "torch" in sys.modules, platform.machine()))
     try:
         if name in CHOICES and len(argv) > 1 and not argv[1].startswith("-"):
             known = _load(CHOICES[name])

@@ -315,6 +315,8 @@ class _Builder:
         pairs: dict[tuple, dict[str, list[Run]]] = defaultdict(dict)
         by_cond: dict[tuple, list[Run]] = defaultdict(list)
         for r in self.runs:
+            if r.kind == "ablation":  # one factor at a time on one seed: scripts/diagnosis_table.py
+                continue
             by_cond[r.condition].append(r)
         for (task, fam, mode, k, basis, setting), rs in by_cond.items():
             if mode == "full":
@@ -552,7 +554,7 @@ class _Builder:
         ):
             groups: dict[tuple, dict[str, list[Run]]] = defaultdict(lambda: defaultdict(list))
             for r in self.runs:
-                if r.mode != "pss" or (r.kind not in (None, kind, "main")):
+                if r.mode != "pss" or (r.kind not in (None, kind, "main")):  # never "ablation"
                     continue
                 t = r.train
                 if kind == "basis" and t["k"] == 8:
