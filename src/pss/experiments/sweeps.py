@@ -162,6 +162,11 @@ CAN_DIAGNOSIS_ABLATIONS: tuple[tuple[str, dict[str, Any], str], ...] = (
         {"sac": {"init_temperature": 0.3, "alpha_lr": 0.0}},
         "a fixed temperature 0.3 (the runs' alpha while they peaked)",
     ),
+    (
+        "target-entropy-plus-half-k",
+        {"sac": {"target_entropy": 4.0}},
+        "target entropy +k/2 = +4 (the committed runs peaked while the entropy was still 4.7-5.4)",
+    ),
     ("mlp512", {"sac": {"hidden": (512, 512, 512)}}, "512x3 networks"),
     ("warmup600", {"warmup_steps": 600}, "warm-up 600 vector steps (9.6k env steps)"),
     ("mlp1024", {"sac": {"hidden": (1024, 1024, 1024)}}, "1024x3 networks"),
