@@ -526,3 +526,27 @@ def test_the_sweep_runs_on_a_local_ray_instance(tmp_path, monkeypatch):
 
         ray.shutdown()
         subprocess.run([str(ray_bin), "stop", "--force"], capture_output=True, env=env, timeout=120)
+
+
+def test_the_diagnosis_sweep_changes_one_factor_at_a_time_from_its_baseline():
+    import dataclasses
+
+    from pss.experiments.sweeps import CAN_DIAGNOSIS_ABLATIONS
+
+    def flat(cfg) -> dict:
+        d = dataclasses.asdict(cfg)
+        sac = d.pop("sac")
+        return {**d, **{f"sac.{k}": v for k, v in sac.items()}, "name": None}
+
+    configs = {rid: cfg for rid, _, _, cfg in SWEEPS["can-flow-diagnosis"].configs()}
+    base = flat(configs["baseline-s0"])
+    assert base["eval_policy"] == "both" and base["seed"] == 0 and base["mode"] == "pss"
+    assert base["task"] == "robomimic-can" and base["family"] == "flow"
+    assert base["total_env_steps"] == 24_000 and base["warmup_steps"] == 300  # can-flow-cpu's
+    assert base["updates_per_vector_step"] == 8.0 and base["sac.hidden"] == (256, 256, 256)
+    assert len(configs) == len(CAN_DIAGNOSIS_ABLATIONS)
+    for name, over, _ in CAN_DIAGNOSIS_ABLATIONS[1:]:
+        d = flat(configs[f"{name}-s0"])
+        changed = {k for k in d if d[k] != base[k]} - {"eval_policy"}
+        named = {f"sac.{k}" for k in over.get("sac", {})} | (set(over) - {"sac"})
+        assert changed == named, name  # exactly the factor, nothing else

@@ -66,7 +66,7 @@ class SweepArgs:
     """Run a named sweep (preset x seeds x overrides) locally or on a Ray cluster; resumable."""
 
     name: tyro.conf.Positional[str]
-    """Sweep name: paper-main, paper-basis, paper-k, fetch-main, fetch-basis, fetch-k, fetch-timelimit, can-main, can-cpu, can-flow-cpu, fetch-smoke."""
+    """Sweep name (pss.experiments.sweeps): paper-main, paper-basis, paper-k, fetch-main, fetch-basis, fetch-k, fetch-timelimit, can-main, can-cpu, can-flow-cpu, can-flow-diagnosis, fetch-smoke, fetch-smoke-long."""
     seeds: tuple[int, ...] | None = None
     """Seeds to run (default: the sweep's own, e.g. 0-9 for fetch-main, 0-4 for fetch-k)."""
     workers: ranged(int | None, ge=1) = None
