@@ -96,3 +96,28 @@ def test_any_damaged_bytes_give_one_line(tmp_path):
                 safe_torch_load(p)
             except CheckpointError as e:
                 assert "\n" not in str(e)
+
+
+def test_a_reader_that_leaves_early_gets_no_traceback():
+    """`pss info --json | head`: the pipe closes before pss writes; exit 0, nothing on stderr."""
+    import subprocess
+    import sys
+
+    from pss.generators.zoo import builtin_checkpoint
+
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pss.cli",
+            "info",
+            str(builtin_checkpoint("fetch-pick-place", "diffusion")),
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    p.stdout.close()  # the reader is gone before the first byte
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) == 0, err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err

@@ -183,7 +183,9 @@ def main(argv: list[str] | None = None) -> int:
         import os
         import platform
 
-        os.environ.update(pin_numerics(dict(os.environ), "torch" in sys.modules, platform.machine()))
+        os.environ.update(
+            pin_numerics(dict(os.environ), "torch" in sys.modules, platform.machine())
+        )
     try:
         if name in CHOICES and len(argv) > 1 and not argv[1].startswith("-"):
             known = _load(CHOICES[name])
@@ -215,6 +217,13 @@ def main(argv: list[str] | None = None) -> int:
             # lock released, one line, instead of a silent 143 and a traceback per env worker
             stopping.install((signal.SIGTERM,))
         rc = _load(cmd.handler)(cfg)
+        sys.stdout.flush()  # inside the try: a reader gone by now is met here, not at exit
+    except BrokenPipeError:
+        # `pss info --json | head`: the reader left; not an error of ours, and no traceback
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         from pss.utils import stopping
 

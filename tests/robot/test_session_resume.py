@@ -248,3 +248,34 @@ def test_rerunning_a_finished_session_changes_nothing_and_its_log_still_ends_in_
     again.lock.release()
     assert out["episodes"] == 2
     assert (run / "session.jsonl").read_bytes() == log  # no RESUME line, the DONE kept
+
+
+def test_a_session_refused_at_its_resume_for_a_damaged_replay_changes_nothing(tmp_path, capsys):
+    import hashlib
+
+    from pss.cli import main
+
+    run = tmp_path / "s"
+    argv = [
+        "robot", "train", "--sim", "fetch-pick-place", "--virtual-clock", "--episodes", "2",
+        "--hidden", "16", "16", "--warmup-blocks", "4", "--max-waypoints", "12",
+        "--waypoints-per-block", "4", "--no-progress", "--run-dir", str(run),
+    ]  # fmt: skip
+    assert main(argv) == 0
+    st = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)
+    replay = run / "checkpoints" / st["replay_file"]
+    replay.write_bytes(replay.read_bytes()[:100])
+
+    def snapshot():
+        return {
+            str(p.relative_to(run)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(run.rglob("*"))
+            if p.is_file() and p.name != ".lock"
+        }
+
+    before = snapshot()
+    capsys.readouterr()
+    assert main([*argv[:-2], "--episodes", "3", "--run-dir", str(run)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "replay file" in err[0], err
+    assert snapshot() == before  # config.json not rewritten, logs not cut

@@ -27,7 +27,7 @@ from pss.learning.build import load_actor, load_base, make_learner, prepare_basi
 from pss.learning.config import TrainConfig
 from pss.learning.presets import preset
 from pss.learning.rewards import reward_shaping
-from pss.learning.run_folder import RunLock, check_resume, config_record
+from pss.learning.run_folder import FolderChanges, RunLock, check_resume, config_record
 from pss.robot.client import check_server_url
 from pss.robot.clock import RealClock, VirtualClock
 from pss.robot.faults import PolicyFaults
@@ -314,6 +314,7 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
         )
     clock = VirtualClock() if args.virtual_clock else RealClock()
     robot = _robot(args, clock, gen, derive_seed(args.seed, "robot"))  # checked before writing
+    changes = FolderChanges(out)
     out.mkdir(parents=True, exist_ok=True)
     lock = RunLock(out)
     try:
@@ -335,8 +336,10 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
             gradient_steps_per_step=args.gradient_steps_per_block,
             warmup_steps=args.warmup_blocks,
         )
-    except BaseException:
+    except BaseException as e:
         lock.release()
+        if isinstance(e, PSSError):
+            changes.undo()  # a refused session changes nothing on disk
         raise
     if args.operator == "console":
         operator = ConsoleOperator()
@@ -368,6 +371,7 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
     )
     session = TrainingSession(robot, operator, clock, learner, policy, scfg, out)
     session.lock = lock
+    session.changes = changes
     if isinstance(operator, ConsoleOperator):
         operator.session = session
     return session
@@ -375,7 +379,12 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
 
 def run_robot_train(args: RobotTrainArgs) -> None:
     session = build_training_session(args)
-    res = session.run()  # releases the folder's lock however it ends
+    try:
+        res = session.run()  # releases the folder's lock however it ends
+    except PSSError:
+        if not session.changes.committed:  # refused at its resume (a damaged checkpoint)
+            session.changes.undo()
+        raise
     n, s = res["episodes"], res["successes"]
     lo, hi = wilson_interval(s, n)
     print(

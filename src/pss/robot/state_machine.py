@@ -128,6 +128,9 @@ class TrainingSession:
         self._scene_ready = False
         self._why: str | None = None
         self.lock: Any = None
+        self.changes: Any = None
+        """The folder's :class:`~pss.learning.run_folder.FolderChanges`, committed once the resume
+        succeeded: a refusal before that leaves the folder as it was."""
         """The session folder's :class:`~pss.learning.run_folder.RunLock` (released by run)."""
 
     # ---------------------------------------------------------------------------- logging
@@ -330,6 +333,8 @@ class TrainingSession:
 
         try:
             resumed = self.resume()
+            if self.changes is not None:
+                self.changes.commit()
             if resumed and self.finished:
                 # already finished: nothing to do, nothing to log
                 return {
