@@ -486,7 +486,8 @@ def small_run(tmp_path_factory):
 
 
 @pytest.mark.parametrize("case,make,fragment", CASES, ids=[c[0] for c in CASES])
-def test_bad_input_is_one_line_and_exit_2(case, make, fragment, tmp_path, capsys):
+def test_bad_input_is_one_line_and_exit_2(case, make, fragment, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a default relative path lands inside the snapshot too
     argv = make(tmp_path)
     before = _snapshot(tmp_path)
     capsys.readouterr()
@@ -525,9 +526,14 @@ def test_no_committed_evals_csv_repeats_a_step():
 def test_a_demos_collection_cut_by_a_kill_resumes_and_redoes_only_what_was_lost(
     damage, tmp_path, capsys
 ):
+    import hashlib
+
     argv = _demos(tmp_path, lambda parts: None)
-    parts = tmp_path / "demos" / ".parts"
+    out = tmp_path / "demos"
+    parts = out / ".parts"
     log = parts / "attempts.jsonl"
+    for name in ("demos.json", "train.npz", "normalization.npz"):  # as if killed mid-collection
+        (out / name).unlink()
     recs = [json.loads(x) for x in log.read_text().splitlines()]
     ok = [r for r in recs if r["success"]]
     if damage == "a cut last line":
@@ -537,18 +543,31 @@ def test_a_demos_collection_cut_by_a_kill_resumes_and_redoes_only_what_was_lost(
     else:
         lost = ok[0]["attempt"]
         _truncate(parts / f"attempt_{lost:06d}.npz")
+    kept = [r for r in recs if r["attempt"] != lost]
+    digest = {
+        r["attempt"]: hashlib.sha256(
+            (parts / f"attempt_{r['attempt']:06d}.npz").read_bytes()
+        ).hexdigest()
+        for r in kept
+        if r["success"]
+    }
     capsys.readouterr()
     assert main(argv) == 0, capsys.readouterr().err
     again = [json.loads(x) for x in log.read_text().splitlines()]  # every line whole again
+    assert again[: len(kept)] == kept  # what survived the kill is kept as it was ...
+    for a, h in digest.items():  # ... its parts untouched
+        assert hashlib.sha256((parts / f"attempt_{a:06d}.npz").read_bytes()).hexdigest() == h
     assert len({r["attempt"] for r in again}) == len(again)
-    done = json.loads((tmp_path / "demos" / "demos.json").read_text())
+    done = json.loads((out / "demos.json").read_text())
     assert done["demonstrations"] == 2
     for r in again:
         if r["success"]:  # every logged success has a readable part
             with np.load(parts / f"attempt_{r['attempt']:06d}.npz") as f:
                 assert len(f["actions"]) == r["length"]
+    redone = again[len(kept) :]
+    assert redone  # the lost attempt was collected again
     if damage == "a damaged part":
-        assert lost not in {r["attempt"] for r in again}  # dropped, then collected anew
+        assert sum(r["success"] for r in redone) == 1  # exactly the one lost demonstration
 
 
 def test_sigterm_stops_a_standalone_train_with_one_line_and_no_worker_traceback(tmp_path):
@@ -572,3 +591,23 @@ def test_sigterm_stops_a_standalone_train_with_one_line_and_no_worker_traceback(
     assert p.returncode == 143, err
     lines = [x for x in err.splitlines() if x.strip()]
     assert lines == ["pss: stopped by SIGTERM; rerun the same command to resume"], err
+
+
+def test_a_forged_member_without_the_npy_suffix_is_checked_too(tmp_path):
+    """numpy loads any member that starts with the .npy magic, whatever its name."""
+    import io
+    import zipfile
+
+    from numpy.lib import format as npy
+
+    from pss.errors import PSSError
+    from pss.utils.common import load_npz
+
+    buf = io.BytesIO()
+    npy.write_array_header_1_0(buf, {"descr": "<f8", "fortran_order": False, "shape": (10**11,)})
+    buf.write(b"\0" * 16)
+    with zipfile.ZipFile(tmp_path / "f.npz", "w") as z:
+        z.writestr("notes.txt", b"not an array")  # skipped, and the next member still checked
+        z.writestr("V", buf.getvalue())
+    with pytest.raises(PSSError, match=r"declares shape \(100000000000,\)"):
+        load_npz(tmp_path / "f.npz", "basis file")

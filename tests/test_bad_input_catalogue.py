@@ -55,11 +55,39 @@ def _numeric_rows() -> list[tuple[str, str, float]]:
     rows = []
     for command in REQUIRED:
         for path, r in ranges(_config_type(command)).items():
-            rows.append((command, path, r.outside()))
+            rows += [(command, path, v) for v in r.outside()]
     return rows
 
 
 NUMERIC = _numeric_rows()
+
+
+def test_a_range_accepts_its_boundaries_and_refuses_what_lies_past_them():
+    from pss.utils.fields import Range
+
+    r = Range(ge=1, le=5)
+    assert r.ok(1) and r.ok(5) and r.ok(3.5) and not r.ok(0.999) and not r.ok(5.001)
+    r = Range(gt=0, lt=1)
+    assert r.ok(1e-9) and r.ok(0.999) and not r.ok(0) and not r.ok(1)
+    for bad in (float("nan"), float("inf"), -float("inf"), True, "3"):
+        assert not Range(ge=0).ok(bad)
+    assert Range(ge=0).text() == ">= 0" and Range(gt=0, le=1).text() == "in (0, 1]"
+    assert Range(ge=0, lt=1).outside() == [-1, 1] and Range(gt=0).outside() == [0]
+
+
+def test_every_ranged_option_states_its_range_in_help(capsys):
+    import re
+
+    for command in ("train diffusion-fetch-pick-place-pss", "robot train", "serve", "probe"):
+        assert main([*command.split(), "--help"]) == 0
+        text = re.sub(r"[\s│]+", " ", capsys.readouterr().out)
+        for path, r in ranges(_config_type(command)).items():
+            if "." in path or path in ("hidden", "abort"):  # nested and tuple options: below
+                continue
+            # the hint within this option's own entry, before the next option's flag
+            entry = r"(?:(?! --[a-z][a-z0-9.-]* [A-Z{]).)*?"
+            hint = re.escape(_flag(path)) + " " + entry + "accepts " + re.escape(r.text()) + r"\)"
+            assert re.search(hint, text), (command, path)
 
 
 def _snapshot(root: Path) -> dict[str, str]:
@@ -172,7 +200,6 @@ def test_an_output_folder_that_cannot_be_one_is_refused_before_any_work(
     lines = err.strip().splitlines()
     assert len(lines) == 1 and f"field '{field}'" in lines[0] and "Traceback" not in err, err
     assert _snapshot(tmp_path) == before
-    assert not Path("/proc/pss-catalogue").exists()
 
 
 def _a_run(tmp: Path) -> Path:

@@ -165,6 +165,18 @@ def pin_numerics(environ: dict[str, str], torch_loaded: bool, machine: str) -> d
     return {k: v for k, v in PINNED_NUMERICS.items() if k not in environ}
 
 
+def _stdout_gone() -> bool:
+    """The reader of this process's stdout has closed it (a pipe with no reader reports POLLERR)."""
+    try:
+        import select
+
+        poll = select.poll()
+        poll.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poll.poll(0))
+    except (AttributeError, OSError, ValueError):  # no poll (Windows) or no real stdout
+        return False
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
@@ -219,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
         rc = _load(cmd.handler)(cfg)
         sys.stdout.flush()  # inside the try: a reader gone by now is met here, not at exit
     except BrokenPipeError:
+        if not _stdout_gone():
+            raise  # a dead worker's pipe or a socket: a real failure
         # `pss info --json | head`: the reader left; not an error of ours, and no traceback
         import os
 

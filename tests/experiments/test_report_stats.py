@@ -198,6 +198,9 @@ def test_adjusting_a_family_recomputes_its_verdicts_and_marks_the_sign_flip_disa
     assert a.verdict == "confirmed" and c.verdict == "contradicted" and d.verdict == "confirmed"
     assert a.sign_flip_disagrees  # 0.25 at n = 3 cannot reach 0.05
     assert untested.p_holm is None and untested.verdict == "not distinguishable"
+    agree = claim(0.001, 0.1, "s4", flip=0.01)  # both significant: no mark
+    adjust([agree])
+    assert agree.verdict == "confirmed" and not agree.sign_flip_disagrees
     e = claim(0.03, 0.1, "s3")
     f = claim(0.04, 0.1, "s3")
     adjust([e, f])  # 0.03 x 2 = 0.06: no longer below 0.05 once the family is counted

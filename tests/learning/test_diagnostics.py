@@ -37,24 +37,40 @@ def _saturate_mean(sac: SAC, value: float) -> None:
         head.bias[: sac.act_dim].fill_(value)
 
 
+def _replayed_actor_sample(sac: SAC, b: Batch):
+    """The update's own actor sample at ``b.obs`` (its noise replayed from a copy of sac.rng),
+    computed before the step: ``(action [B, a], mean, log_std, eps)``."""
+    g = torch.Generator().manual_seed(0)
+    g.set_state(sac.rng.get_state())
+    eps = torch.randn((1, 2, len(b.obs), sac.act_dim), generator=g)
+    with torch.no_grad():
+        a, _, mean, log_std = sac.actor.sample_stats(b.obs, eps=eps[0, 1])
+    return a, mean, log_std, eps
+
+
 def test_a_saturated_mean_counts_at_the_bound_and_a_centred_one_does_not():
-    sac = SAC(3, 2, 1.5, TINY, seed=0)
-    _saturate_mean(sac, 10.0)
-    m = sac.update(_batch())
-    assert m["mean_near_bound"] == 1.0
-    assert m["near_bound"] > 0.5  # unit std around u = 10: nearly every sample squashes to 1
-    sac = SAC(3, 2, 1.5, TINY, seed=0)
-    _saturate_mean(sac, 0.0)
-    m = sac.update(_batch())
-    assert m["mean_near_bound"] == 0.0
-    assert 0.0 < m["near_bound"] < 0.5  # tanh(N(0, 1)) leaves |x| > 0.95 about 5 % of the time
+    for centre in (10.0, 0.0, 1.9):
+        sac = SAC(3, 2, 1.5, TINY, seed=0)
+        _saturate_mean(sac, centre)
+        b = _batch()
+        a, _, _, _ = _replayed_actor_sample(sac, b)
+        m = sac.update(b)
+        # the share of unit-box coordinates (a / bound) beyond 0.95, of the samples and the mean
+        assert m["near_bound"] == pytest.approx(float(((a / 1.5).abs() > 0.95).float().mean()))
+        assert m["mean_near_bound"] == (1.0 if centre > 1.84 else 0.0)  # atanh(0.95) = 1.83
+    assert 0.0 < m["near_bound"] < 1.0  # at u = 1.9 some samples fall inside, some beyond
 
 
-def test_std_is_the_gaussians_spread_before_the_squash():
-    for log_std in (0.0, -1.0):
-        cfg = SACConfig(hidden=(16,), batch_size=8, init_log_std=log_std)
-        m = SAC(3, 2, 1.5, cfg, seed=0).update(_batch())
-        assert m["std"] == pytest.approx(math.exp(log_std), rel=0.05)
+def test_std_is_the_gaussians_mean_spread_before_the_squash():
+    sac = SAC(3, 2, 1.5, TINY, seed=0)
+    head = sac.actor.trunk[-1]
+    lo, hi = sac.actor.log_std_min, sac.actor.log_std_max
+    want = np.array([0.3, 1.2])  # a different std per coordinate: the arithmetic mean is 0.75
+    raw = np.arctanh(2 * (np.log(want) - lo) / (hi - lo) - 1)
+    with torch.no_grad():
+        head.weight[2:].zero_()
+        head.bias[2:] = torch.tensor(raw, dtype=torch.float32)
+    assert sac.update(_batch())["std"] == pytest.approx(0.75, rel=1e-4)
 
 
 def test_target_spread_is_the_gap_between_the_target_critics():
@@ -91,16 +107,22 @@ def test_gradient_norms_are_the_global_norms_of_the_step():
     expected = math.sqrt(sum(float(p.grad.pow(2).sum()) for p in twin.critic.parameters()))
     m = sac.update(b)
     assert m["critic_grad_norm"] == pytest.approx(expected, rel=1e-4)
-    assert m["actor_grad_norm"] > 0
 
 
-def test_the_diagnostics_leave_the_update_unchanged():
-    """Two agents from one seed take the same steps; the new metrics only read the step."""
-    a, b = SAC(3, 2, 1.5, TINY, seed=4), SAC(3, 2, 1.5, TINY, seed=4)
-    ma, mb = a.update(_batch()), b.update(_batch())
-    assert ma == mb
-    for pa, pb in zip(a.actor.parameters(), b.actor.parameters(), strict=True):
-        assert torch.equal(pa, pb)
+def test_the_actor_gradient_norm_is_that_of_its_own_loss():
+    # a critic step of lr 1e-12 leaves the critic as it was, so the actor's gradient can be
+    # recomputed on a copy taken before the update
+    cfg = SACConfig(hidden=(16,), batch_size=8, critic_lr=1e-12)
+    sac = SAC(3, 2, 1.5, cfg, seed=0)
+    twin = SAC(3, 2, 1.5, cfg, seed=0)
+    twin.load_state_dict(sac.state_dict())
+    b = _batch()
+    _, _, _, eps = _replayed_actor_sample(sac, b)
+    a, logp = twin.actor.sample(b.obs, eps=eps[0, 1])
+    loss = (twin.alpha * logp - twin.critic(b.obs, a).min(0).values).mean()
+    loss.backward()
+    expected = math.sqrt(sum(float(p.grad.pow(2).sum()) for p in twin.actor.parameters()))
+    assert sac.update(b)["actor_grad_norm"] == pytest.approx(expected, rel=1e-3)
 
 
 # ------------------------------------------------------------------------------ value check
@@ -146,9 +168,9 @@ def test_returns_follow_the_soft_recursion_with_the_success_tail():
 
 def test_only_counted_episodes_enter_and_q_is_the_min_of_the_twins():
     # two workers; worker 1's episode ends first but is past its quota (not counted)
-    policy = _Policy([[-1.0, -1.0], [-1.0, -1.0]])
+    policy = _Policy([[-1.0, -1.0], [-2.0, -1.0]])
     check = ValueCheck(
-        policy, _ConstCritic([2.0, 5.0]), alpha=0.0, gamma=0.5, shaping=RewardShaping()
+        policy, _ConstCritic([5.0, 2.0]), alpha=0.5, gamma=0.5, shaping=RewardShaping()
     )
     obs = np.zeros((2, 1), np.float32)
     check(obs)
@@ -169,10 +191,25 @@ def test_only_counted_episodes_enter_and_q_is_the_min_of_the_twins():
     )
     assert len(check.episodes) == 1 and check.episodes[0]["success"]
     s = check.summary()
-    assert s["eval/q"] == 2.0  # min(2, 5)
-    # shaped rewards (raw - 1 per step): -4 then 0; G = [-4 + 0.5 * 0, 0]
+    assert s["eval/q"] == 2.0  # min(5, 2), the second twin
+    # shaped rewards (raw - 1 per step): -4 then 0; G = [-4 + 0.5 * 0, 0] -> mean -2
     assert s["eval/mc_return"] == pytest.approx(-2.0)
-    assert s["eval/q_bias_success"] == pytest.approx(2.0 - (-2.0))
+    # worker 0's log pi: -1 then -2; tail alpha * mean(-log pi) / (1 - gamma) = 0.5 * 1.5 / 0.5
+    tail = 1.5
+    gs1 = 0.0 + 0.5 * tail
+    gs0 = -4.0 + 0.5 * (gs1 + 0.5 * 2.0)
+    assert s["eval/entropy_tail"] == pytest.approx(tail)
+    assert s["eval/soft_return_success"] == pytest.approx((gs0 + gs1) / 2)
+    assert s["eval/q_bias_success"] == pytest.approx(2.0 - (gs0 + gs1) / 2)
+
+
+def test_no_tail_where_success_ends_the_training_episode():
+    check = ValueCheck(
+        _Policy([]), _ConstCritic([0.0]), 0.5, 0.9, RewardShaping(), success_tail=False
+    )
+    ep = {"r": np.array([-4.0, 0.0]), "logp": np.array([-1.0, -2.0]), "success": True}
+    _, gs = check.returns(ep)
+    assert gs[-1] == 0.0 and gs[0] == pytest.approx(-4.0 + 0.9 * 0.5 * 2.0)
 
 
 def test_an_empty_check_reports_nan_and_a_mean_action_policy_is_refused():
@@ -191,8 +228,16 @@ def test_the_check_reads_the_real_critic_on_the_policys_own_samples():
     policy = ActorPolicy(sac.actor, LatentMap(gen, None, 1.5), seed=0)
     check = ValueCheck(policy, sac.critic, 0.1, 0.99, RewardShaping())
     obs = np.random.default_rng(0).standard_normal((2, 3)).astype(np.float32)
+    g = torch.Generator().manual_seed(0)
+    g.set_state(policy.g.get_state())  # the sample the policy is about to draw
     chunk = check(obs)
     assert chunk.shape == (2, 2, 2)
-    o, z, _ = policy.last
+    o, z, logp = policy.last
+    # what was recorded is what was acted on: the chunk decodes from z (full latent: w = z) ...
+    np.testing.assert_allclose(chunk, gen.decode(o, z).numpy(), atol=1e-6)
+    # ... and z and log pi are the actor's own sample at obs
+    z2, logp2 = sac.actor.sample(torch.as_tensor(obs), generator=g)
+    torch.testing.assert_close(z, z2)
+    torch.testing.assert_close(logp, logp2)
     expected = sac.critic(o, z).min(0).values.detach().numpy()
     np.testing.assert_allclose([check._q[0][0], check._q[1][0]], expected, rtol=1e-6)

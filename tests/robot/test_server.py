@@ -270,6 +270,11 @@ def test_empty_wrong_width_and_non_finite_states_get_an_error_frame_not_an_inter
         reply = ws.recv(timeout=5)
         assert isinstance(reply, str) and reply.startswith("pss serve: "), reply
         assert "internal error" not in reply and "'state' must be finite numbers" in reply, reply
+    noise = np.zeros(16, np.float32)
+    noise[3] = np.inf  # NaN or inf noise would come back as NaN actions to a robot
+    ws.send(pack({"state": np.zeros(28, np.float32), "noise": noise}))
+    reply = ws.recv(timeout=5)
+    assert isinstance(reply, str) and "'noise' must be finite numbers" in reply, reply
     ws.close()
 
 

@@ -243,15 +243,16 @@ def test_rerunning_a_finished_session_changes_nothing_and_its_log_still_ends_in_
     first.lock.release()
     log = (run / "session.jsonl").read_bytes()
     assert json.loads(log.splitlines()[-1])["phase"] == "DONE"
+    before = _folder(run)
     again = tiny_fetch_session(run)
     out = again.run()
     again.lock.release()
     assert out["episodes"] == 2
     assert (run / "session.jsonl").read_bytes() == log  # no RESUME line, the DONE kept
+    assert _folder(run) == before  # and nothing else in the folder changed
 
 
 def test_a_session_refused_at_its_resume_for_a_damaged_replay_changes_nothing(tmp_path, capsys):
-    import hashlib
 
     from pss.cli import main
 
@@ -267,11 +268,7 @@ def test_a_session_refused_at_its_resume_for_a_damaged_replay_changes_nothing(tm
     replay.write_bytes(replay.read_bytes()[:100])
 
     def snapshot():
-        return {
-            str(p.relative_to(run)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(run.rglob("*"))
-            if p.is_file() and p.name != ".lock"
-        }
+        return _folder(run)
 
     before = snapshot()
     capsys.readouterr()
@@ -279,3 +276,15 @@ def test_a_session_refused_at_its_resume_for_a_damaged_replay_changes_nothing(tm
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "replay file" in err[0], err
     assert snapshot() == before  # config.json not rewritten, logs not cut
+
+
+def _folder(run) -> dict[str, str]:
+    """Every entry of a session folder: a file's digest, a folder as '/' (the lock file aside,
+    which a process opens without writing)."""
+    import hashlib
+
+    return {
+        str(p.relative_to(run)): hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "/"
+        for p in sorted(run.rglob("*"))
+        if p.name != ".lock"
+    }

@@ -142,3 +142,16 @@ def test_basis_round_trip_and_refusals(tmp_path):
         SteeringBasis.load(tmp_path / "b.npz", expect_hash="other")
     with pytest.raises(PSSError, match="noise dimension D=12, but the generator has D=28"):
         SteeringBasis.load(tmp_path / "b.npz", expect_dim=28)
+
+
+def test_a_basis_matrix_holding_nan_is_refused_before_its_orthonormality_test():
+    import numpy as np
+    import pytest
+
+    from pss.errors import PSSError
+    from pss.steering.basis import SteeringBasis
+
+    V = np.eye(4)
+    V[0, 0] = np.nan  # V.T @ V - I then holds NaN, and "max > 1e-5" is False for NaN
+    with pytest.raises(PSSError, match="NaN or infinite"):
+        SteeringBasis(V, 2, "top")

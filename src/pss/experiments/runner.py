@@ -103,9 +103,14 @@ def train(
         return out
     hook = on_write or (lambda name: None)
     changes = FolderChanges(out)  # a refusal before the first step leaves the folder as it was
-    with changes:
-        out.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
         lock = RunLock(out)  # a second writer (an orphan, a parallel rerun) is refused here
+    except PSSError:
+        if not changes.existed:  # we made the folder just now; the other writer did not
+            changes.undo()
+        raise
+    with changes:
         try:
             record = config_record(cfg, ck, gen)
             if (out / "config.json").exists() and (out / "checkpoints" / "latest.pt").exists():
@@ -374,7 +379,12 @@ def _evaluate_actor(cfg: TrainConfig, learner, index: int, run_eval) -> tuple[Ev
     if mean_only:
         return run_eval(policy, index), {}
     check = ValueCheck(
-        policy, learner.sac.critic, learner.sac.alpha, cfg.sac.gamma, reward_shaping(cfg)
+        policy,
+        learner.sac.critic,
+        learner.sac.alpha * float(cfg.sac.backup_entropy),  # the temperature the target uses
+        cfg.sac.gamma,
+        reward_shaping(cfg),
+        success_tail=not cfg.end_on_success,
     )
     res = run_eval(check, index, on_step=check.on_step)
     diagnostics = check.summary()

@@ -41,11 +41,16 @@ class ValueCheck:
         alpha: float,
         gamma: float,
         shaping: RewardShaping,
+        success_tail: bool = True,
     ) -> None:
+        """``alpha``: the temperature as the critic's target uses it (0 without the entropy
+        backup); ``success_tail``: whether the target continues past a success (False when
+        training episodes end on success, where success is terminal and has no tail)."""
         if policy.deterministic:
             raise ValueError("the value check follows the stochastic policy (log pi of a sample)")
         self.policy, self.critic = policy, critic
         self.alpha, self.gamma, self.shaping = float(alpha), float(gamma), shaping
+        self.success_tail = bool(success_tail)
         self._q: dict[int, list[float]] = {}
         self._logp: dict[int, list[float]] = {}
         self._r: dict[int, list[float]] = {}
@@ -98,13 +103,20 @@ class ValueCheck:
         for t in range(T - 1, -1, -1):
             acc = r[t] + self.gamma * acc
             g[t] = acc
-        tail = self.alpha * float(-logp.mean()) / (1 - self.gamma) if ep["success"] else 0.0
+        tail = self._tail(ep) if ep["success"] else 0.0
         acc = tail
         for t in range(T - 1, -1, -1):
             bonus = -self.alpha * logp[t + 1] if t + 1 < T else 0.0
             acc = r[t] + self.gamma * (acc + bonus)
             gs[t] = acc
         return g, gs
+
+    def _tail(self, ep: dict) -> float:
+        """The soft value after a success: ``alpha H / (1 - gamma)``, or 0 where success ends
+        the training episode."""
+        if not self.success_tail:
+            return 0.0
+        return self.alpha * float(-ep["logp"].mean()) / (1 - self.gamma)
 
     def summary(self) -> dict[str, float]:
         """``eval/q``, ``eval/mc_return`` (over every counted query), and over the queries of
@@ -122,7 +134,7 @@ class ValueCheck:
             if ep["success"]:
                 q_s.append(ep["q"])
                 gs_s.append(gs)
-                tails.append(self.alpha * float(-ep["logp"].mean()) / (1 - self.gamma))
+                tails.append(self._tail(ep))
 
         def mean(xs: list[np.ndarray]) -> float:
             return float(np.concatenate(xs).mean()) if xs else nan

@@ -124,10 +124,10 @@ def observation_arrays(msg: Any, gen, max_rows: int) -> tuple[np.ndarray, np.nda
     w = np.asarray(noise)
     D, H, A, B = gen.noise_dim, gen.horizon, gen.action_dim, len(state)
     shapes = {(D,), (B, D)} | ({(H, A), (B, H, A)} if H * A == D else set())
-    if w.dtype.kind not in "iuf" or tuple(w.shape) not in shapes:
+    if w.dtype.kind not in "iuf" or tuple(w.shape) not in shapes or not np.isfinite(w).all():
         want = f"[{H}, {A}] or [{D}]" if H * A == D else f"[{D}]"
         raise RequestError(
-            f"'noise' must be numbers of shape {want} (with a leading batch of {B} for a batched "
+            f"'noise' must be finite numbers of shape {want} (with a leading batch of {B} for a batched "
             f"state), got {w.dtype} {list(w.shape)}"
         )
     return state, np.array(w, np.float32).reshape(B, D), batched

@@ -235,7 +235,7 @@ def _read_attempts(log_path: Path, parts: Path) -> list[dict]:
         except json.JSONDecodeError:
             ok = False
         if not ok:
-            if i == len(lines) - 1:  # cut by a kill mid-write: the attempt is simply redone
+            if i == len(lines) - 1 and not text.endswith("\n"):  # cut by a kill mid-write: redone
                 changed = True
                 continue
             raise PSSError(

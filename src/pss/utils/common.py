@@ -118,7 +118,7 @@ def load_npz(path: str | Path, what: str, keys: tuple[str, ...] = ()) -> dict[st
         raise PSSError(
             f"{what} '{path}' is damaged ({e}); expected an .npz of numeric arrays"
         ) from None
-    except (zipfile.BadZipFile, EOFError, OSError, KeyError) as e:
+    except (zipfile.BadZipFile, EOFError, OSError, KeyError, MemoryError) as e:
         raise PSSError(
             f"{what} '{path}' is truncated or damaged ({type(e).__name__}); expected an .npz "
             "written by numpy.savez"
@@ -165,9 +165,7 @@ def _check_declared_sizes(path: Path, what: str) -> None:
                     f"{what} '{path}': member '{info.filename}' claims {info.file_size:,} bytes "
                     f"from {stored:,} compressed, more than deflate can give; it is forged"
                 )
-            if not info.filename.endswith(".npy"):
-                continue
-            try:
+            try:  # numpy loads any member that starts with the .npy magic, whatever its name
                 with zf.open(info) as f:
                     version = npy.read_magic(f)
                     shape, _, dtype = (
@@ -176,12 +174,12 @@ def _check_declared_sizes(path: Path, what: str) -> None:
                         else npy.read_array_header_2_0(f)
                     )
                     header = f.tell()
-            except Exception:  # noqa: BLE001 - an unreadable header: numpy's error names it
-                return
+            except Exception:  # noqa: BLE001 - not an array, or a header numpy's error names
+                continue
             declared = int(np.prod(shape, dtype=np.float64) * max(dtype.itemsize, 1))
             if declared > info.file_size - header:
                 raise PSSError(
-                    f"{what} '{path}': array '{info.filename[:-4]}' declares shape "
+                    f"{what} '{path}': array '{info.filename.removesuffix('.npy')}' declares shape "
                     f"{tuple(shape)} ({declared:,} bytes) but its member holds "
                     f"{max(info.file_size - header, 0):,}; it is damaged or forged"
                 )

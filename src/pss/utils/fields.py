@@ -61,8 +61,8 @@ class Range:
     def ok(self, v: Any) -> bool:
         import math
 
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
-            return False
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            return False  # NaN and inf fit no stated range
         return not (
             (self.ge is not None and v < self.ge)
             or (self.gt is not None and v <= self.gt)
@@ -96,15 +96,19 @@ class Range:
             return f"<= {n(self.le)}" if self.le is not None else f"< {n(self.lt)}"  # type: ignore[arg-type]
         return "any number"
 
-    def outside(self) -> float:
-        """A value just outside the range (what the generated bad-input catalogue feeds)."""
+    def outside(self) -> list[float]:
+        """Values just outside the range, one per stated side (what the generated bad-input
+        catalogue feeds): ``ge - 1`` or ``gt`` below, ``le + 1`` or ``lt`` above."""
+        out: list[float] = []
         if self.ge is not None:
-            return self.ge - 1
-        if self.gt is not None:
-            return self.gt
+            out.append(self.ge - 1)
+        elif self.gt is not None:
+            out.append(self.gt)
         if self.le is not None:
-            return self.le + 1
-        return self.lt  # type: ignore[return-value]
+            out.append(self.le + 1)
+        elif self.lt is not None:
+            out.append(self.lt)
+        return out
 
 
 def ranged(tp: Any, **bounds: float) -> Any:
