@@ -154,9 +154,6 @@ Every run of seed 0 had risen by 9k-15k and fallen by 18k-24k in ``can-flow-cpu`
 CAN_DIAGNOSIS_ABLATIONS: tuple[tuple[str, dict[str, Any], str], ...] = (
     ("baseline", {"eval_policy": "both"}, "the -cpu learner (mean-action evaluation beside)"),
     ("utd20", {"updates_per_vector_step": 20.0}, "the paper's 20 gradient steps per vector step"),
-    ("bound1", {"bound": 1.0}, "latent bound 1.0"),
-    ("critic-lr-1e-4", {"sac": {"critic_lr": 1e-4}}, "critic learning rate 1e-4"),
-    ("target-entropy-half-k", {"sac": {"target_entropy": -4.0}}, "target entropy -k/2 = -4"),
     (
         "fixed-alpha-0.3",
         {"sac": {"init_temperature": 0.3, "alpha_lr": 0.0}},
@@ -167,6 +164,9 @@ CAN_DIAGNOSIS_ABLATIONS: tuple[tuple[str, dict[str, Any], str], ...] = (
         {"sac": {"target_entropy": 4.0}},
         "target entropy +k/2 = +4 (the committed runs peaked while the entropy was still 4.7-5.4)",
     ),
+    ("bound1", {"bound": 1.0}, "latent bound 1.0"),
+    ("critic-lr-1e-4", {"sac": {"critic_lr": 1e-4}}, "critic learning rate 1e-4"),
+    ("target-entropy-half-k", {"sac": {"target_entropy": -4.0}}, "target entropy -k/2 = -4"),
     ("mlp512", {"sac": {"hidden": (512, 512, 512)}}, "512x3 networks"),
     ("warmup600", {"warmup_steps": 600}, "warm-up 600 vector steps (9.6k env steps)"),
     ("mlp1024", {"sac": {"hidden": (1024, 1024, 1024)}}, "1024x3 networks"),
