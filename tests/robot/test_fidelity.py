@@ -25,7 +25,7 @@ def test_train_help_shows_five_waypoint_blocks(capsys):
     out = " ".join(capsys.readouterr().out.split())
     assert (
         "--waypoints-per-block INT" in out
-        and "(default: 5)" in out.split("--waypoints-per-block")[1][:400]
+        and "(default: 5; accepts >= 1)" in out.split("--waypoints-per-block")[1][:400]
     )
     assert "one block is one transition" in out and "per completed block" in out
 
