@@ -571,3 +571,22 @@ def test_the_final_window_claim_pairs_its_means_and_names_a_seed_only_one_side_h
     row = _row(md, "diffusion", "fetch-pick-place")
     assert row[3].startswith(f"{np.mean(ff):.3f}") and "n=3" in row[3]
     assert row[4].startswith(f"{np.mean(pf):.3f}") and "n=2" in row[4]
+
+
+def test_two_runs_of_one_condition_and_seed_that_learn_differently_are_not_copies(tmp_path):
+    """An ablation's runs share condition, seed and checkpoint but differ in a learning field:
+    both count. A reused copy (the same record in another folder) still counts once."""
+    from pss.experiments.report.runs import load_runs
+
+    import shutil
+
+    a = tmp_path / "s1" / "baseline-s0"
+    b = tmp_path / "s1" / "utd20-s0"
+    write_run(a, 0, "pss", [0.5] * 11)
+    write_run(b, 0, "pss", [0.6] * 11)
+    cfg = json.loads((b / "config.json").read_text())
+    cfg["train"]["updates_per_vector_step"] = 20.0
+    (b / "config.json").write_text(json.dumps(cfg))
+    shutil.copytree(a, tmp_path / "s2" / "baseline-s0")  # a copy of the first in another sweep
+    runs, _ = load_runs((tmp_path,))
+    assert sorted(r.path.name for r in runs) == ["baseline-s0", "utd20-s0"]

@@ -226,8 +226,32 @@ def dedupe(runs: list[Run]) -> list[Run]:
     original is kept where both are present."""
     keep: dict[tuple, Run] = {}
     for r in sorted(runs, key=lambda r: r.reused_from is not None):
-        keep.setdefault((r.condition, r.seed, r.checkpoint_hash), r)
-    return [r for r in runs if keep.get((r.condition, r.seed, r.checkpoint_hash)) is r]
+        keep.setdefault(_copy_key(r), r)
+    return [r for r in runs if keep.get(_copy_key(r)) is r]
+
+
+def _copy_key(r: Run) -> tuple:
+    """What makes two run folders copies of one run: the condition, seed and checkpoint, and
+    every other field that changes what is learned (two ablation runs of one condition and seed
+    that differ in, say, the update ratio are two runs, not a run and its copy)."""
+    from pss.learning.run_folder import current_form
+
+    try:
+        form = current_form(r.train)
+    except PSSError:  # a record this PSS cannot read: its raw form
+        form = dict(r.train)
+    free = _free_fields()
+    learned = json.dumps(
+        {k: v for k, v in form.items() if k not in free}, sort_keys=True, default=str
+    )
+    return (r.condition, r.seed, r.checkpoint_hash, learned)
+
+
+def _free_fields() -> frozenset[str]:
+    from pss.learning.config import TrainConfig
+    from pss.utils.fields import operational_fields
+
+    return operational_fields(TrainConfig) | {"name", "run_dir", "total_env_steps"}
 
 
 @dataclass
