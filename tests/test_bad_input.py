@@ -301,8 +301,13 @@ def _basis_file(path: Path, poison: str | None = None) -> Path:
     return path
 
 
-def forged_npz_size(tmp):
-    """A 256-byte basis file whose header declares 1e11 floats (745 GiB)."""
+def _train_new(tmp, *extra: str) -> list[str]:
+    """``pss train`` of the tiny Fetch run into a new folder ``tmp/new`` with ``extra`` flags."""
+    return ["train", "diffusion-fetch-pick-place-pss", *TINY, *extra, "--run-dir", str(tmp / "new")]
+
+
+def _forged_npz(path: Path, member: str) -> Path:
+    """An .npz whose ``member`` declares 1e11 float64 (745 GiB) over 16 bytes of data."""
     import io
     import zipfile
 
@@ -311,43 +316,24 @@ def forged_npz_size(tmp):
     buf = io.BytesIO()
     npy.write_array_header_1_0(buf, {"descr": "<f8", "fortran_order": False, "shape": (10**11,)})
     buf.write(b"\0" * 16)
-    with zipfile.ZipFile(tmp / "forged.npz", "w") as z:
-        z.writestr("V.npy", buf.getvalue())
-    return [
-        "train",
-        "diffusion-fetch-pick-place-pss",
-        *TINY,
-        "--basis-file",
-        str(tmp / "forged.npz"),
-        "--run-dir",
-        str(tmp / "new"),
-    ]
+    with zipfile.ZipFile(path, "a" if path.exists() else "w") as z:
+        z.writestr(member, buf.getvalue())
+    return path
+
+
+def forged_npz_size(tmp):
+    """A 256-byte basis file whose header declares 1e11 floats (745 GiB)."""
+    return _train_new(tmp, "--basis-file", str(_forged_npz(tmp / "forged.npz", "V.npy")))
 
 
 def nan_basis_file(tmp):
     bad = _basis_file(tmp / "nan.npz", poison="V")
-    return [
-        "train",
-        "diffusion-fetch-pick-place-pss",
-        *TINY,
-        "--basis-file",
-        str(bad),
-        "--run-dir",
-        str(tmp / "new"),
-    ]
+    return _train_new(tmp, "--basis-file", str(bad))
 
 
 def nan_spectrum_file(tmp):
     bad = _basis_file(tmp / "nan.npz", poison="eigenvalues")
-    return [
-        "train",
-        "diffusion-fetch-pick-place-pss",
-        *TINY,
-        "--basis-file",
-        str(bad),
-        "--run-dir",
-        str(tmp / "new"),
-    ]
+    return _train_new(tmp, "--basis-file", str(bad))
 
 
 def nan_basis_in_run(tmp):
@@ -365,15 +351,7 @@ def nan_basis_in_run(tmp):
 
 
 def k_above_d_new_folder(tmp):
-    return [
-        "train",
-        "diffusion-fetch-pick-place-pss",
-        *TINY,
-        "--k",
-        "99",
-        "--run-dir",
-        str(tmp / "new"),
-    ]
+    return _train_new(tmp, "--k", "99")
 
 
 def k_above_d_estimate(tmp):
@@ -595,19 +573,13 @@ def test_sigterm_stops_a_standalone_train_with_one_line_and_no_worker_traceback(
 
 def test_a_forged_member_without_the_npy_suffix_is_checked_too(tmp_path):
     """numpy loads any member that starts with the .npy magic, whatever its name."""
-    import io
     import zipfile
-
-    from numpy.lib import format as npy
 
     from pss.errors import PSSError
     from pss.utils.common import load_npz
 
-    buf = io.BytesIO()
-    npy.write_array_header_1_0(buf, {"descr": "<f8", "fortran_order": False, "shape": (10**11,)})
-    buf.write(b"\0" * 16)
     with zipfile.ZipFile(tmp_path / "f.npz", "w") as z:
         z.writestr("notes.txt", b"not an array")  # skipped, and the next member still checked
-        z.writestr("V", buf.getvalue())
+    _forged_npz(tmp_path / "f.npz", "V")
     with pytest.raises(PSSError, match=r"declares shape \(100000000000,\)"):
         load_npz(tmp_path / "f.npz", "basis file")
