@@ -92,9 +92,8 @@ def train(
     if not cfg.estimate_only:
         check_output_dir(out, "run_dir")
     gen, ck = load_base(cfg, device)
-    if (
-        cfg.mode == "pss" and cfg.k > gen.noise_dim
-    ):  # an estimate of an impossible run is refused too
+    # checked before --estimate-only returns: an estimate of an impossible run is refused too
+    if cfg.mode == "pss" and cfg.k > gen.noise_dim:
         raise PSSError(
             f"field 'k' must be <= the base's noise dimension D={gen.noise_dim}, got {cfg.k}"
         )
