@@ -590,3 +590,12 @@ def test_two_runs_of_one_condition_and_seed_that_learn_differently_are_not_copie
     shutil.copytree(a, tmp_path / "s2" / "baseline-s0")  # a copy of the first in another sweep
     runs, _ = load_runs((tmp_path,))
     assert sorted(r.path.name for r in runs) == ["baseline-s0", "utd20-s0"]
+
+
+def test_the_report_shows_its_stages_and_no_progress_silences_them(campaign, tmp_path, capsys):
+    build_report(ReportArgs((campaign,), out=tmp_path / "a", reps=200))
+    err = capsys.readouterr().err
+    assert "report (" in err and "stage" in err  # a bar over the stages on stderr
+    build_report(ReportArgs((campaign,), out=tmp_path / "b", reps=200, progress=False))
+    assert "report (" not in capsys.readouterr().err
+    assert (tmp_path / "a" / "claims.md").read_text() == (tmp_path / "b" / "claims.md").read_text()

@@ -483,10 +483,12 @@ def test_demo_smoke_prints_before_after_table(tmp_path, capsys):
     )
     assert rc == 0
     out = capsys.readouterr().out
-    assert (
-        "frozen base (prior noise)" in out and "SAC + PSS (k=8)" in out and "95% Wilson CI" in out
-    )
+    assert "frozen base (prior noise)" in out and "95% Wilson CI" in out
+    # 300 env steps end inside the 300-vector-step warm-up: the row names an untrained actor,
+    # never "SAC + PSS"
+    assert "untrained actor (0 SAC updates)" in out and "SAC + PSS" not in out
     summary = json.loads((tmp_path / "demo" / "demo.json").read_text())
+    assert summary["sac_updates"] == 0
     assert summary["before"]["episodes"] == 4 and summary["after"]["episodes"] == 4
     for fig in ("spectrum.png", "curve.png"):
         assert (tmp_path / "demo" / fig).exists()

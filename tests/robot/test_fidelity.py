@@ -211,3 +211,31 @@ def test_the_robots_default_base_falls_back_to_the_standard_one(tmp_path, monkey
         Exception, match=r"shipped: \['fetch-pick-place_diffusion', 'fetch-push_diffusion'\]"
     ):
         zoo.builtin_checkpoint("robomimic-lift")  # the list leaves the long-chunk variant out
+
+
+def test_deploy_takes_no_progress_like_every_long_running_command(tmp_path, capsys):
+    argv = [
+        "robot",
+        "deploy",
+        "--base",
+        "--episodes",
+        "1",
+        "--virtual-clock",
+        "--out",
+        str(tmp_path / "d"),
+    ]
+    assert main([*argv, "--no-progress"]) == 0
+    assert "deploy:" not in capsys.readouterr().err  # no bar
+    for command in (
+        ["robot", "train"],
+        ["robot", "deploy"],
+        ["train", "diffusion-fetch-pick-place-pss"],
+        ["sweep", "fetch-smoke"],
+        ["probe", "--out", "x"],
+        ["demos", "--task", "lift", "--out", "x"],
+        ["pretrain", "--data", "x", "--out", "y"],
+        ["eval"],
+        ["demo"],
+    ):
+        assert main([*command, "--help"]) == 0
+        assert "--no-progress" in capsys.readouterr().out, command

@@ -57,6 +57,7 @@ def run_demo(cfg: DemoConfig) -> dict:
         k=cfg.k or tc.k,
     )
     gen, ck = load_base(tc, resolve_device(cfg.device))
+
     print(
         f"[1/4] frozen {cfg.family} base {ck.name}: {cfg.eval_episodes} episodes with prior noise"
     )
@@ -90,7 +91,11 @@ def run_demo(cfg: DemoConfig) -> dict:
         baseline=before.success_rate,
         title=f"{cfg.family} Fetch pick-and-place",
     )
+    from pss.learning.learner import load_run_checkpoint
+
+    updates = int(load_run_checkpoint(out / "checkpoints" / "latest.pt")["sac"]["updates"])
     summary = {
+        "sac_updates": updates,
         "before": before.to_dict(),
         "after": after,
         "improvement": after["success_rate"] - before.success_rate,
@@ -119,6 +124,12 @@ def run_demo(cfg: DemoConfig) -> dict:
         f"{before.mean_length:.1f}",
     )
     label = f"SAC + PSS (k={tc.k})" if cfg.mode == "pss" else "SAC full latent"
+    if updates == 0:  # the budget ended inside the warm-up: SAC never learned
+        label = "untrained actor (0 SAC updates)"
+        print(
+            f"note: the budget ended inside the warm-up ({tc.warmup_steps} vector steps of prior "
+            "noise): SAC never updated, so the second row is its untrained actor"
+        )
     t.add_row(
         f"{label}, {tc.total_env_steps:,} env steps",
         f"{after['success_rate']:.3f}",

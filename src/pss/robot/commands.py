@@ -143,6 +143,8 @@ class RobotDeployArgs(SimArgs):
     seed: int = 1
     out: Path | None = None
     """Output folder (default RUN_DIR/deploy, or runs/robot/deploy-base)."""
+    progress: bool = operational(True)
+    """A progress bar over the episodes (--no-progress, as on every long-running command)."""
 
 
 # ---------------------------------------------------------------------------------- operator
@@ -462,7 +464,11 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
             policy,
             noise,
             DeployConfig(
-                args.episodes, args.max_in_flight, args.temperature, aggregate=args.aggregate
+                args.episodes,
+                args.max_in_flight,
+                args.temperature,
+                aggregate=args.aggregate,
+                progress=args.progress,
             ),
             out / "deploy.jsonl",
         )

@@ -32,7 +32,7 @@ from pss.robot.faults import InferenceTimeout
 from pss.robot.interface import Operator, Outcome, Robot
 from pss.robot.policy import TimedPolicy
 from pss.robot.state_machine import SessionFault
-from pss.utils.common import JsonlLog
+from pss.utils.common import JsonlLog, progress_bar
 from pss.utils.stats import wilson_interval
 
 NoiseFn = Callable[[np.ndarray], torch.Tensor]
@@ -157,6 +157,8 @@ class DeployConfig:
     aggregate: bool = True
     """Temporal aggregation of overlapping predictions (False: the newest chunk's point only,
     the ablation)."""
+    progress: bool = False
+    """A progress bar over the episodes (on stderr)."""
 
 
 @dataclass
@@ -263,7 +265,8 @@ def _deploy(robot, operator, clock, noise, cfg, log, worker, agg, stats) -> None
     def ev(**kw: Any) -> None:
         log.write(t=clock.now(), **kw)
 
-    with robot:
+    bar = progress_bar(total=cfg.episodes, desc="deploy", unit="episode", disable=not cfg.progress)
+    with robot, bar:
         for episode in range(cfg.episodes):
             operator.reset(robot, episode)
             epoch = episode + 1
@@ -342,6 +345,8 @@ def _deploy(robot, operator, clock, noise, cfg, log, worker, agg, stats) -> None
             elif gap:
                 stats.gaps.append(gap)
             stats.outcomes.append(outcome.value)
+            bar.update(1)
+            bar.set_postfix(success=f"{stats.outcomes.count('success') / len(stats.outcomes):.2f}")
             msj = mean_squared_jerk(executed, keep)
             if msj is not None:
                 stats.jerk.append(msj)

@@ -62,6 +62,8 @@ class ReportArgs:
     reps: ranged(int, ge=100) = 2000
     """Bootstrap resamples (the stratified bootstrap from 10 runs on; the probability of improvement)."""
     seed: int = 0
+    progress: bool = True
+    """A progress bar over the report's stages on stderr (--no-progress for logs)."""
 
 
 def _fmt(x: float | None, nd: int = 3) -> str:
@@ -798,16 +800,31 @@ def build_report(args: ReportArgs) -> Path:
     runs, missing = load_runs(tuple(args.dirs))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    b = _Builder(args, runs, missing, out)
-    b.header()
-    b.missing_and_partial()
-    b.spectra()
-    b.main_comparison()
-    b.ablations()
-    adjust(b.rep.claims)
-    b.claims_section()
-    b.every_run()
-    b.provenance()
+    from pss.utils.common import progress_bar
+
+    stages = [
+        ("curve metrics", lambda: None),
+        ("header", lambda: b.header()),
+        ("missing and partial runs", lambda: b.missing_and_partial()),
+        ("spectra", lambda: b.spectra()),
+        ("Table II and curves", lambda: b.main_comparison()),
+        ("ablations", lambda: b.ablations()),
+        ("claims", lambda: (adjust(b.rep.claims), b.claims_section())),
+        ("every run", lambda: b.every_run()),
+        ("provenance", lambda: b.provenance()),
+    ]
+    with progress_bar(
+        total=len(stages),
+        desc=f"report ({len(runs)} runs)",
+        unit="stage",
+        disable=not args.progress,
+    ) as bar:
+        bar.set_postfix_str("curve metrics")
+        b = _Builder(args, runs, missing, out)
+        for name, stage in stages:
+            bar.set_postfix_str(name)
+            stage()
+            bar.update(1)
     md = "\n".join(b.rep.md) + "\n"
     (out / "report.md").write_text(md)
     (out / "claims.md").write_text("\n".join(claims_table(b.rep.claims)) + "\n")
