@@ -583,4 +583,3 @@ def test_a_forged_member_without_the_npy_suffix_is_checked_too(tmp_path):
     _forged_npz(tmp_path / "f.npz", "V")
     with pytest.raises(PSSError, match=r"declares shape \(100000000000,\)"):
         load_npz(tmp_path / "f.npz", "basis file")
-

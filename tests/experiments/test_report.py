@@ -576,9 +576,9 @@ def test_the_final_window_claim_pairs_its_means_and_names_a_seed_only_one_side_h
 def test_two_runs_of_one_condition_and_seed_that_learn_differently_are_not_copies(tmp_path):
     """An ablation's runs share condition, seed and checkpoint but differ in a learning field:
     both count. A reused copy (the same record in another folder) still counts once."""
-    from pss.experiments.report.runs import load_runs
-
     import shutil
+
+    from pss.experiments.report.runs import load_runs
 
     a = tmp_path / "s1" / "baseline-s0"
     b = tmp_path / "s1" / "utd20-s0"
