@@ -233,7 +233,7 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         ["tests/experiments/test_report.py::test_a_reused_copy_does_not_count_as_another_seed"],
     ),
     "wire-accepts-object-arrays": (
-        "src/pss/robot/wire.py",
+        "src/pss/remote/wire.py",
         '        if dt.kind not in _KINDS:\n            raise WireError(f"refused an array of dtype {dt} (numbers and booleans only)")',
         '        if False:\n            raise WireError(f"refused an array of dtype {dt} (numbers and booleans only)")',
         [

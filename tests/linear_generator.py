@@ -29,6 +29,12 @@ class LinearGenerator:
         self.device = torch.device("cpu")
         self.metadata = {"checkpoint_hash": "linear"}
         self.family = "linear"
+        self.normalization = None
+        self.noise_shape = (M.shape[1],)
+        self.nfe = 1
+
+    def close(self):
+        pass
 
     def decode(self, obs, noise):
         o, w = check_decode_inputs(self, obs, noise)

@@ -86,8 +86,8 @@ COMMANDS: dict[str, Command] = {
         "The robot learning system on a simulated or plugged-in robot: train, deploy, report.",
     ),
     "serve": Command(
-        "pss.robot.server:ServeArgs",
-        "pss.robot.server:run_serve",
+        "pss.remote.server:ServeArgs",
+        "pss.remote.server:run_serve",
         "Serve a frozen generator over websockets (msgpack) for robots and remote clients.",
     ),
 }

@@ -16,6 +16,8 @@ def tiny_fetch_session():
     from pss.robot.commands import RobotTrainArgs, build_training_session
 
     def make(run_dir: Path, **kw):
+        if "server" not in kw:  # a served base needs no local copy: the server's is used
+            kw["checkpoint"] = builtin_checkpoint("fetch-pick-place", "diffusion")  # what is served
         return build_training_session(
             RobotTrainArgs(
                 sim="fetch-pick-place",
@@ -25,7 +27,6 @@ def tiny_fetch_session():
                 warmup_blocks=4,
                 max_waypoints=12,
                 run_dir=run_dir,
-                checkpoint=builtin_checkpoint("fetch-pick-place", "diffusion"),  # what is served
                 waypoints_per_block=4,
                 progress=False,
                 **kw,

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
+from pss.remote.faults import PolicyFaults
 from pss.robot.aggregation import TemporalAggregator, aggregation_weights
 from pss.robot.clock import VirtualClock
 from pss.robot.deploy import DeployConfig, VirtualWorker, prior_noise, run_deployment
-from pss.robot.faults import PolicyFaults
 from pss.robot.policy import TimedPolicy
 from pss.robot.sim_robot import LatencyModel, SimOperator, SimRobot, SimRobotConfig
 

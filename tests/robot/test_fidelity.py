@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from pss.cli import main
+from pss.remote.faults import PolicyFaults
 from pss.robot.aggregation import TemporalAggregator
 from pss.robot.commands import build_training_session
-from pss.robot.faults import PolicyFaults
 from pss.robot.interface import Outcome
 from pss.robot.sim_robot import SimOperator, SimRobot
 from tests.robot.test_deploy import _deploy
@@ -138,7 +138,8 @@ def test_a_spike_past_the_timeout_is_retried_and_the_deployment_goes_on(tmp_path
 def test_deploy_json_is_written_when_a_fault_stops_the_deployment(tmp_path, capsys):
     out = tmp_path / "d"
     cli = ["robot", "deploy", "--base", "--sim", "fetch-pick-place", "--virtual-clock",
-           "--episodes", "3", "--die-at-query", "12", "--out", str(out)]  # fmt: skip
+           "--episodes", "3", "--die-at-query", "12", "--out", str(out),
+           "--no-progress"]  # fmt: skip
     assert main(cli) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "deployment inference failed" in err

@@ -26,7 +26,7 @@ def base():
 
 @pytest.fixture(scope="module")
 def pss_server(base):
-    from pss.robot.server import PolicyServer
+    from pss.remote.server import PolicyServer
 
     srv = PolicyServer(base, "127.0.0.1", 0).start()
     yield srv
@@ -134,7 +134,7 @@ def _expect(base):
 
 
 def test_steering_through_an_openpi_server_equals_local_decoding(openpi_server, base):
-    from pss.robot.remote import RemoteGenerator
+    from pss.remote.generator import RemoteGenerator
 
     r = RemoteGenerator(f"ws://127.0.0.1:{openpi_server.port}", expect=_expect(base))
     assert not r.client.batched  # a stock openpi server: one observation per request
@@ -154,18 +154,41 @@ def test_steering_through_an_openpi_server_equals_local_decoding(openpi_server, 
 def test_a_robot_session_through_an_openpi_server_equals_the_local_session(
     openpi_server, tiny_fetch_session, tmp_path
 ):
-    from pss.robot.remote import RemoteGenerator
+    from pss.remote.generator import RemoteGenerator
+
+    calls = {}
 
     def session(name, **kw):
-        s = tiny_fetch_session(tmp_path / name, **kw)
+        s = tiny_fetch_session(tmp_path / name, **kw)  # a served base is probed through it
+        calls[name] = openpi_server.inner.calls
         s.run()
         rb = s.learner.replay
         rows = torch.cat([rb.obs[: len(rb)], rb.action[: len(rb)], rb.reward[: len(rb), None]], 1)
         return s, rows
 
+    from pss.errors import PSSError
+    from pss.generators.zoo import builtin_checkpoint
+
     _, local = session("local")
+    url = f"ws://127.0.0.1:{openpi_server.port}"
+    # a stock openpi server announces none of the base's widths: a local copy must say them
+    with pytest.raises(PSSError, match=r"does not announce \['obs_dim', 'noise_dim'"):
+        tiny_fetch_session(tmp_path / "no-copy", server=url)
+    assert not (tmp_path / "no-copy").exists()  # refused before the folder was made
     before = openpi_server.inner.calls
-    s, remote = session("remote", server=f"ws://127.0.0.1:{openpi_server.port}")
+    ck = builtin_checkpoint("fetch-pick-place", "diffusion")
+    s, remote = session("remote", server=url, checkpoint=ck)
     assert isinstance(s.policy.gen, RemoteGenerator)
-    assert openpi_server.inner.calls - before == len(remote)  # every query decoded remotely
-    torch.testing.assert_close(remote, local, atol=0, rtol=0)  # ... and the same blocks
+    assert calls["remote"] > before  # the probe's decodes went to the server
+    assert openpi_server.inner.calls - calls["remote"] == len(remote)  # and every query
+    # the probe's rows went one per request, not in one batch: the same basis up to float32
+    # rounding (compared as projectors, which do not see an eigenvector's sign) ...
+    from pss.steering.basis import SteeringBasis
+
+    P = [
+        (lambda V: V @ V.T)(SteeringBasis.load(tmp_path / n / "basis.npz").Vk.astype(np.float64))
+        for n in ("local", "remote")
+    ]
+    np.testing.assert_allclose(P[1], P[0], atol=1e-3, rtol=0)  # another basis: ~0.1
+    # ... so the same blocks, to that rounding
+    torch.testing.assert_close(remote, local, atol=1e-3, rtol=0)

@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from pss.errors import PSSError
-from pss.robot.faults import InferenceTimeout, PolicyDied
-from pss.robot.wire import WireError, pack, unpack
+from pss.remote.faults import InferenceTimeout, PolicyDied
+from pss.remote.wire import WireError, pack, unpack
 
 pytest.importorskip("websockets", reason="needs the robot extra (websockets)")
 
@@ -28,7 +28,7 @@ def base():
 
 @pytest.fixture()
 def server(base):
-    from pss.robot.server import PolicyServer
+    from pss.remote.server import PolicyServer
 
     srv = PolicyServer(base, "127.0.0.1", 0).start()
     yield srv
@@ -36,8 +36,8 @@ def server(base):
 
 
 def test_remote_decode_equals_local_and_the_handshake_carries_metadata(server, base):
-    from pss.robot.remote import RemoteGenerator
-    from pss.robot.server import normalization_hash
+    from pss.remote.generator import RemoteGenerator
+    from pss.remote.server import normalization_hash
 
     r = RemoteGenerator(
         f"ws://127.0.0.1:{server.port}",
@@ -64,8 +64,8 @@ def test_remote_decode_equals_local_and_the_handshake_carries_metadata(server, b
 
 
 def test_a_mismatch_a_bad_request_a_timeout_and_a_dead_server_each_give_one_error(server, base):
-    from pss.robot.remote import RemoteGenerator
-    from pss.robot.server import PolicyServer
+    from pss.remote.generator import RemoteGenerator
+    from pss.remote.server import PolicyServer
 
     url = f"ws://127.0.0.1:{server.port}"
     with pytest.raises(PSSError, match="does not match: obs_dim expected 19, server has 28"):
@@ -77,7 +77,7 @@ def test_a_mismatch_a_bad_request_a_timeout_and_a_dead_server_each_give_one_erro
 
     class Slow:
         obs_dim, noise_dim, horizon, action_dim, nfe, family = 28, 16, 4, 4, 8, "slow"
-        metadata, normalization = {}, None
+        metadata, normalization, noise_shape = {}, None, (4, 4)
         device = torch.device("cpu")
 
         def decode(self, obs, noise):
@@ -131,8 +131,24 @@ def test_the_wire_tags_arrays_refuses_objects_and_never_unpickles():
         unpack(b"\x00" * 100, max_bytes=10)
 
 
-def test_a_training_session_can_decode_through_the_server(server, tiny_fetch_session, tmp_path):
+def test_a_training_session_can_decode_through_the_server(
+    server, base, tiny_fetch_session, tmp_path
+):
+    """No local base: the session's widths, normalization and hash come from the server, which
+    is probed and decodes every block."""
+    import json
+
+    from pss.remote.generator import RemoteGenerator
+
+    probed = server.served
     s = tiny_fetch_session(tmp_path / "remote", server=f"ws://127.0.0.1:{server.port}")
+    assert server.served > probed  # the basis was probed through the server
+    assert isinstance(s.policy.gen, RemoteGenerator)
+    assert s.policy.gen.normalization.digest() == base.normalization.digest()
+    rec = json.loads((tmp_path / "remote" / "config.json").read_text())
+    assert rec["checkpoint"] is None
+    assert rec["checkpoint_hash"] == base.metadata["checkpoint_hash"]
+    assert rec["train"]["server"] == f"ws://127.0.0.1:{server.port}"
     before = server.served
     res = s.run()
     assert res["episodes"] == 2 and server.served - before == len(s.learner.replay)
@@ -171,13 +187,13 @@ def test_a_large_request_is_refused_before_the_decode_lock(base):
     """While a slow decode holds the lock, a request over the row cap is refused at once."""
     import threading
 
-    from pss.robot.server import PolicyServer
+    from pss.remote.server import PolicyServer
 
     gate = threading.Event()
 
     class Gated:
         obs_dim, noise_dim, horizon, action_dim, nfe, family = 28, 16, 4, 4, 8, "gated"
-        metadata, normalization = {}, None
+        metadata, normalization, noise_shape = {}, None, (4, 4)
         device = torch.device("cpu")
         warm = True
 
@@ -209,7 +225,7 @@ def test_a_large_request_is_refused_before_the_decode_lock(base):
 def test_a_long_chunk_base_is_served_with_its_own_shape():
     from pss.generators import load_generator
     from pss.generators.zoo import robot_base
-    from pss.robot.server import PolicyServer
+    from pss.remote.server import PolicyServer
 
     gen = load_generator(robot_base("fetch-pick-place", "diffusion"))
     srv = PolicyServer(gen, "127.0.0.1", 0).start()
@@ -230,8 +246,8 @@ def test_a_long_chunk_base_is_served_with_its_own_shape():
 def test_a_large_request_is_refused_and_cannot_starve_a_small_one(base):
     import threading
 
-    from pss.robot.remote import RemoteGenerator
-    from pss.robot.server import PolicyServer
+    from pss.remote.generator import RemoteGenerator
+    from pss.remote.server import PolicyServer
 
     srv = PolicyServer(base, "127.0.0.1", 0, max_rows=64).start()
     try:
@@ -279,7 +295,7 @@ def test_empty_wrong_width_and_non_finite_states_get_an_error_frame_not_an_inter
 
 
 def test_the_error_for_a_map_without_state_names_a_bounded_number_of_keys(server):
-    from pss.robot.server import ECHO_CHARS, ECHO_KEYS
+    from pss.remote.server import ECHO_CHARS, ECHO_KEYS
 
     ws, _ = _raw(f"ws://127.0.0.1:{server.port}")
     huge = {("k" * 1000) + str(i): i for i in range(5_000)}  # 5 MB of key text if echoed
@@ -292,7 +308,7 @@ def test_the_error_for_a_map_without_state_names_a_bounded_number_of_keys(server
 
 
 def test_connections_past_the_cap_are_refused_with_one_line_and_the_others_kept(base):
-    from pss.robot.server import PolicyServer
+    from pss.remote.server import PolicyServer
 
     srv = PolicyServer(base, "127.0.0.1", 0, max_connections=2).start()
     try:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import torch
 
 from pss.experiments.evaluate import generator_policy
-from pss.generators.policy import MLPGenerator
+from pss.generators.base import Generator
 from pss.rl.replay import Batch
 from pss.rl.sac import SAC
 from pss.tasks import task_spec
@@ -87,7 +87,7 @@ def _time_updates(cfg, act_dim: int, obs_dim: int, device: torch.device, n: int 
     return (time.perf_counter() - t0) / n
 
 
-def _time_vector_steps(gen: MLPGenerator, venv, n: int = 5) -> float:
+def _time_vector_steps(gen: Generator, venv, n: int = 5) -> float:
     policy = generator_policy(gen, 0)
     obs, _ = venv.reset(seed=0)
     obs, *_ = venv.step(policy(obs))  # the first step includes worker start-up
@@ -99,7 +99,7 @@ def _time_vector_steps(gen: MLPGenerator, venv, n: int = 5) -> float:
 
 def estimate_cost(
     cfg,
-    gen: MLPGenerator,
+    gen: Generator,
     device: torch.device,
     venv=None,
     done_env_steps: int = 0,

@@ -24,6 +24,14 @@ class ProbeConfig:
     """Task whose rollouts provide the probe states (default: the checkpoint's)."""
     family: str = "diffusion"
     """Built-in base family when --checkpoint is omitted."""
+    server: str | None = None
+    """Probe the base served at ws://HOST:PORT (pss serve) instead of a local one: no checkpoint
+    is needed; the task defaults to the one the server announces."""
+    normalization: Path | None = None
+    """The base's normalization.npz: a DPPO checkpoint's (default: next to it), or with --server
+    for a server that does not announce it."""
+    server_timeout_s: ranged(float, gt=0) = 30.0
+    """With --server: seconds to wait for one decode."""
     n: ranged(int, ge=1) = 64
     """Probe states N."""
     delta: ranged(float, gt=0) = 0.05
@@ -60,26 +68,40 @@ def run_probe_command(cfg: ProbeConfig) -> dict:
         if not ok:
             raise PSSError(f"field '{name}' must be {expected}, got {getattr(cfg, name)!r}")
     check_output_dir(cfg.out, "out")
-    gen, _, task = load_frozen_base(
-        cfg.task, cfg.checkpoint, cfg.family, None, resolve_device(cfg.device)
-    )
-    if cfg.k > gen.noise_dim:
-        raise PSSError(
-            f"field 'k' must be <= the base's noise dimension D={gen.noise_dim}, got {cfg.k}"
+    if cfg.server is not None:
+        from pss.remote.generator import connect_base
+
+        if cfg.checkpoint is not None:
+            raise PSSError(
+                "give either --checkpoint (a local base) or --server (a served one), not both"
+            )
+        gen, task = connect_base(
+            cfg.server, cfg.task, None, cfg.normalization, cfg.server_timeout_s
         )
-    spec = run_probe(
-        gen,
-        task,
-        cfg.out,
-        cfg.n,
-        cfg.delta,
-        cfg.k,
-        cfg.seed,
-        cfg.n_envs,
-        cfg.basis,
-        cfg.max_batch,
-        progress=cfg.progress,
-    )
+    else:
+        gen, _, task = load_frozen_base(
+            cfg.task, cfg.checkpoint, cfg.family, cfg.normalization, resolve_device(cfg.device)
+        )
+    try:
+        if cfg.k > gen.noise_dim:
+            raise PSSError(
+                f"field 'k' must be <= the base's noise dimension D={gen.noise_dim}, got {cfg.k}"
+            )
+        spec = run_probe(
+            gen,
+            task,
+            cfg.out,
+            cfg.n,
+            cfg.delta,
+            cfg.k,
+            cfg.seed,
+            cfg.n_envs,
+            cfg.basis,
+            cfg.max_batch,
+            progress=cfg.progress,
+        )
+    finally:
+        gen.close()
     return spec.to_json()
 
 

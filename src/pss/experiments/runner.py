@@ -82,7 +82,6 @@ def train(
     ``metrics``, ``best``, and the checkpoint's ``replay``, ``manifest``, ``cleanup``): the tests'
     fault injection.
     """
-    from pss.experiments.cost import estimate_cost, print_estimate
 
     cfg.validate()
     device = resolve_device(cfg.device)
@@ -92,6 +91,16 @@ def train(
     if not cfg.estimate_only:
         check_output_dir(out, "run_dir")
     gen, ck = load_base(cfg, device)
+    try:
+        return _start(cfg, gen, ck, device, out, on_write, base_eval_cache)
+    finally:
+        gen.close()  # a served base's connection
+
+
+def _start(cfg: TrainConfig, gen, ck, device, out: Path, on_write, base_eval_cache) -> Path:
+    """``train`` once its base is loaded: the checks, the estimate or the folder, the run."""
+    from pss.experiments.cost import estimate_cost, print_estimate
+
     # checked before --estimate-only returns: an estimate of an impossible run is refused too
     if cfg.mode == "pss" and cfg.k > gen.noise_dim:
         raise PSSError(

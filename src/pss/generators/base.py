@@ -8,12 +8,13 @@ error naming the argument and the expected shape.
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from pss.data.normalization import Normalization
 from pss.errors import PSSError
 
 ArrayLike = Tensor | np.ndarray
@@ -25,13 +26,34 @@ class GeneratorInputError(PSSError):
 
 @runtime_checkable
 class Generator(Protocol):
-    """``decode(obs [B, obs_dim], noise [B, D]) -> chunk [B, H, A]`` in normalized units."""
+    """``decode(obs [B, obs_dim], noise [B, D]) -> chunk [B, H, A]`` in normalized units.
+
+    Everything the probe, the builder and the loops read of a base is declared here, so a
+    served policy (:class:`pss.remote.generator.RemoteGenerator`) steers like a local one.
+    """
 
     obs_dim: int
     noise_dim: int
+    """D, the flat width of the initial noise ``w`` (paper Sec. III-A)."""
     horizon: int
     action_dim: int
     device: torch.device
+    family: str
+    """``"diffusion"``, ``"flow"``, or what a server announces (``"remote"`` when it does not)."""
+    normalization: Normalization | None
+    """The statistics the chunk and the observation are normalized with (``None``: none known)."""
+    metadata: dict[str, Any]
+    """Provenance; ``metadata["checkpoint_hash"]`` ties a basis and a run folder to the base."""
+
+    @property
+    def noise_shape(self) -> tuple[int, ...]:
+        """The noise as the decoder sees it (``(H, A)`` for DPPO's MLPs); its product is D."""
+        ...
+
+    @property
+    def nfe(self) -> int:
+        """Decoder network evaluations per decode (0 when unknown, e.g. a served policy)."""
+        ...
 
     def decode(self, obs: ArrayLike, noise: ArrayLike) -> Tensor:
         """Deterministic decode of caller-supplied noise; ``[B, H, A]`` clamped to [-1, 1]."""
@@ -39,6 +61,10 @@ class Generator(Protocol):
 
     def sample(self, obs: ArrayLike, generator: torch.Generator | None = None) -> Tensor:
         """Decode with fresh prior noise ``w ~ N(0, I_D)`` drawn from ``generator``."""
+        ...
+
+    def close(self) -> None:
+        """Release what the base holds (a served base's connection; nothing for a local one)."""
         ...
 
 

@@ -80,6 +80,11 @@ class MLPGenerator:
 
     # contract -----------------------------------------------------------------------------
     @property
+    def noise_shape(self) -> tuple[int, ...]:
+        """``(H, A)``: DPPO's MLPs denoise the whole chunk, so the noise has its shape."""
+        return (self.horizon, self.action_dim)
+
+    @property
     def nfe(self) -> int:
         return self.config.nfe
 
@@ -121,6 +126,9 @@ class MLPGenerator:
         w = torch.randn(max(n, 0), self.noise_dim, generator=generator, device=self.device)
         chunk = self.decode(obs, w)
         return (chunk, w) if return_noise else chunk
+
+    def close(self) -> None:
+        """Nothing to release: a local base holds no connection (the protocol's ``close``)."""
 
     def to(self, device: str | torch.device) -> MLPGenerator:
         self.device = torch.device(device)

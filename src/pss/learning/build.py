@@ -35,8 +35,26 @@ from pss.utils.figures import plot_spectrum
 Loop = Literal["sim", "robot"]
 
 
-def load_base(cfg: TrainConfig, device: torch.device) -> tuple[Generator, Path]:
-    """The run's frozen generator (its ``checkpoint``, or the built-in base of task/family)."""
+def load_base(cfg: TrainConfig, device: torch.device) -> tuple[Generator, Path | None]:
+    """The run's frozen generator and its checkpoint: the base served at ``cfg.server`` (no
+    local checkpoint: ``None``), ``cfg.checkpoint``, or the built-in base of task/family."""
+    if cfg.server is not None:
+        from pss.remote.generator import connect_base
+
+        local, ck = None, None
+        if cfg.checkpoint is not None:  # a local copy: what the server does not announce
+            local, ck, _ = load_frozen_base(
+                cfg.task, cfg.checkpoint, cfg.family, cfg.normalization, device
+            )
+        gen, _ = connect_base(
+            cfg.server,
+            cfg.task,
+            cfg.family,
+            None if local is not None else cfg.normalization,
+            cfg.server_timeout_s,
+            local=local,
+        )
+        return gen, ck
     gen, ck, _ = load_frozen_base(cfg.task, cfg.checkpoint, cfg.family, cfg.normalization, device)
     return gen, ck
 

@@ -30,7 +30,17 @@ class TrainConfig:
     checkpoint: Path | None = None
     """Frozen generator (PSS or DPPO format); default: the built-in base of task/family."""
     normalization: Path | None = None
-    """DPPO checkpoints: normalization.npz (default: next to the checkpoint)."""
+    """DPPO checkpoints: normalization.npz (default: next to the checkpoint). With --server:
+    the served base's statistics, for a server that does not announce them."""
+    server: str | None = operational(None)
+    """Steer the base served at ws://HOST:PORT (pss serve, or an openpi server whose policy takes
+    "noise") instead of a local checkpoint: its widths, noise shape, normalization and checkpoint
+    hash come from the server's metadata (docs/remote-policies.md). With --checkpoint too, that
+    local copy fills in what the server does not announce (a stock openpi server) and must match
+    what it does. Where it is served may change on resume; what is served may not (the checkpoint
+    hash is checked)."""
+    server_timeout_s: ranged(float, gt=0) = operational(30.0)
+    """With --server: seconds to wait for one decode before the run stops with an error."""
     mode: Literal["pss", "full"] = "pss"
     """pss: SAC acts on z in R^k, complement resampled; full: SAC acts on w in R^D (DSRL)."""
     k: ranged(int, ge=1) = 8
@@ -115,11 +125,16 @@ class TrainConfig:
             ("reward_scale", self.reward_scale > 0, "a positive number"),
             ("log_every", self.log_every >= 1, "an integer >= 1"),
             ("threads", self.threads >= 0, "an integer >= 0 (0: torch's default)"),
+            ("server_timeout_s", self.server_timeout_s > 0, "a positive number"),
         ]
         for name, ok, expected in checks:
             if not ok:
                 raise PSSError(f"field '{name}' must be {expected}, got {getattr(self, name)!r}")
         task_spec(self.task)
+        if self.server is not None:
+            from pss.remote.client import check_server_url
+
+            check_server_url(self.server)
         self.sac.validate()
 
     @property

@@ -127,13 +127,16 @@ def train_record(cfg: TrainConfig) -> dict[str, Any]:
     return json.loads(dumps(dataclasses.asdict(cfg)))
 
 
-def config_record(cfg: TrainConfig, checkpoint: Path, gen: Any, **extra: Any) -> dict[str, Any]:
-    """What ``config.json`` holds: the resolved config, the base, versions, the command."""
+def config_record(
+    cfg: TrainConfig, checkpoint: Path | None, gen: Any, **extra: Any
+) -> dict[str, Any]:
+    """What ``config.json`` holds: the resolved config, the base (``checkpoint`` is ``None`` for
+    a served one), versions, the command."""
     argv = sys.argv[1:]
     return {
         "train": train_record(cfg),
         **extra,
-        "checkpoint": str(checkpoint),
+        "checkpoint": None if checkpoint is None else str(checkpoint),
         "checkpoint_hash": gen.metadata.get("checkpoint_hash"),
         "generator": gen.describe() if hasattr(gen, "describe") else {},
         "pss_version": pss.__version__,

@@ -28,9 +28,9 @@ from pss.learning.config import TrainConfig
 from pss.learning.presets import preset
 from pss.learning.rewards import reward_shaping
 from pss.learning.run_folder import FolderChanges, RunLock, check_resume, config_record
-from pss.robot.client import check_server_url
+from pss.remote.client import check_server_url
+from pss.remote.faults import PolicyFaults
 from pss.robot.clock import RealClock, VirtualClock
-from pss.robot.faults import PolicyFaults
 from pss.robot.interface import Outcome
 from pss.robot.policy import TimedPolicy
 from pss.robot.sim_robot import LatencyModel, SimOperator, SimRobot, SimRobotConfig
@@ -213,7 +213,13 @@ def session_config(args: RobotTrainArgs) -> TrainConfig:
         cfg,
         seed=args.seed,
         family=args.family,  # type: ignore[arg-type]
-        checkpoint=args.checkpoint or _robot_base(args.sim, args.family),
+        # a served base needs no local copy (its metadata says everything); one given fills in
+        # what a stock openpi server does not announce
+        checkpoint=args.checkpoint
+        if args.server
+        else args.checkpoint or _robot_base(args.sim, args.family),
+        server=args.server,
+        server_timeout_s=args.inference_timeout_s,
         sac=sac,
         device=args.device,
         threads=args.threads,
@@ -243,26 +249,6 @@ def _robot(args: SimArgs, clock, gen, seed: int):
         SimRobotConfig(args.waypoint_s, args.settle_s, args.obs_dropout, args.obs_delay_s, seed),
         args.max_waypoints,
     )
-
-
-def _remote(args: SimArgs, gen):
-    """The local base's dims and normalization, decoded by the server at ``args.server``."""
-    from pss.robot.remote import RemoteGenerator
-
-    remote = RemoteGenerator(
-        args.server,  # type: ignore[arg-type]
-        expect={
-            "obs_dim": gen.obs_dim,
-            "noise_dim": gen.noise_dim,
-            "horizon": gen.horizon,
-            "action_dim": gen.action_dim,
-            "normalization_hash": gen.normalization.digest(),
-        },
-        timeout_s=args.inference_timeout_s,
-    )
-    remote.normalization = gen.normalization
-    remote.metadata["checkpoint_hash"] = gen.metadata.get("checkpoint_hash", "")
-    return remote
 
 
 def _robot_record(args: RobotTrainArgs) -> dict:
@@ -326,8 +312,7 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
                 read_json(out / "config.json", "session configuration"), record, RobotTrainArgs
             )
         write_json(out / "config.json", record)
-        decoder = _remote(args, gen) if args.server else gen
-        basis = prepare_basis(cfg, gen, out)
+        basis = prepare_basis(cfg, gen, out)  # a served base is probed through its server
         learner = make_learner(
             cfg,
             gen,
@@ -354,7 +339,7 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
             seed=derive_seed(args.seed, "operator"),
         )
     policy = TimedPolicy(
-        decoder,
+        gen,
         clock,
         LatencyModel(args.latency_s, args.latency_jitter_s, args.spike_p, args.spike_s),
         PolicyFaults(die_at=args.die_at_query),
@@ -387,6 +372,8 @@ def run_robot_train(args: RobotTrainArgs) -> None:
         if not session.changes.committed:  # refused at its resume (a damaged checkpoint)
             session.changes.undo()
         raise
+    finally:
+        session.policy.gen.close()  # a served base's connection
     n, s = res["episodes"], res["successes"]
     lo, hi = wilson_interval(s, n)
     print(
@@ -404,18 +391,41 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
         )
     if args.episodes < 1:
         raise PSSError(f"field 'episodes' must be an integer >= 1, got {args.episodes}")
+    if args.server:
+        check_server_url(args.server)
     clock = VirtualClock() if args.virtual_clock else RealClock()
-    if args.base:
-        cfg = dataclasses.replace(
-            preset(_default_preset(args.sim)),
-            family=args.family,  # type: ignore[arg-type]
-            checkpoint=args.checkpoint or _robot_base(args.sim, args.family),
+    served = None
+    if args.server:  # the served base replaces the recorded one; its hash must match the basis
+        from pss.generators.bases import load_frozen_base
+        from pss.remote.generator import connect_base
+
+        local = (
+            load_frozen_base(args.sim, args.checkpoint, args.family, None, device)[0]
+            if args.checkpoint
+            else None
         )
-        gen, _ = load_base(cfg, device)
+        served, _ = connect_base(
+            args.server,
+            args.sim,
+            args.family if args.base else None,
+            None,
+            args.inference_timeout_s,
+            local=local,
+        )
+    if args.base:
+        if served is not None:
+            gen = served
+        else:
+            cfg = dataclasses.replace(
+                preset(_default_preset(args.sim)),
+                family=args.family,  # type: ignore[arg-type]
+                checkpoint=args.checkpoint or _robot_base(args.sim, args.family),
+            )
+            gen, _ = load_base(cfg, device)
         noise = prior_noise(gen.noise_dim, derive_seed(args.seed, "deploy-prior"))
         out = Path(args.out or Path("runs") / "robot" / f"deploy-base-{task_spec(args.sim).name}")
     else:
-        ta = load_actor(Path(args.run_dir), device)  # type: ignore[arg-type]
+        ta = load_actor(Path(args.run_dir), device, gen=served)  # type: ignore[arg-type]
         gen = ta.gen
         # the deployment's own complement stream, apart from the training run's
         latent = LatentMap(
@@ -426,9 +436,6 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
         )
         out = Path(args.out or Path(args.run_dir) / "deploy")  # type: ignore[arg-type]
     out = check_output_dir(out, "out")
-    if args.server:
-        check_server_url(args.server)
-    decoder = _remote(args, gen) if args.server else gen
     robot = _robot(args, clock, gen, derive_seed(args.seed, "deploy-robot"))
     operator = (
         SimOperator(
@@ -438,7 +445,7 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
         else ConsoleOperator()
     )
     policy = TimedPolicy(
-        decoder,
+        gen,
         clock,
         LatencyModel(args.latency_s, args.latency_jitter_s, args.spike_p, args.spike_s),
         PolicyFaults(die_at=args.die_at_query),
@@ -480,6 +487,8 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
             {**(partial.summary() if partial else {}), **meta, "stopped": stopped},
         )
         raise
+    finally:
+        gen.close()  # a served base's connection
     summary = {**stats.summary(), **meta}
     write_json(out / "deploy.json", summary)
     print(

@@ -26,9 +26,9 @@ import numpy as np
 import torch
 
 from pss.errors import PSSError
+from pss.remote.faults import InferenceTimeout
 from pss.robot.aggregation import TemporalAggregator
 from pss.robot.clock import Clock
-from pss.robot.faults import InferenceTimeout
 from pss.robot.interface import Operator, Outcome, Robot
 from pss.robot.policy import TimedPolicy
 from pss.robot.state_machine import SessionFault

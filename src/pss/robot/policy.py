@@ -1,7 +1,7 @@
 """The frozen policy as the robot runtime sees it: a decode that takes time on the session clock.
 
 :class:`TimedPolicy` wraps any :class:`~pss.generators.base.Generator` (a local base or a
-:class:`~pss.robot.server.RemoteGenerator` talking to ``pss serve``). ``compute`` returns the
+:class:`~pss.remote.generator.RemoteGenerator` talking to ``pss serve``). ``compute`` returns the
 chunk and the latency it took (or, in a simulation, the latency the :class:`LatencyModel`
 draws); ``query`` also lets that latency pass on the clock, which is what a synchronous training
 query does while the robot stands still. Faults (a stall, a dying server) are injected here.
@@ -16,8 +16,8 @@ import numpy as np
 import torch
 
 from pss.generators.base import Generator
+from pss.remote.faults import InferenceTimeout, PolicyDied, PolicyFaults
 from pss.robot.clock import Clock
-from pss.robot.faults import InferenceTimeout, PolicyDied, PolicyFaults
 
 
 class LatencySource(Protocol):

@@ -10,7 +10,7 @@ time stamp lags). The task never ends an episode by itself: the operator labels 
 to reset the scene; it can abort chosen episodes part-way.
 
 :class:`LatencyModel` draws model latency (300 ms +/- jitter, with optional spikes); the faults a
-drill injects into a policy (stall, death) are :class:`pss.robot.faults.PolicyFaults`.
+drill injects into a policy (stall, death) are :class:`pss.remote.faults.PolicyFaults`.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ import torch
 
 from pss.envs.vector import episode_ends, make_vector_env, workers_closed
 from pss.errors import PSSError
-from pss.generators.policy import MLPGenerator
+from pss.generators.base import Generator
 from pss.steering.basis import BasisKind, make_basis
 from pss.steering.probe import ResponseSpectrum, response_spectrum
 from pss.tasks import task_spec
@@ -20,7 +20,7 @@ from pss.utils.figures import plot_spectrum
 
 
 def probe_states(
-    gen: MLPGenerator,
+    gen: Generator,
     task: str,
     n: int,
     seed: int = 0,
@@ -61,18 +61,20 @@ def probe_states(
     return pool[np.sort(idx)]
 
 
-def device_batch(gen: MLPGenerator, max_batch: int) -> int:
+def device_batch(gen: Generator, max_batch: int) -> int:
     """On a GPU, as many decode rows at once as a quarter of the free memory holds (all N(D+1)
     rows in one batch for the paper's probe); on the CPU, ``max_batch`` as given."""
     if gen.device.type != "cuda":
         return max_batch
     free, _ = torch.cuda.mem_get_info(gen.device)
-    width = max(gen.config.backbone.mlp_dims or (1024,)) * 4  # activations per row, bytes
+    config = getattr(gen, "config", None)  # DPPO's MLPs say how wide they are
+    dims = getattr(getattr(config, "backbone", None), "mlp_dims", None) or (1024,)
+    width = max(dims) * 4  # activations per row, bytes
     return max(max_batch, int(free // 4 // max(width * 8, 1)))
 
 
 def run_probe(
-    gen: MLPGenerator,
+    gen: Generator,
     task: str,
     out: Path,
     n: int = 64,

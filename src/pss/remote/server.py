@@ -1,13 +1,14 @@
 """``pss serve``: any Generator over websockets, speaking openpi's policy protocol, for robots,
 for openpi clients (``openpi_client.websocket_client_policy.WebsocketClientPolicy``) and for
-:class:`~pss.robot.remote.RemoteGenerator`, which steers a remote frozen policy exactly like a
-local base: the caller supplies the noise. The client side lives in ``pss.robot.client``.
+:class:`~pss.remote.generator.RemoteGenerator`, which steers a remote frozen policy exactly like a
+local base: the caller supplies the noise. The client side lives in ``pss.remote.client``.
 
-Protocol (msgpack frames with openpi's array encoding, ``pss.robot.wire``; docs/remote-policies.md):
+Protocol (msgpack frames with openpi's array encoding, ``pss.remote.wire``; docs/remote-policies.md):
 
-- first frame, after a warm-up decode: the metadata ``{obs_dim, noise_dim, horizon,
-  action_dim, nfe, family, checkpoint_hash, normalization_hash, state_key: "state",
-  max_rows, batched: True, protocol: "openpi"}``;
+- first frame, after a warm-up decode: the metadata ``{obs_dim, noise_dim, noise_shape,
+  horizon, action_dim, nfe, family, task, checkpoint_hash, normalization (the four statistics,
+  or None), normalization_hash, state_key: "state", max_rows, batched: True,
+  protocol: "openpi"}``;
 - a request is an observation dict: ``{"state": [obs_dim], "noise": [H, A] or [D]}`` ->
   ``{"actions": [H, A], "server_timing": {"infer_ms"}}``. Without ``"noise"`` the server draws
   from the prior. A leading batch dimension (``state [B, obs_dim]``, ``noise [B, H, A]`` or
@@ -35,9 +36,9 @@ import numpy as np
 import torch
 
 from pss.errors import PSSError
-from pss.generators.base import check_decode_inputs
-from pss.robot.client import MAX_BYTES, websockets_modules
-from pss.robot.wire import WireError, pack, unpack
+from pss.generators.base import Generator, check_decode_inputs
+from pss.remote.client import MAX_BYTES, websockets_modules
+from pss.remote.wire import WireError, pack, unpack
 from pss.utils.fields import ranged
 
 MAX_ROWS = 256
@@ -52,18 +53,28 @@ def normalization_hash(norm) -> str:
     return "" if norm is None else norm.digest()
 
 
-def metadata_of(gen, max_rows: int = MAX_ROWS) -> dict[str, Any]:
+def metadata_of(
+    gen: Generator, max_rows: int = MAX_ROWS, task: str | None = None
+) -> dict[str, Any]:
+    """The first frame a client receives: everything it needs of the base (its widths, noise
+    shape, family, provenance and normalization) and of this server (its row bound)."""
     import pss
 
+    norm = gen.normalization
     return {
         "obs_dim": int(gen.obs_dim),
         "noise_dim": int(gen.noise_dim),
+        "noise_shape": [int(s) for s in gen.noise_shape],
         "horizon": int(gen.horizon),
         "action_dim": int(gen.action_dim),
-        "nfe": int(getattr(gen, "nfe", 0) or 0),
-        "family": getattr(gen, "family", "?"),
-        "checkpoint_hash": (getattr(gen, "metadata", {}) or {}).get("checkpoint_hash", ""),
-        "normalization_hash": normalization_hash(getattr(gen, "normalization", None)),
+        "nfe": int(gen.nfe or 0),
+        "family": gen.family,
+        "task": str(task or gen.metadata.get("task") or ""),
+        "checkpoint_hash": str(gen.metadata.get("checkpoint_hash") or ""),
+        # the statistics themselves, so a client needs no local copy of the base to normalize
+        # its observations and unnormalize the chunks (checked against the digest)
+        "normalization": None if norm is None else norm.to_dict(),
+        "normalization_hash": normalization_hash(norm),
         "state_key": STATE_KEY,
         "max_rows": int(max_rows),
         "batched": True,
@@ -145,7 +156,9 @@ class PolicyServer:
         max_rows: int = MAX_ROWS,
         seed: int = 0,
         max_connections: int = MAX_CONNECTIONS,
+        task: str | None = None,
     ) -> None:
+        """``task``: the task announced (default: the one the base records)."""
         _, server, self._Closed = websockets_modules()
         if max_connections < 1:
             raise PSSError(
@@ -161,7 +174,7 @@ class PolicyServer:
         # warm-up before the handshake: the first decode allocates and picks kernels
         with torch.no_grad():
             gen.decode(torch.zeros(1, gen.obs_dim), torch.zeros(1, gen.noise_dim))
-        self.meta = metadata_of(gen, self.max_rows)
+        self.meta = metadata_of(gen, self.max_rows, task)
         self.started = time.time()
         self.served = 0
         self._lock = threading.Lock()
@@ -298,7 +311,14 @@ def run_serve(args: ServeArgs) -> None:
         args.task, args.checkpoint, args.family, None, resolve_device(args.device)
     )
     srv = PolicyServer(
-        gen, args.host, args.port, args.max_bytes, args.max_rows, args.seed, args.max_connections
+        gen,
+        args.host,
+        args.port,
+        args.max_bytes,
+        args.max_rows,
+        args.seed,
+        args.max_connections,
+        task=task,
     )
     m = srv.meta
     print(

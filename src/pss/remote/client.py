@@ -1,5 +1,5 @@
 """The policy client: numpy arrays in, numpy arrays out, in openpi's websocket protocol (the wire
-format of ``pss.robot.wire``). It talks to ``pss serve`` and to any openpi-protocol server whose
+format of ``pss.remote.wire``). It talks to ``pss serve`` and to any openpi-protocol server whose
 policy accepts ``"noise"`` in the observation dict (docs/remote-policies.md), and needs only
 numpy, msgpack and websockets, as openpi's ``openpi-client`` does, so a robot computer can use
 it without torch.
@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from pss.errors import MissingExtraError, PSSError
-from pss.robot.faults import InferenceTimeout, PolicyDied
-from pss.robot.wire import pack, unpack
+from pss.remote.faults import InferenceTimeout, PolicyDied
+from pss.remote.wire import pack, unpack
 
 MAX_BYTES = 16 << 20
 """Largest message either side accepts by default (16 MiB)."""
@@ -148,7 +148,8 @@ class PolicyClient:
         """``chunk [B, H, A]`` (float32) for normalized ``obs [B, obs_dim]`` and ``noise [B, D]``.
 
         Sent as openpi observation dicts (``{"state": ..., "noise": [H, A] or [D]}`` plus
-        ``extra``): all rows at once to a batched (PSS) server, one request per row otherwise.
+        ``extra``): to a batched (PSS) server as many rows per request as its ``max_rows``
+        allows, one request per row otherwise.
         """
         obs = np.ascontiguousarray(obs, np.float32)
         noise = np.ascontiguousarray(noise, np.float32)
@@ -158,9 +159,18 @@ class PolicyClient:
         def shape(w: np.ndarray) -> np.ndarray:
             return w.reshape(*w.shape[:-1], int(h), int(a)) if shaped else w
 
-        if self.batched:
+        if self.batched:  # in requests of at most the server's max_rows (a probe asks ~2k)
+            step = max(1, int(self.meta.get("max_rows") or len(obs) or 1))
             rows = [
-                self._actions({self.state_key: obs, "noise": shape(noise), **(extra or {})}, True)
+                self._actions(
+                    {
+                        self.state_key: obs[i : i + step],
+                        "noise": shape(noise[i : i + step]),
+                        **(extra or {}),
+                    },
+                    True,
+                )
+                for i in range(0, max(len(obs), 1), step)  # 0 rows: the server says why
             ]
         else:
             rows = [

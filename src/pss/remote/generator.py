@@ -1,0 +1,214 @@
+"""A served frozen policy as a :class:`~pss.generators.base.Generator`: the caller supplies the
+noise, so PSS steers a policy served elsewhere (``pss serve``, or an openpi server whose policy
+takes ``"noise"``) exactly like a local base, with no local copy of it.
+
+Everything a run needs of the base comes from the server's metadata frame (docs/remote-policies.md):
+the widths, the noise shape, the family, the checkpoint hash and the normalization statistics,
+which are checked against the digest the server announces beside them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pss.data.normalization import Normalization
+from pss.errors import PSSError
+from pss.generators.base import Generator, check_decode_inputs
+from pss.remote.client import MAX_BYTES, PolicyClient, check_server_url
+from pss.tasks import task_spec
+
+DIMS = ("obs_dim", "noise_dim", "horizon", "action_dim")
+
+
+def served_normalization(meta: dict[str, Any], url: str) -> Normalization | None:
+    """The statistics a server announces (``None`` if it announces none), checked against its
+    ``normalization_hash``: a client that normalized differently would steer another policy."""
+    raw = meta.get("normalization")
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        raise PSSError(
+            f"policy server at {url} announces 'normalization' as {type(raw).__name__}; "
+            "expected a map of obs_min, obs_max, action_min, action_max"
+        )
+    try:
+        norm = Normalization.from_dict(raw)
+    except (PSSError, ValueError, TypeError) as e:
+        raise PSSError(f"policy server at {url} announces unreadable normalization ({e})") from None
+    digest = meta.get("normalization_hash")
+    if digest and norm.digest() != digest:
+        raise PSSError(
+            f"policy server at {url} announces normalization whose digest {norm.digest()} is not "
+            f"its normalization_hash {digest}"
+        )
+    return norm
+
+
+class RemoteGenerator:
+    """``decode(obs [B, obs_dim], noise [B, D]) -> chunk [B, H, A]`` through a
+    :class:`PolicyClient`.
+
+    Dims come from the server's metadata, checked against ``expect`` (a task's widths, a
+    normalization digest). ``normalization`` replaces the statistics the server announces (for
+    a server that announces none, e.g. a stock openpi server); it must then match the server's
+    ``normalization_hash`` where the server announces one.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        expect: dict[str, Any] | None = None,
+        timeout_s: float = 2.0,
+        connect_timeout_s: float = 10.0,
+        max_bytes: int = MAX_BYTES,
+        normalization: Normalization | None = None,
+    ) -> None:
+        if normalization is not None:
+            expect = {**(expect or {}), "normalization_hash": normalization.digest()}
+        self.client = PolicyClient(url, expect, timeout_s, connect_timeout_s, max_bytes)
+        meta = {**(expect or {}), **self.client.meta}  # what the server does not announce
+        missing = [k for k in DIMS if k not in meta]
+        if missing:
+            self.client.close()
+            raise PSSError(
+                f"policy server at {url} does not announce {missing}; a PSS run needs them "
+                "(pss serve announces them; pass them in expect for another server)"
+            )
+        self.url = url
+        self.obs_dim, self.noise_dim = int(meta["obs_dim"]), int(meta["noise_dim"])
+        self.horizon, self.action_dim = int(meta["horizon"]), int(meta["action_dim"])
+        shape = meta.get("noise_shape")
+        if shape is None:  # DPPO-style MLPs and openpi's pi0 denoise the whole chunk
+            shape = (
+                [self.horizon, self.action_dim]
+                if self.horizon * self.action_dim == self.noise_dim
+                else [self.noise_dim]
+            )
+        self._noise_shape = tuple(int(s) for s in shape)
+        if int(np.prod(self._noise_shape)) != self.noise_dim:
+            self.client.close()
+            raise PSSError(
+                f"policy server at {url} announces noise_shape {list(self._noise_shape)}, whose "
+                f"product is not its noise_dim {self.noise_dim}"
+            )
+        self.family = str(meta.get("family") or "remote")
+        self._nfe = int(meta.get("nfe") or 0)
+        self.device = torch.device("cpu")
+        self.metadata: dict[str, Any] = {
+            "checkpoint_hash": str(meta.get("checkpoint_hash") or ""),
+            "server": url,
+        }
+        for key in ("task", "server"):
+            if key in self.client.meta:
+                self.metadata[f"served_{key}"] = self.client.meta[key]
+        try:
+            self.normalization = normalization or served_normalization(self.client.meta, url)
+        except PSSError:
+            self.client.close()
+            raise
+
+    @property
+    def noise_shape(self) -> tuple[int, ...]:
+        return self._noise_shape
+
+    @property
+    def nfe(self) -> int:
+        return self._nfe
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        return self.client.meta
+
+    @property
+    def last_timing(self) -> dict[str, float]:
+        return self.client.last_timing
+
+    def health(self) -> dict:
+        return self.client.health()
+
+    def decode(self, obs, noise) -> torch.Tensor:
+        o, w = check_decode_inputs(self, obs, noise)
+        return torch.from_numpy(self.client.infer(o.cpu().numpy(), w.cpu().numpy()))
+
+    def sample(self, obs, generator: torch.Generator | None = None) -> torch.Tensor:
+        o = torch.as_tensor(np.asarray(obs, np.float32))
+        return self.decode(o, torch.randn(o.shape[0], self.noise_dim, generator=generator))
+
+    def describe(self) -> dict[str, Any]:
+        """What ``config.json`` records of this base (the server's metadata, statistics aside)."""
+        return {
+            "family": self.family,
+            "obs_dim": self.obs_dim,
+            "noise_dim": self.noise_dim,
+            "noise_shape": list(self.noise_shape),
+            "horizon": self.horizon,
+            "action_dim": self.action_dim,
+            "nfe": self.nfe,
+            "server": self.url,
+            "served": {k: v for k, v in self.meta.items() if k != "normalization"},
+        }
+
+    def close(self) -> None:
+        self.client.close()
+
+
+def connect_base(
+    url: str,
+    task: str | None,
+    family: str | None = None,
+    normalization: str | Path | None = None,
+    timeout_s: float = 30.0,
+    connect_timeout_s: float = 10.0,
+    local: Generator | None = None,
+) -> tuple[RemoteGenerator, str]:
+    """``(generator, task name)`` for the base served at ``url``, with the checks
+    :func:`pss.generators.bases.load_frozen_base` makes of a local one.
+
+    ``task`` defaults to the one the server announces. ``local``, a local copy of the served
+    base, fills in what the server does not announce (a stock openpi server announces only its
+    own metadata) and must match what it does: its widths, its normalization digest. Refuses a
+    server that serves another task, widths that do not fit the task, another ``family`` than
+    asked (where the server announces one), and a base without normalization statistics
+    (neither announced, nor given as ``normalization``, a normalization.npz, nor by ``local``).
+    """
+    check_server_url(url)
+    norm = Normalization.load(normalization) if normalization is not None else None
+    expect = None
+    if local is not None:
+        expect = {k: int(getattr(local, k)) for k in DIMS}
+        norm = norm or local.normalization
+    gen = RemoteGenerator(url, expect, timeout_s, connect_timeout_s, normalization=norm)
+    if local is not None and not gen.metadata["checkpoint_hash"]:
+        gen.metadata["checkpoint_hash"] = str(local.metadata.get("checkpoint_hash") or "")
+    try:
+        served = str(gen.meta.get("task") or "") or None
+        if task is None and served is None:
+            raise PSSError(f"policy server at {url} does not announce its task; pass --task")
+        spec = task_spec(task or served)  # type: ignore[arg-type]
+        if served and task_spec(served).name != spec.name:
+            raise PSSError(
+                f"policy server at {url} serves a base for '{served}', not '{spec.name}'"
+            )
+        if (gen.obs_dim, gen.action_dim) != (spec.obs_dim, spec.action_dim):
+            raise PSSError(
+                f"policy server at {url} has obs/action dims {gen.obs_dim}/{gen.action_dim}, but "
+                f"task '{spec.name}' needs {spec.obs_dim}/{spec.action_dim}"
+            )
+        if family is not None and gen.family in ("diffusion", "flow") and gen.family != family:
+            raise PSSError(
+                f"policy server at {url} serves a {gen.family} base; the run asks for family "
+                f"'{family}' (pass --family {gen.family})"
+            )
+        if gen.normalization is None:
+            raise PSSError(
+                f"policy server at {url} announces no normalization statistics; pass "
+                "--normalization FILE (the base's normalization.npz)"
+            )
+    except PSSError:
+        gen.close()
+        raise
+    return gen, spec.name
