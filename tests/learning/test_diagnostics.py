@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from pss.learning.diagnostics import ValueCheck
-from pss.learning.policy import ActorPolicy
+from pss.learning.policy import SteeringPolicy
 from pss.learning.rewards import RewardShaping
 from pss.rl import SAC, SACConfig
 from pss.rl.replay import Batch
@@ -127,7 +127,7 @@ def test_the_actor_gradient_norm_is_that_of_its_own_loss():
 
 # ------------------------------------------------------------------------------ value check
 class _Policy:
-    """A stand-in with ActorPolicy's surface: fixed log pi per call, what the returns read."""
+    """A stand-in with SteeringPolicy's surface: fixed log pi per call, what the returns read."""
 
     deterministic = False
 
@@ -217,7 +217,7 @@ def test_an_empty_check_reports_nan_and_a_mean_action_policy_is_refused():
     assert all(math.isnan(v) for v in check.summary().values())
     gen = LinearGenerator(np.eye(4), obs_dim=3, horizon=2, action_dim=2)
     sac = SAC(3, 4, 1.5, TINY, seed=0)
-    policy = ActorPolicy(sac.actor, LatentMap(gen, None, 1.5), seed=0, deterministic=True)
+    policy = SteeringPolicy.seeded(sac.actor, LatentMap(gen, None, 1.5), seed=0, deterministic=True)
     with pytest.raises(ValueError):
         ValueCheck(policy, sac.critic, 0.1, 0.99, RewardShaping())
 
@@ -225,11 +225,11 @@ def test_an_empty_check_reports_nan_and_a_mean_action_policy_is_refused():
 def test_the_check_reads_the_real_critic_on_the_policys_own_samples():
     gen = LinearGenerator(np.eye(4), obs_dim=3, horizon=2, action_dim=2)
     sac = SAC(3, 4, 1.5, TINY, seed=0)
-    policy = ActorPolicy(sac.actor, LatentMap(gen, None, 1.5), seed=0)
+    policy = SteeringPolicy.seeded(sac.actor, LatentMap(gen, None, 1.5), seed=0)
     check = ValueCheck(policy, sac.critic, 0.1, 0.99, RewardShaping())
     obs = np.random.default_rng(0).standard_normal((2, 3)).astype(np.float32)
     g = torch.Generator().manual_seed(0)
-    g.set_state(policy.g.get_state())  # the sample the policy is about to draw
+    g.set_state(policy.actor_rng.get_state())  # the sample the policy is about to draw
     chunk = check(obs)
     assert chunk.shape == (2, 2, 2)
     o, z, logp = policy.last

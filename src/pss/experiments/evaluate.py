@@ -200,13 +200,13 @@ def evaluate_run(
 ) -> dict[str, Any]:
     """Evaluate a run's latest (or best) actor with the stochastic policy."""
     from pss.learning.build import load_actor
-    from pss.learning.policy import ActorPolicy
+    from pss.learning.policy import SteeringPolicy
     from pss.utils.common import derive_seed, resolve_device
 
     ta = load_actor(Path(run_dir), resolve_device(device), best=best)
     res = evaluate(
         ta.cfg.task,
-        ActorPolicy(ta.actor, ta.latent, derive_seed(seed, "eval-run-policy")),
+        SteeringPolicy.seeded(ta.actor, ta.latent, derive_seed(seed, "eval-run-policy")),
         ta.gen.horizon,
         ta.gen.normalization,
         episodes,

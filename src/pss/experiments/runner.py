@@ -33,7 +33,6 @@ from pss.learning.build import load_base, make_learner, prepare_basis
 from pss.learning.config import TrainConfig
 from pss.learning.diagnostics import ValueCheck
 from pss.learning.learner import WriteHook
-from pss.learning.policy import ActorPolicy
 from pss.learning.rewards import (
     reward_shaping,
     shaped_reward,
@@ -383,7 +382,7 @@ def _evaluate_actor(cfg: TrainConfig, learner, index: int, run_eval) -> tuple[Ev
     episodes' returns for a stochastic evaluation; the mean action's success with ``both``)."""
     seed = eval_seeds(cfg, index)[1]
     mean_only = cfg.eval_policy == "mean"
-    policy = ActorPolicy(learner.sac.actor, learner.latent, seed, deterministic=mean_only)
+    policy = learner.policy.fork(seed, deterministic=mean_only)
     if mean_only:
         return run_eval(policy, index), {}
     check = ValueCheck(
@@ -397,9 +396,7 @@ def _evaluate_actor(cfg: TrainConfig, learner, index: int, run_eval) -> tuple[Ev
     res = run_eval(check, index, on_step=check.on_step)
     diagnostics = check.summary()
     if cfg.eval_policy == "both":
-        mean = run_eval(
-            ActorPolicy(learner.sac.actor, learner.latent, seed, deterministic=True), index
-        )
+        mean = run_eval(learner.policy.fork(seed, deterministic=True), index)
         diagnostics["eval/mean_action_success_rate"] = mean.success_rate
     return res, diagnostics
 

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from pss.learning.policy import ActorPolicy
+from pss.learning.policy import SteeringPolicy
 from pss.learning.rewards import RewardShaping
 
 
@@ -36,7 +36,7 @@ class ValueCheck:
 
     def __init__(
         self,
-        policy: ActorPolicy,
+        policy: SteeringPolicy,
         critic: nn.Module,
         alpha: float,
         gamma: float,

@@ -50,6 +50,7 @@ import torch
 from torch import nn
 
 from pss.errors import PSSError
+from pss.learning.policy import SteeringPolicy
 from pss.rl.replay import ReplayBuffer
 from pss.rl.sac import SAC, SACConfig
 from pss.steering.latent_env import LatentMap
@@ -125,6 +126,8 @@ class Learner:
         self.seed = int(seed)
         self.latent = latent
         self.sac = SAC(obs_dim, latent.action_dim, latent.bound, sac, device, seed)
+        self.policy = SteeringPolicy(self.sac.actor, latent, self.sac.rng)
+        """Training's steering policy: the live actor, SAC's sampling stream, the run's map."""
         self.replay = ReplayBuffer(replay_capacity, obs_dim, latent.action_dim, device)
         self.gradient_steps_per_step = float(gradient_steps_per_step)
         self.warmup_steps = int(warmup_steps)
@@ -177,7 +180,7 @@ class Learner:
         obs = np.asarray(obs, np.float32)
         if self.warming_up:
             return self.latent.clip(self.warmup_rng.standard_normal((obs.shape[0], self.act_dim)))
-        return self.sac.act(obs)
+        return self.policy.latent_action(obs).cpu().numpy()
 
     def noise(self, action: np.ndarray | torch.Tensor) -> torch.Tensor:
         """``w [B, D]`` for latent ``action [B, k or D]`` (PSS draws a fresh complement)."""

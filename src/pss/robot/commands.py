@@ -35,7 +35,6 @@ from pss.robot.interface import Outcome
 from pss.robot.policy import TimedPolicy
 from pss.robot.sim_robot import LatencyModel, SimOperator, SimRobot, SimRobotConfig
 from pss.robot.state_machine import SessionConfig, TrainingSession
-from pss.steering.latent_env import LatentMap
 from pss.tasks import task_spec
 from pss.utils.common import derive_seed, read_json, resolve_device, write_json
 from pss.utils.fields import operational, ranged
@@ -428,9 +427,7 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
         ta = load_actor(Path(args.run_dir), device, gen=served)  # type: ignore[arg-type]
         gen = ta.gen
         # the deployment's own complement stream, apart from the training run's
-        latent = LatentMap(
-            gen, ta.latent.basis, ta.latent.bound, derive_seed(args.seed, "deploy-complement")
-        )
+        latent = ta.latent.fork(derive_seed(args.seed, "deploy-complement"))
         noise = steering_noise(
             ta.actor, latent, derive_seed(args.seed, "deploy-actor"), args.deterministic
         )

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from pss.errors import PSSError
+from pss.learning.policy import SteeringPolicy
 from pss.remote.faults import InferenceTimeout
 from pss.robot.aggregation import TemporalAggregator
 from pss.robot.clock import Clock
@@ -366,15 +367,13 @@ def prior_noise(dim: int, seed: int) -> NoiseFn:
 
 
 def steering_noise(actor, latent, seed: int, deterministic: bool = False) -> NoiseFn:
-    """The adapted policy: ``w = V_k z + V_perp eps`` with ``z`` from the trained actor."""
-    g = torch.Generator(device=next(actor.parameters()).device).manual_seed(seed)
-
-    @torch.no_grad()
-    def fn(state: np.ndarray) -> torch.Tensor:
-        o = torch.as_tensor(
-            np.asarray(state, np.float32)[None], device=next(actor.parameters()).device
-        )
-        z, _ = actor.sample(o, deterministic, g)
-        return latent(z.to(latent.device))[0]
-
-    return fn
+    """The adapted policy: ``w = V_k z + V_perp eps`` with ``z`` from the trained actor, through
+    the one :class:`~pss.learning.policy.SteeringPolicy` (its actor stream seeded by ``seed``,
+    the complement from ``latent``'s own stream)."""
+    policy = SteeringPolicy(
+        actor,
+        latent,
+        torch.Generator(device=next(actor.parameters()).device).manual_seed(seed),
+        deterministic,
+    )
+    return lambda state: policy.noise(np.asarray(state, np.float32)[None])[0]

@@ -40,6 +40,7 @@ import torch
 
 from pss.errors import PSSError
 from pss.learning.learner import Learner
+from pss.learning.policy import SteeringPolicy
 from pss.learning.rewards import RewardShaping
 from pss.robot.clock import Clock
 from pss.robot.interface import Operator, Outcome, Robot
@@ -117,9 +118,14 @@ class TrainingSession:
         self.successes = 0
         self.outcomes: list[str] = []
         self.last_latency = 0.0
-        self.acting = learner.actor_snapshot()
-        self.act_rng = torch.Generator(device=learner.device).manual_seed(
-            derive_seed(cfg.seed, "robot-actor")
+        # the session's steering policy: a snapshot of the actor (swapped at READY), its own
+        # sampling stream, and the learner's latent map (whose complement stream training uses)
+        self.steering = SteeringPolicy(
+            learner.actor_snapshot(),
+            learner.latent,
+            torch.Generator(device=learner.device).manual_seed(
+                derive_seed(cfg.seed, "robot-actor")
+            ),
         )
         self._learn_thread: threading.Thread | None = None
         self._learn_error: BaseException | None = None
@@ -262,13 +268,24 @@ class TrainingSession:
             f"no fresh observation after {self.cfg.fresh_obs_retries} retries (seq {last_seq})"
         )
 
-    @torch.no_grad()
+    @property
+    def acting(self):
+        """The actor snapshot the session acts with (replaced whole at READY)."""
+        return self.steering.actor
+
+    @acting.setter
+    def acting(self, actor) -> None:
+        self.steering.actor = actor
+
+    @property
+    def act_rng(self) -> torch.Generator:
+        return self.steering.actor_rng
+
     def _latent(self, state: np.ndarray) -> np.ndarray:
+        """``z [k or D]`` at ``state [o]``: the prior during the warm-up, then the snapshot's."""
         if self.learner.warming_up:
             return self.learner.act(state[None])[0]
-        o = torch.as_tensor(state[None], dtype=torch.float32, device=self.learner.device)
-        a, _ = self.acting.sample(o, generator=self.act_rng)
-        return a[0].cpu().numpy()
+        return self.steering.latent_action(state[None])[0].cpu().numpy()
 
     def _episode(self) -> tuple[Outcome, list[Block], bool]:
         """INFER ⇄ EXECUTE until the operator labels the episode; returns its blocks."""

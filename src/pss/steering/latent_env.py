@@ -53,6 +53,10 @@ class LatentMap:
     def reseed(self, seed: int) -> None:
         self.rng.manual_seed(seed)
 
+    def fork(self, seed: int) -> LatentMap:
+        """The same map (generator, basis, bound) with its own complement stream from ``seed``."""
+        return LatentMap(self.gen, self.basis, self.bound, seed)
+
     def clip(self, action: np.ndarray) -> np.ndarray:
         """``action`` clipped to the latent box, as float32 (what the replay stores)."""
         return np.clip(np.asarray(action, np.float32), -self.bound, self.bound)
