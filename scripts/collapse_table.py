@@ -34,7 +34,7 @@ def main(folders: list[str]) -> None:
             near = min(train, key=lambda d: abs(d["env_steps"] - peak[0]))
             end = train[-1]
 
-            def pair(key: str, nd: int = 2) -> str:
+            def pair(key: str, nd: int = 2, near=near, end=end) -> str:
                 return f"{near[key]:.{nd}f} → {end[key]:.{nd}f}"
 
             print(

@@ -35,7 +35,7 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         ["tests/rl/test_sac.py::test_critic_target_subtracts_the_entropy_term_by_default"],
     ),
     "updates-per-transition-times-envs": (
-        "src/pss/experiments/runner.py",
+        "src/pss/learning/config.py",
         "        return self.updates_per_vector_step\n",
         "        return self.updates_per_vector_step * self.n_envs\n",
         [
@@ -80,9 +80,9 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         ["tests/generators/test_samplers.py::test_euler_steps_at_every_time"],
     ),
     "complement-at-half-scale": (
-        "src/pss/steering/latent_env.py",
-        "return action @ self._vk + eps @ self._vp",
-        "return action @ self._vk + 0.5 * eps @ self._vp",
+        "src/pss/steering/latent_map.py",
+        "return a @ self._vk + eps @ self._vp",
+        "return a @ self._vk + 0.5 * eps @ self._vp",
         [
             "tests/steering/test_probe_basis.py::test_latent_map_noise_is_the_prior_and_keeps_z_on_the_controlled_directions"
         ],
@@ -125,8 +125,8 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
     ),
     "demos-do-not-resume": (
         "src/pss/scripted/collect.py",
-        "    if log_path.exists():\n        for line in log_path.read_text().splitlines():",
-        "    if False:\n        for line in log_path.read_text().splitlines():",
+        "    if not log_path.exists():\n        return []\n    try:",
+        "    if True:\n        return []\n    try:",
         ["tests/data/test_demos.py::test_demos_killed_midway_resume_to_the_uninterrupted_result"],
     ),
     "operators-quota-off-by-one": (
@@ -136,13 +136,13 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         ["tests/data/test_demos.py::test_pss_demos_meets_every_operators_quota"],
     ),
     "final-window-ignores-the-horizon": (
-        "src/pss/experiments/metrics.py",
+        "src/pss/utils/stats.py",
         "r = [x for s, x in zip(steps, r, strict=True) if s <= horizon]",
         "r = [x for s, x in zip(steps, r, strict=True)]",
         ["tests/experiments/test_metrics.py::test_final_window_mean_with_a_reporting_horizon"],
     ),
     "stable-80-at-the-first-checkpoint-of-the-run": (
-        "src/pss/experiments/metrics.py",
+        "src/pss/utils/stats.py",
         "        if count == run:\n            return int(s)",
         "        if count == 1:\n            return int(s)",
         [
@@ -150,15 +150,15 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         ],
     ),
     "late-std-floor-instead-of-ceil": (
-        "src/pss/experiments/metrics.py",
-        "k = max(1, int(math.ceil(fraction * r.size)))",
-        "k = max(1, int(fraction * r.size))",
+        "src/pss/utils/stats.py",
+        'k = math.ceil(fraction * n - 1e-9) if rounding == "ceil"',
+        'k = math.floor(fraction * n + 1e-9) if rounding == "ceil"',
         [
             "tests/experiments/test_metrics.py::test_late_variability_is_the_population_std_of_the_final_20_percent"
         ],
     ),
     "regressions-count-the-crossing-itself": (
-        "src/pss/experiments/metrics.py",
+        "src/pss/utils/stats.py",
         "return sum(1 for y in r[i + 1 :] if y < threshold)",
         "return sum(1 for y in r[i:] if y <= threshold)",
         [
@@ -227,15 +227,15 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         ],
     ),
     "report-counts-reused-copies": (
-        "src/pss/experiments/report.py",
+        "src/pss/experiments/report/runs.py",
         "    return dedupe(runs), missing",
         "    return runs, missing",
         ["tests/experiments/test_report.py::test_a_reused_copy_does_not_count_as_another_seed"],
     ),
     "wire-accepts-object-arrays": (
         "src/pss/remote/wire.py",
-        '        if dt.kind not in _KINDS:\n            raise WireError(f"refused an array of dtype {dt} (numbers and booleans only)")',
-        '        if False:\n            raise WireError(f"refused an array of dtype {dt} (numbers and booleans only)")',
+        "    if dt.kind not in _KINDS:\n        what = ",
+        "    if False:\n        what = ",
         [
             "tests/robot/test_server.py::test_the_wire_tags_arrays_refuses_objects_and_never_unpickles"
         ],
@@ -249,17 +249,17 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         ],
     ),
     "resume-ignores-new-defaults": (
-        "src/pss/experiments/runner.py",
-        "        a = current_form(a)  # a field added since the run began takes its default",
-        "        a = a",
+        "src/pss/learning/run_folder.py",
+        "current_form(a), current_form(b), TrainConfig",
+        "a, b, TrainConfig",
         [
             "tests/experiments/test_sweep.py::test_a_run_begun_before_a_field_existed_resumes_and_is_reused"
         ],
     ),
-    "reuse-ignores-new-defaults": (
+    "sweep-definition-ignores-new-defaults": (
         "src/pss/experiments/sweep.py",
-        'rec = current_form(read_json(src / "config.json")["train"])',
-        'rec = read_json(src / "config.json")["train"]',
+        '{**r, "train": current_form(r["train"])}',
+        '{**r, "train": r["train"]}',
         [
             "tests/experiments/test_sweep.py::test_a_run_begun_before_a_field_existed_resumes_and_is_reused"
         ],

@@ -126,6 +126,12 @@ def test_a_run_begun_before_a_field_existed_resumes_and_is_reused(tmp_path):
     with pytest.raises(PSSError, match=r"different \['eval_every'\]"):
         check_resume(old, now)
     run = prepare_folder(sweep("fetch-main"), (0,), tmp_path / "b")["runs"][1]
+    # the sweep's own definition, written before the fields existed, is the same sweep
+    defn = json.loads((tmp_path / "b" / "sweep.json").read_text())
+    for r in defn["runs"]:
+        del r["train"]["estimate_only"], r["train"]["server"]
+    (tmp_path / "b" / "sweep.json").write_text(json.dumps(defn))
+    prepare_folder(sweep("fetch-main"), (0,), tmp_path / "b")
     src = tmp_path / "a" / run["id"]
     src.mkdir(parents=True)
     (src / "done.json").write_text("{}")

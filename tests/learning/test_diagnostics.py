@@ -12,7 +12,7 @@ from pss.learning.policy import SteeringPolicy
 from pss.learning.rewards import RewardShaping
 from pss.rl import SAC, SACConfig
 from pss.rl.replay import Batch
-from pss.steering.latent_env import LatentMap
+from pss.steering.latent_map import LatentMap
 from tests.linear_generator import LinearGenerator
 
 TINY = SACConfig(hidden=(16,), batch_size=8)

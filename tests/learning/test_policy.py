@@ -7,7 +7,7 @@ import torch
 from pss.learning.policy import SteeringPolicy
 from pss.rl.sac import SAC, SACConfig
 from pss.steering.basis import SteeringBasis
-from pss.steering.latent_env import LatentMap
+from pss.steering.latent_map import LatentMap
 from pss.utils.common import derive_seed
 from tests.linear_generator import LinearGenerator
 

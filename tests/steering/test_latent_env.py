@@ -9,7 +9,8 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from pss.envs.base import ChunkEnv
 from pss.steering.basis import make_basis
-from pss.steering.latent_env import LatentActionEnv, LatentMap, LatentVectorEnv
+from pss.steering.latent_env import LatentActionEnv, LatentVectorEnv
+from pss.steering.latent_map import LatentMap
 from pss.steering.probe import response_spectrum
 from tests.envs.test_envs import Counter
 from tests.linear_generator import LinearGenerator, known_matrix

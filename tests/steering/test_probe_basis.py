@@ -82,7 +82,7 @@ def test_latent_map_noise_is_the_prior_and_keeps_z_on_the_controlled_directions(
     """LatentMap (what the training, evaluation and robot paths call): w = V_k z + V_perp eps.
     For z ~ N(0, I_k) the moments of w are those of N(0, I_D); V_k^T w returns z exactly; the
     complement is fresh at every call and independent of z."""
-    from pss.steering.latent_env import LatentMap
+    from pss.steering.latent_map import LatentMap
 
     gen, _ = linear_case(D=10)
     spec = response_spectrum(

@@ -25,7 +25,7 @@ from pss.learning.learner import Learner, WriteHook, load_run_checkpoint
 from pss.learning.run_folder import load_run_config
 from pss.rl.sac import make_actor
 from pss.steering.basis import SteeringBasis, make_basis
-from pss.steering.latent_env import LatentMap
+from pss.steering.latent_map import LatentMap
 from pss.steering.measure import run_probe
 from pss.tasks import task_spec
 from pss.utils.checkpoint import safe_torch_load

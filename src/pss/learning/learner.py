@@ -53,7 +53,7 @@ from pss.errors import PSSError
 from pss.learning.policy import SteeringPolicy
 from pss.rl.replay import ReplayBuffer
 from pss.rl.sac import SAC, SACConfig
-from pss.steering.latent_env import LatentMap
+from pss.steering.latent_map import LatentMap
 from pss.utils.checkpoint import atomic_torch_save, safe_torch_load
 from pss.utils.common import JsonlLog, derive_seed
 

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from pss.steering.latent_env import LatentMap
+from pss.steering.latent_map import LatentMap
 from pss.utils.common import derive_seed
 
 
