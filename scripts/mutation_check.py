@@ -232,6 +232,20 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         "    return runs, missing",
         ["tests/experiments/test_report.py::test_a_reused_copy_does_not_count_as_another_seed"],
     ),
+    "pretrain-refusal-keeps-its-writes": (
+        "src/pss/generators/pretrain.py",
+        "            return _pretrain(cfg, ds, gcfg, device, out, changes.commit)",
+        "            changes.commit()\n            return _pretrain(cfg, ds, gcfg, device, out, changes.commit)",
+        [
+            "tests/generators/test_pretrain.py::test_a_refused_resume_changes_nothing_and_operational_fields_may_change"
+        ],
+    ),
+    "pretrain-without-the-lock": (
+        "src/pss/generators/pretrain.py",
+        "        lock = RunLock(out)  # one writer at a time, as for a training run",
+        "        lock = type('NoLock', (), {'release': lambda self: None})()",
+        ["tests/generators/test_pretrain.py::test_a_second_writer_is_refused_by_the_folders_lock"],
+    ),
     "wire-accepts-object-arrays": (
         "src/pss/remote/wire.py",
         "    if dt.kind not in _KINDS:\n        what = ",

@@ -173,3 +173,52 @@ def test_help_documents_every_field(capsys):
     text = capsys.readouterr().out
     for flag in ("--data", "--out", "--family", "--epochs", "--ema-decay", "--val-split", "--seed"):
         assert flag in text
+
+
+def test_a_refused_resume_changes_nothing_and_operational_fields_may_change(tiny_dataset, tmp_path):
+    """The run-folder rules: a refusal leaves every byte as it was; the budget and the
+    operational fields (where and how it runs) may change on resume."""
+    from pss.errors import PSSError
+
+    out = tmp_path / "r"
+    pretrain(small_cfg(tiny_dataset, out, epochs=2))
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    with pytest.raises(PSSError, match=r"different \['batch_size', 'lr'\]"):
+        pretrain(small_cfg(tiny_dataset, out, epochs=2, lr=3e-4, batch_size=32))
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    # found after config.json was rewritten (a longer budget): a damaged state, undone too
+    (out / "state.pt").write_bytes(b"not a torch file")
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    with pytest.raises(PSSError, match="pretraining state"):
+        pretrain(small_cfg(tiny_dataset, out, epochs=3))
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    (out / "state.pt").unlink()
+    (out / "tb").rename(tmp_path / "tb-aside")  # start again from epoch 0 in the same folder
+    for name in ("metrics.jsonl", "last.pt", "best.pt", "summary.json"):
+        (out / name).unlink(missing_ok=True)
+    pretrain(small_cfg(tiny_dataset, out, epochs=2))
+    # more epochs, another save/validation cadence: the same run, resumed
+    pretrain(small_cfg(tiny_dataset, out, epochs=3, val_every=1, save_every=1))
+    epochs = [m["epoch"] for m in read_metrics(out) if m["event"] == "train"]
+    assert epochs == [1, 2, 3]
+    # a record written before a field existed still resumes (the field takes its default)
+    rec = read_json(out / "config.json")
+    del rec["pretrain"]["snapshot_every"], rec["pretrain"]["min_lr"]
+    (out / "config.json").write_text(json.dumps(rec))
+    pretrain(small_cfg(tiny_dataset, out, epochs=4))
+    assert [m["epoch"] for m in read_metrics(out) if m["event"] == "train"] == [1, 2, 3, 4]
+
+
+def test_a_second_writer_is_refused_by_the_folders_lock(tiny_dataset, tmp_path):
+    from pss.errors import PSSError
+    from pss.utils.folders import RunLock
+
+    out = tmp_path / "r"
+    held = RunLock(out)  # another process's lock, as a rerun beside a running pretrain sees it
+    try:
+        with pytest.raises(PSSError, match="is in use by another process"):
+            pretrain(small_cfg(tiny_dataset, out, epochs=1))
+        assert sorted(p.name for p in out.iterdir()) == [".lock"]  # nothing written
+    finally:
+        held.release()
+    pretrain(small_cfg(tiny_dataset, out, epochs=1))

@@ -167,7 +167,7 @@ def test_a_refused_resume_changes_nothing_on_disk(tmp_path):
 
 def test_a_second_writer_is_refused_while_a_run_holds_its_folder(tmp_path):
     from pss.errors import PSSError
-    from pss.learning.run_folder import RunLock
+    from pss.utils.folders import RunLock
 
     run = tmp_path / "run"
     with RunLock(run), pytest.raises(PSSError, match="in use by another process"):

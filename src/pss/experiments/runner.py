@@ -39,13 +39,7 @@ from pss.learning.rewards import (
     survival_margin,
     survival_warning,
 )
-from pss.learning.run_folder import (
-    EvalLog,
-    FolderChanges,
-    RunLock,
-    check_resume,
-    config_record,
-)
+from pss.learning.run_folder import EvalLog, check_resume, config_record
 from pss.steering.latent_env import LatentVectorEnv
 from pss.utils import stopping
 from pss.utils.checkpoint import atomic_torch_save
@@ -57,6 +51,7 @@ from pss.utils.common import (
     write_json,
 )
 from pss.utils.figures import plot_curves
+from pss.utils.folders import FolderChanges, RunLock
 from pss.utils.paths import check_output_dir
 
 

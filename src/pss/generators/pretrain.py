@@ -51,11 +51,13 @@ from pss.utils.common import (
     resolve_device,
     write_json,
 )
-from pss.utils.fields import ranged
+from pss.utils.fields import differing_fields, operational, ranged
+from pss.utils.folders import FolderChanges, RunLock
 from pss.utils.paths import check_output_dir
 
-# Fields that may change between a run and its resumption without invalidating it.
-_RESUMABLE_CHANGES = {"epochs", "progress", "device", "val_every", "save_every", "snapshot_every"}
+BUDGET_FIELDS = frozenset({"epochs"})
+"""May grow on resume (like a training run's total_env_steps); the operational fields of
+:class:`PretrainConfig` may change too (docs/run-folder.md#resuming)."""
 
 
 @dataclass
@@ -90,20 +92,20 @@ class PretrainConfig:
     ema_decay: ranged(float, ge=0, lt=1) = 0.995
     val_split: ranged(float, ge=0, lt=1) = 0.1
     """Fraction of trajectories held out when the folder has no val.npz."""
-    val_every: ranged(int, ge=1) = 50
+    val_every: ranged(int, ge=1) = operational(50)
     """Epochs between open-loop validations (and the final epoch)."""
     val_windows: ranged(int, ge=1) = 2048
     """Validation windows decoded per validation (evenly spaced, fixed noise)."""
-    save_every: ranged(int, ge=1) = 25
+    save_every: ranged(int, ge=1) = operational(25)
     """Epochs between resumable state saves."""
-    snapshot_every: ranged(int, ge=1) = 500
+    snapshot_every: ranged(int, ge=1) = operational(500)
     """Epochs between kept snapshots in checkpoints/ (0 = none)."""
     seed: int = 0
-    device: str = "auto"
+    device: str = operational("auto")
     """auto, cpu, cuda or cuda:N."""
     task: str = ""
     """Task the data came from (recorded in the checkpoint; eval refuses a mismatched task)."""
-    progress: bool = True
+    progress: bool = operational(True)
     """Show a progress bar."""
 
 
@@ -180,9 +182,15 @@ def _check_resumable(saved: dict, now: dict) -> None:
 
     now = json.loads(dumps(now))  # compare in JSON form (tuples become lists)
     a, b = saved.get("pretrain", {}), now["pretrain"]
-    diff = sorted(
-        k for k in set(a) | set(b) if k not in _RESUMABLE_CHANGES and a.get(k) != b.get(k)
-    )
+    # a field added since the run began takes its default, as a training run's does
+    defaults = {
+        f.name: f.default
+        for f in dataclasses.fields(PretrainConfig)
+        if f.default is not dataclasses.MISSING
+    }
+    a = {**json.loads(dumps(defaults)), **a}
+    # the run-folder rule: operational fields and the budget may change, nothing else
+    diff = sorted(differing_fields(a, b, PretrainConfig, BUDGET_FIELDS))
     if saved.get("dataset", {}).get("hash") != now["dataset"]["hash"]:
         diff.append("dataset contents")
     if diff:
@@ -224,7 +232,24 @@ def pretrain(cfg: PretrainConfig) -> Path:
             )
     gcfg = generator_config(cfg, ds.obs_dim, ds.action_dim)
     out = Path(cfg.out)
+    changes = FolderChanges(out)  # a refusal before the first epoch leaves the folder as it was
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        lock = RunLock(out)  # one writer at a time, as for a training run
+    except PSSError:
+        if not changes.existed:
+            changes.undo()
+        raise
+    try:
+        with changes:
+            return _pretrain(cfg, ds, gcfg, device, out, changes.commit)
+    finally:
+        lock.release()
+
+
+def _pretrain(cfg: PretrainConfig, ds, gcfg, device, out: Path, started) -> Path:
+    """:func:`pretrain` in its locked folder: the resume check, the state, the epochs.
+    ``started()`` is called once the state is loaded: from there a failure is not a refusal."""
     record = _config_record(cfg, gcfg, ds)
     state_path = out / "state.pt"
     if state_path.exists() and (out / "config.json").exists():
@@ -263,6 +288,7 @@ def pretrain(cfg: PretrainConfig) -> Path:
         sched.load_state_dict(st["scheduler"])
         start_epoch, step = st["epoch"], st["step"]
         best_val, best_epoch = st["best_val"], st["best_epoch"]
+    started()
 
     # Fixed validation windows and noise, so val MSE is comparable across epochs.
     n_val = min(len(val), cfg.val_windows)

@@ -27,7 +27,7 @@ from pss.learning.build import load_actor, load_base, make_learner, prepare_basi
 from pss.learning.config import TrainConfig
 from pss.learning.presets import preset
 from pss.learning.rewards import reward_shaping
-from pss.learning.run_folder import FolderChanges, RunLock, check_resume, config_record
+from pss.learning.run_folder import check_resume, config_record
 from pss.remote.client import check_server_url
 from pss.remote.faults import PolicyFaults
 from pss.robot.clock import RealClock, VirtualClock
@@ -38,6 +38,7 @@ from pss.robot.state_machine import SessionConfig, TrainingSession
 from pss.tasks import task_spec
 from pss.utils.common import derive_seed, read_json, resolve_device, write_json
 from pss.utils.fields import operational, ranged
+from pss.utils.folders import FolderChanges, RunLock
 from pss.utils.paths import check_output_dir
 from pss.utils.stats import wilson_interval
 

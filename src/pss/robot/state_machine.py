@@ -135,9 +135,9 @@ class TrainingSession:
         self._why: str | None = None
         self.lock: Any = None
         self.changes: Any = None
-        """The folder's :class:`~pss.learning.run_folder.FolderChanges`, committed once the resume
+        """The folder's :class:`~pss.utils.folders.FolderChanges`, committed once the resume
         succeeded: a refusal before that leaves the folder as it was."""
-        """The session folder's :class:`~pss.learning.run_folder.RunLock` (released by run)."""
+        """The session folder's :class:`~pss.utils.folders.RunLock` (released by run)."""
 
     # ---------------------------------------------------------------------------- logging
     def event(self, phase: str, **values: Any) -> None:

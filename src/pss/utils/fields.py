@@ -32,12 +32,14 @@ def differing_fields(
     field (``sac.batch_size``). A field missing from a record compares as missing."""
     free = operational_fields(cls) | also_free
     out: list[str] = []
-    defaults = cls()
     for f in dataclasses.fields(cls):
         if f.name in free:
             continue
         x, y = a.get(f.name), b.get(f.name)
-        sub = getattr(defaults, f.name)
+        # a nested config is a field whose default is made by its dataclass (cls itself may have
+        # required fields, so it is never instantiated here)
+        factory = f.default_factory
+        sub = factory() if factory is not dataclasses.MISSING else f.default
         if dataclasses.is_dataclass(sub) and isinstance(x, dict) and isinstance(y, dict):
             out += [f"{f.name}.{n}" for n in differing_fields(x, y, type(sub))]
         elif x != y:
