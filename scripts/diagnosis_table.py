@@ -65,6 +65,16 @@ def main(folder: Path) -> None:
     first = sweep["runs"][0]["train"]
     budget = first["total_env_steps"]
     base_eval = None
+    # the frozen base on each evaluation's own episodes (scripts/base_by_evaluation.py), if
+    # measured: the paired reference for the final window
+    base_by: dict[int, tuple[int, int]] = {}
+    if (folder / "base_by_eval.csv").exists():
+        import csv
+
+        with open(folder / "base_by_eval.csv") as f:
+            for r in csv.DictReader(f):
+                n = int(r["n_episodes"])
+                base_by[int(r["index"])] = (round(float(r["success_rate"]) * n), n)
     curves: dict[str, Path] = {}
     rows = []
     baseline_final = None
@@ -81,6 +91,13 @@ def main(folder: Path) -> None:
         done = (run / "done.json").exists()
         rise = _pool([r for r in ev if 0 < r["steps"] <= budget // 2 + 100])
         final = _pool(ev[-2:]) if len(ev) >= 4 else None
+        last_two = [len(ev) - 2, len(ev) - 1]
+        same = (
+            tuple(map(sum, zip(*(base_by[i] for i in last_two), strict=True)))
+            if all(i in base_by for i in last_two)
+            else None
+        )
+        ref = same or base_eval
         if label == "baseline" and final is not None and done:
             baseline_final = final
         train = _lines(run, "train")
@@ -93,8 +110,8 @@ def main(folder: Path) -> None:
             curve,
             f"{rise[0] / rise[1]:.2f} ({rise[1]})" if rise[1] else "—",
             f"{final[0] / final[1]:.2f} ({final[1]})" if final else "—",
-            _cmp(final, base_eval, "above base", "below base", "not distinguishable")
-            if final and base_eval
+            _cmp(final, ref, "above base", "below base", "not distinguishable")
+            if final and ref
             else "—",
             _cmp(final, rise, "rises", "falls", "holds") if final and rise[1] else "—",
             _cmp(final, baseline_final, "better", "worse", "not distinguishable")
@@ -127,6 +144,17 @@ def main(folder: Path) -> None:
         if base_eval
         else ""
     )
+    if base_by:
+        n_by = next(iter(base_by.values()))[1]
+        print()
+        print(
+            "The frozen base on each evaluation's own episodes (prior noise, "
+            f"{n_by} episodes each; `scripts/base_by_evaluation.py`): "
+            + " → ".join(f"{base_by[i][0] / base_by[i][1]:.2f}" for i in sorted(base_by))
+            + ". Final − base compares the final window with the base on the same two "
+            "evaluations' episodes (the same starts), where measured; otherwise with the "
+            "base's first-evaluation episodes."
+        )
     print()
     print(
         "| factor | overrides | curve | rise | final | final − base | final − rise | final − baseline "
