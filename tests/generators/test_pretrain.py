@@ -197,16 +197,27 @@ def test_a_refused_resume_changes_nothing_and_operational_fields_may_change(tiny
     for name in ("metrics.jsonl", "last.pt", "best.pt", "summary.json"):
         (out / name).unlink(missing_ok=True)
     pretrain(small_cfg(tiny_dataset, out, epochs=2))
-    # more epochs, another save/validation cadence: the same run, resumed
+    # more epochs, another save/validation cadence: the same run, resumed (its first two
+    # epochs' lines are kept as they were: a restart would rewrite them)
+    first = (out / "metrics.jsonl").read_text()
     pretrain(small_cfg(tiny_dataset, out, epochs=3, val_every=1, save_every=1))
+    assert (out / "metrics.jsonl").read_text().startswith(first)
     epochs = [m["epoch"] for m in read_metrics(out) if m["event"] == "train"]
     assert epochs == [1, 2, 3]
     # a record written before a field existed still resumes (the field takes its default)
     rec = read_json(out / "config.json")
     del rec["pretrain"]["snapshot_every"], rec["pretrain"]["min_lr"]
     (out / "config.json").write_text(json.dumps(rec))
+    first = (out / "metrics.jsonl").read_text()
     pretrain(small_cfg(tiny_dataset, out, epochs=4))
+    assert (out / "metrics.jsonl").read_text().startswith(first)
     assert [m["epoch"] for m in read_metrics(out) if m["event"] == "train"] == [1, 2, 3, 4]
+    # the places of the data and of the folder are operational too
+    import shutil
+
+    moved = shutil.copytree(tiny_dataset, tmp_path / "moved-data")
+    pretrain(small_cfg(moved, out, epochs=5))
+    assert [m["epoch"] for m in read_metrics(out) if m["event"] == "train"] == [1, 2, 3, 4, 5]
 
 
 def test_a_second_writer_is_refused_by_the_folders_lock(tiny_dataset, tmp_path):

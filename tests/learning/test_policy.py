@@ -34,10 +34,14 @@ def test_noise_puts_the_actors_z_on_the_basis_and_a_fresh_complement_beside_it()
     assert np.abs(w @ basis.Vperp).min() > 0  # the complement is drawn, not zero
     w2 = policy.noise(obs).double().numpy()
     assert not np.allclose(w2 @ basis.Vperp, w @ basis.Vperp)  # ... anew at every call
-    chunk = policy(obs)  # the chunk decodes the noise of that call
-    _, z3, _ = policy.last
-    assert chunk.shape == (5, 3, 2) and np.isfinite(chunk).all()
-    assert not np.allclose(chunk, policy(obs))  # another complement, another chunk
+    # the chunk decodes the noise of that call: two forks of one seed draw the same noise,
+    # one returns it, the other decodes it
+    a, b = policy.fork(5), policy.fork(5)
+    chunk = b(obs)
+    expected = gen.decode(torch.as_tensor(obs), a.noise(obs)).numpy()
+    assert chunk.shape == (5, 3, 2)
+    np.testing.assert_allclose(chunk, expected, atol=1e-6)
+    assert not np.allclose(chunk, b(obs))  # another complement, another chunk
 
 
 def test_seeded_streams_are_the_derived_ones_and_forks_are_independent():
@@ -55,11 +59,12 @@ def test_seeded_streams_are_the_derived_ones_and_forks_are_independent():
     torch.testing.assert_close(latent(z), untouched(z))
     # two forks of one seed agree with each other, not with another seed, and leave the parent
     # where it was
-    before = policy.actor_rng.get_state()
+    before = policy.actor_rng.get_state(), policy.latent.rng.get_state()
     a, b, c = policy.fork(1), policy.fork(1), policy.fork(2)
     torch.testing.assert_close(a.noise(obs), b.noise(obs))
     assert not torch.allclose(a.noise(obs), c.noise(obs))
-    assert torch.equal(policy.actor_rng.get_state(), before)
+    assert torch.equal(policy.actor_rng.get_state(), before[0])
+    assert torch.equal(policy.latent.rng.get_state(), before[1])
     # a fork may switch to the mean action; the mean ignores the actor's stream
     m1, m2 = policy.fork(1, deterministic=True), policy.fork(2, deterministic=True)
     torch.testing.assert_close(m1.latent_action(obs), m2.latent_action(obs))
@@ -94,5 +99,7 @@ def test_the_learner_acts_through_its_policy_on_sacs_own_stream(tmp_path):
     assert learner.policy.actor is learner.sac.actor and learner.policy.actor_rng is learner.sac.rng
     state = learner.sac.rng.get_state()
     z = learner.act(obs)
+    assert learner.policy.last is not None  # it went through the policy ...
+    np.testing.assert_array_equal(learner.policy.last[1].numpy(), z)
     learner.sac.rng.set_state(state)
     np.testing.assert_array_equal(z, learner.sac.act(obs))  # what SAC itself would have drawn

@@ -71,7 +71,13 @@ def test_pss_train_steers_a_served_base_with_no_local_checkpoint(served, tmp_pat
     url, _ = served
     out = tmp_path / "served"
     argv = ["train", "diffusion-fetch-pick-place-pss", "--server", url, "--run-dir", str(out)]
+    from pss.remote.generator import RemoteGenerator
+
+    watch = RemoteGenerator(url)  # the server's own count of decode requests
+    before = watch.health()["served"]
     assert main(argv + TINY) == 0
+    assert watch.health()["served"] > before  # every decode went to the server: none is local
+    watch.close()
     rec = json.loads((out / "config.json").read_text())
     base = _base()
     assert rec["checkpoint"] is None and rec["train"]["server"] == url
@@ -105,7 +111,7 @@ def test_pss_train_steers_a_served_base_with_no_local_checkpoint(served, tmp_pat
     from pss.generators import load_generator
     from pss.generators.zoo import robot_base
 
-    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     longer = PolicyServer(load_generator(robot_base("fetch-pick-place", "diffusion")), port=0)
     longer.start()
     try:
@@ -114,7 +120,7 @@ def test_pss_train_steers_a_served_base_with_no_local_checkpoint(served, tmp_pat
     finally:
         longer.stop()
     assert "checkpoint contents" in capsys.readouterr().err
-    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
 def test_pss_probe_takes_the_task_from_the_server(served, tmp_path):
@@ -158,7 +164,9 @@ def test_a_dead_server_is_one_line_and_writes_nothing(tmp_path, capsys):
         port = s.getsockname()[1]
     out = tmp_path / "dead"
     url = f"ws://127.0.0.1:{port}"
-    rc = main(["probe", "--server", url, "--out", str(out), "--server-timeout-s", "1"])
+    t0 = time.time()
+    rc = main(["probe", "--server", url, "--out", str(out)])
     err = capsys.readouterr().err.strip()
+    assert time.time() - t0 < 30  # the connect deadline (10 s), not a hang
     assert rc == 2 and f"no policy server at {url}" in err and len(err.splitlines()) == 1, err
     assert not out.exists()

@@ -68,8 +68,13 @@ def test_a_mismatch_a_bad_request_a_timeout_and_a_dead_server_each_give_one_erro
     from pss.remote.server import PolicyServer
 
     url = f"ws://127.0.0.1:{server.port}"
-    with pytest.raises(PSSError, match="does not match: obs_dim expected 19, server has 28"):
-        RemoteGenerator(url, expect={"obs_dim": 19})
+    for _ in range(3):  # each refused handshake closes the connection it opened
+        with pytest.raises(PSSError, match="does not match: obs_dim expected 19, server has 28"):
+            RemoteGenerator(url, expect={"obs_dim": 19})
+    deadline = time.time() + 5
+    while server.connections and time.time() < deadline:
+        time.sleep(0.02)
+    assert server.connections == 0
     r = RemoteGenerator(url)
     with pytest.raises(PSSError, match=r"noise"):
         r.decode(torch.zeros(1, 28), torch.zeros(1, 5))  # refused by the client's own check
@@ -80,15 +85,22 @@ def test_a_mismatch_a_bad_request_a_timeout_and_a_dead_server_each_give_one_erro
         metadata, normalization, noise_shape = {}, None, (4, 4)
         device = torch.device("cpu")
 
-        def decode(self, obs, noise):
+        def decode(self, obs, noise):  # a chunk that says which state it answers
             time.sleep(0.05 if obs.shape[0] == 1 and float(obs.abs().sum()) == 0 else 1.5)
-            return torch.zeros(obs.shape[0], 4, 4)
+            return obs[:, :1, None].expand(-1, 4, 4).clone()
 
     slow = PolicyServer(Slow(), "127.0.0.1", 0).start()
     try:
         rs = RemoteGenerator(f"ws://127.0.0.1:{slow.port}", timeout_s=0.3)
         with pytest.raises(InferenceTimeout, match="did not answer within 0.30 s"):
-            rs.decode(torch.ones(1, 28), torch.zeros(1, 16))
+            rs.decode(torch.full((1, 28), 0.25), torch.zeros(1, 16))
+        # the late answer (for 0.25) is still on its way: it is dropped, never returned as the
+        # answer to the next request, and the connection stays usable
+        rs.client.timeout_s = 5.0
+        got = rs.decode(torch.full((1, 28), 0.75), torch.zeros(1, 16))
+        assert torch.all(got == 0.75), got
+        assert torch.all(rs.decode(torch.zeros(1, 28), torch.zeros(1, 16)) == 0.0)
+        rs.close()
     finally:
         slow.stop()
     server.stop()
@@ -333,3 +345,36 @@ def test_connections_past_the_cap_are_refused_with_one_line_and_the_others_kept(
         b.close()
     finally:
         srv.stop()
+
+
+def test_a_served_session_deploys_through_its_recorded_server_and_refuses_another_base(
+    server, tiny_fetch_session, tmp_path, capsys
+):
+    from pss.cli import main
+    from pss.generators import load_generator
+    from pss.generators.zoo import robot_base
+    from pss.remote.server import PolicyServer
+
+    url = f"ws://127.0.0.1:{server.port}"
+    s = tiny_fetch_session(tmp_path / "remote", server=url)
+    s.run()
+    s.policy.gen.close()
+    capsys.readouterr()
+    before = server.served
+    cli = ["robot", "deploy", str(tmp_path / "remote"), "--sim", "fetch-pick-place",
+           "--virtual-clock", "--episodes", "1", "--max-waypoints", "12", "--no-progress"]  # fmt: skip
+    assert main(cli + ["--out", str(tmp_path / "d")]) == 0
+    err = capsys.readouterr().err
+    assert f"trained against the base served at {url}" in err  # said, never a surprise
+    assert server.served > before and (tmp_path / "d" / "deploy.json").exists()
+    # a server of another base is refused in one line before anything is written
+    other = PolicyServer(load_generator(robot_base("fetch-pick-place", "diffusion")), port=0)
+    other.start()
+    try:
+        moved = ["--out", str(tmp_path / "d2"), "--server", f"ws://127.0.0.1:{other.port}"]
+        assert main(cli + moved) == 2
+    finally:
+        other.stop()
+    err = capsys.readouterr().err.strip()
+    assert "was trained on the base with checkpoint hash" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "d2").exists()

@@ -204,17 +204,20 @@ def evaluate_run(
     from pss.utils.common import derive_seed, resolve_device
 
     ta = load_actor(Path(run_dir), resolve_device(device), best=best)
-    res = evaluate(
-        ta.cfg.task,
-        SteeringPolicy.seeded(ta.actor, ta.latent, derive_seed(seed, "eval-run-policy")),
-        ta.gen.horizon,
-        ta.gen.normalization,
-        episodes,
-        n_envs,
-        seed,
-        True,
-        progress,
-    ).to_dict()
+    try:
+        res = evaluate(
+            ta.cfg.task,
+            SteeringPolicy.seeded(ta.actor, ta.latent, derive_seed(seed, "eval-run-policy")),
+            ta.gen.horizon,
+            ta.gen.normalization,
+            episodes,
+            n_envs,
+            seed,
+            True,
+            progress,
+        ).to_dict()
+    finally:
+        ta.gen.close()  # a served base's connection
     res.update(
         run=str(run_dir),
         actor=str(ta.path),

@@ -51,7 +51,7 @@ from pss.utils.common import (
     resolve_device,
     write_json,
 )
-from pss.utils.fields import differing_fields, operational, ranged
+from pss.utils.fields import OPERATIONAL, differing_fields, operational, ranged
 from pss.utils.folders import FolderChanges, RunLock
 from pss.utils.paths import check_output_dir
 
@@ -64,9 +64,10 @@ BUDGET_FIELDS = frozenset({"epochs"})
 class PretrainConfig:
     """Train a diffusion or flow base on a DPPO-format dataset (train.npz [+ val.npz, normalization.npz])."""
 
-    data: Path
-    """Dataset folder holding train.npz (and optionally val.npz, normalization.npz)."""
-    out: Path
+    data: Path = dataclasses.field(metadata={OPERATIONAL: True})
+    """Dataset folder holding train.npz (and optionally val.npz, normalization.npz). Its place
+    may change on resume; its contents may not (they are hashed)."""
+    out: Path = dataclasses.field(metadata={OPERATIONAL: True})
     """Output folder; rerunning the same command resumes from its state.pt."""
     family: Family = "diffusion"
     """Generator family: diffusion (DDPM epsilon + DDIM) or flow (linear path + Euler)."""
@@ -81,7 +82,8 @@ class PretrainConfig:
     flow_steps: ranged(int, ge=1) = 8
     """Flow Euler steps (NFE)."""
     epochs: ranged(int, ge=1) = 3000
-    """Passes over all training windows."""
+    """Passes over all training windows. May grow on resume; the cosine learning-rate schedule
+    is then stretched to the new length from the current step on."""
     batch_size: ranged(int, ge=1) = 256
     lr: ranged(float, gt=0) = 1e-4
     weight_decay: ranged(float, ge=0) = 1e-6
@@ -98,7 +100,7 @@ class PretrainConfig:
     """Validation windows decoded per validation (evenly spaced, fixed noise)."""
     save_every: ranged(int, ge=1) = operational(25)
     """Epochs between resumable state saves."""
-    snapshot_every: ranged(int, ge=1) = operational(500)
+    snapshot_every: ranged(int, ge=0) = operational(500)
     """Epochs between kept snapshots in checkpoints/ (0 = none)."""
     seed: int = 0
     device: str = operational("auto")

@@ -173,8 +173,29 @@ def load_actor(
     """
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
+    owned = gen is None
     if gen is None:
         gen, _ = load_base(cfg, device)
+    try:
+        return _load_actor(run_dir, cfg, gen, device, best)
+    except BaseException:
+        if owned:
+            gen.close()  # a served base's connection
+        raise
+
+
+def _load_actor(
+    run_dir: Path, cfg: TrainConfig, gen: Generator, device: torch.device, best: bool
+) -> TrainedActor:
+    from pss.utils.common import read_json
+
+    recorded = read_json(run_dir / "config.json", "run configuration").get("checkpoint_hash")
+    now = gen.metadata.get("checkpoint_hash")
+    if recorded and now and recorded != now:  # full latent has no basis to say so
+        raise PSSError(
+            f"'{run_dir}' was trained on the base with checkpoint hash {recorded}; this base "
+            f"has {now}"
+        )
     basis = (
         SteeringBasis.load(
             run_dir / "basis.npz", gen.metadata.get("checkpoint_hash"), gen.noise_dim

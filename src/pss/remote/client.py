@@ -12,6 +12,7 @@ connection; a bounded message size.
 
 from __future__ import annotations
 
+import threading
 import time
 from typing import Any
 
@@ -92,19 +93,44 @@ class PolicyClient:
                     ) from None
                 time.sleep(delay)
                 delay = min(2 * delay, 1.0)
+        try:  # a refused handshake closes the connection it opened
+            self.meta = self._handshake(expect, connect_timeout_s)
+        except BaseException:
+            self._ws.close()
+            raise
+        self.state_key = str(self.meta.get("state_key", "state"))
+        self.batched = bool(self.meta.get("batched", False))
+        """A PSS server decodes many rows per request; an openpi server one at a time."""
+        self.last_timing: dict[str, float] = {}
+        self._late = 0
+        """Replies still owed for requests that timed out: read and dropped before the next
+        request is sent, so a late answer is never taken for the next one's."""
+        self._lock = threading.Lock()  # one request at a time on the one connection
+
+    def _handshake(self, expect: dict[str, Any] | None, timeout_s: float) -> dict:
+        """The server's metadata frame, checked against ``expect``."""
+        url = self.url
         try:
-            meta = unpack(self._ws.recv(timeout=connect_timeout_s))
+            raw = self._ws.recv(timeout=timeout_s)
         except TimeoutError:
             raise PolicyDied(
-                f"policy server at {url} sent no metadata within {connect_timeout_s:.0f} s"
+                f"policy server at {url} sent no metadata within {timeout_s:.0f} s"
             ) from None
+        except (self._Closed, OSError) as e:
+            raise PolicyDied(
+                f"policy server at {url} closed the connection before its metadata "
+                f"({type(e).__name__})"
+            ) from None
+        if isinstance(raw, str):  # a text frame: the server's own refusal (e.g. it is full)
+            raise PolicyDied(f"policy server at {url} refused the connection: {raw.strip()}")
+        try:
+            meta = unpack(raw)
         except PSSError as e:
             raise PSSError(
                 f"policy server at {url} sent an unreadable metadata frame ({e})"
             ) from None
         if not isinstance(meta, dict):
             raise PSSError(f"policy server at {url} did not start with its metadata frame")
-        self.meta = meta
         # a server that does not announce a field (a stock openpi server announces its own
         # metadata) is not held to it; one that announces a different value is refused
         bad = {k: (v, meta[k]) for k, v in (expect or {}).items() if k in meta and meta[k] != v}
@@ -113,23 +139,34 @@ class PolicyClient:
                 f"policy server at {url} does not match: "
                 + ", ".join(f"{k} expected {v!r}, server has {m!r}" for k, (v, m) in bad.items())
             )
-        self.state_key = str(meta.get("state_key", "state"))
-        self.batched = bool(meta.get("batched", False))
-        """A PSS server decodes many rows per request; an openpi server one at a time."""
-        self.last_timing: dict[str, float] = {}
+        return meta
 
-    def _call(self, msg: dict) -> dict:
+    def _recv(self, what: str):
         try:
-            self._ws.send(pack(msg))
-            raw = self._ws.recv(timeout=self.timeout_s)
+            return self._ws.recv(timeout=self.timeout_s)
         except TimeoutError:
             raise InferenceTimeout(
-                f"policy server at {self.url} did not answer within {self.timeout_s:.2f} s"
+                f"policy server at {self.url} did not answer{what} within {self.timeout_s:.2f} s"
             ) from None
         except (self._Closed, OSError) as e:
             raise PolicyDied(
                 f"policy server at {self.url} closed the connection ({type(e).__name__})"
             ) from None
+
+    def _call(self, msg: dict) -> dict:
+        with self._lock:
+            while self._late:  # the answers of timed-out requests come first, in order
+                self._recv(" (still busy with a request that timed out before)")
+                self._late -= 1
+            try:
+                self._ws.send(pack(msg))
+            except (self._Closed, OSError) as e:
+                raise PolicyDied(
+                    f"policy server at {self.url} closed the connection ({type(e).__name__})"
+                ) from None
+            self._late += 1
+            raw = self._recv("")
+            self._late -= 1
         if isinstance(raw, str):  # openpi's error frame: text
             raise PSSError(
                 f"policy server at {self.url}: {raw.strip().splitlines()[-1] if raw.strip() else 'error'}"

@@ -9,6 +9,8 @@ which are checked against the digest the server announces beside them.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -79,24 +81,11 @@ class RemoteGenerator:
                 "(pss serve announces them; pass them in expect for another server)"
             )
         self.url = url
-        self.obs_dim, self.noise_dim = int(meta["obs_dim"]), int(meta["noise_dim"])
-        self.horizon, self.action_dim = int(meta["horizon"]), int(meta["action_dim"])
-        shape = meta.get("noise_shape")
-        if shape is None:  # DPPO-style MLPs and openpi's pi0 denoise the whole chunk
-            shape = (
-                [self.horizon, self.action_dim]
-                if self.horizon * self.action_dim == self.noise_dim
-                else [self.noise_dim]
-            )
-        self._noise_shape = tuple(int(s) for s in shape)
-        if int(np.prod(self._noise_shape)) != self.noise_dim:
+        try:
+            self._read_dims(meta)
+        except BaseException:
             self.client.close()
-            raise PSSError(
-                f"policy server at {url} announces noise_shape {list(self._noise_shape)}, whose "
-                f"product is not its noise_dim {self.noise_dim}"
-            )
-        self.family = str(meta.get("family") or "remote")
-        self._nfe = int(meta.get("nfe") or 0)
+            raise
         self.device = torch.device("cpu")
         self.metadata: dict[str, Any] = {
             "checkpoint_hash": str(meta.get("checkpoint_hash") or ""),
@@ -111,9 +100,58 @@ class RemoteGenerator:
             self.client.close()
             raise
 
+    def _read_dims(self, meta: dict[str, Any]) -> None:
+        """The widths, noise shape, family and NFE a server announces, each checked."""
+        url = self.url
+
+        def whole(key: str, low: int = 1) -> int:
+            v = meta.get(key)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise PSSError(
+                    f"policy server at {url} announces '{key}' as {v!r}; expected an integer "
+                    f">= {low}"
+                )
+            return int(v)
+
+        self.obs_dim, self.noise_dim = whole("obs_dim"), whole("noise_dim")
+        self.horizon, self.action_dim = whole("horizon"), whole("action_dim")
+        shape = meta.get("noise_shape")
+        if shape is None:  # DPPO-style MLPs and openpi's pi0 denoise the whole chunk
+            shape = (
+                [self.horizon, self.action_dim]
+                if self.horizon * self.action_dim == self.noise_dim
+                else [self.noise_dim]
+            )
+        if not isinstance(shape, (list, tuple)) or not all(
+            isinstance(d, (int, np.integer)) and not isinstance(d, bool) and d >= 1 for d in shape
+        ):
+            raise PSSError(
+                f"policy server at {url} announces 'noise_shape' as {shape!r}; expected a list "
+                "of positive integers"
+            )
+        self._noise_shape = tuple(int(d) for d in shape)
+        if int(np.prod(self._noise_shape)) != self.noise_dim:
+            raise PSSError(
+                f"policy server at {url} announces noise_shape {list(self._noise_shape)}, whose "
+                f"product is not its noise_dim {self.noise_dim}"
+            )
+        self.family = str(meta.get("family") or "remote")
+        self._nfe = whole("nfe", 0) if meta.get("nfe") is not None else 0
+
     @property
     def noise_shape(self) -> tuple[int, ...]:
         return self._noise_shape
+
+    @contextlib.contextmanager
+    def patient(self, timeout_s: float) -> Iterator[None]:
+        """Wait up to ``timeout_s`` per decode inside the block (a probe's large batches), then
+        return to the run's own timeout (a robot's control period)."""
+        before = self.client.timeout_s
+        self.client.timeout_s = max(before, float(timeout_s))
+        try:
+            yield
+        finally:
+            self.client.timeout_s = before
 
     @property
     def nfe(self) -> int:

@@ -12,6 +12,7 @@ field changes what is learned and is refused.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import select
 import sys
@@ -194,6 +195,11 @@ class ConsoleOperator:
 
 
 # ---------------------------------------------------------------------------------- builders
+PROBE_TIMEOUT_S = 60.0
+"""Seconds a served base may take per probe request (the session's own timeout is its
+--inference-timeout-s, sized for one robot query)."""
+
+
 def _default_preset(task: str) -> str:
     name = task_spec(task).name
     return (
@@ -294,6 +300,15 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
         "run_dir",
     )
     gen, ck = load_base(cfg, device)
+    try:
+        return _session(args, cfg, device, out, gen, ck)
+    except BaseException:
+        gen.close()  # a served base's connection
+        raise
+
+
+def _session(args: RobotTrainArgs, cfg: TrainConfig, device, out: Path, gen, ck):
+    """:func:`build_training_session` once its base is loaded."""
     if args.waypoints_per_block > gen.horizon:
         raise PSSError(
             f"field 'waypoints_per_block' is {args.waypoints_per_block}, but the base's chunks "
@@ -312,7 +327,10 @@ def build_training_session(args: RobotTrainArgs) -> TrainingSession:
                 read_json(out / "config.json", "session configuration"), record, RobotTrainArgs
             )
         write_json(out / "config.json", record)
-        basis = prepare_basis(cfg, gen, out)  # a served base is probed through its server
+        # a served base is probed through its server, with a probe's patience: its requests
+        # carry up to max_rows rows, not a robot's one
+        with gen.patient(PROBE_TIMEOUT_S) if hasattr(gen, "patient") else contextlib.nullcontext():
+            basis = prepare_basis(cfg, gen, out)
         learner = make_learner(
             cfg,
             gen,
@@ -381,37 +399,47 @@ def run_robot_train(args: RobotTrainArgs) -> None:
     )
 
 
-def run_robot_deploy(args: RobotDeployArgs) -> dict:
-    from pss.robot.deploy import DeployConfig, prior_noise, run_deployment, steering_noise
+def _served_for_deploy(args: RobotDeployArgs, device) -> Any:
+    """The served base a deployment decodes through, or ``None`` for a local one: ``--server``,
+    else the address a served session recorded (said on stderr, so it is never a surprise)."""
+    url = args.server
+    if url is None and not args.base:
+        from pss.learning.run_folder import load_run_config
 
-    device = resolve_device("cpu")
-    if args.run_dir is None and not args.base:
-        raise PSSError(
-            "give a session folder RUN_DIR to deploy its actor, or --base for the frozen base"
-        )
-    if args.episodes < 1:
-        raise PSSError(f"field 'episodes' must be an integer >= 1, got {args.episodes}")
-    if args.server:
-        check_server_url(args.server)
-    clock = VirtualClock() if args.virtual_clock else RealClock()
-    served = None
-    if args.server:  # the served base replaces the recorded one; its hash must match the basis
-        from pss.generators.bases import load_frozen_base
-        from pss.remote.generator import connect_base
+        url = load_run_config(Path(args.run_dir)).server  # type: ignore[arg-type]
+        if url is not None:
+            print(
+                f"pss: the session was trained against the base served at {url}; decoding "
+                "through it (--server URL for another address)",
+                file=sys.stderr,
+            )
+    if url is None:
+        return None
+    from pss.generators.bases import load_frozen_base
+    from pss.remote.generator import connect_base
 
-        local = (
-            load_frozen_base(args.sim, args.checkpoint, args.family, None, device)[0]
-            if args.checkpoint
-            else None
-        )
-        served, _ = connect_base(
-            args.server,
-            args.sim,
-            args.family if args.base else None,
-            None,
-            args.inference_timeout_s,
-            local=local,
-        )
+    local = (
+        load_frozen_base(args.sim, args.checkpoint, args.family, None, device)[0]
+        if args.checkpoint
+        else None
+    )
+    served, _ = connect_base(
+        url,
+        args.sim,
+        args.family if args.base else None,
+        None,
+        args.inference_timeout_s,
+        local=local,
+    )
+    return served
+
+
+def _deploy_policy(args: RobotDeployArgs, device) -> tuple[Any, Any, Path]:
+    """``(base, noise function, default output folder)`` of a deployment: the frozen base with
+    prior noise, or a session's actor steering it (its checkpoint hash checked)."""
+    from pss.robot.deploy import prior_noise, steering_noise
+
+    served = _served_for_deploy(args, device)
     if args.base:
         if served is not None:
             gen = served
@@ -423,18 +451,45 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
             )
             gen, _ = load_base(cfg, device)
         noise = prior_noise(gen.noise_dim, derive_seed(args.seed, "deploy-prior"))
-        out = Path(args.out or Path("runs") / "robot" / f"deploy-base-{task_spec(args.sim).name}")
-    else:
-        ta = load_actor(Path(args.run_dir), device, gen=served)  # type: ignore[arg-type]
-        gen = ta.gen
-        # the deployment's own complement stream, apart from the training run's
-        latent = ta.latent.fork(derive_seed(args.seed, "deploy-complement"))
-        noise = steering_noise(
-            ta.actor, latent, derive_seed(args.seed, "deploy-actor"), args.deterministic
+        return (
+            gen,
+            noise,
+            Path(args.out or Path("runs") / "robot" / f"deploy-base-{task_spec(args.sim).name}"),
         )
-        out = Path(args.out or Path(args.run_dir) / "deploy")  # type: ignore[arg-type]
-    out = check_output_dir(out, "out")
-    robot = _robot(args, clock, gen, derive_seed(args.seed, "deploy-robot"))
+    try:
+        ta = load_actor(Path(args.run_dir), device, gen=served)  # type: ignore[arg-type]
+    except BaseException:
+        if served is not None:
+            served.close()
+        raise
+    # the deployment's own complement stream, apart from the training run's
+    latent = ta.latent.fork(derive_seed(args.seed, "deploy-complement"))
+    noise = steering_noise(
+        ta.actor, latent, derive_seed(args.seed, "deploy-actor"), args.deterministic
+    )
+    return ta.gen, noise, Path(args.out or Path(args.run_dir) / "deploy")  # type: ignore[arg-type]
+
+
+def run_robot_deploy(args: RobotDeployArgs) -> dict:
+    from pss.robot.deploy import DeployConfig, run_deployment
+
+    device = resolve_device("cpu")
+    if args.run_dir is None and not args.base:
+        raise PSSError(
+            "give a session folder RUN_DIR to deploy its actor, or --base for the frozen base"
+        )
+    if args.episodes < 1:
+        raise PSSError(f"field 'episodes' must be an integer >= 1, got {args.episodes}")
+    if args.server:
+        check_server_url(args.server)
+    clock = VirtualClock() if args.virtual_clock else RealClock()
+    gen, noise, out = _deploy_policy(args, device)
+    try:  # from here the base is open: a refusal closes it
+        out = check_output_dir(out, "out")
+        robot = _robot(args, clock, gen, derive_seed(args.seed, "deploy-robot"))
+    except BaseException:
+        gen.close()
+        raise
     operator = (
         SimOperator(
             clock, args.reset_s, args.reset_jitter_s, seed=derive_seed(args.seed, "deploy-operator")
