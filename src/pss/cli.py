@@ -81,7 +81,7 @@ COMMANDS: dict[str, Command] = {
         "The paper's tables and figures (report.md, report.html) from run or sweep folders.",
     ),
     "robot": Command(
-        "pss.robot.commands:robot_union",
+        "pss.robot.args:robot_union",
         "pss.robot.commands:run_robot_command",
         "The robot learning system on a simulated or plugged-in robot: train, deploy, report.",
     ),
@@ -92,7 +92,7 @@ COMMANDS: dict[str, Command] = {
     ),
 }
 
-CHOICES = {"train": "pss.learning.presets:PRESETS", "robot": "pss.robot.commands:ROBOT_COMMANDS"}
+CHOICES = {"train": "pss.learning.presets:PRESETS", "robot": "pss.robot.args:ROBOT_COMMANDS"}
 """Commands whose first argument picks a subcommand: the names they accept."""
 
 

@@ -13,7 +13,8 @@ def tiny_fetch_session():
     server tests decode through (locally, or through a server with ``server=URL``)."""
     pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra")
     from pss.generators.zoo import builtin_checkpoint
-    from pss.robot.commands import RobotTrainArgs, build_training_session
+    from pss.robot.args import RobotTrainArgs
+    from pss.robot.commands import build_training_session
 
     def make(run_dir: Path, **kw):
         if "server" not in kw:  # a served base needs no local copy: the server's is used

@@ -24,7 +24,8 @@ def _cli(tmp_path, robot, **cfg):
 def test_a_session_runs_on_a_plugged_in_robot(tmp_path):
     import numpy as np
 
-    from pss.robot.commands import RobotTrainArgs, build_training_session
+    from pss.robot.args import RobotTrainArgs
+    from pss.robot.commands import build_training_session
     from tests.plugins import SomeRobot
 
     assert main(_cli(tmp_path, "tests.plugins:SomeRobot")) == 0  # the command line

@@ -11,7 +11,8 @@ import torch
 
 from pss.cli import main
 from pss.learning.learner import Learner
-from pss.robot.commands import RobotTrainArgs, build_training_session
+from pss.robot.args import RobotTrainArgs
+from pss.robot.commands import build_training_session
 from pss.robot.state_machine import SessionFault
 
 pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")

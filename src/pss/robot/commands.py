@@ -1,27 +1,23 @@
-"""``pss robot train | deploy`` wiring: a simulated robot (or a remote policy) put together from a
-preset through the learning layer's one builder, and the state machine around it.
+"""``pss robot train | deploy`` wiring: a simulated robot (or a served policy) put together from
+a preset through the learning layer's one builder, and the state machine around it. The
+commands' options are in :mod:`pss.robot.args`, the person at the terminal in
+:mod:`pss.robot.console`.
 
 A real robot plugs in through the Python API: implement :class:`~pss.robot.interface.Robot`
-(and use :class:`ConsoleOperator` or your own :class:`~pss.robot.interface.Operator`), then
-build a :class:`TrainingSession` as :func:`build_training_session` does (docs/robot.md).
-
-Fields marked operational (``pss.utils.fields``) may change when a session folder is resumed:
-timeouts, drills, the simulated latency and resets, the operator, progress, device. Every other
-field changes what is learned and is refused.
+(and use :class:`~pss.robot.console.ConsoleOperator` or your own
+:class:`~pss.robot.interface.Operator`), then build a :class:`TrainingSession` as
+:func:`build_training_session` does (docs/robot.md).
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import select
 import sys
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import torch
-import tyro
 
 from pss.errors import PSSError
 from pss.learning.build import load_actor, load_base, make_learner, prepare_basis
@@ -31,168 +27,17 @@ from pss.learning.rewards import reward_shaping
 from pss.learning.run_folder import check_resume, config_record
 from pss.remote.client import check_server_url
 from pss.remote.faults import PolicyFaults
+from pss.robot.args import RobotDeployArgs, RobotTrainArgs, SimArgs
 from pss.robot.clock import RealClock, VirtualClock
-from pss.robot.interface import Outcome
+from pss.robot.console import ConsoleOperator
 from pss.robot.policy import TimedPolicy
 from pss.robot.sim_robot import LatencyModel, SimOperator, SimRobot, SimRobotConfig
 from pss.robot.state_machine import SessionConfig, TrainingSession
 from pss.tasks import task_spec
 from pss.utils.common import derive_seed, read_json, resolve_device, write_json
-from pss.utils.fields import operational, ranged
 from pss.utils.folders import FolderChanges, RunLock
 from pss.utils.paths import check_output_dir
 from pss.utils.stats import wilson_interval
-
-
-@dataclass
-class SimArgs:
-    """The simulated robot, its operator and the model's latency (shared by train and deploy)."""
-
-    sim: str = "fetch-pick-place"
-    """Task the simulated robot runs (fetch-pick-place, robomimic-lift, ...); with --robot, the
-    task whose base and preset are used."""
-    robot: str | None = None
-    """module:Class of a robot adapter implementing pss.robot.interface.Robot (docs/robot.md,
-    "Writing a robot adapter"); replaces the simulated robot."""
-    robot_config: Path | None = None
-    """JSON file handed to the --robot adapter (its connection, units, safety limits)."""
-    virtual_clock: bool = operational(False)
-    """Run on a virtual clock (a long session in seconds); otherwise in real time."""
-    waypoint_s: ranged(float, gt=0) = operational(0.2)
-    """Duration of one waypoint on the robot (seconds)."""
-    settle_s: ranged(float, ge=0) = operational(0.5)
-    """Settle after a training block before the next state is recorded (seconds)."""
-    latency_s: ranged(float, ge=0) = operational(0.3)
-    """Model latency per query (simulated; with --server the real one adds to it)."""
-    latency_jitter_s: ranged(float, ge=0) = operational(0.05)
-    spike_p: ranged(float, ge=0, le=1) = operational(0.0)
-    """Probability of an inference spike of --spike-s."""
-    spike_s: ranged(float, ge=0) = operational(2.0)
-    reset_s: ranged(float, ge=0) = operational(15.0)
-    """Time the simulated operator takes to reset the scene."""
-    reset_jitter_s: ranged(float, ge=0) = operational(3.0)
-    obs_dropout: ranged(float, ge=0, lt=1) = operational(0.0)
-    """Probability that an observation is dropped (a drill: the previous one comes back)."""
-    obs_delay_s: ranged(float, ge=0) = operational(0.0)
-    """How far observation time stamps lag (a drill)."""
-    max_waypoints: ranged(int | None, ge=1) = None
-    """Episode limit in waypoints (default: the task's horizon)."""
-    server: str | None = operational(None)
-    """ws://host:port of `pss serve`: decode remotely instead of with the local base."""
-    inference_timeout_s: ranged(float, gt=0) = operational(2.0)
-    operator: Literal["sim", "console"] = operational("sim")
-    """sim: labels from the task's success signal; console: a person at the keyboard."""
-    die_at_query: ranged(int | None, ge=0) = operational(None)
-    """The simulated policy dies at this query (a drill)."""
-
-
-@dataclass
-class RobotTrainArgs(SimArgs):
-    """A whole PSS training session on a simulated robot: RESET || UPDATE, READY, INFER ⇄ EXECUTE, LABEL."""
-
-    episodes: ranged(int, ge=1) = 100
-    """Labelled episodes in the session (counted over resumes; may grow on resume)."""
-    preset: str | None = None
-    """Learning settings (default: the task's CPU preset, e.g. diffusion-fetch-pick-place-pss)."""
-    checkpoint: Path | None = None
-    """Frozen base (default: the task's shipped long-chunk base, H = 8, where one ships, e.g.
-    Fetch pick-and-place; else the task's standard base)."""
-    family: str = "diffusion"
-    waypoints_per_block: ranged(int, ge=1) = 5
-    """Waypoints each synchronous training query executes (the paper: five of 200 ms); one
-    block is one transition. At most the base's chunk length."""
-    gradient_steps_per_block: ranged(float | None, ge=0) = None
-    """SAC gradient steps owed per completed block (one block is one transition; default: the
-    preset's rate per transition, i.e. its updates per vector step / n_envs)."""
-    warmup_blocks: ranged(int | None, ge=0) = None
-    """Blocks acting with prior noise before the actor acts (default: the preset's warm-up
-    transitions, i.e. its warm-up vector steps x n_envs)."""
-    max_updates_per_reset: ranged(int | None, ge=0) = None
-    max_update_s: ranged(float, gt=0) = operational(30.0)
-    """Longest one UPDATE may run; the debt left is paid at later resets."""
-    barrier_timeout_s: ranged(float, gt=0) = operational(60.0)
-    """Longest READY waits for the learner after the reset; beyond it the robot holds."""
-    hidden: tuple[ranged(int, ge=1), ...] | None = None
-    """SAC widths (default: the preset's)."""
-    abort: tuple[ranged(int, ge=0), ...] = operational(())
-    """Attempts the simulated operator aborts half-way (a drill)."""
-    seed: int = 0
-    run_dir: Path | None = operational(None)
-    """Session folder (default runs/robot/<task>-s<seed>)."""
-    device: str = operational("cpu")
-    threads: ranged(int, ge=0) = operational(1)
-    progress: bool = operational(True)
-
-
-@dataclass
-class RobotDeployArgs(SimArgs):
-    """Asynchronous deployment of a trained actor (or the frozen base) on the simulated robot."""
-
-    run_dir: tyro.conf.Positional[Path | None] = None
-    """A `pss robot train` session folder (its actor is deployed); omit with --base."""
-    base: bool = False
-    """Deploy the frozen base with prior noise instead of a trained actor."""
-    checkpoint: Path | None = None
-    """Frozen base with --base (default: the task's shipped long-chunk base where one ships)."""
-    family: str = "diffusion"
-    episodes: ranged(int, ge=1) = 50
-    aggregate: bool = True
-    """Temporal aggregation of overlapping predictions (--no-aggregate: the newest chunk only)."""
-    max_in_flight: ranged(int, ge=1) = 1
-    temperature: ranged(float, ge=0) = 5.0
-    deterministic: bool = False
-    seed: int = 1
-    out: Path | None = None
-    """Output folder (default RUN_DIR/deploy, or runs/robot/deploy-base)."""
-    progress: bool = operational(True)
-    """A progress bar over the episodes (--no-progress, as on every long-running command)."""
-
-
-# ---------------------------------------------------------------------------------- operator
-class ConsoleOperator:
-    """A person at the terminal: s = success, f = failure, a = abort (then Enter), and Enter
-    alone when the reset is done. A status line shows phase, episode, last latency and learner
-    state; ``session`` (if given) is read for it."""
-
-    KEYS = {"s": Outcome.SUCCESS, "f": Outcome.FAILURE, "a": Outcome.ABORT}
-
-    def __init__(self, stream=None, out=None, session=None) -> None:
-        self.stream, self.out, self.session = stream or sys.stdin, out or sys.stderr, session
-
-    def status(self, msg: str) -> None:
-        s = self.session
-        extra = ""
-        if s is not None:
-            extra = (
-                f" | phase {s.phase} | episode {s.episode} | last latency {s.last_latency:.2f} s"
-                f" | learner: {s.learner.sac.updates} updates, {s.learner.owed} owed"
-            )
-        print(f"[pss] {msg}{extra}", file=self.out, flush=True)
-
-    def _line(self, timeout: float | None) -> str | None:
-        if timeout is not None and hasattr(self.stream, "fileno"):
-            try:
-                ready, _, _ = select.select([self.stream], [], [], timeout)
-            except (ValueError, OSError):
-                ready = [self.stream]
-            if not ready:
-                return None
-        line = self.stream.readline()
-        if line == "":
-            raise PSSError("operator console closed (end of input)")
-        return line.strip().lower()
-
-    def label(self, robot, episode: int, waypoints: int) -> Outcome | None:
-        self.status(f"episode {episode}: {waypoints} waypoints; s/f/a + Enter to end it, or wait")
-        key = self._line(0.0)
-        return self.KEYS.get(key[:1]) if key else None
-
-    def reset(self, robot, episode: int) -> None:
-        self.status(f"reset the scene for episode {episode}, then press Enter")
-        self._line(None)
-        if hasattr(robot, "reset_scene"):
-            robot.reset_scene(seed=episode)
-
 
 # ---------------------------------------------------------------------------------- builders
 PROBE_TIMEOUT_S = 60.0
@@ -554,31 +399,11 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
 
 
 __all__ = [
-    "ConsoleOperator",
-    "RobotDeployArgs",
-    "RobotTrainArgs",
-    "SimArgs",
     "build_training_session",
     "run_robot_deploy",
     "run_robot_train",
     "session_config",
 ]
-
-
-ROBOT_COMMANDS = ("train", "deploy", "report")
-
-
-def robot_union() -> Any:
-    """``pss robot``'s CLI type: train, deploy and report as tyro subcommands."""
-    from typing import Annotated, Union
-
-    from pss.robot.timing import RobotReportArgs
-
-    return Union[  # noqa: UP007
-        Annotated[RobotTrainArgs, tyro.conf.subcommand("train")],
-        Annotated[RobotDeployArgs, tyro.conf.subcommand("deploy")],
-        Annotated[RobotReportArgs, tyro.conf.subcommand("report")],
-    ]
 
 
 def run_robot_command(args: Any) -> None:

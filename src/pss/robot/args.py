@@ -1,0 +1,137 @@
+"""The options of ``pss robot train | deploy | report`` (tyro dataclasses; no torch, so
+``pss robot --help`` stays fast).
+
+Fields marked operational (``pss.utils.fields``) may change when a session folder is resumed:
+timeouts, drills, the simulated latency and resets, the operator, progress, device. Every other
+field changes what is learned and is refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import tyro
+
+from pss.utils.fields import operational, ranged
+
+
+@dataclass
+class SimArgs:
+    """The simulated robot, its operator and the model's latency (shared by train and deploy)."""
+
+    sim: str = "fetch-pick-place"
+    """Task the simulated robot runs (fetch-pick-place, robomimic-lift, ...); with --robot, the
+    task whose base and preset are used."""
+    robot: str | None = None
+    """module:Class of a robot adapter implementing pss.robot.interface.Robot (docs/robot.md,
+    "Writing a robot adapter"); replaces the simulated robot."""
+    robot_config: Path | None = None
+    """JSON file handed to the --robot adapter (its connection, units, safety limits)."""
+    virtual_clock: bool = operational(False)
+    """Run on a virtual clock (a long session in seconds); otherwise in real time."""
+    waypoint_s: ranged(float, gt=0) = operational(0.2)
+    """Duration of one waypoint on the robot (seconds)."""
+    settle_s: ranged(float, ge=0) = operational(0.5)
+    """Settle after a training block before the next state is recorded (seconds)."""
+    latency_s: ranged(float, ge=0) = operational(0.3)
+    """Model latency per query (simulated; with --server the real one adds to it)."""
+    latency_jitter_s: ranged(float, ge=0) = operational(0.05)
+    spike_p: ranged(float, ge=0, le=1) = operational(0.0)
+    """Probability of an inference spike of --spike-s."""
+    spike_s: ranged(float, ge=0) = operational(2.0)
+    reset_s: ranged(float, ge=0) = operational(15.0)
+    """Time the simulated operator takes to reset the scene."""
+    reset_jitter_s: ranged(float, ge=0) = operational(3.0)
+    obs_dropout: ranged(float, ge=0, lt=1) = operational(0.0)
+    """Probability that an observation is dropped (a drill: the previous one comes back)."""
+    obs_delay_s: ranged(float, ge=0) = operational(0.0)
+    """How far observation time stamps lag (a drill)."""
+    max_waypoints: ranged(int | None, ge=1) = None
+    """Episode limit in waypoints (default: the task's horizon)."""
+    server: str | None = operational(None)
+    """ws://host:port of `pss serve`: decode remotely instead of with the local base."""
+    inference_timeout_s: ranged(float, gt=0) = operational(2.0)
+    operator: Literal["sim", "console"] = operational("sim")
+    """sim: labels from the task's success signal; console: a person at the keyboard."""
+    die_at_query: ranged(int | None, ge=0) = operational(None)
+    """The simulated policy dies at this query (a drill)."""
+
+
+@dataclass
+class RobotTrainArgs(SimArgs):
+    """A whole PSS training session on a simulated robot: RESET || UPDATE, READY, INFER ⇄ EXECUTE, LABEL."""
+
+    episodes: ranged(int, ge=1) = 100
+    """Labelled episodes in the session (counted over resumes; may grow on resume)."""
+    preset: str | None = None
+    """Learning settings (default: the task's CPU preset, e.g. diffusion-fetch-pick-place-pss)."""
+    checkpoint: Path | None = None
+    """Frozen base (default: the task's shipped long-chunk base, H = 8, where one ships, e.g.
+    Fetch pick-and-place; else the task's standard base)."""
+    family: str = "diffusion"
+    waypoints_per_block: ranged(int, ge=1) = 5
+    """Waypoints each synchronous training query executes (the paper: five of 200 ms); one
+    block is one transition. At most the base's chunk length."""
+    gradient_steps_per_block: ranged(float | None, ge=0) = None
+    """SAC gradient steps owed per completed block (one block is one transition; default: the
+    preset's rate per transition, i.e. its updates per vector step / n_envs)."""
+    warmup_blocks: ranged(int | None, ge=0) = None
+    """Blocks acting with prior noise before the actor acts (default: the preset's warm-up
+    transitions, i.e. its warm-up vector steps x n_envs)."""
+    max_updates_per_reset: ranged(int | None, ge=0) = None
+    max_update_s: ranged(float, gt=0) = operational(30.0)
+    """Longest one UPDATE may run; the debt left is paid at later resets."""
+    barrier_timeout_s: ranged(float, gt=0) = operational(60.0)
+    """Longest READY waits for the learner after the reset; beyond it the robot holds."""
+    hidden: tuple[ranged(int, ge=1), ...] | None = None
+    """SAC widths (default: the preset's)."""
+    abort: tuple[ranged(int, ge=0), ...] = operational(())
+    """Attempts the simulated operator aborts half-way (a drill)."""
+    seed: int = 0
+    run_dir: Path | None = operational(None)
+    """Session folder (default runs/robot/<task>-s<seed>)."""
+    device: str = operational("cpu")
+    threads: ranged(int, ge=0) = operational(1)
+    progress: bool = operational(True)
+
+
+@dataclass
+class RobotDeployArgs(SimArgs):
+    """Asynchronous deployment of a trained actor (or the frozen base) on the simulated robot."""
+
+    run_dir: tyro.conf.Positional[Path | None] = None
+    """A `pss robot train` session folder (its actor is deployed); omit with --base."""
+    base: bool = False
+    """Deploy the frozen base with prior noise instead of a trained actor."""
+    checkpoint: Path | None = None
+    """Frozen base with --base (default: the task's shipped long-chunk base where one ships)."""
+    family: str = "diffusion"
+    episodes: ranged(int, ge=1) = 50
+    aggregate: bool = True
+    """Temporal aggregation of overlapping predictions (--no-aggregate: the newest chunk only)."""
+    max_in_flight: ranged(int, ge=1) = 1
+    temperature: ranged(float, ge=0) = 5.0
+    deterministic: bool = False
+    seed: int = 1
+    out: Path | None = None
+    """Output folder (default RUN_DIR/deploy, or runs/robot/deploy-base)."""
+    progress: bool = operational(True)
+    """A progress bar over the episodes (--no-progress, as on every long-running command)."""
+
+
+ROBOT_COMMANDS = ("train", "deploy", "report")
+
+
+def robot_union() -> Any:
+    """``pss robot``'s CLI type: train, deploy and report as tyro subcommands."""
+    from typing import Annotated, Union
+
+    from pss.robot.timing import RobotReportArgs
+
+    return Union[  # noqa: UP007
+        Annotated[RobotTrainArgs, tyro.conf.subcommand("train")],
+        Annotated[RobotDeployArgs, tyro.conf.subcommand("deploy")],
+        Annotated[RobotReportArgs, tyro.conf.subcommand("report")],
+    ]
