@@ -36,18 +36,28 @@ def served():
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
-    deadline, lines = time.time() + 120, []
-    url = None
-    while time.time() < deadline and url is None:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
+    import queue
+    import threading
+
+    lines: queue.Queue[str] = queue.Queue()
+
+    def drain() -> None:  # read its output all along, so it never blocks on a full pipe
+        for line in proc.stdout:
+            lines.put(line)
+
+    threading.Thread(target=drain, daemon=True).start()
+    deadline, seen, url = time.time() + 120, [], None
+    while url is None and time.time() < deadline and proc.poll() is None:
+        try:
+            line = lines.get(timeout=1.0)  # a bounded wait, not a blocking readline
+        except queue.Empty:
+            continue
+        seen.append(line)
         m = re.search(r"on (ws://127\.0\.0\.1:\d+)", line)
         url = m and m.group(1)
     if url is None:
         proc.kill()
-        pytest.fail("pss serve did not start:\n" + "".join(lines))
+        pytest.fail("pss serve did not start:\n" + "".join(seen))
     yield url, proc
     proc.terminate()
     proc.wait(30)

@@ -164,6 +164,7 @@ def test_a_training_session_can_decode_through_the_server(
     before = server.served
     res = s.run()
     assert res["episodes"] == 2 and server.served - before == len(s.learner.replay)
+    s.policy.gen.close()
 
 
 def _raw(url):
