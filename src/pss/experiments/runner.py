@@ -18,9 +18,11 @@ continues exactly as if it had not been stopped (on the CPU).
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -126,6 +128,59 @@ def _start(cfg: TrainConfig, gen, ck, device, out: Path, on_write, base_eval_cac
             lock.release()
 
 
+@dataclasses.dataclass
+class Schedule:
+    """When a run evaluates and checkpoints, and what a checkpoint restores to go on with the
+    same run (docs/run-folder.md). Checkpoints keep it as a plain dict (:meth:`to_dict`)."""
+
+    next_eval: int = 0
+    """The env step count at which the next evaluation is due."""
+    segment: int = 0
+    """Evaluations done: the index of the next one's episode and policy seeds."""
+    resets: int = 0
+    """Reseeded resets of the training workers so far (one after every checkpoint)."""
+    best: float = -1.0
+    """The best evaluated success so far (``best_actor.pt``)."""
+    wall: float = 0.0
+    """Wall seconds the run had spent at its last checkpoint."""
+    ep_success: list[float] = dataclasses.field(default_factory=list)
+    """Training episodes ended since the last train/* line."""
+
+    @classmethod
+    def start(cls, cfg: TrainConfig) -> Schedule:
+        return cls(next_eval=0 if cfg.eval_at_start else cfg.eval_every)
+
+    @classmethod
+    def restored(cls, cfg: TrainConfig, saved: dict[str, Any]) -> Schedule:
+        """A checkpoint's schedule (one written before ``resets`` existed reset once per
+        evaluation, so its ``segment`` is its count)."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        vals = {"resets": int(saved.get("segment", 0))}
+        vals.update({k: v for k, v in saved.items() if k in known})
+        return dataclasses.replace(cls.start(cfg), **vals)
+
+    def due(self, env_steps: int) -> bool:
+        return env_steps >= self.next_eval
+
+    def finished(self, env_steps: int, total_env_steps: int) -> bool:
+        """A run whose budget is spent and whose last evaluation is done."""
+        return total_env_steps <= env_steps < self.next_eval
+
+    def evaluated(self, every: int, wall: float) -> None:
+        """An evaluation is done: the next is due ``every`` env steps later, and the checkpoint
+        that follows cuts the episodes in flight (the workers are reseeded)."""
+        self.next_eval += every
+        self.segment += 1
+        self.checkpointed(wall)
+
+    def checkpointed(self, wall: float) -> None:
+        self.resets += 1
+        self.wall = wall
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
 def _train(
     cfg, gen, basis, out: Path, device, hook, on_write, shared: SharedBaseEval, started=None
 ) -> Path:
@@ -133,19 +188,12 @@ def _train(
     evals = EvalLog(out / "evals.csv")
     learner = make_learner(cfg, gen, basis, out, device, loop="sim", on_write=on_write)
     learner.track("evals.csv", evals)
-    schedule = {
-        "segment": 0,  # evaluations done (the index of the next one's seeds)
-        "resets": 0,  # reseeded resets of the training workers so far
-        "next_eval": 0 if cfg.eval_at_start else cfg.eval_every,
-        "best": -1.0,
-        "wall": 0.0,
-    }
+    schedule = Schedule.start(cfg)
     extra = learner.resume()
     c = learner.counters
     if extra is not None:
-        saved = extra["schedule"]
-        schedule.update({"resets": saved.get("segment", 0)}, **saved)
-        if c.env_steps >= cfg.total_env_steps and c.env_steps < schedule["next_eval"]:
+        schedule = Schedule.restored(cfg, extra["schedule"])
+        if schedule.finished(c.env_steps, cfg.total_env_steps):
             learner.close()
             return out  # a finished run: nothing to redo, nothing to log
         learner.write("resume", {"time/resumed_at_env_steps": c.env_steps})
@@ -175,7 +223,7 @@ def _train(
         return eval_envs[0]
 
     def reset_workers() -> np.ndarray:
-        obs, _ = lenv.reset(seed=derive_seed(cfg.seed, "train-env", schedule["resets"]))
+        obs, _ = lenv.reset(seed=derive_seed(cfg.seed, "train-env", schedule.resets))
         return obs
 
     # the frozen base is evaluated once per run, before its first vector step (never on resume)
@@ -193,7 +241,7 @@ def _train(
                         device,
                         eval_venv(),
                         c.env_steps,
-                        schedule["next_eval"],
+                        schedule.next_eval,
                         base_pending=base_pending and shared.pending(),
                     ),
                     cfg,
@@ -236,11 +284,11 @@ def _train(
                     write_json(out / "base_eval.json", shared.result)
                 hook("base")
 
-            t_start = time.time() - schedule["wall"]
+            t_start = time.time() - schedule.wall
             last_eval = float("nan")
             # episodes ended since the last train/* line (kept in the checkpoint, like the learner's
             # metric sums, so a resumed run logs the same lines)
-            ep_success: list[float] = list(schedule.get("ep_success", []))
+            ep_success: list[float] = list(schedule.ep_success)
 
             def next_log_after(steps: int) -> int:  # log lines on a fixed grid of env steps
                 return (steps // cfg.log_every + 1) * cfg.log_every
@@ -274,8 +322,8 @@ def _train(
             dirty = False  # steps taken since the last checkpoint
             while True:
                 stopping.check()  # a stop signal swallowed where it landed is raised here
-                if c.env_steps >= schedule["next_eval"]:
-                    index = schedule["segment"]
+                if schedule.due(c.env_steps):
+                    index = schedule.segment
                     res, diagnostics = _evaluate_actor(cfg, learner, index, run_eval)
                     wall = time.time() - t_start
                     evals.append(res, c.env_steps, wall)
@@ -292,8 +340,8 @@ def _train(
                     )
                     hook("metrics")
                     last_eval = res.success_rate
-                    if res.success_rate > schedule["best"]:
-                        schedule["best"] = res.success_rate
+                    if res.success_rate > schedule.best:
+                        schedule.best = res.success_rate
                         atomic_torch_save(
                             {
                                 "actor": learner.sac.actor.state_dict(),
@@ -303,12 +351,9 @@ def _train(
                             out / "checkpoints" / "best_actor.pt",
                         )
                         hook("best")
-                    schedule["next_eval"] += cfg.eval_every
-                    schedule["segment"] += 1
-                    schedule["resets"] += 1
-                    schedule["wall"] = wall
-                    schedule["ep_success"] = ep_success
-                    learner.checkpoint({"schedule": schedule})
+                    schedule.evaluated(cfg.eval_every, wall)
+                    schedule.ep_success = ep_success
+                    learner.checkpoint({"schedule": schedule.to_dict()})
                     dirty = False
                     # cut the episodes in flight: the resumed run restarts from exactly here
                     obs = reset_workers()
@@ -356,10 +401,9 @@ def _train(
                 # the segment after the last evaluation: checkpointed, so the run is final and a
                 # rerun (or `pss eval RUN_DIR`) sees its last actor; an extended budget resumes
                 # from here with freshly reseeded workers
-                schedule["resets"] += 1
-                schedule["wall"] = time.time() - t_start
-                schedule["ep_success"] = ep_success
-                learner.checkpoint({"schedule": schedule})
+                schedule.checkpointed(time.time() - t_start)
+                schedule.ep_success = ep_success
+                learner.checkpoint({"schedule": schedule.to_dict()})
         finally:
             if bar is not None:
                 bar.close()
