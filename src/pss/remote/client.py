@@ -149,9 +149,10 @@ class PolicyClient:
                 f"policy server at {self.url} did not answer{what} within {self.timeout_s:.2f} s"
             ) from None
         except (self._Closed, OSError) as e:
-            raise PolicyDied(
-                f"policy server at {self.url} closed the connection ({type(e).__name__})"
-            ) from None
+            raise self._died(e) from None
+
+    def _died(self, e: BaseException) -> PolicyDied:
+        return PolicyDied(f"policy server at {self.url} closed the connection ({type(e).__name__})")
 
     def _call(self, msg: dict) -> dict:
         with self._lock:
@@ -161,9 +162,7 @@ class PolicyClient:
             try:
                 self._ws.send(pack(msg))
             except (self._Closed, OSError) as e:
-                raise PolicyDied(
-                    f"policy server at {self.url} closed the connection ({type(e).__name__})"
-                ) from None
+                raise self._died(e) from None
             self._late += 1
             raw = self._recv("")
             self._late -= 1
