@@ -249,8 +249,14 @@ def test_paper_presets_state_the_papers_numbers(name):
     assert cfg.task == f"robomimic-{task}" and cfg.family == family and cfg.mode == mode
     assert cfg.n_envs == 4 and cfg.k == 8 and cfg.warmup_steps == 1500
     assert cfg.sac.gamma == (0.999 if task == "square" else 0.99)
-    assert cfg.bound == (1.0 if (family, task, mode) == ("flow", "square", "pss") else 1.5)
-    assert (cfg.sac.init_temperature, cfg.sac.target_entropy) == (1.0, 0.0)
+    assert cfg.sac.init_temperature == 1.0
+    if cpu:
+        # the -cpu fix of the Can collapse (docs/robomimic.md): bound 1.0, +1/2 nat per dimension
+        assert cfg.bound == 1.0
+        assert (cfg.sac.target_entropy, cfg.sac.target_entropy_per_dim) == (None, 0.5)
+    else:
+        assert cfg.bound == (1.0 if (family, task, mode) == ("flow", "square", "pss") else 1.5)
+        assert (cfg.sac.target_entropy, cfg.sac.target_entropy_per_dim) == (0.0, None)
     assert (cfg.sac.activation, cfg.sac.layernorm, cfg.sac.batch_size) == ("Tanh", True, 256)
     assert (cfg.sac.actor_lr, cfg.sac.critic_lr, cfg.sac.alpha_lr, cfg.sac.tau) == (
         3e-4,

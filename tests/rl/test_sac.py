@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from pss.errors import PSSError
 from pss.rl import SAC, ReplayBuffer, SACConfig
 from pss.rl.replay import Batch
 
@@ -322,3 +323,18 @@ def test_ensemble_layernorm_is_one_layernorm_per_member_with_its_own_affine():
     y2 = ens(x.detach())
     assert not torch.allclose(y2[0], y[0].detach())
     torch.testing.assert_close(y2[1:], y[1:].detach())
+
+
+def test_target_entropy_per_dimension_scales_with_the_actor_width():
+    """+1/2 nat per dimension is +4 for PSS's k = 8 and +14 for a D = 28 full latent; a total
+    given beside it is refused in one line, and neither means SB3's -act_dim."""
+    from pss.rl.sac import target_entropy_for
+
+    per_dim = SACConfig(target_entropy=None, target_entropy_per_dim=0.5)
+    assert target_entropy_for(per_dim, 8) == 4.0 and target_entropy_for(per_dim, 28) == 14.0
+    small = SACConfig(hidden=(8,), target_entropy=None, target_entropy_per_dim=0.5)
+    assert SAC(5, 8, 1.0, small, seed=0).target_entropy == 4.0
+    assert target_entropy_for(SACConfig(target_entropy=None), 8) == -8.0
+    assert target_entropy_for(SACConfig(target_entropy=-2.0), 8) == -2.0
+    with pytest.raises(PSSError, match="sac.target_entropy_per_dim"):
+        SACConfig(target_entropy=0.0, target_entropy_per_dim=0.5).validate()

@@ -89,8 +89,16 @@ def _comparable(defn: dict) -> dict[str, Any]:
     from pss.learning.run_folder import current_form
 
     # each run's train configuration as this PSS would write it: a field added since the sweep
-    # began (with its default) is not a different definition
-    return {r["id"]: {**r, "train": current_form(r["train"])} for r in defn["runs"]}
+    # began (with its default) is not a different definition; nor is a new spelling of the same
+    # configuration (a preset whose defaults moved, pinned back by overrides): the resolved
+    # configuration is what must agree, not the overrides that spell it
+    return {
+        r["id"]: {
+            **{k: v for k, v in r.items() if k != "overrides"},
+            "train": current_form(r["train"]),
+        }
+        for r in defn["runs"]
+    }
 
 
 def prepare_folder(sw: Sweep, seeds: tuple[int, ...], out: Path) -> dict:

@@ -110,6 +110,26 @@ def apply_overrides(cfg: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
 
 
 # ------------------------------------------------------------------------------ definitions
+_BEFORE_THE_FIX: dict[str, Any] = {
+    "bound": 1.5,
+    "sac": {"target_entropy": 0.0, "target_entropy_per_dim": None},
+}
+"""The -cpu presets as they were before they took the Can fix (bound 1.5, target entropy 0): the
+sweeps run with them (``can-cpu``, ``can-flow-cpu``, ``can-flow-diagnosis``, ``can-main``) keep
+the configuration their committed runs record."""
+
+
+def _merge(*overrides: dict[str, Any]) -> dict[str, Any]:
+    """Overrides merged left to right, ``sac`` merged key by key."""
+    out: dict[str, Any] = {}
+    for over in overrides:
+        sac = {**out.get("sac", {}), **over.get("sac", {})}
+        out = {**out, **over}
+        if sac:
+            out["sac"] = sac
+    return out
+
+
 _FETCH = {
     "total_env_steps": 30_000,
     "eval_every": 3_000,
@@ -174,13 +194,51 @@ CAN_DIAGNOSIS_ABLATIONS: tuple[tuple[str, dict[str, Any], str], ...] = (
 """One factor at a time from ``_CAN_DIAGNOSIS`` (name, overrides, what it changes)."""
 
 
+_CAN_CONFIRM = {
+    "total_env_steps": 96_000,
+    "eval_every": 16_000,
+    "eval_episodes": 20,
+    "eval_base": True,
+    "warmup_steps": 300,
+    "log_every": 2_000,
+}
+"""The confirmation of the Can fix (docs/robomimic.md): the fixed -cpu presets at 96k env steps,
+four times the diagnosis, with the diagnosis's 300 warm-up vector steps and 7 evaluations of 20
+episodes (every 16k; a final window of three, 60 episodes); the seeds are fresh (10-12: the
+diagnosis and the earlier sweeps used 0-2)."""
+
+
+def _can_confirm(family: str) -> Sweep:
+    name = "can-confirm" if family == "diffusion" else "can-flow-confirm"
+    return Sweep(
+        name,
+        f"CPU scale: full latent vs PSS k = 8 on the shipped Can {family} base with the -cpu fix "
+        "(bound 1.0, target entropy +1/2 per dimension), 96k env steps, 7 evaluations of 20 "
+        "episodes, fresh seeds",
+        tuple(
+            SweepRun(
+                m,
+                f"{family}-can-{m}-cpu",
+                _CAN_CONFIRM,
+                label="PSS" if m == "pss" else "full latent",
+            )
+            for m in ("pss", "full")
+        ),
+        "main",
+        seeds=(10, 11, 12),
+        scale="cpu",
+    )
+
+
 def _can_diagnosis() -> Sweep:
     return Sweep(
         "can-flow-diagnosis",
         "The Can collapse at its cheapest (flow PSS, seed 0, 24k env steps, 5 evaluations of 25 "
         "episodes): the -cpu learner and one factor changed at a time",
         tuple(
-            SweepRun(name, "flow-can-pss-cpu", {**_CAN_DIAGNOSIS, **over}, label=name)
+            SweepRun(
+                name, "flow-can-pss-cpu", _merge(_BEFORE_THE_FIX, _CAN_DIAGNOSIS, over), label=name
+            )
             for name, over, _ in CAN_DIAGNOSIS_ABLATIONS
         ),
         "ablation",
@@ -291,7 +349,7 @@ def _registry() -> dict[str, Sweep]:
                 SweepRun(
                     m,
                     f"diffusion-can-{m}-cpu",
-                    {"eval_every": 15_000, "eval_base": True},
+                    _merge(_BEFORE_THE_FIX, {"eval_every": 15_000, "eval_base": True}),
                     label="PSS" if m == "pss" else "full latent",
                 )
                 for m in ("full", "pss")
@@ -307,7 +365,7 @@ def _registry() -> dict[str, Sweep]:
                 SweepRun(
                     m,
                     f"diffusion-can-{m}-cpu",
-                    _CAN_CPU,
+                    _merge(_BEFORE_THE_FIX, _CAN_CPU),
                     label="PSS" if m == "pss" else "full latent",
                 )
                 for m in ("full", "pss")
@@ -323,7 +381,7 @@ def _registry() -> dict[str, Sweep]:
                 SweepRun(
                     m,
                     f"flow-can-{m}-cpu",
-                    _CAN_CPU,
+                    _merge(_BEFORE_THE_FIX, _CAN_CPU),
                     label="PSS" if m == "pss" else "full latent",
                 )
                 for m in ("full", "pss")
@@ -354,6 +412,8 @@ def _registry() -> dict[str, Sweep]:
             scale="cpu",
         ),
         _can_diagnosis(),
+        _can_confirm("flow"),
+        _can_confirm("diffusion"),
         _smoke(
             "fetch-smoke",
             160,

@@ -16,7 +16,10 @@ text: 2M env steps for Lift and Can, 4M for Square and for Flow-Lift (reported a
 CPU-scale variants (``<preset>-cpu``) differ only in what a 2-core machine can afford, and say so:
 networks 256 x 3 (LayerNorm + Tanh), 8 gradient steps per vector step (2 per transition: the
 update count the CPU studies measured, kept when the unit was made DSRL's), 1500 warm-up vector
-steps kept, budget 150k env steps, an evaluation of 100 episodes every 25k env steps.
+steps kept, budget 150k env steps, an evaluation of 100 episodes every 25k env steps; and the
+fix of the Can collapse (docs/robomimic.md): latent bound 1.0 and a target entropy of +1/2 nat per
+action dimension (+k/2 = +4 for PSS, +D/2 for the full latent), in place of 1.5 and 0. The paper
+presets keep 1.5 and 0.
 """
 
 from __future__ import annotations
@@ -56,11 +59,24 @@ def paper_preset(family: str, task: str, mode: str) -> TrainConfig:
     )
 
 
+CPU_FIX_BOUND = 1.0
+CPU_FIX_TARGET_ENTROPY_PER_DIM = 0.5
+"""The -cpu presets' fix of the Can collapse (docs/robomimic.md, ``can-flow-diagnosis``): at 24k
+env steps on flow Can PSS seed 0, bound 1.0 with target entropy +k/2 ended at 0.88 against the
+paper settings' 0.60 (final window +0.28 [+0.11, +0.43], Newcombe 95 %, 50 episodes each)."""
+
+
 def cpu_variant(cfg: TrainConfig) -> TrainConfig:
     """The CPU-scale version of a preset (see the module docstring for every difference)."""
     return dataclasses.replace(
         cfg,
-        sac=dataclasses.replace(cfg.sac, hidden=(256, 256, 256)),
+        bound=CPU_FIX_BOUND,
+        sac=dataclasses.replace(
+            cfg.sac,
+            hidden=(256, 256, 256),
+            target_entropy=None,
+            target_entropy_per_dim=CPU_FIX_TARGET_ENTROPY_PER_DIM,
+        ),
         updates_per_vector_step=8.0,
         total_env_steps=150_000,
         eval_every=25_000,
@@ -109,7 +125,7 @@ def _registry() -> dict[str, tuple[str, Callable[[], TrainConfig]]]:
                     lambda f=family, t=task, m=mode: paper_preset(f, t, m),
                 )
                 reg[name + "-cpu"] = (
-                    f"{family.title()} {task.title()}, {what}: CPU scale (256x3, 8 gradient steps per vector step, 150k env steps).",
+                    f"{family.title()} {task.title()}, {what}: CPU scale (256x3, 8 gradient steps per vector step, 150k env steps, bound 1.0, target entropy +1/2 per dimension).",
                     lambda f=family, t=task, m=mode: cpu_variant(paper_preset(f, t, m)),
                 )
         for mode in ("pss", "full"):

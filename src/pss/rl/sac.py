@@ -50,7 +50,11 @@ class SACConfig:
     batch_size: ranged(int, ge=1) = 256
     init_temperature: ranged(float, gt=0) = 1.0
     target_entropy: float | None = 0.0
-    """Target of -E log pi in the unit box [-1, 1]^a (nats per query; None means -(action dims))."""
+    """Target of -E log pi in the unit box [-1, 1]^a (nats per query; None means -(action dims),
+    or target_entropy_per_dim x (action dims) when that is given)."""
+    target_entropy_per_dim: float | None = None
+    """Target entropy per action dimension (nats; the target is this x k for PSS, x D for the full
+    latent). Give it with target_entropy None: one of the two states the target."""
     backup_entropy: bool = True
     """Include -alpha log pi(a'|s') in the critic target (standard SAC)."""
     log_std_min: float = -5.0
@@ -81,12 +85,28 @@ class SACConfig:
             ("tau", 0 < self.tau <= 1, "a number in (0, 1]"),
             ("init_temperature", self.init_temperature > 0, "a positive number"),
             ("log_std_min", self.log_std_min < self.log_std_max, "below log_std_max"),
+            (
+                "target_entropy_per_dim",
+                self.target_entropy_per_dim is None or self.target_entropy is None,
+                "None when sac.target_entropy is given (one of the two states the target; "
+                "pass --sac.target-entropy None to use the per-dimension one)",
+            ),
         ]
         for name, ok, expected in checks:
             if not ok:
                 raise PSSError(
                     f"field 'sac.{name}' must be {expected}, got {getattr(self, name)!r}"
                 )
+
+
+def target_entropy_for(cfg: SACConfig, act_dim: int) -> float:
+    """The temperature's target (nats per query) for an actor of ``act_dim`` outputs: the total
+    given, or the per-dimension one times ``act_dim``, or -act_dim (SB3's "auto") when neither."""
+    if cfg.target_entropy is not None:
+        return float(cfg.target_entropy)
+    if cfg.target_entropy_per_dim is not None:
+        return float(cfg.target_entropy_per_dim) * act_dim
+    return float(-act_dim)
 
 
 def _adam(params, lr: float) -> torch.optim.Adam:
@@ -147,7 +167,7 @@ class SAC:
         self.log_alpha = torch.tensor(
             math.log(cfg.init_temperature), device=self.device, requires_grad=True
         )
-        self.target_entropy = float(-act_dim if cfg.target_entropy is None else cfg.target_entropy)
+        self.target_entropy = target_entropy_for(cfg, act_dim)
         self.actor_opt = _adam(self.actor.parameters(), cfg.actor_lr)
         self.critic_opt = _adam(self.critic.parameters(), cfg.critic_lr)
         self.alpha_opt = _adam([self.log_alpha], cfg.alpha_lr)
