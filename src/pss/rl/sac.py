@@ -88,8 +88,9 @@ class SACConfig:
             (
                 "target_entropy_per_dim",
                 self.target_entropy_per_dim is None or self.target_entropy is None,
-                "None when sac.target_entropy is given (one of the two states the target; "
-                "pass --sac.target-entropy None to use the per-dimension one)",
+                "None when sac.target_entropy is given (one of the two states the target: add "
+                "--sac.target-entropy-per-dim None for a total, or --sac.target-entropy None "
+                "for the per-dimension one)",
             ),
         ]
         for name, ok, expected in checks:
