@@ -3,7 +3,8 @@
 import numpy as np
 import torch
 
-from pss.generators.base import check_decode_inputs
+from pss.generators.base import batch_size, check_decode_inputs
+from pss.observation import ObservationSpec
 
 
 class LinearGenerator:
@@ -14,6 +15,7 @@ class LinearGenerator:
         horizon: int,
         action_dim: int,
         bias: np.ndarray | None = None,
+        observation_spec: ObservationSpec | None = None,
     ):
         assert M.shape[0] == horizon * action_dim
         self.M = torch.as_tensor(M, dtype=torch.float32)
@@ -32,6 +34,8 @@ class LinearGenerator:
         self.normalization = None
         self.noise_shape = (M.shape[1],)
         self.nfe = 1
+        self.observation_spec = observation_spec or ObservationSpec.state(obs_dim)
+        assert self.observation_spec.vector_dim == obs_dim
 
     def close(self):
         pass
@@ -41,7 +45,7 @@ class LinearGenerator:
         return (w @ self.M.T + self.bias).clamp(-1, 1).view(-1, self.horizon, self.action_dim)
 
     def sample(self, obs, generator=None):
-        return self.decode(obs, torch.randn(obs.shape[0], self.noise_dim, generator=generator))
+        return self.decode(obs, torch.randn(batch_size(obs), self.noise_dim, generator=generator))
 
 
 def known_matrix(

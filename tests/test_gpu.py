@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 import torch
 
+from pss.observation import ObservationSpec
+
 pytestmark = [
     pytest.mark.gpu,
     pytest.mark.skipif(
@@ -17,8 +19,15 @@ pytestmark = [
 def _sac(compile_="off", hidden=(256, 256, 256)):
     from pss.rl import SAC, ReplayBuffer, SACConfig
 
-    sac = SAC(28, 8, 1.5, SACConfig(hidden=hidden, compile=compile_), device="cuda", seed=0)
-    rb = ReplayBuffer(20_000, 28, 8, "cuda")
+    sac = SAC(
+        ObservationSpec.state(28),
+        8,
+        1.5,
+        SACConfig(hidden=hidden, compile=compile_),
+        device="cuda",
+        seed=0,
+    )
+    rb = ReplayBuffer(20_000, ObservationSpec.state(28), 8, "cuda")
     rng = np.random.default_rng(0)
     rb.add(
         rng.normal(size=(20_000, 28)),

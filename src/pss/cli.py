@@ -220,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
         from pss.utils.fields import check_ranges
 
         check_ranges(cfg)  # every numeric option against the range its --help states
+        if any(":" in str(getattr(cfg, f, None) or "") for f in ("task", "sim")):
+            # a task of your own (gym:ENV_ID, module:factory): pss.envs installs the resolver
+            import pss.envs  # noqa: F401
         if name != "sweep":  # the sweep installs its own stop (it forwards it to its runs)
             import signal
 

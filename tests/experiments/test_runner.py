@@ -15,6 +15,7 @@ from pss.experiments.runner import train
 from pss.generators import BackboneConfig, GeneratorConfig, make_generator, save_generator
 from pss.learning.presets import PRESETS, preset
 from pss.learning.rewards import survival_margin
+from pss.observation import ObservationSpec
 from pss.rl.sac import SAC, SACConfig
 from pss.steering.basis import make_basis
 from pss.steering.probe import response_spectrum
@@ -450,7 +451,10 @@ def test_every_preset_trains_with_dsrls_episode_rule_and_needs_it(name):
     flipped = dataclasses.replace(cfg, end_on_success=True)
     assert _initial_survival_margin(flipped) < 0, name
     h0 = SAC(
-        4, cfg.k if cfg.mode == "pss" else 28, cfg.bound, dataclasses.replace(cfg.sac, hidden=(16,))
+        ObservationSpec.state(4),
+        cfg.k if cfg.mode == "pss" else 28,
+        cfg.bound,
+        dataclasses.replace(cfg.sac, hidden=(16,)),
     ).entropy_estimate(torch.zeros(256, 4))
     assert "survival bonus" in survival_warning(flipped, 4, cfg.sac.init_temperature, h0)
 
@@ -459,7 +463,10 @@ def _initial_survival_margin(cfg) -> float:
     """The margin at the untrained actor (H = 4 for every task's base)."""
     d = 8 if cfg.mode == "pss" else 28
     sac = SAC(
-        4, cfg.k if cfg.mode == "pss" else d, cfg.bound, dataclasses.replace(cfg.sac, hidden=(16,))
+        ObservationSpec.state(4),
+        cfg.k if cfg.mode == "pss" else d,
+        cfg.bound,
+        dataclasses.replace(cfg.sac, hidden=(16,)),
     )
     h0 = sac.entropy_estimate(torch.zeros(256, 4))
     return survival_margin(cfg, 4, cfg.sac.init_temperature, h0)
@@ -518,7 +525,7 @@ def test_dsrls_time_limit_rule_stores_the_time_limit_as_a_terminal(rule, tmp_pat
     )
     run = train(cfg)
     st = load_run_checkpoint(run / "checkpoints" / "latest.pt")
-    rb = ReplayBuffer(5000, 28, 8)
+    rb = ReplayBuffer(5000, ObservationSpec.state(28), 8)
     rb.load(run / "checkpoints" / st["replay_file"])
     done = rb.done[: len(rb)].tolist()
     ends = [12, 25, 38]  # the 13th chunk of each 50-step episode (12 x 4 + 2 steps)
@@ -546,7 +553,7 @@ def test_the_time_limit_rule_adds_time_limits_to_real_terminations_and_keeps_the
         )
         run = train(cfg)
         st = load_run_checkpoint(run / "checkpoints" / "latest.pt")
-        rb = ReplayBuffer(5000, 28, 8)
+        rb = ReplayBuffer(5000, ObservationSpec.state(28), 8)
         rb.load(run / "checkpoints" / st["replay_file"])
         return rb.done[: len(rb)].numpy(), rb.reward[: len(rb)].numpy()
 

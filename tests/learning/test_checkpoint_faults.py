@@ -12,6 +12,7 @@ import torch
 from pss.experiments.runner import train
 from pss.learning.learner import load_run_checkpoint
 from pss.learning.presets import preset
+from pss.observation import ObservationSpec
 from pss.rl.replay import ReplayBuffer
 from pss.rl.sac import SACConfig
 
@@ -53,7 +54,7 @@ def outcome(run):
         for r in csv.DictReader(open(run / "evals.csv"))
     ]
     st = load_run_checkpoint(run / "checkpoints" / "latest.pt")
-    rb = ReplayBuffer(5000, 28, 8)
+    rb = ReplayBuffer(5000, ObservationSpec.state(28), 8)
     rb.load(run / "checkpoints" / st["replay_file"])
     events = [
         {k: v for k, v in json.loads(x).items() if k != "time" and not k.startswith("time/")}
@@ -116,10 +117,15 @@ def test_a_kill_at_a_write_boundary_resumes_to_the_uninterrupted_run(
         k: v for k, v in ref_st["counters"].items() if k not in wall
     }
     assert len(rb) == len(ref_rb)
-    for name in ("obs", "action", "reward", "next_obs", "done"):
+    for name in ("action", "reward", "done"):
         torch.testing.assert_close(
             getattr(rb, name)[: len(rb)], getattr(ref_rb, name)[: len(rb)], atol=0, rtol=0
         )
+    for name in ("obs", "next_obs"):
+        for feature, stored in getattr(rb, name).items():
+            torch.testing.assert_close(
+                stored[: len(rb)], getattr(ref_rb, name)[feature][: len(rb)], atol=0, rtol=0
+            )
     for k, v in ref_st["sac"]["actor"].items():
         torch.testing.assert_close(st["sac"]["actor"][k], v, atol=0, rtol=0)
     # every logged line once, with the same numbers (train/* averages included)

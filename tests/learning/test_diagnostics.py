@@ -10,6 +10,7 @@ import torch
 from pss.learning.diagnostics import ValueCheck
 from pss.learning.policy import SteeringPolicy
 from pss.learning.rewards import RewardShaping
+from pss.observation import ObservationSpec
 from pss.rl import SAC, SACConfig
 from pss.rl.replay import Batch
 from pss.steering.latent_map import LatentMap
@@ -50,7 +51,7 @@ def _replayed_actor_sample(sac: SAC, b: Batch):
 
 def test_a_saturated_mean_counts_at_the_bound_and_a_centred_one_does_not():
     for centre in (10.0, 0.0, 1.9):
-        sac = SAC(3, 2, 1.5, TINY, seed=0)
+        sac = SAC(ObservationSpec.state(3), 2, 1.5, TINY, seed=0)
         _saturate_mean(sac, centre)
         b = _batch()
         a, _, _, _ = _replayed_actor_sample(sac, b)
@@ -62,7 +63,7 @@ def test_a_saturated_mean_counts_at_the_bound_and_a_centred_one_does_not():
 
 
 def test_std_is_the_gaussians_mean_spread_before_the_squash():
-    sac = SAC(3, 2, 1.5, TINY, seed=0)
+    sac = SAC(ObservationSpec.state(3), 2, 1.5, TINY, seed=0)
     head = sac.actor.trunk[-1]
     lo, hi = sac.actor.log_std_min, sac.actor.log_std_max
     want = np.array([0.3, 1.2])  # a different std per coordinate: the arithmetic mean is 0.75
@@ -74,7 +75,7 @@ def test_std_is_the_gaussians_mean_spread_before_the_squash():
 
 
 def test_target_spread_is_the_gap_between_the_target_critics():
-    sac = SAC(3, 2, 1.5, TINY, seed=0)
+    sac = SAC(ObservationSpec.state(3), 2, 1.5, TINY, seed=0)
     with torch.no_grad():
         for p in sac.critic_target.parameters():
             p.zero_()
@@ -91,10 +92,10 @@ def test_target_spread_is_the_gap_between_the_target_critics():
 
 
 def test_gradient_norms_are_the_global_norms_of_the_step():
-    sac = SAC(3, 2, 1.5, TINY, seed=0)
+    sac = SAC(ObservationSpec.state(3), 2, 1.5, TINY, seed=0)
     b = _batch()
     # replay the critic's gradient on a copy before the step changes the weights
-    twin = SAC(3, 2, 1.5, TINY, seed=0)
+    twin = SAC(ObservationSpec.state(3), 2, 1.5, TINY, seed=0)
     twin.load_state_dict(sac.state_dict())
     g = torch.Generator().manual_seed(0)
     g.set_state(sac.rng.get_state())
@@ -113,8 +114,8 @@ def test_the_actor_gradient_norm_is_that_of_its_own_loss():
     # a critic step of lr 1e-12 leaves the critic as it was, so the actor's gradient can be
     # recomputed on a copy taken before the update
     cfg = SACConfig(hidden=(16,), batch_size=8, critic_lr=1e-12)
-    sac = SAC(3, 2, 1.5, cfg, seed=0)
-    twin = SAC(3, 2, 1.5, cfg, seed=0)
+    sac = SAC(ObservationSpec.state(3), 2, 1.5, cfg, seed=0)
+    twin = SAC(ObservationSpec.state(3), 2, 1.5, cfg, seed=0)
     twin.load_state_dict(sac.state_dict())
     b = _batch()
     _, _, _, eps = _replayed_actor_sample(sac, b)
@@ -216,7 +217,7 @@ def test_an_empty_check_reports_nan_and_a_mean_action_policy_is_refused():
     check = ValueCheck(_Policy([]), _ConstCritic([0.0]), 0.1, 0.99, RewardShaping())
     assert all(math.isnan(v) for v in check.summary().values())
     gen = LinearGenerator(np.eye(4), obs_dim=3, horizon=2, action_dim=2)
-    sac = SAC(3, 4, 1.5, TINY, seed=0)
+    sac = SAC(ObservationSpec.state(3), 4, 1.5, TINY, seed=0)
     policy = SteeringPolicy.seeded(sac.actor, LatentMap(gen, None, 1.5), seed=0, deterministic=True)
     with pytest.raises(ValueError):
         ValueCheck(policy, sac.critic, 0.1, 0.99, RewardShaping())
@@ -224,7 +225,7 @@ def test_an_empty_check_reports_nan_and_a_mean_action_policy_is_refused():
 
 def test_the_check_reads_the_real_critic_on_the_policys_own_samples():
     gen = LinearGenerator(np.eye(4), obs_dim=3, horizon=2, action_dim=2)
-    sac = SAC(3, 4, 1.5, TINY, seed=0)
+    sac = SAC(ObservationSpec.state(3), 4, 1.5, TINY, seed=0)
     policy = SteeringPolicy.seeded(sac.actor, LatentMap(gen, None, 1.5), seed=0)
     check = ValueCheck(policy, sac.critic, 0.1, 0.99, RewardShaping())
     obs = np.random.default_rng(0).standard_normal((2, 3)).astype(np.float32)

@@ -5,6 +5,7 @@ import numpy as np
 import torch
 
 from pss.learning.policy import SteeringPolicy
+from pss.observation import ObservationSpec
 from pss.rl.sac import SAC, SACConfig
 from pss.steering.basis import SteeringBasis
 from pss.steering.latent_map import LatentMap
@@ -20,7 +21,7 @@ def _parts(seed=0):
     gen = LinearGenerator(rng.normal(size=(6, D)), obs_dim=3, horizon=3, action_dim=2)
     V, _ = np.linalg.qr(rng.normal(size=(D, D)))
     basis = SteeringBasis(V, K, "top", checkpoint_hash="linear")
-    sac = SAC(3, K, 1.5, TINY, seed=0)
+    sac = SAC(ObservationSpec.state(3), K, 1.5, TINY, seed=0)
     obs = rng.uniform(-1, 1, (5, 3)).astype(np.float32)
     return gen, basis, sac, obs
 
@@ -72,7 +73,7 @@ def test_seeded_streams_are_the_derived_ones_and_forks_are_independent():
 
 def test_the_actor_can_be_swapped_between_calls():
     gen, basis, sac, obs = _parts()
-    other = SAC(3, K, 1.5, TINY, seed=1).actor
+    other = SAC(ObservationSpec.state(3), K, 1.5, TINY, seed=1).actor
     policy = SteeringPolicy(sac.actor, LatentMap(gen, basis, 1.5), torch.Generator(), True)
     first = policy.latent_action(obs)
     policy.actor = other
@@ -88,7 +89,7 @@ def test_the_learner_acts_through_its_policy_on_sacs_own_stream(tmp_path):
     gen, basis, _, obs = _parts()
     learner = Learner(
         tmp_path,
-        3,
+        ObservationSpec.state(3),
         LatentMap(gen, basis, 1.5),
         TINY,
         gradient_steps_per_step=1.0,

@@ -4,16 +4,14 @@ the widths, normalization and checkpoint hash come from the server (docs/remote-
 from __future__ import annotations
 
 import json
-import os
 import re
-import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
 
 from pss.cli import main
+from tests.serving import served_base
 
 pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")
 pytest.importorskip("websockets", reason="needs the robot extra (websockets)")
@@ -29,38 +27,8 @@ TINY = [
 @pytest.fixture(scope="module")
 def served():
     """``(url, process)`` of ``pss serve --task fetch-pick-place --port 0`` in a subprocess."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "pss.cli", "serve", "--task", "fetch-pick-place", "--port", "0"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    import queue
-    import threading
-
-    lines: queue.Queue[str] = queue.Queue()
-
-    def drain() -> None:  # read its output all along, so it never blocks on a full pipe
-        for line in proc.stdout:
-            lines.put(line)
-
-    threading.Thread(target=drain, daemon=True).start()
-    deadline, seen, url = time.time() + 120, [], None
-    while url is None and time.time() < deadline and proc.poll() is None:
-        try:
-            line = lines.get(timeout=1.0)  # a bounded wait, not a blocking readline
-        except queue.Empty:
-            continue
-        seen.append(line)
-        m = re.search(r"on (ws://127\.0\.0\.1:\d+)", line)
-        url = m and m.group(1)
-    if url is None:
-        proc.kill()
-        pytest.fail("pss serve did not start:\n" + "".join(seen))
-    yield url, proc
-    proc.terminate()
-    proc.wait(30)
+    with served_base("fetch-pick-place") as out:
+        yield out
 
 
 def _base():

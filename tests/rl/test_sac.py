@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from pss.errors import PSSError
+from pss.observation import ObservationSpec
 from pss.rl import SAC, ReplayBuffer, SACConfig
 from pss.rl.replay import Batch
 
@@ -30,7 +31,7 @@ def test_critic_target_subtracts_the_entropy_term_by_default():
     """The default backup: y = r + gamma (1 - d) (min Q_targ(s', a') - alpha log pi(a'|s'))."""
     cfg = SACConfig(hidden=(8,), gamma=0.9, init_temperature=0.5)
     assert cfg.backup_entropy
-    sac = SAC(3, 2, 1.5, cfg, seed=0)
+    sac = SAC(ObservationSpec.state(3), 2, 1.5, cfg, seed=0)
     _constant_target_critic(sac, 5.0)
     b = Batch(
         torch.zeros(4, 3),
@@ -62,7 +63,13 @@ def test_critic_target_subtracts_the_entropy_term_by_default():
 
 
 def test_critic_target_discounts_once_and_ignores_bootstrap_at_termination():
-    sac = SAC(3, 2, 1.0, SACConfig(hidden=(8,), gamma=0.9, backup_entropy=False), seed=0)
+    sac = SAC(
+        ObservationSpec.state(3),
+        2,
+        1.0,
+        SACConfig(hidden=(8,), gamma=0.9, backup_entropy=False),
+        seed=0,
+    )
     _constant_target_critic(sac, 5.0)
     b = Batch(
         torch.zeros(4, 3),
@@ -81,8 +88,8 @@ def test_critic_target_discounts_once_and_ignores_bootstrap_at_termination():
 def test_sac_solves_a_contextual_bandit():
     # reward = -||a - 0.6 * tanh(s)||^2, one-step episodes: the optimal action depends on the state
     rng = np.random.default_rng(0)
-    sac = SAC(2, 2, 1.0, SMALL, seed=0)
-    rb = ReplayBuffer(20000, 2, 2)
+    sac = SAC(ObservationSpec.state(2), 2, 1.0, SMALL, seed=0)
+    rb = ReplayBuffer(20000, ObservationSpec.state(2), 2)
 
     def reward(s, a):
         return -((a - 0.6 * np.tanh(s)) ** 2).sum(-1)
@@ -99,7 +106,7 @@ def test_sac_solves_a_contextual_bandit():
 
 
 def test_state_dict_round_trip_continues_identically():
-    rb = ReplayBuffer(1000, 3, 2)
+    rb = ReplayBuffer(1000, ObservationSpec.state(3), 2)
     rng = np.random.default_rng(1)
     rb.add(
         rng.normal(size=(500, 3)),
@@ -108,9 +115,9 @@ def test_state_dict_round_trip_continues_identically():
         rng.normal(size=(500, 3)),
         np.zeros(500),
     )
-    a = SAC(3, 2, 1.5, SMALL, seed=3)
+    a = SAC(ObservationSpec.state(3), 2, 1.5, SMALL, seed=3)
     a.update(rb.sample(5, 32, a.rng))
-    b = SAC(3, 2, 1.5, SMALL, seed=99)
+    b = SAC(ObservationSpec.state(3), 2, 1.5, SMALL, seed=99)
     b.load_state_dict(a.state_dict())
     ma = a.update(rb.sample(5, 32, a.rng))
     mb = b.update(rb.sample(5, 32, b.rng))
@@ -120,18 +127,20 @@ def test_state_dict_round_trip_continues_identically():
 
 
 def test_replay_ring_buffer_and_save_load(tmp_path):
-    rb = ReplayBuffer(5, 2, 1)
+    rb = ReplayBuffer(5, ObservationSpec.state(2), 1)
     for i in range(7):
         rb.add(np.full((1, 2), i), np.full((1, 1), i), [i], np.full((1, 2), i + 1), [i % 2])
     assert len(rb) == 5 and sorted(rb.reward.tolist()) == [2, 3, 4, 5, 6]
     rb.save(tmp_path / "r.npz")
-    rb2 = ReplayBuffer(5, 2, 1)
+    rb2 = ReplayBuffer(5, ObservationSpec.state(2), 1)
     rb2.load(tmp_path / "r.npz")
-    for name in ("obs", "action", "reward", "next_obs", "done"):
+    for name in ("action", "reward", "done"):
         assert torch.equal(getattr(rb, name), getattr(rb2, name)), name
+    for name in ("obs", "next_obs"):
+        assert torch.equal(getattr(rb, name)["state"], getattr(rb2, name)["state"]), name
     assert rb2.ptr == rb.ptr and rb2.size == 5
-    assert torch.equal(rb2.obs[:, 0], rb2.reward) and torch.equal(
-        rb2.next_obs[:, 0], rb2.reward + 1
+    assert torch.equal(rb2.obs["state"][:, 0], rb2.reward) and torch.equal(
+        rb2.next_obs["state"][:, 0], rb2.reward + 1
     )
 
 
@@ -139,7 +148,7 @@ def _unit_box_samples(sac, n, seed=0):
     """Actions of the actor's own ``sample()`` mapped back to the unit box, with its log pi."""
     with torch.no_grad():
         a, logp = sac.actor.sample(
-            torch.zeros(n, sac.obs_dim), generator=torch.Generator().manual_seed(seed)
+            torch.zeros(n, sac.obs_spec.vector_dim), generator=torch.Generator().manual_seed(seed)
         )
     return a / sac.bound, logp
 
@@ -147,7 +156,7 @@ def _unit_box_samples(sac, n, seed=0):
 def test_sample_log_prob_is_a_density_of_the_unit_box_action():
     """exp(log pi) of the actor's own samples integrates to 1 over x = a / bound in [-1, 1] and
     matches their histogram: the density lives in the unit box (SB3/DSRL), not in [-b, b]."""
-    sac = SAC(2, 1, 1.5, SMALL, seed=0)
+    sac = SAC(ObservationSpec.state(2), 1, 1.5, SMALL, seed=0)
     with torch.no_grad():  # a non-trivial distribution: mean 0.4, std exp(-0.3)
         head = sac.actor.trunk[-1]
         head.weight.zero_()
@@ -175,7 +184,7 @@ def test_log_prob_matches_sb3_squashed_gaussian():
     dist_mod = pytest.importorskip(
         "stable_baselines3.common.distributions", reason="needs the dev extra (stable-baselines3)"
     )
-    sac = SAC(3, 5, 1.5, SMALL, seed=4)
+    sac = SAC(ObservationSpec.state(3), 5, 1.5, SMALL, seed=4)
     obs = torch.randn(64, 3)
     with torch.no_grad():
         mean, log_std = sac.actor.dist_params(obs)
@@ -205,7 +214,13 @@ def test_entropy_per_coordinate_is_the_same_at_every_width_and_bound(bound):
     depend on the bound (a scale Jacobian would add log(bound) per coordinate)."""
     expected = _tanh_gaussian_entropy(1.0)
     for width in (8, 28):
-        sac = SAC(4, width, bound, SACConfig(hidden=(16,), init_log_std=0.0), seed=width)
+        sac = SAC(
+            ObservationSpec.state(4),
+            width,
+            bound,
+            SACConfig(hidden=(16,), init_log_std=0.0),
+            seed=width,
+        )
         with torch.no_grad():
             head = sac.actor.trunk[-1]
             head.weight.zero_()
@@ -233,10 +248,10 @@ def test_compiled_update_matches_the_eager_one_over_50_steps():
     import dataclasses
 
     cfg = SACConfig(hidden=(64, 64), batch_size=64)
-    eager = SAC(10, 3, 1.5, dataclasses.replace(cfg, compile="off"), seed=0)
-    comp = SAC(10, 3, 1.5, dataclasses.replace(cfg, compile="on"), seed=0)
+    eager = SAC(ObservationSpec.state(10), 3, 1.5, dataclasses.replace(cfg, compile="off"), seed=0)
+    comp = SAC(ObservationSpec.state(10), 3, 1.5, dataclasses.replace(cfg, compile="on"), seed=0)
     assert comp.compiled and not eager.compiled
-    rb = ReplayBuffer(5000, 10, 3)
+    rb = ReplayBuffer(5000, ObservationSpec.state(10), 3)
     rng = np.random.default_rng(0)
     rb.add(
         rng.normal(size=(5000, 10)),
@@ -257,8 +272,8 @@ def test_compiled_update_matches_the_eager_one_over_50_steps():
 def test_update_reads_the_metrics_back_once_per_call(monkeypatch):
     """No host synchronisation inside update(U batches): one .tolist() at the end, no .item()
     or float() of a tensor per gradient step."""
-    sac = SAC(3, 2, 1.0, SMALL, seed=0)
-    rb = ReplayBuffer(1000, 3, 2)
+    sac = SAC(ObservationSpec.state(3), 2, 1.0, SMALL, seed=0)
+    rb = ReplayBuffer(1000, ObservationSpec.state(3), 2)
     rng = np.random.default_rng(1)
     rb.add(
         rng.normal(size=(500, 3)),
@@ -333,7 +348,7 @@ def test_target_entropy_per_dimension_scales_with_the_actor_width():
     per_dim = SACConfig(target_entropy=None, target_entropy_per_dim=0.5)
     assert target_entropy_for(per_dim, 8) == 4.0 and target_entropy_for(per_dim, 28) == 14.0
     small = SACConfig(hidden=(8,), target_entropy=None, target_entropy_per_dim=0.5)
-    assert SAC(5, 8, 1.0, small, seed=0).target_entropy == 4.0
+    assert SAC(ObservationSpec.state(5), 8, 1.0, small, seed=0).target_entropy == 4.0
     assert target_entropy_for(SACConfig(target_entropy=None), 8) == -8.0
     assert target_entropy_for(SACConfig(target_entropy=-2.0), 8) == -2.0
     with pytest.raises(PSSError, match="sac.target_entropy_per_dim"):

@@ -163,7 +163,9 @@ def test_a_robot_session_through_an_openpi_server_equals_the_local_session(
         calls[name] = openpi_server.inner.calls
         s.run()
         rb = s.learner.replay
-        rows = torch.cat([rb.obs[: len(rb)], rb.action[: len(rb)], rb.reward[: len(rb), None]], 1)
+        rows = torch.cat(
+            [rb.obs["state"][: len(rb)], rb.action[: len(rb)], rb.reward[: len(rb), None]], 1
+        )
         return s, rows
 
     from pss.errors import PSSError

@@ -164,7 +164,12 @@ def test_reset_time_learning_swaps_the_updated_actor_in_at_ready(tmp_path, monke
 def _replay_rows(learner):
     n = len(learner.replay)
     return torch.cat(
-        [learner.replay.obs[:n], learner.replay.action[:n], learner.replay.reward[:n, None]], 1
+        [
+            learner.replay.obs["state"][:n],
+            learner.replay.action[:n],
+            learner.replay.reward[:n, None],
+        ],
+        1,
     )
 
 

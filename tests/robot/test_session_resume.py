@@ -50,7 +50,7 @@ def state(session):
     rb = session.learner.replay
     rows = torch.cat(
         [
-            rb.obs[: len(rb)],
+            rb.obs["state"][: len(rb)],
             rb.action[: len(rb)],
             rb.reward[: len(rb), None],
             rb.done[: len(rb), None],

@@ -19,7 +19,22 @@ import numpy as np
 
 from pss.data.normalization import Normalization
 from pss.errors import PSSError
+from pss.observation import ObservationSpec
 from pss.tasks import TaskSpec
+
+
+def observation_space(spec: ObservationSpec) -> gym.spaces.Space:
+    """The Gymnasium space of ``spec``: a Box for the flat state (as before specs), else a Dict
+    of one Box per feature (Gymnasium sorts its keys; PSS orders features by the spec)."""
+
+    def box(f) -> gym.spaces.Box:
+        if f.dtype == "uint8":
+            return gym.spaces.Box(0, 255, f.shape, np.uint8)
+        return gym.spaces.Box(-np.inf, np.inf, f.shape, np.float32)
+
+    if spec.is_state:
+        return box(spec["state"])
+    return gym.spaces.Dict({n: box(f) for n, f in spec.items()})
 
 
 class TaskEnv(gym.Env):
@@ -46,7 +61,8 @@ class TaskEnv(gym.Env):
         self.normalization = normalization
         self.end_on_success = end_on_success
         self.horizon = int(horizon or spec.horizon)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (spec.obs_dim,), np.float32)
+        self.observation_spec = spec.observation_spec
+        self.observation_space = observation_space(self.observation_spec)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.action_dim,), np.float32)
         self._t = 0
         self._success = False
@@ -77,8 +93,13 @@ class TaskEnv(gym.Env):
     def _obs(self, raw: np.ndarray) -> np.ndarray:
         raw = np.asarray(raw, dtype=np.float64)
         if self.normalization is not None:
-            return self.normalization.normalize_obs(raw)
-        return raw.astype(np.float32)
+            flat = self.normalization.normalize_obs(raw)
+        else:
+            flat = raw.astype(np.float32)
+        if self.observation_spec.is_state:
+            return flat
+        # the simulator's one vector, named: the task's features in its spec's order
+        return self.observation_spec.split(flat)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

@@ -11,7 +11,7 @@ import gymnasium as gym
 
 from pss.data.normalization import Normalization
 from pss.envs.base import TaskEnv
-from pss.tasks import ALIASES, TASKS, TaskSpec, task_spec
+from pss.tasks import ALIASES, TASKS, TaskSpec, add_resolver, task_spec
 
 __all__ = ["ALIASES", "TASKS", "TaskSpec", "make_env", "register_gymnasium", "task_spec"]
 
@@ -25,6 +25,16 @@ def make_env(
 ) -> TaskEnv:
     """Build one task environment. ``normalization`` makes it speak normalized obs/actions."""
     spec = task_spec(task)
+    if spec.factory is not None:
+        from pss.envs.external import ExternalTaskEnv
+
+        return ExternalTaskEnv(
+            spec,
+            normalization=normalization,
+            end_on_success=end_on_success,
+            horizon=horizon,
+            **kwargs,
+        )
     if spec.suite == "robomimic":
         from pss.envs.robomimic import RoboMimicEnv
 
@@ -47,6 +57,15 @@ def _entry(task: str):
         return make_env(task, **kw)
 
     return make
+
+
+def _resolve_external(name: str) -> TaskSpec | None:
+    from pss.envs.external import resolve
+
+    return resolve(name)
+
+
+add_resolver(_resolve_external)
 
 
 def register_gymnasium() -> None:

@@ -106,7 +106,16 @@ def episode_ends(terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
 
 
 def final_observations(obs: np.ndarray, info: dict, ended: np.ndarray) -> np.ndarray:
-    """``s'`` per worker: the ending episode's last observation where ``ended``, else ``obs``."""
+    """``s'`` per worker: the ending episode's last observation where ``ended``, else ``obs``
+    (an array, or a dict of arrays for a task with named features)."""
+    if isinstance(obs, dict):
+        nxt_d = {k: np.array(v, copy=True) for k, v in obs.items()}
+        if ended.any():
+            mask = info.get("_final_obs", ended)
+            for i in np.flatnonzero(mask):
+                for k in nxt_d:
+                    nxt_d[k][i] = info["final_obs"][i][k]
+        return nxt_d
     nxt = np.array(obs, copy=True)
     if ended.any():
         mask = info.get("_final_obs", ended)

@@ -17,6 +17,7 @@ import torch
 
 from pss.experiments.evaluate import generator_policy
 from pss.generators.base import Generator
+from pss.observation import ObservationSpec
 from pss.rl.replay import Batch
 from pss.rl.sac import SAC
 from pss.tasks import task_spec
@@ -62,17 +63,22 @@ def scheduled_evaluations(total: int, every: int, first: int) -> int:
     return (total - first) // every + 1 if first <= total else 0
 
 
-def _time_updates(cfg, act_dim: int, obs_dim: int, device: torch.device, n: int = 3) -> float:
-    sac = SAC(obs_dim, act_dim, cfg.bound, cfg.sac, device, seed=derive_seed(0, "cost-sac"))
+def _time_updates(
+    cfg, act_dim: int, obs_spec: ObservationSpec, device: torch.device, n: int = 3
+) -> float:
+    sac = SAC(obs_spec, act_dim, cfg.bound, cfg.sac, device, seed=derive_seed(0, "cost-sac"))
     g = torch.Generator(device="cpu").manual_seed(derive_seed(0, "cost-batches"))
     B = cfg.sac.batch_size
 
+    def obs() -> dict[str, torch.Tensor]:
+        return {n: torch.randn(1, B, *f.shape, generator=g).to(device) for n, f in obs_spec.items()}
+
     def batch() -> Batch:
         return Batch(
-            torch.randn(1, B, obs_dim, generator=g).to(device),
+            obs(),
             (torch.rand(1, B, act_dim, generator=g) * 2 - 1).to(device) * cfg.bound,
             torch.randn(1, B, generator=g).to(device),
-            torch.randn(1, B, obs_dim, generator=g).to(device),
+            obs(),
             torch.zeros(1, B, device=device),
         )
 
@@ -131,7 +137,7 @@ def estimate_cost(
         base_pending = cfg.eval_base and done_env_steps == 0
     base_evaluations = int(base_pending)
     act_dim = cfg.k if cfg.mode == "pss" else gen.noise_dim
-    update_s = _time_updates(cfg, act_dim, spec.obs_dim, device) if gradient_steps else 0.0
+    update_s = _time_updates(cfg, act_dim, spec.observation_spec, device) if gradient_steps else 0.0
     own = venv is None
     try:
         if own:

@@ -144,7 +144,8 @@ def generator_policy(gen, seed: int = 0) -> ChunkPolicy:
     g = torch.Generator(device=gen.device).manual_seed(seed)
 
     def act(obs: np.ndarray) -> np.ndarray:
-        return gen.sample(np.asarray(obs, np.float32), generator=g).cpu().numpy()
+        o = obs if isinstance(obs, dict) else np.asarray(obs, np.float32)
+        return gen.sample(o, generator=g).cpu().numpy()
 
     return act
 

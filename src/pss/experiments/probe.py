@@ -32,6 +32,13 @@ class ProbeConfig:
     for a server that does not announce it."""
     server_timeout_s: ranged(float, gt=0) = 30.0
     """With --server: seconds to wait for one decode."""
+    states: Path | None = None
+    """Probe on recorded observations instead of rollouts (a robot with no simulator): an .npz
+    with a 'state' array [M, obs_dim] or one array [M, ...] per feature of the base; N of its
+    rows are drawn (seeded). Normalized as the base reads them, unless --states-raw."""
+    states_raw: bool = False
+    """The --states file holds raw observations (the robot's units): normalize them with the
+    base's statistics."""
     n: ranged(int, ge=1) = 64
     """Probe states N."""
     delta: ranged(float, gt=0) = 0.05
@@ -87,6 +94,13 @@ def run_probe_command(cfg: ProbeConfig) -> dict:
             raise PSSError(
                 f"field 'k' must be <= the base's noise dimension D={gen.noise_dim}, got {cfg.k}"
             )
+        states = None
+        if cfg.states is not None:
+            from pss.steering.measure import recorded_states
+
+            states = recorded_states(gen, cfg.states, cfg.n, cfg.seed, cfg.states_raw)
+        elif cfg.states_raw:
+            raise PSSError("--states-raw describes a --states file; give --states FILE.npz")
         spec = run_probe(
             gen,
             task,
@@ -99,6 +113,7 @@ def run_probe_command(cfg: ProbeConfig) -> dict:
             cfg.basis,
             cfg.max_batch,
             progress=cfg.progress,
+            states=states,
         )
     finally:
         gen.close()

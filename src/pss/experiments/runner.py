@@ -42,6 +42,7 @@ from pss.learning.rewards import (
     survival_warning,
 )
 from pss.learning.run_folder import EvalLog, check_resume, config_record
+from pss.rl.encoders import to_tensors
 from pss.steering.latent_env import LatentVectorEnv
 from pss.utils import stopping
 from pss.utils.checkpoint import atomic_torch_save
@@ -305,9 +306,7 @@ def _train(
                             ]
                         },
                     )
-                ent = learner.sac.entropy_estimate(
-                    torch.as_tensor(obs, dtype=torch.float32, device=device)
-                )
+                ent = learner.sac.entropy_estimate(to_tensors(learner.obs_spec, obs, device))
                 learner.write(
                     "init",
                     {

@@ -16,6 +16,7 @@ from torch import Tensor
 
 from pss.data.normalization import Normalization
 from pss.errors import PSSError
+from pss.observation import ObservationSpec
 
 ArrayLike = Tensor | np.ndarray
 
@@ -46,6 +47,12 @@ class Generator(Protocol):
     """Provenance; ``metadata["checkpoint_hash"]`` ties a basis and a run folder to the base."""
 
     @property
+    def observation_spec(self) -> ObservationSpec:
+        """The features ``decode`` conditions on (pss.observation); ``obs_dim`` is the width of
+        their vector part. A flat-state base has ``ObservationSpec.state(obs_dim)``."""
+        ...
+
+    @property
     def noise_shape(self) -> tuple[int, ...]:
         """The noise as the decoder sees it (``(H, A)`` for DPPO's MLPs); its product is D."""
         ...
@@ -66,6 +73,20 @@ class Generator(Protocol):
     def close(self) -> None:
         """Release what the base holds (a served base's connection; nothing for a local one)."""
         ...
+
+
+def conditioning(spec: ObservationSpec, obs: ArrayLike | dict) -> ArrayLike:
+    """What a state-conditioned decoder reads of an observation: a dict following ``spec``
+    becomes its vector features concatenated in spec order (``[B, obs_dim]``); an array (the
+    flat state, or the vector part already) passes through for :func:`as_batch` to check."""
+    if not isinstance(obs, dict):
+        return obs
+    as_np = {k: v.detach().cpu().numpy() if isinstance(v, Tensor) else v for k, v in obs.items()}
+    try:
+        checked = spec.as_dict(as_np, batched=True, what="argument 'obs'")
+    except PSSError as e:
+        raise GeneratorInputError(str(e)) from None
+    return spec.vector_part(checked)
 
 
 def as_batch(
@@ -109,8 +130,54 @@ def as_batch(
     return t
 
 
+def batch_size(obs: ArrayLike | dict) -> int:
+    """Rows of a batched observation (an array ``[B, ...]`` or a dict of them); -1 when it
+    has no batch axis (the decode's check then names the shape)."""
+    first = next(iter(obs.values()), None) if isinstance(obs, dict) else obs
+    return int(first.shape[0]) if first is not None and first.ndim >= 2 else -1
+
+
+def spec_of(metadata: dict[str, Any], obs_dim: int) -> ObservationSpec:
+    """A base's observation spec: the one its metadata records (``observation_spec``), or the
+    flat state of ``obs_dim`` (every checkpoint written before specs)."""
+    rec = metadata.get("observation_spec")
+    if rec is None:
+        return ObservationSpec.state(obs_dim)
+    spec = ObservationSpec.from_json(rec, "the base's observation_spec")
+    if spec.vector_dim != obs_dim:
+        raise PSSError(
+            f"the base's observation_spec ({spec.describe()}) does not add up to its obs_dim {obs_dim}"
+        )
+    return spec
+
+
+def observation_spec_of(gen: Any) -> ObservationSpec:
+    """``gen.observation_spec``, or the flat state of ``gen.obs_dim`` for a generator written
+    to the protocol before observation specs (what it conditions on is then that vector)."""
+    spec = getattr(gen, "observation_spec", None)
+    return spec if isinstance(spec, ObservationSpec) else ObservationSpec.state(gen.obs_dim)
+
+
+def bind_observation_spec(gen: Any, spec: ObservationSpec, where: str = "the base") -> None:
+    """Have a flat-state base read a task's named vector features: their concatenation in
+    ``spec``'s order is the state it was trained on (the task states that order, e.g. the
+    Fetch observation then the goal). Recorded as ``gen.metadata["observation_spec"]``; a base
+    that already names other features, or a width that differs, is one line."""
+    own = observation_spec_of(gen)
+    if own == spec:
+        return
+    if not own.is_state or spec.image_features or spec.vector_dim != own.vector_dim:
+        raise PSSError(
+            f"{where} conditions on ({own.describe()}), but the task gives ({spec.describe()})"
+        )
+    gen.metadata["observation_spec"] = spec.to_json()
+
+
 def check_decode_inputs(gen: Generator, obs: ArrayLike, noise: ArrayLike) -> tuple[Tensor, Tensor]:
-    """Validate ``obs [B, obs_dim]`` and ``noise [B, D]`` for ``gen``; return device tensors."""
+    """Validate ``obs`` (``[B, obs_dim]``, or a dict following ``gen.observation_spec``) and
+    ``noise [B, D]`` for ``gen``; return device tensors (the observation's vector part)."""
+    if isinstance(obs, dict):  # only a dict needs the spec: an array is the vector part already
+        obs = conditioning(observation_spec_of(gen), obs)
     o = as_batch(obs, "obs", gen.obs_dim, device=gen.device)
     w = as_batch(noise, "noise", gen.noise_dim, device=gen.device, batch=o.shape[0])
     return o, w

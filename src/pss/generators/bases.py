@@ -7,6 +7,7 @@ from pathlib import Path
 import torch
 
 from pss.errors import PSSError
+from pss.generators.base import bind_observation_spec
 from pss.generators.checkpoint import load_generator
 from pss.generators.policy import MLPGenerator
 from pss.generators.zoo import builtin_checkpoint
@@ -31,7 +32,7 @@ def load_frozen_base(
     ck = (
         Path(checkpoint)
         if checkpoint is not None
-        else builtin_checkpoint(task_spec(task).name, family)
+        else builtin_checkpoint(task_spec(task).bases_of, family)
     )  # type: ignore[arg-type]
     gen = load_generator(ck, device, normalization=normalization)
     trained = gen.metadata.get("task") or None
@@ -39,7 +40,9 @@ def load_frozen_base(
         raise PSSError(f"checkpoint '{ck}' does not record its task; pass --task")
     spec = task_spec(task or trained)  # type: ignore[arg-type]
     name = spec.name
-    if trained and task_spec(trained).name != name:
+    # a base for your own env (spec.factory) was trained under some other name: its widths and
+    # features are what is checked
+    if trained and spec.factory is None and task_spec(trained).name not in (name, spec.bases_of):
         raise PSSError(f"checkpoint '{ck}' was trained for task '{trained}', not '{name}'")
     if (gen.obs_dim, gen.action_dim) != (spec.obs_dim, spec.action_dim):
         raise PSSError(
@@ -48,4 +51,5 @@ def load_frozen_base(
         )
     if gen.normalization is None:
         raise PSSError(f"checkpoint '{ck}' has no normalization statistics; pass --normalization")
+    bind_observation_spec(gen, spec.observation_spec, f"checkpoint '{ck}'")
     return gen, ck, name

@@ -8,9 +8,10 @@ import torch
 from torch import Tensor
 
 from pss.data.normalization import Normalization
-from pss.generators.base import ArrayLike, check_decode_inputs
+from pss.generators.base import ArrayLike, batch_size, check_decode_inputs, spec_of
 from pss.generators.config import GeneratorConfig
 from pss.generators.mlp import DiffusionMLP
+from pss.observation import ObservationSpec
 
 
 def build_network(cfg: GeneratorConfig) -> DiffusionMLP:
@@ -88,6 +89,11 @@ class MLPGenerator:
     def nfe(self) -> int:
         return self.config.nfe
 
+    @property
+    def observation_spec(self) -> ObservationSpec:
+        """The spec recorded in the checkpoint's metadata, else the flat state of ``obs_dim``."""
+        return spec_of(self.metadata, self.obs_dim)
+
     def decode(self, obs: ArrayLike, noise: ArrayLike) -> Tensor:
         """``obs [B, obs_dim], noise [B, D] -> chunk [B, H, A]`` in [-clip, clip], no autograd."""
         o, w = check_decode_inputs(self, obs, noise)
@@ -122,7 +128,7 @@ class MLPGenerator:
         self, obs: ArrayLike, generator: torch.Generator | None = None, return_noise: bool = False
     ) -> Tensor | tuple[Tensor, Tensor]:
         """Decode prior noise ``w ~ N(0, I_D)``; with ``return_noise`` also return ``w [B, D]``."""
-        n = obs.shape[0] if obs.ndim == 2 else -1
+        n = batch_size(obs)
         w = torch.randn(max(n, 0), self.noise_dim, generator=generator, device=self.device)
         chunk = self.decode(obs, w)
         return (chunk, w) if return_noise else chunk

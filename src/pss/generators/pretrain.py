@@ -314,6 +314,12 @@ def _pretrain(cfg: PretrainConfig, ds, gcfg, device, out: Path, started) -> Path
         "train_trajectories": ds.train.n_traj,
         "pss_version": pss.__version__,
     }
+    if cfg.task:
+        from pss.tasks import task_spec
+
+        features = task_spec(cfg.task).observation_spec
+        if not features.is_state:  # named features: the base reads them concatenated so
+            base_meta["observation_spec"] = features.to_json()
 
     def save_state(epoch: int) -> None:
         atomic_torch_save(

@@ -133,7 +133,7 @@ def make_learner(
     rate, warm = learner_rate(cfg, loop)
     return Learner(
         out,
-        task_spec(cfg.task).obs_dim,
+        task_spec(cfg.task).observation_spec,
         latent_map(cfg, gen, basis),
         cfg.sac,
         gradient_steps_per_step=rate
@@ -215,7 +215,7 @@ def _load_actor(
         st = load_run_checkpoint(path, device)
         actor_sd, steps = st["sac"]["actor"], st["counters"]["env_steps"]
     latent = latent_map(cfg, gen, basis)
-    actor = make_actor(task_spec(cfg.task).obs_dim, latent.action_dim, cfg.bound, cfg.sac)
+    actor = make_actor(task_spec(cfg.task).observation_spec, latent.action_dim, cfg.bound, cfg.sac)
     try:
         actor.load_state_dict(actor_sd)
     except (RuntimeError, KeyError) as e:

@@ -27,6 +27,7 @@ from torch import nn
 
 from pss.learning.policy import SteeringPolicy
 from pss.learning.rewards import RewardShaping
+from pss.rl.encoders import map_obs
 
 
 class ValueCheck:
@@ -62,7 +63,7 @@ class ValueCheck:
         chunk = self.policy(obs)
         o, z, logp = self.policy.last  # type: ignore[misc]
         dev = next(self.critic.parameters()).device
-        q = self.critic(o.to(dev), z.to(dev)).min(0).values.cpu().numpy()
+        q = self.critic(map_obs(o, lambda x: x.to(dev)), z.to(dev)).min(0).values.cpu().numpy()
         for i, (qi, li) in enumerate(zip(q, logp.cpu().numpy(), strict=True)):
             self._q.setdefault(i, []).append(float(qi))
             self._logp.setdefault(i, []).append(float(li))

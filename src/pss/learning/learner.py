@@ -51,6 +51,7 @@ from torch import nn
 
 from pss.errors import PSSError
 from pss.learning.policy import SteeringPolicy
+from pss.observation import ObservationSpec
 from pss.rl.replay import ReplayBuffer
 from pss.rl.sac import SAC, SACConfig
 from pss.steering.latent_map import LatentMap
@@ -103,7 +104,7 @@ class Learner:
     def __init__(
         self,
         run_dir: str | Path,
-        obs_dim: int,
+        obs_spec: ObservationSpec,
         latent: LatentMap,
         sac: SACConfig,
         *,
@@ -125,10 +126,11 @@ class Learner:
         (self.run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
         self.seed = int(seed)
         self.latent = latent
-        self.sac = SAC(obs_dim, latent.action_dim, latent.bound, sac, device, seed)
+        self.obs_spec = obs_spec
+        self.sac = SAC(obs_spec, latent.action_dim, latent.bound, sac, device, seed)
         self.policy = SteeringPolicy(self.sac.actor, latent, self.sac.rng)
         """Training's steering policy: the live actor, SAC's sampling stream, the run's map."""
-        self.replay = ReplayBuffer(replay_capacity, obs_dim, latent.action_dim, device)
+        self.replay = ReplayBuffer(replay_capacity, obs_spec, latent.action_dim, device)
         self.gradient_steps_per_step = float(gradient_steps_per_step)
         self.warmup_steps = int(warmup_steps)
         self.warmup_rng = np.random.default_rng(derive_seed(seed, "warmup"))
@@ -177,9 +179,11 @@ class Learner:
         During the warm-up: prior noise ``N(0, I)`` clipped to the bound (DSRL); afterwards a
         sample of the SAC actor.
         """
-        obs = np.asarray(obs, np.float32)
+        if not isinstance(obs, dict):
+            obs = np.asarray(obs, np.float32)
         if self.warming_up:
-            return self.latent.clip(self.warmup_rng.standard_normal((obs.shape[0], self.act_dim)))
+            n = len(next(iter(obs.values()))) if isinstance(obs, dict) else obs.shape[0]
+            return self.latent.clip(self.warmup_rng.standard_normal((n, self.act_dim)))
         return self.policy.latent_action(obs).cpu().numpy()
 
     def noise(self, action: np.ndarray | torch.Tensor) -> torch.Tensor:
@@ -203,7 +207,7 @@ class Learner:
         time limit too), never for a cut episode. ``env_steps`` counts the low-level actions this
         step executed. Past the warm-up, the step adds ``gradient_steps_per_step`` to the debt.
         """
-        n = int(np.shape(obs)[0])
+        n = int(np.shape(action)[0])
         if n == 0:
             return
         self.replay.add(obs, action, reward, next_obs, np.asarray(terminal, np.float32))

@@ -1,6 +1,7 @@
-"""The steering policy: ``obs [B, o] -> z [B, k or D] -> w [B, D] -> chunk [B, H, A]``.
+"""The steering policy: ``obs -> z [B, k or D] -> w [B, D] -> chunk [B, H, A]``.
 
-One object composes the SAC actor, the latent map (paper Eq. latent: ``w = V_k z + V_perp eps``)
+Observations follow the actor's spec (``actor.encoder.spec``, pss.observation): a dict of
+``[B, ...]`` arrays, or one ``[B, o]`` array for the flat state. One object composes the SAC actor, the latent map (paper Eq. latent: ``w = V_k z + V_perp eps``)
 and the frozen generator, with its own seeded streams for the actor's sampling and for the
 complement. Every place that acts with a trained actor uses it: the learner (training), the
 evaluations, the robot session and deployment. :meth:`SteeringPolicy.fork` gives an independent
@@ -13,6 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from pss.rl.encoders import to_tensors
 from pss.steering.latent_map import LatentMap
 from pss.utils.common import derive_seed
 
@@ -77,7 +79,7 @@ class SteeringPolicy:
     def latent_action(self, obs: np.ndarray | torch.Tensor) -> torch.Tensor:
         """``z [B, k or D]`` sampled (or the mean, when deterministic) at normalized
         ``obs [B, o]``, inside ``[-bound, bound]``."""
-        o = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=self.device)
+        o = to_tensors(self.actor.encoder.spec, obs, self.device)
         a, logp = self.actor.sample(o, self.deterministic, self.actor_rng)
         self.last = (o, a, logp)
         return a
@@ -92,5 +94,7 @@ class SteeringPolicy:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """``chunk [B, H, A]`` (normalized) at ``obs [B, o]``: what evaluation executes."""
         w = self.noise(obs)
+        if isinstance(obs, dict):  # the generator reads its own features of the dict
+            return self.gen.decode(obs, w).cpu().numpy()
         o = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=self.gen.device)
         return self.gen.decode(o, w).cpu().numpy()

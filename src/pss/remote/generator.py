@@ -19,7 +19,14 @@ import torch
 
 from pss.data.normalization import Normalization
 from pss.errors import PSSError
-from pss.generators.base import Generator, check_decode_inputs
+from pss.generators.base import (
+    Generator,
+    batch_size,
+    bind_observation_spec,
+    check_decode_inputs,
+    spec_of,
+)
+from pss.observation import ObservationSpec
 from pss.remote.client import MAX_BYTES, PolicyClient, check_server_url
 from pss.tasks import task_spec
 
@@ -94,6 +101,8 @@ class RemoteGenerator:
         for key in ("task", "server"):
             if key in self.client.meta:
                 self.metadata[f"served_{key}"] = self.client.meta[key]
+        if meta.get("observation_spec") is not None:  # checked by _read_dims
+            self.metadata["observation_spec"] = meta["observation_spec"]
         try:
             self.normalization = normalization or served_normalization(self.client.meta, url)
         except PSSError:
@@ -137,6 +146,17 @@ class RemoteGenerator:
             )
         self.family = str(meta.get("family") or "remote")
         self._nfe = whole("nfe", 0) if meta.get("nfe") is not None else 0
+        try:
+            spec_of(meta, self.obs_dim)
+        except PSSError as e:
+            raise PSSError(f"policy server at {url}: {e}") from None
+
+    @property
+    def observation_spec(self) -> ObservationSpec:
+        """The features the server announces (a flat state of ``obs_dim`` when it announces
+        none, as openpi's servers do). Over the wire the observation travels as its vector
+        part, the flat state a state-conditioned base reads."""
+        return spec_of(self.metadata, self.obs_dim)
 
     @property
     def noise_shape(self) -> tuple[int, ...]:
@@ -173,14 +193,15 @@ class RemoteGenerator:
         return torch.from_numpy(self.client.infer(o.cpu().numpy(), w.cpu().numpy()))
 
     def sample(self, obs, generator: torch.Generator | None = None) -> torch.Tensor:
-        o = torch.as_tensor(np.asarray(obs, np.float32))
-        return self.decode(o, torch.randn(o.shape[0], self.noise_dim, generator=generator))
+        n = batch_size(obs)
+        return self.decode(obs, torch.randn(max(n, 0), self.noise_dim, generator=generator))
 
     def describe(self) -> dict[str, Any]:
         """What ``config.json`` records of this base (the server's metadata, statistics aside)."""
         return {
             "family": self.family,
             "obs_dim": self.obs_dim,
+            "observation_spec": self.observation_spec.to_json(),
             "noise_dim": self.noise_dim,
             "noise_shape": list(self.noise_shape),
             "horizon": self.horizon,
@@ -227,7 +248,7 @@ def connect_base(
         if task is None and served is None:
             raise PSSError(f"policy server at {url} does not announce its task; pass --task")
         spec = task_spec(task or served)  # type: ignore[arg-type]
-        if served and task_spec(served).name != spec.name:
+        if served and task_spec(served).name not in (spec.name, spec.bases_of):
             raise PSSError(
                 f"policy server at {url} serves a base for '{served}', not '{spec.name}'"
             )
@@ -246,6 +267,7 @@ def connect_base(
                 f"policy server at {url} announces no normalization statistics; pass "
                 "--normalization FILE (the base's normalization.npz)"
             )
+        bind_observation_spec(gen, spec.observation_spec, f"policy server at {url}")
     except PSSError:
         gen.close()
         raise

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from pss.errors import PSSError
-from pss.generators.base import Generator, check_decode_inputs
+from pss.generators.base import Generator, check_decode_inputs, observation_spec_of
 from pss.remote.client import MAX_BYTES, websockets_modules
 from pss.remote.wire import WireError, pack, unpack
 from pss.utils.fields import ranged
@@ -63,6 +63,8 @@ def metadata_of(
     norm = gen.normalization
     return {
         "obs_dim": int(gen.obs_dim),
+        # the base's features (pss.observation); the request's "state" is their vector part
+        "observation_spec": observation_spec_of(gen).to_json(),
         "noise_dim": int(gen.noise_dim),
         "noise_shape": [int(s) for s in gen.noise_shape],
         "horizon": int(gen.horizon),
@@ -321,8 +323,12 @@ def run_serve(args: ServeArgs) -> None:
         task=task,
     )
     m = srv.meta
+    spec = observation_spec_of(gen)
+    seen = (
+        f"state {m['obs_dim']}" if spec.is_state else f"{spec.describe()} as state {m['obs_dim']}"
+    )
     print(
-        f"serving {ck.name} ({m['family']}, {task}: state {m['obs_dim']}, noise {m['noise_dim']}, "
+        f"serving {ck.name} ({m['family']}, {task}: {seen}, noise {m['noise_dim']}, "
         f"chunk {m['horizon']}x{m['action_dim']}, {m['nfe']} NFE) on ws://{srv.host}:{srv.port} "
         f"in openpi's protocol (health: http://{srv.host}:{srv.port}/healthz); Ctrl-C stops",
         flush=True,

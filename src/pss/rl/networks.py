@@ -10,6 +10,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from pss.observation import ObservationSpec
+from pss.rl.encoders import ObservationEncoder, ObsTensor
 from pss.utils.nn import activation
 
 
@@ -77,7 +79,7 @@ class EnsembleCritic(nn.Module):
 
     def __init__(
         self,
-        obs_dim: int,
+        obs_spec: ObservationSpec,
         act_dim: int,
         hidden: Sequence[int],
         n: int = 2,
@@ -85,8 +87,9 @@ class EnsembleCritic(nn.Module):
         layernorm: bool = True,
     ) -> None:
         super().__init__()
+        self.encoder = ObservationEncoder(obs_spec)
         layers: list[nn.Module] = []
-        d = obs_dim + act_dim
+        d = self.encoder.out_dim + act_dim
         for h in hidden:
             layers.append(EnsembleLinear(n, d, h))
             if layernorm:
@@ -97,8 +100,8 @@ class EnsembleCritic(nn.Module):
         self.net = nn.Sequential(*layers)
         self.n = n
 
-    def forward(self, obs: Tensor, act: Tensor) -> Tensor:
-        x = torch.cat([obs, act], dim=-1)
+    def forward(self, obs: ObsTensor, act: Tensor) -> Tensor:
+        x = torch.cat([self.encoder(obs), act], dim=-1)
         x = x.unsqueeze(0).expand(self.n, *x.shape)
         return self.net(x).squeeze(-1)
 
@@ -109,7 +112,7 @@ class SquashedGaussianActor(nn.Module):
 
     def __init__(
         self,
-        obs_dim: int,
+        obs_spec: ObservationSpec,
         act_dim: int,
         hidden: Sequence[int],
         bound: float,
@@ -119,7 +122,8 @@ class SquashedGaussianActor(nn.Module):
         init_log_std: float | None = None,
     ) -> None:
         super().__init__()
-        self.trunk = mlp(obs_dim, hidden, 2 * act_dim, act, layernorm)
+        self.encoder = ObservationEncoder(obs_spec)
+        self.trunk = mlp(self.encoder.out_dim, hidden, 2 * act_dim, act, layernorm)
         self.act_dim = act_dim
         self.bound = float(bound)
         self.log_std_min, self.log_std_max = log_std_range
@@ -132,8 +136,8 @@ class SquashedGaussianActor(nn.Module):
                 head.weight[act_dim:].mul_(0.01)
                 head.bias[act_dim:].fill_(math.atanh(2 * frac - 1))
 
-    def dist_params(self, obs: Tensor) -> tuple[Tensor, Tensor]:
-        mean, raw = self.trunk(obs).chunk(2, dim=-1)
+    def dist_params(self, obs: ObsTensor) -> tuple[Tensor, Tensor]:
+        mean, raw = self.trunk(self.encoder(obs)).chunk(2, dim=-1)
         # Smoothly map into [log_std_min, log_std_max] (no hard clamp: gradients everywhere).
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (
             torch.tanh(raw) + 1
@@ -142,7 +146,7 @@ class SquashedGaussianActor(nn.Module):
 
     def sample(
         self,
-        obs: Tensor,
+        obs: ObsTensor,
         deterministic: bool = False,
         generator: torch.Generator | None = None,
         eps: Tensor | None = None,
@@ -163,7 +167,7 @@ class SquashedGaussianActor(nn.Module):
 
     def sample_stats(
         self,
-        obs: Tensor,
+        obs: ObsTensor,
         deterministic: bool = False,
         generator: torch.Generator | None = None,
         eps: Tensor | None = None,

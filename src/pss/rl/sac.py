@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Literal
 
@@ -25,6 +26,8 @@ import torch
 from torch import Tensor
 
 from pss.errors import PSSError
+from pss.observation import ObservationSpec
+from pss.rl.encoders import ObsTensor, map_obs, to_tensors
 from pss.rl.networks import EnsembleCritic, SquashedGaussianActor
 from pss.rl.replay import Batch
 from pss.utils.common import derive_seed
@@ -119,11 +122,14 @@ def _adam(params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr)
 
 
-def make_actor(obs_dim: int, act_dim: int, bound: float, cfg: SACConfig) -> SquashedGaussianActor:
-    """The squashed Gaussian actor of ``cfg`` (``obs [B, obs_dim] -> action [B, act_dim]`` in
-    ``[-bound, bound]``); what a trained actor's weights are loaded into."""
+def make_actor(
+    obs_spec: ObservationSpec, act_dim: int, bound: float, cfg: SACConfig
+) -> SquashedGaussianActor:
+    """The squashed Gaussian actor of ``cfg`` (observations following ``obs_spec``, ``[B, ...]``
+    per feature, -> action ``[B, act_dim]`` in ``[-bound, bound]``); what a trained actor's
+    weights are loaded into."""
     return SquashedGaussianActor(
-        obs_dim,
+        obs_spec,
         act_dim,
         cfg.hidden,
         bound,
@@ -135,11 +141,14 @@ def make_actor(obs_dim: int, act_dim: int, bound: float, cfg: SACConfig) -> Squa
 
 
 class SAC:
-    """``act(obs [B, o]) -> [B, a]`` in ``[-bound, bound]``; ``update(batch [U, B]) -> metrics``."""
+    """``act(obs) -> [B, a]`` in ``[-bound, bound]``; ``update(batch [U, B]) -> metrics``.
+
+    Observations follow ``obs_spec`` (pss.observation): a dict of ``[B, *shape]`` arrays, or one
+    ``[B, n]`` array for a one-feature spec."""
 
     def __init__(
         self,
-        obs_dim: int,
+        obs_spec: ObservationSpec,
         act_dim: int,
         bound: float,
         cfg: SACConfig = SACConfig(),
@@ -148,17 +157,22 @@ class SAC:
     ) -> None:
         cfg.validate()
         self.cfg, self.device = cfg, torch.device(device)
-        self.obs_dim, self.act_dim, self.bound = obs_dim, act_dim, float(bound)
+        if not isinstance(obs_spec, ObservationSpec):
+            raise PSSError(
+                f"SAC takes an ObservationSpec, got {type(obs_spec).__name__} "
+                "(a flat state of width n is ObservationSpec.state(n))"
+            )
+        self.obs_spec, self.act_dim, self.bound = obs_spec, act_dim, float(bound)
         # the networks' initial weights come from the run's seed without touching the global
         # stream: initialized on the CPU inside a forked RNG, then moved to the device
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(derive_seed(seed, "sac-init"))
-            self.actor = make_actor(obs_dim, act_dim, bound, cfg)
+            self.actor = make_actor(obs_spec, act_dim, bound, cfg)
             self.critic = EnsembleCritic(
-                obs_dim, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
+                obs_spec, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
             )
             self.critic_target = EnsembleCritic(
-                obs_dim, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
+                obs_spec, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
             )
         self.actor.to(self.device)
         self.critic.to(self.device)
@@ -188,18 +202,18 @@ class SAC:
     @torch.no_grad()
     def act(
         self,
-        obs: np.ndarray | Tensor,
+        obs: np.ndarray | Tensor | Mapping,
         deterministic: bool = False,
         generator: torch.Generator | None = None,
     ) -> np.ndarray:
-        o = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        o = to_tensors(self.obs_spec, obs, self.device)
         a, _ = self.actor.sample(o, deterministic, generator or self.rng)
         return a.cpu().numpy()
 
     @torch.no_grad()
-    def entropy_estimate(self, obs: Tensor, samples: int = 8) -> float:
+    def entropy_estimate(self, obs: ObsTensor, samples: int = 8) -> float:
         """Monte-Carlo ``-E log pi`` at ``obs`` (nats per query, unit box)."""
-        o = obs.repeat(samples, 1)
+        o = map_obs(obs, lambda x: x.repeat(samples, *([1] * (x.ndim - 1))))
         _, logp = self.actor.sample(o, generator=self.rng)
         return float(-logp.mean())
 
@@ -233,32 +247,16 @@ class SAC:
         No host synchronisation inside the call: the actor noise of all U steps is drawn in one
         ``randn``, metrics accumulate on the device, and they are read back once at the end.
         """
-        if batches.obs.ndim == 2:
-            batches = Batch(
-                *(
-                    x.unsqueeze(0)
-                    for x in (
-                        batches.obs,
-                        batches.action,
-                        batches.reward,
-                        batches.next_obs,
-                        batches.done,
-                    )
-                )
-            )
-        n, b = batches.obs.shape[:2]
+        if batches.action.ndim == 2:
+            batches = batches.map(lambda x: x.unsqueeze(0))
+        n, b = batches.action.shape[:2]
         eps = torch.randn((n, 2, b, self.act_dim), generator=self.rng, device=self.device)
         step = self._compiled_step() if self.compiled else self._step
         total = torch.zeros(len(self.METRICS), device=self.device)
         for u in range(n):
+            one = batches[u]
             total += step(
-                batches.obs[u],
-                batches.action[u],
-                batches.reward[u],
-                batches.next_obs[u],
-                batches.done[u],
-                eps[u, 0],
-                eps[u, 1],
+                one.obs, one.action, one.reward, one.next_obs, one.done, eps[u, 0], eps[u, 1]
             )
         self.updates += n
         return dict(zip(self.METRICS, (total / n).tolist(), strict=True))
@@ -271,10 +269,10 @@ class SAC:
 
     def _step(
         self,
-        obs: Tensor,
+        obs: ObsTensor,
         action: Tensor,
         reward: Tensor,
-        next_obs: Tensor,
+        next_obs: ObsTensor,
         done: Tensor,
         eps_next: Tensor,
         eps_cur: Tensor,
@@ -355,16 +353,27 @@ class SAC:
             "rng": self.rng.get_state(),
             "updates": self.updates,
             "config": self.cfg.to_dict(),
-            "dims": (self.obs_dim, self.act_dim, self.bound),
+            # the width of the observation's vector part, as checkpoints before specs recorded
+            "dims": (self.obs_spec.vector_dim, self.act_dim, self.bound),
+            "observation_spec": self.obs_spec.to_json(),
         }
 
     def load_state_dict(self, st: dict) -> None:
         st = copy.deepcopy(st)  # optimizers keep references to the tensors they are given
-        if tuple(st["dims"]) != (self.obs_dim, self.act_dim, self.bound):
+        dims = (self.obs_spec.vector_dim, self.act_dim, self.bound)
+        if tuple(st["dims"]) != dims:
             raise PSSError(
-                f"SAC checkpoint is for (obs, action, bound) {tuple(st['dims'])}, "
-                f"not {(self.obs_dim, self.act_dim, self.bound)}"
+                f"SAC checkpoint is for (obs, action, bound) {tuple(st['dims'])}, not {dims}"
             )
+        # written before observation specs: a flat state, which the width check above covers
+        saved = st.get("observation_spec")
+        if saved is not None:
+            spec = ObservationSpec.from_json(saved, "the SAC checkpoint's observation_spec")
+            if spec != self.obs_spec:
+                raise PSSError(
+                    f"SAC checkpoint is for observations ({spec.describe()}), not "
+                    f"({self.obs_spec.describe()})"
+                )
         self.actor.load_state_dict(st["actor"])
         self.critic.load_state_dict(st["critic"])
         self.critic_target.load_state_dict(st["critic_target"])

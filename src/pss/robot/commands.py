@@ -46,7 +46,7 @@ PROBE_TIMEOUT_S = 60.0
 
 
 def _default_preset(task: str) -> str:
-    name = task_spec(task).name
+    name = task_spec(task).bases_of  # a task that steers another's bases takes its preset
     return (
         "diffusion-fetch-pick-place-pss"
         if name == "fetch-pick-place"
@@ -57,11 +57,13 @@ def _default_preset(task: str) -> str:
 def session_config(args: RobotTrainArgs) -> TrainConfig:
     """The learning configuration of a session: its preset with the session's overrides."""
     cfg = preset(args.preset or _default_preset(args.sim))
-    if task_spec(cfg.task).name != task_spec(args.sim).name:
+    sim = task_spec(args.sim)
+    if task_spec(cfg.task).name not in (sim.name, sim.bases_of):
         raise PSSError(f"preset '{cfg.name}' is for task '{cfg.task}', not '{args.sim}'")
     sac = cfg.sac if not args.hidden else dataclasses.replace(cfg.sac, hidden=tuple(args.hidden))
     cfg = dataclasses.replace(
         cfg,
+        task=sim.name,
         seed=args.seed,
         family=args.family,  # type: ignore[arg-type]
         # a served base needs no local copy (its metadata says everything); one given fills in
@@ -84,7 +86,7 @@ def session_config(args: RobotTrainArgs) -> TrainConfig:
 def _robot_base(task: str, family: str) -> Path:
     from pss.generators.zoo import robot_base
 
-    return robot_base(task_spec(task).name, family)
+    return robot_base(task_spec(task).bases_of, family)
 
 
 def _robot(args: SimArgs, clock, gen, seed: int):

@@ -16,6 +16,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from pss.observation import ObservationSpec
+
 
 class Outcome(enum.Enum):
     """How an episode ends; assigned only at the episode boundary (paper Sec. IV; docs/robot.md)."""
@@ -42,14 +44,26 @@ class RobotSpec:
     """Normalized action limits the adapter clips to (its own safety limits come on top)."""
     max_waypoints: int = 300
     """Episode time limit in waypoints (a truncation, not a failure of the task)."""
+    observation: ObservationSpec | None = None
+    """Named features of the robot's observation; None: one flat ``"state"`` of ``obs_dim``
+    (``obs_dim`` is always the width of the vector features)."""
+
+    @property
+    def observation_spec(self) -> ObservationSpec:
+        return (
+            self.observation
+            if self.observation is not None
+            else ObservationSpec.state(self.obs_dim)
+        )
 
 
 @dataclass(frozen=True)
 class Observation:
-    """A robot state: ``state [obs_dim]`` normalized, the clock time it was measured at, and a
+    """A robot state: ``state [obs_dim]`` normalized (or, for a robot with named features, a dict
+    following its ``RobotSpec.observation_spec``), the clock time it was measured at, and a
     sequence number that grows with every new measurement (a repeated number is a stale one)."""
 
-    state: np.ndarray
+    state: np.ndarray | dict[str, np.ndarray]
     time: float
     seq: int
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from pss.data.normalization import Normalization
 from pss.errors import PSSError
+from pss.observation import copied
 from pss.robot.clock import Clock
 from pss.robot.interface import Observation, Outcome, RobotSpec
 from pss.tasks import task_spec
@@ -71,6 +72,7 @@ class SimRobot:
             waypoint_s=cfg.waypoint_s,
             settle_s=cfg.settle_s,
             max_waypoints=max_waypoints or spec.horizon,
+            observation=spec.observation,
         )
         self.rng = np.random.default_rng(cfg.seed)
         self._moving = False
@@ -90,8 +92,8 @@ class SimRobot:
         self.hold()
         self.env.close()
 
-    def _measure(self, state: np.ndarray) -> None:
-        self._state = np.asarray(state, np.float32)
+    def _measure(self, state: np.ndarray | dict) -> None:
+        self._state = copied(state)
         self._seq += 1
 
     def state(self) -> dict[str, Any]:
@@ -121,7 +123,7 @@ class SimRobot:
         self.success = False
         self.waypoints = 0
         self._object_start = self._object()
-        self._state = np.asarray(obs, np.float32)
+        self._state = copied(obs)
 
     def _object(self) -> np.ndarray | None:
         env = getattr(self.env, "unwrapped", self.env)
@@ -151,7 +153,7 @@ class SimRobot:
             self.dropped += 1
             return self._last  # dropped: the previous measurement again (same seq)
         self._last = Observation(
-            self._state.copy(), self.clock.now() - self.cfg.obs_delay_s, self._seq
+            copied(self._state), self.clock.now() - self.cfg.obs_delay_s, self._seq
         )
         return self._last
 

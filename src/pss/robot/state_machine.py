@@ -42,6 +42,7 @@ from pss.errors import PSSError
 from pss.learning.learner import Learner
 from pss.learning.policy import SteeringPolicy
 from pss.learning.rewards import RewardShaping
+from pss.observation import with_batch_axis
 from pss.robot.clock import Clock
 from pss.robot.interface import Operator, Outcome, Robot
 from pss.robot.policy import TimedPolicy
@@ -281,11 +282,12 @@ class TrainingSession:
     def act_rng(self) -> torch.Generator:
         return self.steering.actor_rng
 
-    def _latent(self, state: np.ndarray) -> np.ndarray:
-        """``z [k or D]`` at ``state [o]``: the prior during the warm-up, then the snapshot's."""
+    def _latent(self, state: np.ndarray | dict) -> np.ndarray:
+        """``z [k or D]`` at ``state [o]`` (or a dict of named features): the prior during the
+        warm-up, then the snapshot's."""
         if self.learner.warming_up:
-            return self.learner.act(state[None])[0]
-        return self.steering.latent_action(state[None])[0].cpu().numpy()
+            return self.learner.act(with_batch_axis(state))[0]
+        return self.steering.latent_action(with_batch_axis(state))[0].cpu().numpy()
 
     def _episode(self) -> tuple[Outcome, list[Block], bool]:
         """INFER ⇄ EXECUTE until the operator labels the episode; returns its blocks."""
@@ -426,10 +428,10 @@ class TrainingSession:
             last = i == len(blocks) - 1
             terminal = last and not truncated  # success, or a failure the operator declared
             self.learner.observe(
-                b.obs[None],
+                with_batch_axis(b.obs),
                 b.z[None],
                 np.array([b.reward]),
-                b.next_obs[None],
+                with_batch_axis(b.next_obs),
                 np.array([float(terminal)]),
                 env_steps=b.waypoints,
                 episodes_ended=int(last),

@@ -20,6 +20,8 @@ import torch
 
 from pss.envs.vector import episode_ends, info_field
 from pss.errors import PSSError
+from pss.generators.base import bind_observation_spec
+from pss.observation import with_batch_axis
 from pss.steering.latent_map import LatentMap
 from pss.utils.common import derive_seed
 
@@ -46,6 +48,8 @@ class LatentVectorEnv(gym.vector.VectorWrapper):
     def decode(self, obs: np.ndarray, action: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """``(w [B, D], chunk [B, H, A])`` for latent ``action [B, k]`` at ``obs``: one decode call."""
         w = self.latent(action)
+        if isinstance(obs, dict):  # named features: the generator reads its own of them
+            return w, self.gen.decode(obs, w)
         return w, self.gen.decode(
             torch.as_tensor(obs, dtype=torch.float32, device=self.gen.device), w
         )
@@ -77,6 +81,9 @@ class LatentActionEnv(gym.Wrapper):
     def __init__(self, env: gym.Env, latent: LatentMap) -> None:
         super().__init__(env)
         self.latent, self.gen = latent, latent.gen
+        spec = getattr(env.unwrapped, "observation_spec", None)
+        if spec is not None:  # a task with named features: the base reads them in its order
+            bind_observation_spec(self.gen, spec, "the generator")
         b = latent.bound
         self.action_space = gym.spaces.Box(-b, b, (latent.action_dim,), np.float32)
         self._obs: np.ndarray | None = None
@@ -90,9 +97,12 @@ class LatentActionEnv(gym.Wrapper):
 
     def step(self, action):
         w = self.latent(np.asarray(action, np.float32)[None])
-        chunk = self.gen.decode(
-            torch.as_tensor(self._obs[None], dtype=torch.float32, device=self.gen.device), w
-        )
+        if isinstance(self._obs, dict):  # named features: the generator reads its own of them
+            chunk = self.gen.decode(with_batch_axis(self._obs), w)
+        else:
+            chunk = self.gen.decode(
+                torch.as_tensor(self._obs[None], dtype=torch.float32, device=self.gen.device), w
+            )
         obs, r, term, trunc, info = self.env.step(chunk[0].cpu().numpy())
         self._obs = obs
         info: dict[str, Any] = dict(info, noise=w[0].cpu().numpy(), chunk=chunk[0].cpu().numpy())

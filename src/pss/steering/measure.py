@@ -11,7 +11,7 @@ import torch
 
 from pss.envs.vector import episode_ends, make_vector_env, workers_closed
 from pss.errors import PSSError
-from pss.generators.base import Generator
+from pss.generators.base import Generator, conditioning, observation_spec_of
 from pss.steering.basis import BasisKind, make_basis
 from pss.steering.probe import ResponseSpectrum, response_spectrum
 from pss.tasks import task_spec
@@ -29,7 +29,10 @@ def probe_states(
     progress: bool = False,
 ) -> np.ndarray:
     """``[n, obs_dim]`` normalized observations at query times of frozen-policy rollouts with
-    i.i.d. N(0, I) noise, drawn uniformly without replacement from all visited query states."""
+    i.i.d. N(0, I) noise, drawn uniformly without replacement from all visited query states.
+
+    For a task with named features each state is what the base conditions on: their vector
+    part (``pss.generators.base.conditioning``), the rows the probe's decodes read."""
     if n < 1:
         raise PSSError(f"field 'n' must be >= 1, got {n}")
     if gen.normalization is None:
@@ -47,8 +50,9 @@ def probe_states(
         try:
             obs, _ = venv.reset(seed=derive_seed(seed, "probe-episodes"))
             while episodes < min_episodes or len(seen) < n:
-                seen.append(obs.copy())
-                chunk = gen.sample(obs.astype(np.float32), generator=g).cpu().numpy()
+                flat = np.asarray(conditioning(observation_spec_of(gen), obs), np.float32)
+                seen.append(flat.copy())
+                chunk = gen.sample(flat, generator=g).cpu().numpy()
                 obs, _, term, trunc, _ = venv.step(chunk)
                 ended = int(episode_ends(term, trunc).sum())
                 episodes += ended
@@ -59,6 +63,57 @@ def probe_states(
     rng = np.random.default_rng(derive_seed(seed, "probe-states"))
     idx = rng.choice(len(pool), size=n, replace=len(pool) < n)
     return pool[np.sort(idx)]
+
+
+def recorded_states(
+    gen: Generator, path: str | Path, n: int, seed: int = 0, raw: bool = False
+) -> np.ndarray:
+    """``[n, obs_dim]`` probe states read from an ``.npz`` of recorded observations (a robot
+    with no simulator): one ``state`` array ``[M, obs_dim]``, or one array ``[M, ...]`` per
+    feature of the base's observation spec. ``raw``: the file holds the robot's units, which
+    the base's statistics normalize. With ``M > n``, ``n`` rows are drawn without replacement
+    (seeded as the rollouts' states are); ``M < n`` is refused."""
+    from pss.utils.common import load_npz
+
+    spec = observation_spec_of(gen)
+    f = load_npz(path, "recorded states")
+    if "state" in f and (spec.is_state or set(f) == {"state"}):
+        obs = np.asarray(f["state"])
+        if obs.ndim != 2 or obs.shape[1] != gen.obs_dim:
+            named = (
+                ""
+                if spec.is_state
+                else f", or the file must hold the features {', '.join(spec)} (missing "
+                + ", ".join(k for k in spec if k not in f)
+                + ")"
+            )
+            raise PSSError(
+                f"recorded states '{path}': 'state' must have shape [M, {gen.obs_dim}], got "
+                f"{list(obs.shape)}{named}"
+            )
+    else:
+        missing = [k for k in spec if k not in f]
+        if missing:
+            raise PSSError(
+                f"recorded states '{path}' must hold 'state' [M, {gen.obs_dim}] or the "
+                f"features {', '.join(spec)}; missing {', '.join(missing)}"
+            )
+        try:
+            obs = np.asarray(conditioning(spec, {k: f[k] for k in spec}))
+        except PSSError as e:
+            raise PSSError(f"recorded states '{path}': {e}") from None
+    if not np.issubdtype(obs.dtype, np.number) or not np.isfinite(obs).all():
+        raise PSSError(f"recorded states '{path}' must be finite numbers")
+    if raw:
+        if gen.normalization is None:
+            raise PSSError("raw recorded states need the base's normalization statistics")
+        obs = gen.normalization.normalize_obs(obs.astype(np.float64))
+    m = len(obs)
+    if m < n:
+        raise PSSError(f"recorded states '{path}' hold {m} states; pass --n {m} or fewer")
+    rng = np.random.default_rng(derive_seed(seed, "probe-states"))
+    idx = rng.choice(m, size=n, replace=False) if m > n else np.arange(m)
+    return np.asarray(obs[np.sort(idx)], np.float32)
 
 
 def device_batch(gen: Generator, max_batch: int) -> int:
@@ -86,11 +141,15 @@ def run_probe(
     max_batch: int = 8192,
     basis_seed: int = 0,
     progress: bool = False,
+    states: np.ndarray | None = None,
 ) -> ResponseSpectrum:
-    """Probe ``gen`` on ``task``; writes spectrum.json / spectrum.png / basis.npz into ``out``."""
+    """Probe ``gen`` on ``task``; writes spectrum.json / spectrum.png / basis.npz into ``out``.
+    ``states`` (``[n, obs_dim]``, e.g. :func:`recorded_states`) replace the rollouts' states."""
     task = task_spec(task).name
     max_batch = device_batch(gen, max_batch)
-    states = probe_states(gen, task, n, seed, n_envs, progress=progress)
+    recorded = states is not None
+    if states is None:
+        states = probe_states(gen, task, n, seed, n_envs, progress=progress)
     g = torch.Generator().manual_seed(derive_seed(seed, "probe-noise"))
     w = torch.randn(n, gen.noise_dim, generator=g)  # one base noise per probe state
     spec = response_spectrum(
@@ -111,6 +170,7 @@ def run_probe(
             "E_k": spec.energy_at(min(k, spec.dim)),
             "isotropic_k": min(k, spec.dim) / spec.dim,
             "seed": seed,
+            **({"states": "recorded"} if recorded else {}),
         },
     )
     out = Path(out)
