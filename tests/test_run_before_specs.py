@@ -1,0 +1,54 @@
+"""A run folder written by PSS before observation specs (at 6f659c8: flat SAC checkpoints
+without a recorded spec, replay members ``obs`` / ``next_obs``) keeps working: it resumes to the
+same numbers a fresh run of the longer budget gives, and its actor loads for evaluation.
+
+``tests/fixtures/run_before_specs`` is that run (``pss train diffusion-fetch-pick-place-pss
+--task fetch-pick-place --total-env-steps 320 --eval-every 160 --eval-episodes 4 --n-envs 2
+--eval-n-envs 2 --warmup-steps 5 --updates-per-vector-step 1 --probe-n 8 --sac.hidden 16 16
+--sac.batch-size 16 --replay-capacity 5000``), its figures and TensorBoard files left out."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from pss.cli import main
+
+pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")
+
+OLD = Path(__file__).parent / "fixtures" / "run_before_specs"
+ARGS = [
+    "diffusion-fetch-pick-place-pss", "--task", "fetch-pick-place", "--eval-every", "160",
+    "--eval-episodes", "4", "--n-envs", "2", "--eval-n-envs", "2", "--warmup-steps", "5",
+    "--updates-per-vector-step", "1", "--probe-n", "8", "--sac.hidden", "16", "16",
+    "--sac.batch-size", "16", "--replay-capacity", "5000", "--no-progress", "--device", "cpu",
+]  # fmt: skip
+
+
+def _evals(run: Path) -> list[list[str]]:
+    rows = [r.split(",") for r in (run / "evals.csv").read_text().splitlines()]
+    wall = rows[0].index("wall_s")
+    return [r[:wall] + r[wall + 1 :] for r in rows]
+
+
+def test_a_run_from_before_specs_resumes_to_the_fresh_runs_numbers(tmp_path):
+    old = tmp_path / "old"
+    shutil.copytree(OLD, old)
+    before = _evals(old)
+    assert main(["train", *ARGS, "--run-dir", str(old), "--total-env-steps", "480"]) == 0
+    fresh = tmp_path / "fresh"
+    assert main(["train", *ARGS, "--run-dir", str(fresh), "--total-env-steps", "480"]) == 0
+    resumed = _evals(old)
+    assert resumed[: len(before)] == before  # the old rows are kept as they were
+    assert len(resumed) == len(before) + 1 and resumed == _evals(fresh)
+
+
+def test_the_actor_of_a_run_from_before_specs_loads_for_evaluation(tmp_path, capsys):
+    old = tmp_path / "old"
+    shutil.copytree(OLD, old)
+    for best in ("--best", "--no-best"):  # best_actor.pt and latest.pt
+        assert main(["eval", str(old), best, "--episodes", "2", "--n-envs", "2", "--json",
+                     "--no-progress"]) == 0  # fmt: skip
+        assert '"success_rate"' in capsys.readouterr().out
