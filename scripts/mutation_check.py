@@ -256,8 +256,8 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
     ),
     "old-sweep-fields-clash": (
         "src/pss/experiments/sweep.py",
-        'return {r["id"]: {**r, "train": current_form(r["train"])} for r in defn["runs"]}',
-        'return {r["id"]: r for r in defn["runs"]}',
+        '"train": current_form(r["train"]),\n        }\n        for r in defn["runs"]',
+        '"train": r["train"],\n        } if False else r\n        for r in defn["runs"]',
         [
             "tests/experiments/test_sweep.py::test_unknown_sweep_and_conflicting_definitions_give_one_line"
         ],
@@ -272,11 +272,43 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
     ),
     "sweep-definition-ignores-new-defaults": (
         "src/pss/experiments/sweep.py",
-        '{**r, "train": current_form(r["train"])}',
-        '{**r, "train": r["train"]}',
+        '"train": current_form(r["train"]),',
+        '"train": r["train"],',
         [
             "tests/experiments/test_sweep.py::test_a_run_begun_before_a_field_existed_resumes_and_is_reused"
         ],
+    ),
+    "sweep-compares-the-overrides": (
+        "src/pss/experiments/sweep.py",
+        '**{k: v for k, v in r.items() if k != "overrides"},',
+        "**r,",
+        ["tests/experiments/test_committed_sweeps.py"],
+    ),
+    "target-entropy-per-dim-ignored": (
+        "src/pss/rl/sac.py",
+        "return float(cfg.target_entropy_per_dim) * act_dim",
+        "return float(-act_dim)",
+        [
+            "tests/rl/test_sac.py::test_target_entropy_per_dimension_scales_with_the_actor_width"
+        ],
+    ),
+    "encoder-concatenates-in-dict-order": (
+        "src/pss/rl/encoders.py",
+        "return torch.cat([obs[n] for n in self.names], dim=-1)",
+        "return torch.cat(list(obs.values()), dim=-1)",
+        ["tests/test_observation.py", "tests/test_named_features.py"],
+    ),
+    "vector-part-in-dict-order": (
+        "src/pss/observation.py",
+        'parts = [obs[n] for n, f in self.items() if f.kind == "vector"]',
+        "parts = [obs[n] for n in sorted(obs)]",
+        ["tests/test_observation.py", "tests/test_user_envs.py"],
+    ),
+    "replay-state-members-renamed": (
+        "src/pss/rl/replay.py",
+        "        if self.spec.is_state:\n            return {STATE: which}\n",
+        "",
+        ["tests/test_run_before_specs.py", "tests/test_observation.py"],
     ),
     "ensemble-layernorm-shares-member-0s-affine": (
         "src/pss/rl/networks.py",

@@ -182,6 +182,154 @@ class Schedule:
         return dataclasses.asdict(self)
 
 
+class _Evaluations:
+    """The evaluation workers, started at the first evaluation (or estimate) that needs them,
+    and one evaluation of a chunk policy on the ``index``-th evaluation's episodes. Evaluation
+    always ends an episode at its first success (the success-rate metric); the training rule is
+    ``cfg.end_on_success``."""
+
+    def __init__(self, cfg: TrainConfig, gen) -> None:
+        self.cfg, self.gen = cfg, gen
+        self.envs: list = []
+        self.bar = None
+        """The run's progress bar, once there is one: evaluations report on it."""
+
+    def venv(self):
+        if not self.envs:
+            self.envs.append(
+                make_vector_env(
+                    self.cfg.task,
+                    min(self.cfg.eval_n_envs, self.cfg.eval_episodes),
+                    self.gen.normalization,
+                    chunk_horizon=self.gen.horizon,
+                    end_on_success=True,
+                )
+            )
+        return self.envs[0]
+
+    def _progress(self, done: int, total: int, successes: int) -> None:
+        self.bar.set_postfix_str(
+            f"eval {done}/{total} episodes, success {successes / max(done, 1):.2f}"
+        )
+        self.bar.update(0)  # a redraw, rate-limited by the bar's mininterval
+
+    def __call__(self, policy, index: int, on_step=None) -> EvalResult:
+        ep_seed, _ = eval_seeds(self.cfg, index)
+        return evaluate(
+            self.cfg.task,
+            policy,
+            self.gen.horizon,
+            self.gen.normalization,
+            self.cfg.eval_episodes,
+            seed=ep_seed,
+            progress=False,
+            venv=self.venv(),
+            on_episode=self._progress if self.cfg.progress and self.bar is not None else None,
+            on_step=on_step,
+        )
+
+
+class _TrainLines:
+    """The ``train/*`` lines, on a fixed grid of ``log_every`` env steps, with the success of
+    the episodes ended since the previous line (kept in the checkpoint, like the learner's
+    metric sums, so a resumed run logs the same lines)."""
+
+    def __init__(self, cfg: TrainConfig, learner, horizon: int, ep_success: list[float]) -> None:
+        self.cfg, self.learner, self.horizon = cfg, learner, horizon
+        self.ep_success = list(ep_success)
+        self.next_at = self._after(learner.counters.env_steps)
+
+    def _after(self, steps: int) -> int:
+        return (steps // self.cfg.log_every + 1) * self.cfg.log_every
+
+    def ended(self, info: dict, ended: np.ndarray) -> None:
+        self.ep_success.extend(float(info["is_success"][i]) for i in np.flatnonzero(ended))
+
+    def maybe_write(self, wall: float) -> float | None:
+        """Write a line when the grid is reached; returns its env steps/s (None: no line)."""
+        c = self.learner.counters
+        if c.env_steps < self.next_at:
+            return None
+        self.next_at = self._after(c.env_steps)
+        vals = self.learner.train_metrics()
+        if self.ep_success:
+            vals["train/episode_success"] = float(np.mean(self.ep_success))
+        vals["time/env_steps_per_s"] = c.env_steps / max(wall, 1e-9)
+        vals["time/update_s_share"] = c.update_seconds / max(wall, 1e-9)
+        if "train/alpha" in vals:
+            vals["train/survival_margin"] = survival_margin(
+                self.cfg, self.horizon, vals["train/alpha"], vals["train/entropy"]
+            )
+        self.learner.write("train", vals)
+        self.ep_success = []
+        return vals["time/env_steps_per_s"]
+
+
+def _first_lines(cfg: TrainConfig, learner, out: Path, obs, horizon: int, device) -> None:
+    """Once per run (a resume must not draw from the restored streams): the base's success, the
+    untrained actor's entropy and survival margin, and the survival-bonus warning."""
+    if (out / "base_eval.json").exists():
+        rate = read_json(out / "base_eval.json")["success_rate"]
+        learner.write("base", {"eval/base_success_rate": rate})
+    ent = learner.sac.entropy_estimate(to_tensors(learner.obs_spec, obs, device))
+    learner.write(
+        "init",
+        {
+            "train/initial_entropy": ent,
+            "train/survival_margin": survival_margin(cfg, horizon, learner.sac.alpha, ent),
+        },
+    )
+    warning = survival_warning(cfg, horizon, learner.sac.alpha, ent)
+    if warning:
+        learner.write("warning", {"message": warning})
+        print(f"pss: warning: {warning}", file=sys.stderr)
+
+
+def _evaluation(
+    cfg: TrainConfig,
+    learner,
+    schedule: Schedule,
+    evals: EvalLog,
+    run_eval: _Evaluations,
+    hook,
+    out: Path,
+    wall: float,
+    ep_success: list[float],
+) -> float:
+    """The scheduled evaluation: evals.csv, its metrics line, the best actor, the checkpoint
+    (the schedule advanced first, so a resume starts after it); returns the success rate."""
+    c = learner.counters
+    res, diagnostics = _evaluate_actor(cfg, learner, schedule.segment, run_eval)
+    evals.append(res, c.env_steps, wall)
+    hook("evals")
+    learner.write(
+        "eval",
+        {
+            "eval/success_rate": res.success_rate,
+            "eval/ci_low": res.ci_low,
+            "eval/ci_high": res.ci_high,
+            "eval/mean_length": res.mean_length,
+            **diagnostics,
+        },
+    )
+    hook("metrics")
+    if res.success_rate > schedule.best:
+        schedule.best = res.success_rate
+        atomic_torch_save(
+            {
+                "actor": learner.sac.actor.state_dict(),
+                "env_steps": c.env_steps,
+                "success_rate": res.success_rate,
+            },
+            out / "checkpoints" / "best_actor.pt",
+        )
+        hook("best")
+    schedule.evaluated(cfg.eval_every, wall)
+    schedule.ep_success = ep_success
+    learner.checkpoint({"schedule": schedule.to_dict()})
+    return res.success_rate
+
+
 def _train(
     cfg, gen, basis, out: Path, device, hook, on_write, shared: SharedBaseEval, started=None
 ) -> Path:
@@ -205,78 +353,36 @@ def _train(
     if started is not None:
         started()  # resumed and the workers are up: from here a failure is not a refusal
     lenv = LatentVectorEnv(venv, learner.latent)
-    eval_envs: list = []
+    run_eval = _Evaluations(cfg, gen)
 
-    def eval_venv():
-        """The evaluation workers, started at the first evaluation (or estimate) that needs
-        them. Evaluation always ends an episode at its first success (the success-rate
-        metric); the training rule is cfg.end_on_success."""
-        if not eval_envs:
-            eval_envs.append(
-                make_vector_env(
-                    cfg.task,
-                    min(cfg.eval_n_envs, cfg.eval_episodes),
-                    gen.normalization,
-                    chunk_horizon=H,
-                    end_on_success=True,
-                )
-            )
-        return eval_envs[0]
-
-    def reset_workers() -> np.ndarray:
-        obs, _ = lenv.reset(seed=derive_seed(cfg.seed, "train-env", schedule.resets))
-        return obs
+    def reset_workers():
+        # reseeded from the number of cuts so far: a resumed run restarts exactly here
+        return lenv.reset(seed=derive_seed(cfg.seed, "train-env", schedule.resets))[0]
 
     # the frozen base is evaluated once per run, before its first vector step (never on resume)
     base_pending = cfg.eval_base and extra is None and not (out / "base_eval.json").exists()
     bar = None
-    with workers_closed(lambda: (lenv, *eval_envs)):
+    with workers_closed(lambda: (lenv, *run_eval.envs)):
         try:
             if c.env_steps < cfg.total_env_steps and cfg.progress:
                 from pss.experiments.cost import estimate_cost, print_estimate
 
+                pending = base_pending and shared.pending()
                 print_estimate(
                     estimate_cost(
-                        cfg,
-                        gen,
-                        device,
-                        eval_venv(),
-                        c.env_steps,
-                        schedule.next_eval,
-                        base_pending=base_pending and shared.pending(),
+                        cfg, gen, device, run_eval.venv(), c.env_steps, schedule.next_eval,
+                        base_pending=pending,
                     ),
                     cfg,
                     device,
-                )
-            bar = progress_bar(
+                )  # fmt: skip
+            bar = run_eval.bar = progress_bar(
                 total=cfg.total_env_steps,
                 initial=min(c.env_steps, cfg.total_env_steps),
                 unit="step",
                 desc=cfg.name,
                 disable=not cfg.progress,
             )
-
-            def eval_progress(done: int, total: int, successes: int) -> None:
-                bar.set_postfix_str(
-                    f"eval {done}/{total} episodes, success {successes / max(done, 1):.2f}"
-                )
-                bar.update(0)  # a redraw, rate-limited by the bar's mininterval
-
-            def run_eval(policy, index: int, on_step=None) -> EvalResult:
-                ep_seed, _ = eval_seeds(cfg, index)
-                return evaluate(
-                    cfg.task,
-                    policy,
-                    H,
-                    gen.normalization,
-                    cfg.eval_episodes,
-                    seed=ep_seed,
-                    progress=False,
-                    venv=eval_venv(),
-                    on_episode=eval_progress if cfg.progress else None,
-                    on_step=on_step,
-                )
-
             if base_pending:
                 with shared:  # another run of the sweep may have evaluated the same base
                     if shared.result is None:
@@ -287,75 +393,20 @@ def _train(
 
             t_start = time.time() - schedule.wall
             last_eval = float("nan")
-            # episodes ended since the last train/* line (kept in the checkpoint, like the learner's
-            # metric sums, so a resumed run logs the same lines)
-            ep_success: list[float] = list(schedule.ep_success)
-
-            def next_log_after(steps: int) -> int:  # log lines on a fixed grid of env steps
-                return (steps // cfg.log_every + 1) * cfg.log_every
-
-            next_log = next_log_after(c.env_steps)
+            lines = _TrainLines(cfg, learner, H, schedule.ep_success)
             obs = reset_workers()
-            if extra is None:  # once per run: a resume must not draw from the restored streams
-                if (out / "base_eval.json").exists():
-                    learner.write(
-                        "base",
-                        {
-                            "eval/base_success_rate": read_json(out / "base_eval.json")[
-                                "success_rate"
-                            ]
-                        },
-                    )
-                ent = learner.sac.entropy_estimate(to_tensors(learner.obs_spec, obs, device))
-                learner.write(
-                    "init",
-                    {
-                        "train/initial_entropy": ent,
-                        "train/survival_margin": survival_margin(cfg, H, learner.sac.alpha, ent),
-                    },
-                )
-                warning = survival_warning(cfg, H, learner.sac.alpha, ent)
-                if warning:
-                    learner.write("warning", {"message": warning})
-                    print(f"pss: warning: {warning}", file=sys.stderr)
+            if extra is None:
+                _first_lines(cfg, learner, out, obs, H, device)
             dirty = False  # steps taken since the last checkpoint
             while True:
                 stopping.check()  # a stop signal swallowed where it landed is raised here
                 if schedule.due(c.env_steps):
-                    index = schedule.segment
-                    res, diagnostics = _evaluate_actor(cfg, learner, index, run_eval)
-                    wall = time.time() - t_start
-                    evals.append(res, c.env_steps, wall)
-                    hook("evals")
-                    learner.write(
-                        "eval",
-                        {
-                            "eval/success_rate": res.success_rate,
-                            "eval/ci_low": res.ci_low,
-                            "eval/ci_high": res.ci_high,
-                            "eval/mean_length": res.mean_length,
-                            **diagnostics,
-                        },
-                    )
-                    hook("metrics")
-                    last_eval = res.success_rate
-                    if res.success_rate > schedule.best:
-                        schedule.best = res.success_rate
-                        atomic_torch_save(
-                            {
-                                "actor": learner.sac.actor.state_dict(),
-                                "env_steps": c.env_steps,
-                                "success_rate": res.success_rate,
-                            },
-                            out / "checkpoints" / "best_actor.pt",
-                        )
-                        hook("best")
-                    schedule.evaluated(cfg.eval_every, wall)
-                    schedule.ep_success = ep_success
-                    learner.checkpoint({"schedule": schedule.to_dict()})
+                    last_eval = _evaluation(
+                        cfg, learner, schedule, evals, run_eval, hook, out,
+                        time.time() - t_start, lines.ep_success,
+                    )  # fmt: skip
                     dirty = False
-                    # cut the episodes in flight: the resumed run restarts from exactly here
-                    obs = reset_workers()
+                    obs = reset_workers()  # the episodes in flight are cut at an evaluation
                     bar.set_postfix_str(f"success {last_eval:.2f}")
                 if c.env_steps >= cfg.total_env_steps:
                     break
@@ -364,44 +415,29 @@ def _train(
                 nxt, r_sum, term, trunc, info = lenv.step(act)
                 ended = episode_ends(term, trunc)
                 steps = info["steps"]
-                terminal = term | (trunc & cfg.time_limit_terminal)
                 learner.observe(
                     obs,
                     act,
                     shaped_reward(cfg, r_sum, steps),
                     final_observations(nxt, info, ended),
-                    terminal,
+                    term | (trunc & cfg.time_limit_terminal),
                     env_steps=int(steps.sum()),
                     episodes_ended=int(ended.sum()),
                 )
                 dirty = True
-                ep_success.extend(float(info["is_success"][i]) for i in np.flatnonzero(ended))
+                lines.ended(info, ended)
                 obs = nxt
                 bar.update(int(steps.sum()))
                 learner.update()
-                if c.env_steps >= next_log:
-                    next_log = next_log_after(c.env_steps)
-                    wall = time.time() - t_start
-                    vals = learner.train_metrics()
-                    if ep_success:
-                        vals["train/episode_success"] = float(np.mean(ep_success))
-                    vals["time/env_steps_per_s"] = c.env_steps / max(wall, 1e-9)
-                    vals["time/update_s_share"] = c.update_seconds / max(wall, 1e-9)
-                    if "train/alpha" in vals:
-                        vals["train/survival_margin"] = survival_margin(
-                            cfg, H, vals["train/alpha"], vals["train/entropy"]
-                        )
-                    learner.write("train", vals)
-                    ep_success = []
-                    bar.set_postfix_str(
-                        f"success {last_eval:.2f}, {vals['time/env_steps_per_s']:.0f} steps/s"
-                    )
+                rate = lines.maybe_write(time.time() - t_start)
+                if rate is not None:
+                    bar.set_postfix_str(f"success {last_eval:.2f}, {rate:.0f} steps/s")
             if dirty:
                 # the segment after the last evaluation: checkpointed, so the run is final and a
                 # rerun (or `pss eval RUN_DIR`) sees its last actor; an extended budget resumes
                 # from here with freshly reseeded workers
                 schedule.checkpointed(time.time() - t_start)
-                schedule.ep_success = ep_success
+                schedule.ep_success = lines.ep_success
                 learner.checkpoint({"schedule": schedule.to_dict()})
         finally:
             if bar is not None:
