@@ -161,3 +161,13 @@ def test_a_robot_session_on_named_features_matches_the_flat_robots(tmp_path):
         for t in (GOAL, FLAT)
     )
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    # and its actor deploys asynchronously (aggregated chunks) as the flat session's does
+    deployed = {}
+    for t in (GOAL, FLAT):
+        out = tmp_path / f"deploy-{t}"
+        assert main(["robot", "deploy", str(tmp_path / t), "--sim", t, "--virtual-clock",
+                     "--episodes", "2", "--aggregate", "--max-in-flight", "2", "--out", str(out),
+                     "--no-progress"]) == 0  # fmt: skip
+        d = json.loads((out / "deploy.json").read_text())
+        deployed[t] = {k: d[k] for k in ("successes", "commands", "mean_ess", "stale_chunks")}
+    assert deployed[GOAL] == deployed[FLAT] and deployed[GOAL]["commands"] > 0

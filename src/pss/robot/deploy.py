@@ -27,6 +27,7 @@ import torch
 
 from pss.errors import PSSError
 from pss.learning.policy import SteeringPolicy
+from pss.observation import copied, with_batch_axis
 from pss.remote.faults import InferenceTimeout
 from pss.robot.aggregation import TemporalAggregator
 from pss.robot.clock import Clock
@@ -376,4 +377,4 @@ def steering_noise(actor, latent, seed: int, deterministic: bool = False) -> Noi
         torch.Generator(device=next(actor.parameters()).device).manual_seed(seed),
         deterministic,
     )
-    return lambda state: policy.noise(np.asarray(state, np.float32)[None])[0]
+    return lambda state: policy.noise(with_batch_axis(copied(state)))[0]
