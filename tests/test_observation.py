@@ -93,6 +93,8 @@ def test_the_vector_encoder_has_no_weights_and_refuses_images_in_one_line():
     assert enc.out_dim == 8 and not list(enc.parameters())
     x = enc({"state": torch.ones(2, 5), "goal": torch.zeros(2, 3)})
     assert x.shape == (2, 8) and x[:, :5].eq(1).all() and x[:, 5:].eq(0).all()
+    x = enc({"goal": torch.zeros(2, 3), "state": torch.ones(2, 5)})  # the dict's order differs
+    assert x[:, :5].eq(1).all() and x[:, 5:].eq(0).all()
     with pytest.raises(PSSError, match="got one tensor"):
         enc(torch.ones(2, 8))
     cam = ObservationSpec({"cam": Feature((4, 4, 3), "uint8", "image"), "state": Feature((2,))})
@@ -163,6 +165,7 @@ def test_replay_keeps_each_feature_at_its_dtype_and_saves_and_loads_them(tmp_pat
     assert torch.equal(b.obs["state"][..., 0], b.reward) and torch.equal(
         b.next_obs["state"][..., 0], b.reward + 1
     )
+    assert torch.equal(b.next_obs["cam"], b.obs["cam"] // 2)  # each image with its transition
     rb.save(tmp_path / "r.npz")
     back = ReplayBuffer(6, spec, 1)
     back.load(tmp_path / "r.npz")
@@ -204,6 +207,8 @@ def test_a_state_replay_file_from_before_specs_loads(tmp_path):
     rb = ReplayBuffer(5, ObservationSpec.state(2), 1)
     rb.load(tmp_path / "old.npz")
     assert len(rb) == 3 and rb.obs["state"][2].tolist() == [4.0, 5.0]
+    assert rb.next_obs["state"][:3].eq(1).all() and rb.reward[:3].tolist() == [0.0, 1.0, 2.0]
+    assert (rb.ptr, rb.size) == (3, 3)
     rb.save(tmp_path / "new.npz")
     assert set(np.load(tmp_path / "new.npz").files) >= {"obs", "next_obs"}
 
@@ -217,6 +222,11 @@ def test_a_generator_conditions_on_the_vector_part_of_a_dict():
     obs, w = _two_obs(3), torch.randn(3, 4)
     flat = np.concatenate([obs["state"], obs["goal"]], 1)
     assert torch.equal(gen.decode(obs, w), gen.decode(flat, w))
+    # what the decoder reads: the spec's order, whatever the dict's (Gymnasium sorts its keys)
+    from pss.generators.base import conditioning
+
+    backwards = {"goal": obs["goal"], "state": obs["state"]}
+    np.testing.assert_array_equal(conditioning(TWO, backwards), flat.astype(np.float32))
     from pss.generators.base import GeneratorInputError
 
     with pytest.raises(GeneratorInputError, match="argument 'obs' must hold the features"):

@@ -48,7 +48,21 @@ def test_a_run_from_before_specs_resumes_to_the_fresh_runs_numbers(tmp_path):
 def test_the_actor_of_a_run_from_before_specs_loads_for_evaluation(tmp_path, capsys):
     old = tmp_path / "old"
     shutil.copytree(OLD, old)
+    import torch
+
+    from pss.learning.build import load_actor
+
     for best in ("--best", "--no-best"):  # best_actor.pt and latest.pt
         assert main(["eval", str(old), best, "--episodes", "2", "--n-envs", "2", "--json",
                      "--no-progress"]) == 0  # fmt: skip
         assert '"success_rate"' in capsys.readouterr().out
+    # each loads the weights its old file holds (the best evaluation was the last one here,
+    # so the two hold the same actor: what is checked is that each old file is read)
+    files = {
+        True: torch.load(old / "checkpoints" / "best_actor.pt", weights_only=True)["actor"],
+        False: torch.load(old / "checkpoints" / "latest.pt", weights_only=True)["sac"]["actor"],
+    }
+    for best, want in files.items():
+        actor = load_actor(old, torch.device("cpu"), best=best).actor
+        got = actor.state_dict()
+        assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in want)

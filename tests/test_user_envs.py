@@ -55,13 +55,27 @@ def test_a_gymnasium_id_is_a_task():
     assert (spec.action_dim, spec.horizon) == (1, 200)
     from pss.envs import make_env
 
-    env = make_env("gym:Pendulum-v1")
+    env = make_env("gym:Pendulum-v1", horizon=300)  # PSS's limit beyond the env's own
     try:
         o, info = env.reset(seed=0)
         assert o.shape == (3,) and info["is_success"] is False
-        for _ in range(200):
+        for t in range(200):
             o, r, term, trunc, info = env.step(np.zeros(1))
-        assert trunc and not term  # the env's own 200-step limit, a truncation
+            assert trunc == (t == 199) and not term  # the env's own limit: a truncation
+        # the env's action limits (+-2 N m), not the built-in suites' [-1, 1], bound the raw action
+        assert env.raw_action_bounds[1].tolist() == [2.0]
+    finally:
+        env.close()
+
+
+def test_the_envs_own_termination_is_a_terminal():
+    from pss.envs import make_env
+
+    env = make_env("tests.user_envs:ends_at_3")
+    try:
+        env.reset(seed=0)
+        ends = [env.step(np.zeros(4))[2:4] for _ in range(3)]
+        assert ends == [(False, False), (False, False), (True, False)]
     finally:
         env.close()
 
@@ -173,6 +187,19 @@ def test_the_probe_on_recorded_states_equals_the_rollouts_it_recorded(rollout_pr
                  str(tmp_path / "named.npz"), "--out", str(named), "--n", "16",
                  "--no-progress"]) == 0  # fmt: skip
     assert (named / "basis.npz").read_bytes() == (out / "basis.npz").read_bytes()
+
+
+def test_more_recorded_states_than_n_are_drawn_seeded_without_replacement(rollout_probe, tmp_path):
+    from pss.steering.measure import recorded_states
+    from pss.utils.common import derive_seed
+
+    _, states, gen = rollout_probe
+    pool = np.concatenate([states, states[::-1] * 0.5, states[:8] + 0.25])  # 40 distinct rows
+    np.savez(tmp_path / "pool.npz", state=pool)
+    got = recorded_states(gen, tmp_path / "pool.npz", 16, seed=3)
+    idx = np.random.default_rng(derive_seed(3, "probe-states")).choice(40, 16, replace=False)
+    np.testing.assert_array_equal(got, pool[np.sort(idx)].astype(np.float32))
+    assert len({r.tobytes() for r in got}) == 16  # no row twice
 
 
 def test_raw_recorded_states_are_normalized_by_the_base(rollout_probe, tmp_path):

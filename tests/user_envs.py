@@ -72,3 +72,23 @@ def register_suite() -> None:
             observation=ObservationSpec.vectors(observation=25, desired_goal=3),
         )
     )
+
+
+class _EndsAt(gym.Wrapper):
+    def __init__(self, env: gym.Env, at: int) -> None:
+        super().__init__(env)
+        self.at, self.t = at, 0
+
+    def reset(self, **kw):
+        self.t = 0
+        return self.env.reset(**kw)
+
+    def step(self, action):
+        o, r, term, trunc, info = self.env.step(action)
+        self.t += 1
+        return o, r, term or self.t >= self.at, trunc, info
+
+
+def ends_at_3(**kw) -> gym.Env:
+    """fetch_named whose episodes terminate at their third step (a failure the env declares)."""
+    return _EndsAt(fetch_named(**kw), 3)

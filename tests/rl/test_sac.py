@@ -351,5 +351,23 @@ def test_target_entropy_per_dimension_scales_with_the_actor_width():
     assert SAC(ObservationSpec.state(5), 8, 1.0, small, seed=0).target_entropy == 4.0
     assert target_entropy_for(SACConfig(target_entropy=None), 8) == -8.0
     assert target_entropy_for(SACConfig(target_entropy=-2.0), 8) == -2.0
-    with pytest.raises(PSSError, match="sac.target_entropy_per_dim"):
+    with pytest.raises(PSSError, match="sac.target_entropy_per_dim") as e:
         SACConfig(target_entropy=0.0, target_entropy_per_dim=0.5).validate()
+    assert "\n" not in str(e.value)
+    # the temperature's update uses it: per dimension 0.5 at k = 8 steps alpha exactly as a
+    # total of 4 does, and not as a total of 0
+    obs = ObservationSpec.state(5)
+
+    def alpha_after(cfg):
+        sac = SAC(obs, 8, 1.0, cfg, seed=0)
+        rb = ReplayBuffer(100, obs, 8)
+        g = np.random.default_rng(0)
+        rb.add(g.normal(size=(64, 5)), g.uniform(-1, 1, (64, 8)), g.normal(size=64),
+               g.normal(size=(64, 5)), np.zeros(64))  # fmt: skip
+        sac.update(rb.sample(2, 16, torch.Generator().manual_seed(0)))
+        return float(sac.log_alpha)
+
+    base = dict(hidden=(8,), batch_size=16)
+    per = alpha_after(SACConfig(**base, target_entropy=None, target_entropy_per_dim=0.5))
+    assert per == alpha_after(SACConfig(**base, target_entropy=4.0))
+    assert per != alpha_after(SACConfig(**base, target_entropy=0.0))

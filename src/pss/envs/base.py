@@ -67,6 +67,9 @@ class TaskEnv(gym.Env):
         self._t = 0
         self._success = False
 
+    raw_action_bounds: tuple[Any, Any] = (-1.0, 1.0)
+    """What the simulator accepts, in its own units (the built-in suites take [-1, 1])."""
+
     # simulator part -------------------------------------------------------------------------
     def _reset_raw(self, seed: int | None) -> np.ndarray:
         """Reset the simulator (reseeding it when ``seed`` is given); raw observation ``[obs_dim]``."""
@@ -118,7 +121,7 @@ class TaskEnv(gym.Env):
             raise PSSError(f"action for task '{self.task.name}' contains NaN or inf")
         if self.normalization is not None:
             a = self.normalization.unnormalize_action(np.clip(a, -1.0, 1.0))
-        raw, success = self._step_raw(np.clip(a, -1.0, 1.0))
+        raw, success = self._step_raw(np.clip(a, *self.raw_action_bounds))
         self._t += 1
         self._success = bool(success)
         terminated = self._success and self.end_on_success

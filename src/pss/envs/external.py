@@ -135,6 +135,11 @@ class ExternalTaskEnv(TaskEnv):
                 "PSS has no image encoder yet (vector features only)"
             )
         self._env = build(spec.factory or spec.name, **env_kwargs)
+        act = self._env.action_space  # your env's own limits, not the built-in suites' [-1, 1]
+        self.raw_action_bounds = (
+            np.asarray(act.low, np.float64),
+            np.asarray(act.high, np.float64),
+        )
         self._inner_term = self._inner_trunc = False
 
     def _flat(self, o: Any) -> np.ndarray:

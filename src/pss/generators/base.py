@@ -8,6 +8,7 @@ error naming the argument and the expected shape.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -79,7 +80,7 @@ def conditioning(spec: ObservationSpec, obs: ArrayLike | dict) -> ArrayLike:
     """What a state-conditioned decoder reads of an observation: a dict following ``spec``
     becomes its vector features concatenated in spec order (``[B, obs_dim]``); an array (the
     flat state, or the vector part already) passes through for :func:`as_batch` to check."""
-    if not isinstance(obs, dict):
+    if not isinstance(obs, Mapping):
         return obs
     as_np = {k: v.detach().cpu().numpy() if isinstance(v, Tensor) else v for k, v in obs.items()}
     try:
@@ -133,7 +134,7 @@ def as_batch(
 def batch_size(obs: ArrayLike | dict) -> int:
     """Rows of a batched observation (an array ``[B, ...]`` or a dict of them); -1 when it
     has no batch axis (the decode's check then names the shape)."""
-    first = next(iter(obs.values()), None) if isinstance(obs, dict) else obs
+    first = next(iter(obs.values()), None) if isinstance(obs, Mapping) else obs
     return int(first.shape[0]) if first is not None and first.ndim >= 2 else -1
 
 
@@ -176,7 +177,7 @@ def bind_observation_spec(gen: Any, spec: ObservationSpec, where: str = "the bas
 def check_decode_inputs(gen: Generator, obs: ArrayLike, noise: ArrayLike) -> tuple[Tensor, Tensor]:
     """Validate ``obs`` (``[B, obs_dim]``, or a dict following ``gen.observation_spec``) and
     ``noise [B, D]`` for ``gen``; return device tensors (the observation's vector part)."""
-    if isinstance(obs, dict):  # only a dict needs the spec: an array is the vector part already
+    if isinstance(obs, Mapping):  # only a dict needs the spec: an array is the vector part already
         obs = conditioning(observation_spec_of(gen), obs)
     o = as_batch(obs, "obs", gen.obs_dim, device=gen.device)
     w = as_batch(noise, "noise", gen.noise_dim, device=gen.device, batch=o.shape[0])
