@@ -16,12 +16,16 @@ pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasi
 
 
 def rollout(env, seed, n=20, act_seed=0):
+    """The observations of a random rollout, ``[n + 1, obs_dim]`` (named features as their
+    vector part, in the task's order)."""
+    spec = env.unwrapped.observation_spec
+    flat = (lambda o: o) if spec.is_state else spec.vector_part  # noqa: E731
     rng = np.random.default_rng(act_seed)
     obs, _ = env.reset(seed=seed)
-    traj = [obs]
+    traj = [flat(obs)]
     for _ in range(n):
         obs, *_ = env.step(rng.uniform(-1, 1, env.action_space.shape))
-        traj.append(obs)
+        traj.append(flat(obs))
     return np.array(traj)
 
 

@@ -33,8 +33,15 @@ from pss.utils.paths import check_output_dir
 
 
 def expert_class(task: str) -> type[Expert]:
-    """The scripted expert of a task."""
-    name = task_spec(task).name
+    """The scripted expert of a task (a task steering another's bases shares its simulator, and
+    so its expert)."""
+    spec = task_spec(task)
+    name = spec.bases_of
+    if spec.factory is not None:
+        raise PSSError(
+            f"task '{spec.name}' is an env of your own: PSS has no scripted expert for it "
+            "(record your demonstrations in DPPO's npz format instead)"
+        )
     if name.startswith("fetch"):
         from pss.scripted import fetch
 
@@ -70,14 +77,17 @@ class DemosConfig:
 
 
 def run_episode(env, expert: Expert, seed: int) -> tuple[dict[str, np.ndarray], bool]:
-    """Roll one scripted episode in a raw (unnormalized) env; returns arrays and success."""
+    """Roll one scripted episode in a raw (unnormalized) env; returns arrays and success. A task
+    with named features records their vector part (DPPO's npz holds one state vector)."""
+    spec = env.unwrapped.observation_spec
+    flat = (lambda o: o) if spec.is_state else spec.vector_part  # noqa: E731
     obs, _ = env.reset(seed=seed)
     states, actions, rewards = [], [], []
     terminated = truncated = False
     info = {"is_success": False}
     while not (terminated or truncated):
         a = expert.act(env)
-        states.append(obs)
+        states.append(flat(obs))
         actions.append(a)
         obs, r, terminated, truncated, info = env.step(a)
         rewards.append(r)
