@@ -15,6 +15,10 @@ torch.set_num_threads(1)
 
 ROOT = Path(__file__).resolve().parents[1]
 
+# Offscreen camera frames (tests/envs/test_cameras.py): MuJoCo reads its GL backend once, at its
+# first import, which any env test may make first; EGL is Mesa's offscreen path on this CPU.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 
 def shared_dir() -> Path | None:
     """``../shared`` next to the checkout (CI has it), or ``$PSS_SHARED``."""

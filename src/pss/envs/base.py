@@ -19,7 +19,7 @@ import numpy as np
 
 from pss.data.normalization import Normalization
 from pss.errors import PSSError
-from pss.observation import ObservationSpec
+from pss.observation import Feature, ObservationSpec
 from pss.tasks import TaskSpec
 
 
@@ -48,9 +48,12 @@ class TaskEnv(gym.Env):
         normalization: Normalization | None = None,
         end_on_success: bool = True,
         horizon: int | None = None,
+        camera: str | None = None,
+        image_size: int = 64,
     ) -> None:
         super().__init__()
         self.task = spec
+        self.camera, self.image_size = camera, int(image_size)
         if normalization is not None:
             if (normalization.obs_dim, normalization.action_dim) != (spec.obs_dim, spec.action_dim):
                 raise PSSError(
@@ -61,7 +64,22 @@ class TaskEnv(gym.Env):
         self.normalization = normalization
         self.end_on_success = end_on_success
         self.horizon = int(horizon or spec.horizon)
-        self.observation_spec = spec.observation_spec
+        self._vector_spec = spec.observation_spec
+        self.observation_spec = self._vector_spec
+        if camera is not None:
+            if type(self)._render_frame is TaskEnv._render_frame:
+                raise PSSError(f"field 'camera': task '{spec.name}' has no camera rendering yet")
+            from pss.envs.rendering import default_backend
+
+            default_backend()
+            # the frame beside the task's features: what a visual policy sees
+            name = f"image.{camera}"
+            self.observation_spec = ObservationSpec(
+                {
+                    **self._vector_spec,
+                    name: Feature((self.image_size, self.image_size, 3), "uint8", "image"),
+                }
+            )
         self.observation_space = observation_space(self.observation_spec)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.action_dim,), np.float32)
         self._t = 0
@@ -77,6 +95,10 @@ class TaskEnv(gym.Env):
 
     def _step_raw(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
         """Apply a raw action ``[action_dim]`` in the simulator's units; ``(raw_obs, success)``."""
+        raise NotImplementedError
+
+    def _render_frame(self) -> np.ndarray:
+        """The camera's frame now, uint8 ``[image_size, image_size, 3]`` (suites that render)."""
         raise NotImplementedError
 
     def raw_state(self) -> dict[str, np.ndarray]:
@@ -99,10 +121,13 @@ class TaskEnv(gym.Env):
             flat = self.normalization.normalize_obs(raw)
         else:
             flat = raw.astype(np.float32)
-        if self.observation_spec.is_state:
+        if self.camera is None and self._vector_spec.is_state:
             return flat
         # the simulator's one vector, named: the task's features in its spec's order
-        return self.observation_spec.split(flat)
+        out = {"state": flat} if self._vector_spec.is_state else self._vector_spec.split(flat)
+        if self.camera is not None:
+            out[f"image.{self.camera}"] = self._render_frame()
+        return out
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

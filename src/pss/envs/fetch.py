@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from pss.envs.base import TaskEnv, TaskSpec
-from pss.errors import MissingExtraError
+from pss.errors import MissingExtraError, PSSError
 from pss.utils.quiet import quiet_import
 
 
@@ -36,6 +36,20 @@ class FetchTaskEnv(TaskEnv):
         # The unwrapped env: PSS applies its own time limit (truncation) and success handling.
         self._env = gym.make(spec.sim_name).unwrapped
         self._last: dict[str, np.ndarray] = {}
+        self._camera = None
+        if self.camera is not None:
+            from pss.envs.rendering import CameraRenderer
+
+            try:
+                self._camera = CameraRenderer(
+                    self._env.model, self.camera, self.image_size, spec.name
+                )
+            except PSSError:
+                self._env.close()  # a refused camera leaves nothing open
+                raise
+
+    def _render_frame(self) -> np.ndarray:
+        return self._camera.frame(self._env.data)
 
     def _flat(self, o: dict[str, np.ndarray]) -> np.ndarray:
         self._last = o
@@ -65,5 +79,7 @@ class FetchTaskEnv(TaskEnv):
         return self._last["observation"][3:6].astype(np.float64).copy()
 
     def close(self) -> None:
+        if self._camera is not None:
+            self._camera.close()
         self._env.close()
         super().close()

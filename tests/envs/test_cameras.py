@@ -1,0 +1,72 @@
+"""Camera observations from the simulator (pss.envs.rendering): an ``image.<camera>`` uint8
+feature beside the task's state, rendered offscreen, reproducible from the episode seed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pss.envs import make_env
+from pss.errors import PSSError
+from pss.observation import Feature
+
+pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")
+CAM = "external_camera_0"
+
+
+@pytest.fixture(scope="module")
+def camera_env():
+    try:
+        env = make_env("fetch-pick-place", camera=CAM, image_size=32)
+    except PSSError as e:
+        if "MUJOCO_GL" in str(e):
+            pytest.skip(f"no offscreen rendering here: {e}")
+        raise
+    yield env
+    env.close()
+
+
+def test_the_frame_is_a_uint8_feature_beside_the_unchanged_state(camera_env):
+    spec = camera_env.observation_spec
+    assert list(spec) == ["state", f"image.{CAM}"]
+    assert spec[f"image.{CAM}"] == Feature((32, 32, 3), "uint8", "image")
+    flat = make_env("fetch-pick-place")
+    try:
+        o, _ = camera_env.reset(seed=5)
+        f, _ = flat.reset(seed=5)
+        np.testing.assert_array_equal(o["state"], f)  # the camera adds, it changes nothing
+        assert camera_env.observation_space.contains(o)
+        img = o[f"image.{CAM}"]
+        assert img.dtype == np.uint8 and img.shape == (32, 32, 3) and img.std() > 1  # not blank
+    finally:
+        flat.close()
+
+
+def test_frames_follow_the_scene_and_its_seed(camera_env):
+    def episode(seed: int) -> list[np.ndarray]:
+        o, _ = camera_env.reset(seed=seed)
+        frames = [o[f"image.{CAM}"]]
+        for _ in range(5):
+            o, *_ = camera_env.step(np.array([1.0, 0.0, 0.0, 0.0]))  # the arm moves
+            frames.append(o[f"image.{CAM}"])
+        return frames
+
+    a, b, c = episode(1), episode(1), episode(2)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))  # reproducible
+    assert not np.array_equal(a[0], a[-1])  # the scene moved in the picture
+    assert not np.array_equal(a[0], c[0])  # another seed places the block elsewhere
+
+
+def test_a_camera_that_is_not_there_is_one_line():
+    with pytest.raises(
+        PSSError, match="has no camera 'nope'; its cameras: .*external_camera_0"
+    ) as e:
+        make_env("fetch-pick-place", camera="nope")
+    assert "\n" not in str(e.value)
+    with pytest.raises(PSSError, match="image_size' must be an integer >= 8"):
+        make_env("fetch-pick-place", camera=CAM, image_size=4)
+
+
+def test_a_suite_without_rendering_refuses_the_camera():
+    with pytest.raises(PSSError, match="has no camera rendering yet"):
+        make_env("robomimic-lift", camera="agentview")
