@@ -171,3 +171,20 @@ def test_a_robot_session_on_named_features_matches_the_flat_robots(tmp_path):
         d = json.loads((out / "deploy.json").read_text())
         deployed[t] = {k: d[k] for k in ("successes", "commands", "mean_ess", "stale_chunks")}
     assert deployed[GOAL] == deployed[FLAT] and deployed[GOAL]["commands"] > 0
+
+
+def test_a_plugged_in_robot_with_named_features_trains_on_them(tmp_path):
+    """A robot adapter whose RobotSpec names its features (here the plug-in test adapter over
+    the goal task): the base is bound to the robot's features and the session's replay keeps
+    them, with no --sim task that has them."""
+    (tmp_path / "robot.json").write_text(json.dumps({"task": GOAL, "max_waypoints": 12}))
+    out = tmp_path / "s"
+    cli = ["robot", "train", "--robot", "tests.plugins:SomeRobot", "--robot-config",
+           str(tmp_path / "robot.json"), "--virtual-clock", "--episodes", "2", "--hidden", "16",
+           "16", "--warmup-blocks", "2", "--reset-s", "1", "--run-dir", str(out), "--no-progress",
+           "--waypoints-per-block", "4"]  # fmt: skip
+    assert main(cli) == 0
+    replay = np.load(sorted((out / "checkpoints").glob("replay-*.npz"))[-1])
+    assert replay["obs.state"].shape[1:] == (25,) and replay["obs.goal"].shape[1:] == (3,)
+    ck = torch.load(out / "checkpoints" / "latest.pt", weights_only=True)
+    assert ObservationSpec.from_json(ck["sac"]["observation_spec"]) == SPEC

@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from pss.errors import PSSError
-from pss.generators.base import Generator
+from pss.generators.base import Generator, observation_spec_of
 from pss.generators.bases import load_frozen_base
 from pss.learning.config import TrainConfig
 from pss.learning.learner import Learner, WriteHook, load_run_checkpoint
@@ -27,7 +27,6 @@ from pss.rl.sac import make_actor
 from pss.steering.basis import SteeringBasis, make_basis
 from pss.steering.latent_map import LatentMap
 from pss.steering.measure import run_probe
-from pss.tasks import task_spec
 from pss.utils.checkpoint import safe_torch_load
 from pss.utils.common import derive_seed
 from pss.utils.figures import plot_spectrum
@@ -133,7 +132,8 @@ def make_learner(
     rate, warm = learner_rate(cfg, loop)
     return Learner(
         out,
-        task_spec(cfg.task).observation_spec,
+        # what the base reads (bound to the task's or the robot's named features)
+        observation_spec_of(gen),
         latent_map(cfg, gen, basis),
         cfg.sac,
         gradient_steps_per_step=rate
@@ -215,7 +215,7 @@ def _load_actor(
         st = load_run_checkpoint(path, device)
         actor_sd, steps = st["sac"]["actor"], st["counters"]["env_steps"]
     latent = latent_map(cfg, gen, basis)
-    actor = make_actor(task_spec(cfg.task).observation_spec, latent.action_dim, cfg.bound, cfg.sac)
+    actor = make_actor(observation_spec_of(gen), latent.action_dim, cfg.bound, cfg.sac)
     try:
         actor.load_state_dict(actor_sd)
     except (RuntimeError, KeyError) as e:

@@ -73,6 +73,10 @@ def check_robot(robot: Any, name: str, gen: Any) -> None:
             f"robot '{name}' has obs/action dims {spec.obs_dim}/{spec.action_dim}, but the base "
             f"needs {gen.obs_dim}/{gen.action_dim}"
         )
+    if spec.observation is not None:  # named features: the base reads them in the robot's order
+        from pss.generators.base import bind_observation_spec
+
+        bind_observation_spec(gen, spec.observation, f"the base of robot '{name}'")
     if not (spec.waypoint_s > 0 and spec.settle_s >= 0 and spec.max_waypoints >= 1):
         raise PSSError(
             f"robot '{name}' spec needs waypoint_s > 0, settle_s >= 0 and max_waypoints >= 1, got "
