@@ -3,10 +3,12 @@
 A run's ``index``-th evaluation plays the episodes of ``eval_seeds(cfg, index)``, the same for
 every run of that seed. If those starts are harder at one index than another, every run's curve
 dips there whatever it learned. This evaluates the frozen base (prior noise) on each index's
-episodes and writes ``base_by_eval.csv`` beside the runs, so the diagnosis table can show the
-actor's success against the base's on the same starts.
+episodes and writes ``base_by_eval-s<seed>.csv`` beside the runs (the starts are the seed's, the
+same for every run of it), so a table can show the actor's success against the base's on the
+same starts. ``--last N`` measures only the last N evaluations (a final window).
 
     .venv/bin/python scripts/base_by_evaluation.py docs/campaign/can-flow-diagnosis/baseline-s0
+    .venv/bin/python scripts/base_by_evaluation.py docs/campaign/can-flow-confirm/pss-s10 --last 3
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from pathlib import Path
 import torch
 
 
-def main(run_dir: str) -> int:
+def main(run_dir: str, last: int | None = None) -> int:
     from pss.experiments.evaluate import evaluate, generator_policy
     from pss.experiments.runner import eval_seeds
     from pss.learning.build import load_base
@@ -30,7 +32,8 @@ def main(run_dir: str) -> int:
     gen, _ = load_base(cfg, torch.device("cpu"))
     with open(run / "evals.csv") as f:
         steps = [int(r["env_steps"]) for r in csv.DictReader(f)]
-    out = run.parent / "base_by_eval.csv"
+    out = run.parent / f"base_by_eval-s{cfg.seed}.csv"
+    first = 0 if last is None else max(0, len(steps) - last)
     done = set()
     if out.exists():  # resumable: indices already measured are kept
         with open(out) as f:
@@ -41,7 +44,7 @@ def main(run_dir: str) -> int:
         if new:
             w.writerow(["index", "env_steps", "success_rate", "n_episodes", "mean_length"])
         for index, step in enumerate(steps):
-            if index in done:
+            if index in done or index < first:
                 continue
             ep_seed, policy_seed = eval_seeds(cfg, index)
             res = evaluate(
@@ -63,4 +66,10 @@ def main(run_dir: str) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1]))
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run_dir")
+    ap.add_argument("--last", type=int, default=None, help="only the last N evaluations")
+    a = ap.parse_args()
+    sys.exit(main(a.run_dir, a.last))

@@ -68,10 +68,10 @@ def main(folder: Path) -> None:
     # the frozen base on each evaluation's own episodes (scripts/base_by_evaluation.py), if
     # measured: the paired reference for the final window
     base_by: dict[int, tuple[int, int]] = {}
-    if (folder / "base_by_eval.csv").exists():
+    if (folder / "base_by_eval-s0.csv").exists():
         import csv
 
-        with open(folder / "base_by_eval.csv") as f:
+        with open(folder / "base_by_eval-s0.csv") as f:
             for r in csv.DictReader(f):
                 n = int(r["n_episodes"])
                 base_by[int(r["index"])] = (round(float(r["success_rate"]) * n), n)

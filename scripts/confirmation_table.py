@@ -1,0 +1,127 @@
+"""The confirmation of the Can fix (docs/robomimic.md): per run, its curve, its final window (the
+last three evaluations pooled), the frozen base on the same starts where it was measured
+(``scripts/base_by_evaluation.py RUN --last 3`` writes ``base_by_eval-s<seed>.csv``), else on the
+first evaluation's starts (``base_eval.json``); then over seeds, PSS − base, full − base and
+PSS − full with the paired-by-seed t interval, the exact sign-flip p and Holm's adjustment
+within the sweep's three rows; the verdict reads the Holm-adjusted paired p. Verdicts are
+computed here from the data.
+
+    python scripts/confirmation_table.py docs/campaign/can-flow-confirm [docs/campaign/can-confirm ...]
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+WINDOW = 3
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def run_summary(run: Path) -> dict | None:
+    """A finished run's curve, final window and base; None while it runs."""
+    if not (run / "done.json").exists():
+        return None
+    cfg = json.loads((run / "config.json").read_text())["train"]
+    evals = _rows(run / "evals.csv")
+    last = evals[-WINDOW:]
+    s = sum(round(float(r["success_rate"]) * int(r["n_episodes"])) for r in last)
+    n = sum(int(r["n_episodes"]) for r in last)
+    seed = int(cfg["seed"])
+    by = run.parent / f"base_by_eval-s{seed}.csv"
+    base = None
+    if by.exists():
+        got = {int(r["index"]): r for r in _rows(by)}
+        want = range(len(evals) - WINDOW, len(evals))
+        if all(i in got for i in want):
+            bs = sum(round(float(got[i]["success_rate"]) * int(got[i]["n_episodes"])) for i in want)
+            bn = sum(int(got[i]["n_episodes"]) for i in want)
+            base = (bs, bn, "the final window's starts")
+    if base is None and (run / "base_eval.json").exists():
+        b = json.loads((run / "base_eval.json").read_text())
+        base = (int(b["successes"]), int(b["episodes"]), "the first evaluation's starts")
+    return {
+        "run": run.name,
+        "mode": cfg["mode"],
+        "family": cfg["family"],
+        "seed": seed,
+        "steps": int(cfg["total_env_steps"]),
+        "curve": [float(r["success_rate"]) for r in evals],
+        "final": (s, n),
+        "base": base,
+    }
+
+
+def table(folders: list[Path]) -> str:
+    from pss.experiments.report.stats import holm, paired_test, verdict_from_p
+    from pss.utils.stats import newcombe_difference
+
+    out = []
+    for folder in folders:
+        runs = [r for r in (run_summary(p) for p in sorted(folder.iterdir()) if p.is_dir()) if r]
+        if not runs:
+            out += [f"## {folder.name}", "", "No finished run yet.", ""]
+            continue
+        fam = runs[0]["family"]
+        out += [
+            f"## {folder.name}: {fam} Can, the fixed `-cpu` presets",
+            "",
+            f"Scale: robomimic-can, {fam} base, {runs[0]['steps']:,} env steps a run, 20-episode "
+            f"evaluations every 16,000 env steps (7 points); final window = the last {WINDOW} "
+            f"evaluations pooled ({WINDOW * 20} episodes). Per-run intervals are Newcombe 95 % "
+            "over episodes (one seed); the rows below them test over seeds.",
+            "",
+            "| run | seed | curve (0 → 96k) | final window | base (starts) | final − base (Newcombe) |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in sorted(runs, key=lambda r: (r["mode"], r["seed"])):
+            s, n = r["final"]
+            curve = " → ".join(f"{c:.2f}" for c in r["curve"])
+            if r["base"]:
+                bs, bn, where = r["base"]
+                d, lo, hi = newcombe_difference(s, n, bs, bn)
+                base = f"{bs / bn:.3f} ({bn}, {where})"
+                diff = f"{d:+.3f} [{lo:+.3f}, {hi:+.3f}]"
+            else:
+                base, diff = "—", "—"
+            out.append(f"| {r['run']} | {r['seed']} | {curve} | {s / n:.3f} ({n}) | {base} | {diff} |")
+        final = {m: {r["seed"]: r["final"][0] / r["final"][1] for r in runs if r["mode"] == m}
+                 for m in ("pss", "full")}  # fmt: skip
+        base = {r["seed"]: r["base"][0] / r["base"][1] for r in runs if r["base"]}
+        tests = [
+            paired_test(final["pss"], base, ("PSS", "frozen base")),
+            paired_test(final["full"], base, ("full latent", "frozen base")),
+            paired_test(final["pss"], final["full"], ("PSS", "full latent")),
+        ]
+        ps = [t.p_paired for t in tests]
+        finite = [p for p in ps if p == p]
+        adj = iter(holm(finite)) if finite else iter(())
+        out += [
+            "",
+            "Over seeds (the seeds both sides ran; Holm within these three rows):",
+            "",
+            "| claim | n | mean difference [paired t 95 %] | paired p (Holm) | sign-flip p | verdict |",
+            "|---|---|---|---|---|---|",
+        ]
+        for t, p in zip(tests, ps, strict=True):
+            if t.verdict == "too few seeds":
+                out.append(f"| {t.a} > {t.b} | {t.n} | — | — | — | too few seeds |")
+                continue
+            a = next(adj) if p == p else float("nan")
+            flip = "—" if t.p_sign_flip is None else f"{t.p_sign_flip:.3g}"
+            out.append(
+                f"| {t.a} > {t.b} | {t.n} | {t.diff:+.3f} [{t.lo:+.3f}, {t.hi:+.3f}] | "
+                f"{p:.3g} ({a:.3g}) | {flip} | {verdict_from_p(a, t.diff, t.n)} (Holm) |"
+            )
+        out.append("")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    print(table([Path(p) for p in sys.argv[1:]]))
