@@ -64,6 +64,9 @@ def table(folders: list[Path]) -> str:
 
     out = []
     for folder in folders:
+        if not folder.is_dir():
+            out += [f"## {folder.name}", "", "Not started.", ""]
+            continue
         runs = [r for r in (run_summary(p) for p in sorted(folder.iterdir()) if p.is_dir()) if r]
         if not runs:
             out += [f"## {folder.name}", "", "No finished run yet.", ""]
