@@ -3,7 +3,8 @@ last three evaluations pooled), the frozen base on the same starts where it was 
 (``scripts/base_by_evaluation.py RUN --last 3`` writes ``base_by_eval-s<seed>.csv``), else on the
 first evaluation's starts (``base_eval.json``); then over seeds, PSS − base, full − base and
 PSS − full with the paired-by-seed t interval, the exact sign-flip p and Holm's adjustment
-within the sweep's three rows; the verdict reads the Holm-adjusted paired p. Verdicts are
+within those of the sweep's three rows that have enough seeds to test; the verdict reads the
+Holm-adjusted paired p, and a row whose sign-flip p disagrees with it is marked. Verdicts are
 computed here from the data.
 
     python scripts/confirmation_table.py docs/campaign/can-flow-confirm [docs/campaign/can-confirm ...]
@@ -47,6 +48,8 @@ def run_summary(run: Path) -> dict | None:
         b = json.loads((run / "base_eval.json").read_text())
         base = (int(b["successes"]), int(b["episodes"]), "the first evaluation's starts")
     return {
+        "eval_every": int(cfg["eval_every"]),
+        "eval_episodes": int(cfg["eval_episodes"]),
         "run": run.name,
         "mode": cfg["mode"],
         "family": cfg["family"],
@@ -71,16 +74,19 @@ def table(folders: list[Path]) -> str:
         if not runs:
             out += [f"## {folder.name}", "", "No finished run yet.", ""]
             continue
-        fam = runs[0]["family"]
+        r0 = runs[0]
+        fam, eps = r0["family"], r0["eval_episodes"]
         out += [
             f"## {folder.name}: {fam} Can, the fixed `-cpu` presets",
             "",
-            f"Scale: robomimic-can, {fam} base, {runs[0]['steps']:,} env steps a run, 20-episode "
-            f"evaluations every 16,000 env steps (7 points); final window = the last {WINDOW} "
-            f"evaluations pooled ({WINDOW * 20} episodes). Per-run intervals are Newcombe 95 % "
-            "over episodes (one seed); the rows below them test over seeds.",
+            f"Scale: robomimic-can, {fam} base, {r0['steps']:,} env steps a run, {eps}-episode "
+            f"evaluations every {r0['eval_every']:,} env steps ({len(r0['curve'])} points); final "
+            f"window = the last {WINDOW} evaluations pooled ({WINDOW * eps} episodes). Per-run "
+            "intervals are Newcombe 95 % over episodes (one seed); the rows below them test over "
+            "seeds.",
             "",
-            "| run | seed | curve (0 → 96k) | final window | base (starts) | final − base (Newcombe) |",
+            f"| run | seed | curve (0 → {r0['steps'] // 1000}k) | final window | base (starts) | "
+            "final − base (Newcombe) |",
             "|---|---|---|---|---|---|",
         ]
         for r in sorted(runs, key=lambda r: (r["mode"], r["seed"])):
@@ -96,7 +102,15 @@ def table(folders: list[Path]) -> str:
             out.append(f"| {r['run']} | {r['seed']} | {curve} | {s / n:.3f} ({n}) | {base} | {diff} |")
         final = {m: {r["seed"]: r["final"][0] / r["final"][1] for r in runs if r["mode"] == m}
                  for m in ("pss", "full")}  # fmt: skip
-        base = {r["seed"]: r["base"][0] / r["base"][1] for r in runs if r["base"]}
+        # one base per seed (the starts are the seed's): the final window's where measured
+        base, fallback = {}, set()
+        for r in sorted(runs, key=lambda r: r["base"] is not None and r["base"][2].startswith("the final")):
+            if r["base"]:
+                base[r["seed"]] = r["base"][0] / r["base"][1]
+                if not r["base"][2].startswith("the final"):
+                    fallback.add(r["seed"])
+                else:
+                    fallback.discard(r["seed"])
         tests = [
             paired_test(final["pss"], base, ("PSS", "frozen base")),
             paired_test(final["full"], base, ("full latent", "frozen base")),
@@ -117,11 +131,17 @@ def table(folders: list[Path]) -> str:
                 out.append(f"| {t.a} > {t.b} | {t.n} | — | — | — | too few seeds |")
                 continue
             a = next(adj) if p == p else float("nan")
+            v = verdict_from_p(a, t.diff, t.n)
             flip = "—" if t.p_sign_flip is None else f"{t.p_sign_flip:.3g}"
+            if t.p_sign_flip is not None and (t.p_sign_flip < 0.05) != (v != "not distinguishable"):
+                flip += " (disagrees)"
             out.append(
                 f"| {t.a} > {t.b} | {t.n} | {t.diff:+.3f} [{t.lo:+.3f}, {t.hi:+.3f}] | "
-                f"{p:.3g} ({a:.3g}) | {flip} | {verdict_from_p(a, t.diff, t.n)} (Holm) |"
+                f"{p:.3g} ({a:.3g}) | {flip} | {v} (Holm) |"
             )
+        if fallback:
+            out += ["", f"The base of seed(s) {sorted(fallback)} is its first evaluation's "
+                    f"{eps} episodes: measure the final window's with base_by_evaluation.py --last 3."]  # fmt: skip
         out.append("")
     return "\n".join(out)
 
