@@ -42,6 +42,65 @@ def test_the_frame_is_a_uint8_feature_beside_the_unchanged_state(camera_env):
         flat.close()
 
 
+def test_the_frame_is_the_named_cameras_view_of_the_scene_now(camera_env):
+    """Against an independent renderer of the same camera on the env's own simulator state,
+    after the reset and after each step (not the frame before the step, not another camera)."""
+    import mujoco
+
+    sim = camera_env.unwrapped._env
+    ref = mujoco.Renderer(sim.model, 32, 32)
+    try:
+
+        def view(camera: str) -> np.ndarray:
+            ref.update_scene(sim.data, camera=camera)
+            return ref.render().copy()
+
+        o, _ = camera_env.reset(seed=4)
+        np.testing.assert_array_equal(o[f"image.{CAM}"], view(CAM))
+        for _ in range(3):
+            before = o[f"image.{CAM}"]
+            o, *_ = camera_env.step(np.array([0.0, 1.0, 0.0, 0.0]))
+            np.testing.assert_array_equal(o[f"image.{CAM}"], view(CAM))
+            assert not np.array_equal(o[f"image.{CAM}"], before)
+        assert not np.array_equal(view("head_camera_rgb"), view(CAM))  # a camera of its own
+    finally:
+        ref.close()
+
+
+def test_the_renderer_closes_with_its_env():
+    env = make_env("fetch-pick-place", camera=CAM, image_size=16)
+    cam = env.unwrapped._camera
+    env.reset(seed=0)
+    env.close()
+    assert cam._renderer is None
+    cam.close()  # a second close is harmless
+
+
+def test_the_offscreen_default_is_egl_only_where_nothing_chose(monkeypatch):
+    import sys
+
+    from pss.envs.rendering import default_backend
+
+    for env, mujoco_loaded, want in (
+        ({}, False, "egl"),
+        ({"DISPLAY": ":0"}, False, None),
+        ({"MUJOCO_GL": "osmesa"}, False, "osmesa"),
+        ({}, True, None),  # MuJoCo read it already: too late to choose
+    ):
+        for k in ("MUJOCO_GL", "DISPLAY"):
+            monkeypatch.delenv(k, raising=False)
+        for k, v in env.items():
+            monkeypatch.setenv(k, v)
+        mods = dict(sys.modules)
+        if mujoco_loaded:
+            mods.setdefault("mujoco", object())
+        else:
+            mods.pop("mujoco", None)
+        monkeypatch.setattr(sys, "modules", mods)
+        default_backend()
+        assert __import__("os").environ.get("MUJOCO_GL") == want, (env, mujoco_loaded)
+
+
 def test_frames_follow_the_scene_and_its_seed(camera_env):
     def episode(seed: int) -> list[np.ndarray]:
         o, _ = camera_env.reset(seed=seed)
@@ -65,6 +124,10 @@ def test_a_camera_that_is_not_there_is_one_line():
     assert "\n" not in str(e.value)
     with pytest.raises(PSSError, match="image_size' must be an integer >= 8"):
         make_env("fetch-pick-place", camera=CAM, image_size=4)
+    with pytest.raises(PSSError, match=r"image_size' must be at most 480 \(the model's offscreen"):
+        make_env("fetch-pick-place", camera=CAM, image_size=600)
+    with pytest.raises(PSSError, match="image_size' must be an integer"):
+        make_env("fetch-pick-place", camera=CAM, image_size=32.5)
 
 
 def test_a_suite_without_rendering_refuses_the_camera():

@@ -251,10 +251,14 @@ def test_basis_and_k_ablations_beside_the_papers_numbers(tmp_path):
     # every group ran seeds 0-1: the scale names them once
     assert "seeds 0, 1 (n=2)" in claims["basis: top > random at k = 8"]["scale"]
     assert "top:" not in claims["basis: top > random at k = 8"]["scale"]
-    # identical seeds give a zero-spread difference: decided by its sign
-    assert claims["basis: top > random at k = 8"]["verdict"] == "confirmed"
-    assert claims["basis: least > random at k = 8"]["verdict"] == "confirmed"
-    assert claims["the k sweep peaks at k = 8 (above both neighbours)"]["verdict"] == "confirmed"
+    # identical seeds give a zero-spread difference: the t test is undefined and the exact
+    # sign-flip p stands in, 2 / 2^2 = 0.5 at two seeds, so two seeds cannot confirm it
+    assert claims["basis: top > random at k = 8"]["verdict"] == "not distinguishable"
+    assert claims["basis: least > random at k = 8"]["verdict"] == "not distinguishable"
+    assert (
+        claims["the k sweep peaks at k = 8 (above both neighbours)"]["verdict"]
+        == "not distinguishable"
+    )
 
 
 def test_a_claims_scale_names_each_groups_seeds_when_they_differ(tmp_path):

@@ -217,3 +217,18 @@ def test_newcombe_difference_matches_his_worked_example():
     # a difference of 0 with equal counts is symmetric around 0
     d, lo, hi = newcombe_difference(10, 20, 10, 20)
     assert d == 0 and lo == pytest.approx(-hi)
+
+
+def test_identical_differences_take_the_exact_sign_flip_p_not_zero():
+    """Rates move in steps of 1/60: two seeds can differ by exactly the same amount. The t
+    statistic is then undefined; the exact sign-flip p (2 / 2^n) stands in, so two seeds never
+    confirm a claim on their own, while six identical shifts do (2 / 64 < 0.05)."""
+    from pss.experiments.report.stats import paired_test
+
+    two = paired_test({1: 0.9, 2: 0.8}, {1: 0.8, 2: 0.7}, ("a", "b"))
+    assert two.p_paired == 0.5 and two.verdict == "confirmed"  # the interval is the point +0.1
+    from pss.experiments.report.stats import verdict_from_p
+
+    assert verdict_from_p(two.p_paired, two.diff, two.n) == "not distinguishable"
+    six = paired_test({s: 0.9 for s in range(6)}, {s: 0.8 for s in range(6)}, ("a", "b"))
+    assert six.p_paired == 2 / 64 and verdict_from_p(six.p_paired, six.diff, 6) == "confirmed"

@@ -53,6 +53,12 @@ class TaskEnv(gym.Env):
     ) -> None:
         super().__init__()
         self.task = spec
+        if camera is not None and (
+            isinstance(image_size, bool)
+            or not isinstance(image_size, int | np.integer)
+            or image_size < 8
+        ):
+            raise PSSError(f"field 'image_size' must be an integer >= 8, got {image_size!r}")
         self.camera, self.image_size = camera, int(image_size)
         if normalization is not None:
             if (normalization.obs_dim, normalization.action_dim) != (spec.obs_dim, spec.action_dim):

@@ -49,8 +49,14 @@ class CameraRenderer:
                 f"field 'camera': task '{task}' has no camera '{camera}'; its cameras: "
                 f"{', '.join(names)}"
             )
-        if size < 8:
-            raise PSSError(f"field 'image_size' must be an integer >= 8, got {size}")
+        if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 8:
+            raise PSSError(f"field 'image_size' must be an integer >= 8, got {size!r}")
+        most = min(int(model.vis.global_.offwidth), int(model.vis.global_.offheight))
+        if size > most:
+            raise PSSError(
+                f"field 'image_size' must be at most {most} (the model's offscreen buffer), "
+                f"got {size}"
+            )
         import mujoco
 
         try:

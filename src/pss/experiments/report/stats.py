@@ -203,9 +203,13 @@ def paired_test(a: dict[int, float], b: dict[int, float], names: tuple[str, str]
         m = float(d.mean()) if n else float("nan")
         return PairedTest(*names, n, m, m, m, float("nan"), float("nan"), "too few seeds")
     m, sd = float(d.mean()), float(d.std(ddof=1))
-    if sd == 0.0:  # every seed moved by the same amount
+    # every seed moved by the same amount (up to rounding: rates are fractions like 53/60, whose
+    # float differences agree only to ~1e-16): the t statistic is undefined
+    if sd <= 1e-9 * max(1.0, abs(m)):
         lo = hi = m
-        p = 0.0 if m != 0 else 1.0
+        # the exact sign-flip p stands in (2 / 2^n for a nonzero shift), not a p of 0 that
+        # would confirm a claim on two seeds
+        p = sign_flip_p(list(d)) if m != 0 else 1.0
     else:
         half = float(st.t.ppf(1 - ALPHA / 2, n - 1) * sd / np.sqrt(n))
         lo, hi = m - half, m + half
