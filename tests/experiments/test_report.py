@@ -603,3 +603,26 @@ def test_the_report_shows_its_stages_and_no_progress_silences_them(campaign, tmp
     build_report(ReportArgs((campaign,), out=tmp_path / "b", reps=200, progress=False))
     assert "report (" not in capsys.readouterr().err
     assert (tmp_path / "a" / "claims.md").read_text() == (tmp_path / "b" / "claims.md").read_text()
+
+
+def test_a_sweep_that_states_its_window_is_reported_over_it(tmp_path):
+    """can-flow-confirm's runs are read over their sweep's own final window (the last 3 of 7
+    evaluations), every other sweep's over the report's --window (the last 5)."""
+    rates = [1.0, 0.0, 0.0, 0.0, 0.6, 0.9, 0.9]  # last 3: 0.800; last 5: 0.480
+    for name, seed in (("can-flow-confirm", 10), ("can-cpu", 11)):  # two runs, not one copied
+        sw = tmp_path / "c" / name
+        write_run(sw / f"pss-s{seed}", seed, "pss", rates, total=18_000)
+        runs = [{"id": f"pss-s{seed}", "label": "PSS"}]
+        write_json(
+            sw / "sweep.json", {"sweep": name, "kind": "main", "seeds": [seed], "runs": runs}
+        )
+    from pss.experiments.report.build import _Builder
+    from pss.experiments.report.runs import load_runs
+
+    runs, missing = load_runs([tmp_path / "c"])
+    b = _Builder(
+        ReportArgs((tmp_path / "c",), out=tmp_path / "rep", reps=100), runs, missing, tmp_path
+    )
+    finals = {r.sweep: b.m[r.path].final for r in runs}
+    assert finals["can-flow-confirm"] == pytest.approx(0.8)
+    assert finals["can-cpu"] == pytest.approx(0.48)

@@ -54,6 +54,9 @@ class Sweep:
     """Default seeds (``pss sweep NAME --seeds ...`` overrides them)."""
     scale: str = "paper"
     """paper or cpu (what the report says next to its numbers)."""
+    final_window: int | None = None
+    """Final-window length the report uses for this sweep's runs (None: the report's
+    ``--window``, the paper's last five)."""
 
     def configs(
         self, seeds: tuple[int, ...] | None = None
@@ -227,6 +230,7 @@ def _can_confirm(family: str) -> Sweep:
         "main",
         seeds=(10, 11, 12),
         scale="cpu",
+        final_window=3,  # of 7 evaluations: 64k, 80k and 96k
     )
 
 

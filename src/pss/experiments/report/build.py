@@ -204,15 +204,29 @@ def _setting_title(rs: list[Run]) -> str:
     return f"{t['total_env_steps']:,} env steps, {rs[0].n_episodes}-episode evaluations{extra}"
 
 
+def _own_windows() -> str:
+    from pss.experiments.sweeps import SWEEPS
+
+    own = [f"{n} the last {s.final_window}" for n, s in SWEEPS.items() if s.final_window]
+    return ", ".join(own) or "none"
+
+
 class _Builder:
     def __init__(self, args: ReportArgs, runs: list[Run], missing: list[dict], out: Path) -> None:
         self.args, self.runs, self.missing, self.out = args, runs, missing, out
         self.m: dict[Path, CurveMetrics] = {
-            r.path: curve_metrics(r, args.window, args.threshold) for r in runs
+            r.path: curve_metrics(r, self.window(r), args.threshold) for r in runs
         }
         self.rep = Report()
 
     # -------------------------------------------------------------------------- helpers
+    def window(self, r: Run) -> int:
+        """The run's final-window length: its sweep's own where the sweep states one."""
+        from pss.experiments.sweeps import SWEEPS
+
+        sw = SWEEPS.get(r.sweep) if r.sweep else None
+        return sw.final_window if sw is not None and sw.final_window else self.args.window
+
     def finals(self, rs: list[Run]) -> dict[int, float]:
         return {r.seed: self.m[r.path].final for r in rs if self.m[r.path].final is not None}
 
@@ -247,7 +261,8 @@ class _Builder:
             + ". Copies of a run in several sweep folders count once.",
             "",
             f"Per run (docs/protocol.md): final-window mean = the mean of the last {a.window} evaluations "
-            f"(Flow-Lift: at or before 2e6 steps); stable-{int(a.threshold * 100)} = the env step of the third "
+            f"(Flow-Lift: at or before 2e6 steps; a sweep that states its own window uses it: "
+            f"{_own_windows()}); stable-{int(a.threshold * 100)} = the env step of the third "
             f"of the first three consecutive evaluations >= {a.threshold}; late std = population std over the "
             "final 20 % of the evaluations, rounded up (3 of 11), with the rounded-down window (2 of 11) "
             "beside it (a window of one evaluation has no spread: shown as —, never tested); "
