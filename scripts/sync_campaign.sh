@@ -9,5 +9,6 @@ src="${1:?the sweep folder of the campaign clone}"
 dst="docs/campaign/$(basename "$src")"
 mkdir -p "$dst"
 rsync -a --delete --exclude checkpoints/ --exclude tb/ --exclude log.txt --exclude .lock \
-  --exclude base-evals/ --exclude '*.tmp' "$src/" "$dst/"
+  --exclude base-evals/ --exclude "*.tmp" --exclude "base_by_eval-s*.csv" "$src/" "$dst/"
+# base_by_eval-s*.csv is measured in this checkout after a run (scripts/base_by_evaluation.py): excluded, so --delete keeps it
 echo "synced $src -> $dst"
