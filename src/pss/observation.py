@@ -92,6 +92,12 @@ class ObservationSpec(Mapping[str, Feature]):
         return cls({STATE: Feature((int(dim),))})
 
     @classmethod
+    def named_or_state(cls, named: ObservationSpec | None, dim: int) -> ObservationSpec:
+        """``named`` where features are named, else the flat state of ``dim`` (what a task or a
+        robot that names none sees)."""
+        return named if named is not None else cls.state(dim)
+
+    @classmethod
     def vectors(cls, **dims: int) -> ObservationSpec:
         """Vector features by name, in the order given: ``vectors(state=10, goal=3)``."""
         return cls({name: Feature((int(n),)) for name, n in dims.items()})

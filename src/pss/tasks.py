@@ -4,6 +4,7 @@ all read a task's dimensions here without importing a simulator)."""
 from __future__ import annotations
 
 from collections.abc import Callable
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -57,11 +58,7 @@ class TaskSpec:
     @property
     def observation_spec(self) -> ObservationSpec:
         """What a policy on this task sees (pss.observation)."""
-        return (
-            self.observation
-            if self.observation is not None
-            else ObservationSpec.state(self.obs_dim)
-        )
+        return ObservationSpec.named_or_state(self.observation, self.obs_dim)
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -112,20 +109,6 @@ TASKS: dict[str, TaskSpec] = {
         "small",
         "Fetch picks a block and places it at a goal, on the table or in the air",
     ),
-    "fetch-pick-place-goal": TaskSpec(
-        "fetch-pick-place-goal",
-        28,
-        4,
-        50,
-        "fetch",
-        "FetchPickAndPlace-v4",
-        "fetch",
-        "small",
-        "fetch-pick-place with two named features, the robot and block state (25) and the goal "
-        "(3): the task of the observation-spec tests, steering the fetch-pick-place bases",
-        base_task="fetch-pick-place",
-        observation=ObservationSpec.vectors(state=25, goal=3),
-    ),
     "fetch-push": TaskSpec(
         "fetch-push",
         28,
@@ -138,6 +121,15 @@ TASKS: dict[str, TaskSpec] = {
         "Fetch pushes a block to a goal on the table",
     ),
 }
+# fetch-pick-place's one vector in two named features: the same simulator, horizon and bases
+TASKS["fetch-pick-place-goal"] = dataclasses.replace(
+    TASKS["fetch-pick-place"],
+    name="fetch-pick-place-goal",
+    description="fetch-pick-place with two named features, the robot and block state (25) and "
+    "the goal (3): the task of the observation-spec tests, steering the fetch-pick-place bases",
+    base_task="fetch-pick-place",
+    observation=ObservationSpec.vectors(state=25, goal=3),
+)
 BUILTIN = frozenset(TASKS)
 ALIASES = {
     "lift": "robomimic-lift",

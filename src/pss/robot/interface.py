@@ -50,11 +50,7 @@ class RobotSpec:
 
     @property
     def observation_spec(self) -> ObservationSpec:
-        return (
-            self.observation
-            if self.observation is not None
-            else ObservationSpec.state(self.obs_dim)
-        )
+        return ObservationSpec.named_or_state(self.observation, self.obs_dim)
 
 
 @dataclass(frozen=True)
