@@ -3,8 +3,8 @@ all read a task's dimensions here without importing a simulator)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
