@@ -21,7 +21,6 @@ entry point in the ``pss.tasks`` group; docs/design.md, "Your env, your base").
 
 from __future__ import annotations
 
-import importlib
 import os
 import sys
 from collections.abc import Callable
@@ -34,6 +33,7 @@ from pss.envs.base import TaskEnv
 from pss.errors import PSSError
 from pss.observation import Feature, ObservationSpec
 from pss.tasks import TaskSpec
+from pss.utils.imports import import_attribute
 
 GYM_PREFIX = "gym:"
 
@@ -59,13 +59,7 @@ def _factory(name: str) -> Callable[..., gym.Env]:
     # imported as `python -c` would: from the installed packages or the current folder
     if "" not in sys.path and os.getcwd() not in sys.path:
         sys.path.append(os.getcwd())
-    try:
-        mod = importlib.import_module(module)
-    except Exception as e:  # noqa: BLE001 - a user's import may fail in any way
-        raise PSSError(
-            f"task '{name}': cannot import module '{module}' ({type(e).__name__}: {e})"
-        ) from None
-    fn = getattr(mod, attr, None)
+    fn = import_attribute(module, attr, f"task '{name}'")
     if not callable(fn):
         raise PSSError(f"task '{name}': module '{module}' has no callable '{attr}'")
     return fn

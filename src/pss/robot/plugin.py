@@ -10,13 +10,13 @@ protocol and that its ``spec`` agrees with the frozen base. Each failure is one 
 
 from __future__ import annotations
 
-import importlib
 import json
 from pathlib import Path
 from typing import Any
 
 from pss.errors import PSSError
 from pss.robot.interface import RobotSpec
+from pss.utils.imports import import_attribute
 
 METHODS = ("observe", "execute", "hold", "is_stationary", "settle", "__enter__", "__exit__")
 
@@ -26,13 +26,7 @@ def load_class(spec: str) -> type:
     if spec.count(":") != 1 or not all(spec.split(":")):
         raise PSSError(f"field 'robot' must be module:Class (e.g. my_lab.arm:Arm), got '{spec}'")
     module, name = spec.split(":")
-    try:
-        mod = importlib.import_module(module)
-    except Exception as e:  # noqa: BLE001 - an adapter's import may fail in any way
-        raise PSSError(
-            f"field 'robot': cannot import module '{module}' ({type(e).__name__}: {e})"
-        ) from None
-    cls = getattr(mod, name, None)
+    cls = import_attribute(module, name, "field 'robot'")
     if not isinstance(cls, type):
         raise PSSError(f"field 'robot': module '{module}' has no class '{name}'")
     return cls
