@@ -16,18 +16,20 @@ from pss.envs import TASKS, make_env
 from pss.envs.vector import make_vector_env
 
 
-def single(task: str, steps: int) -> float:
-    env = make_env(task)
-    env.reset(seed=0)
-    rng = np.random.default_rng(0)
-    t = time.perf_counter()
-    for _ in range(steps):
-        _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, env.action_space.shape))
-        if term or trunc:
-            env.reset()
-    sps = steps / (time.perf_counter() - t)
-    env.close()
-    return sps
+def single(task: str, steps: int, **env_kwargs) -> float:
+    """Steps/s of one in-process env (``env_kwargs`` to ``make_env``: a camera, say)."""
+    env = make_env(task, **env_kwargs)
+    try:
+        env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        t = time.perf_counter()
+        for _ in range(steps):
+            _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, env.action_space.shape))
+            if term or trunc:
+                env.reset()
+        return steps / (time.perf_counter() - t)
+    finally:
+        env.close()  # a renderer too: an unclosed EGL context prints errors at exit
 
 
 def vector(task: str, n: int, steps: int) -> float:
