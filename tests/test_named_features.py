@@ -17,24 +17,12 @@ import torch
 
 from pss.cli import main
 from pss.observation import ObservationSpec
+from tests.tiny_runs import TINY_TRAIN, evals_without_wall
 
 pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")
 
 GOAL, FLAT = "fetch-pick-place-goal", "fetch-pick-place"
 SPEC = ObservationSpec.vectors(state=25, goal=3)
-TINY = [
-    "--n-envs", "2", "--total-env-steps", "320", "--eval-every", "160", "--eval-episodes", "4",
-    "--eval-n-envs", "2", "--warmup-steps", "5", "--updates-per-vector-step", "1",
-    "--sac.hidden", "16", "16", "--sac.batch-size", "16", "--probe-n", "8",
-    "--replay-capacity", "5000", "--no-progress", "--device", "cpu",
-]  # fmt: skip
-
-
-def _evals(run) -> list[list[str]]:
-    """evals.csv without its wall-clock column."""
-    rows = [r.split(",") for r in (run / "evals.csv").read_text().splitlines()]
-    wall = rows[0].index("wall_s")
-    return [r[:wall] + r[wall + 1 :] for r in rows]
 
 
 def test_the_env_names_the_parts_of_the_simulators_one_vector():
@@ -83,7 +71,7 @@ def flat_run(tmp_path_factory):
                 FLAT,
                 "--run-dir",
                 str(run),
-                *TINY,
+                *TINY_TRAIN,
             ]
         )
         == 0
@@ -102,12 +90,12 @@ def test_training_on_named_features_matches_the_flat_task_and_stores_them(flat_r
                 GOAL,
                 "--run-dir",
                 str(run),
-                *TINY,
+                *TINY_TRAIN,
             ]
         )
         == 0
     )
-    assert _evals(run) == _evals(flat_run)
+    assert evals_without_wall(run) == evals_without_wall(flat_run)
     # the replay holds each feature under its name, at its width, in the flat run's numbers
     replay = np.load(sorted((run / "checkpoints").glob("replay-*.npz"))[-1])
     flat = np.load(sorted((flat_run / "checkpoints").glob("replay-*.npz"))[-1])
@@ -136,8 +124,8 @@ def test_a_served_base_of_the_named_task_announces_its_features_and_trains_alike
             gen.close()
         run = tmp_path / "served"
         assert main(["train", "diffusion-fetch-pick-place-pss", "--task", GOAL, "--server", url,
-                     "--run-dir", str(run), *TINY]) == 0  # fmt: skip
-    assert _evals(run) == _evals(flat_run)
+                     "--run-dir", str(run), *TINY_TRAIN]) == 0  # fmt: skip
+    assert evals_without_wall(run) == evals_without_wall(flat_run)
 
 
 def test_a_robot_session_on_named_features_matches_the_flat_robots(tmp_path):

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from pss.cli import main
+from tests.tiny_runs import evals_without_wall
 
 pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")
 
@@ -27,22 +28,16 @@ ARGS = [
 ]  # fmt: skip
 
 
-def _evals(run: Path) -> list[list[str]]:
-    rows = [r.split(",") for r in (run / "evals.csv").read_text().splitlines()]
-    wall = rows[0].index("wall_s")
-    return [r[:wall] + r[wall + 1 :] for r in rows]
-
-
 def test_a_run_from_before_specs_resumes_to_the_fresh_runs_numbers(tmp_path):
     old = tmp_path / "old"
     shutil.copytree(OLD, old)
-    before = _evals(old)
+    before = evals_without_wall(old)
     assert main(["train", *ARGS, "--run-dir", str(old), "--total-env-steps", "480"]) == 0
     fresh = tmp_path / "fresh"
     assert main(["train", *ARGS, "--run-dir", str(fresh), "--total-env-steps", "480"]) == 0
-    resumed = _evals(old)
+    resumed = evals_without_wall(old)
     assert resumed[: len(before)] == before  # the old rows are kept as they were
-    assert len(resumed) == len(before) + 1 and resumed == _evals(fresh)
+    assert len(resumed) == len(before) + 1 and resumed == evals_without_wall(fresh)
 
 
 def test_the_actor_of_a_run_from_before_specs_loads_for_evaluation(tmp_path, capsys):

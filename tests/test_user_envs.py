@@ -18,29 +18,18 @@ from pss.cli import main
 from pss.errors import PSSError
 from pss.observation import ObservationSpec
 from pss.tasks import TASKS, TaskSpec, register_task, task_spec
+from tests.tiny_runs import TINY_TRAIN, evals_without_wall
 
 pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")
 
 MINE = "tests.user_envs:fetch_named"
 NAMED = ObservationSpec.vectors(observation=25, desired_goal=3)
-TINY = [
-    "--n-envs", "2", "--total-env-steps", "320", "--eval-every", "160", "--eval-episodes", "4",
-    "--eval-n-envs", "2", "--warmup-steps", "5", "--updates-per-vector-step", "1",
-    "--sac.hidden", "16", "16", "--sac.batch-size", "16", "--probe-n", "8",
-    "--replay-capacity", "5000", "--no-progress", "--device", "cpu",
-]  # fmt: skip
 
 
 def _base_path() -> str:
     from pss.generators.zoo import builtin_checkpoint
 
     return str(builtin_checkpoint("fetch-pick-place", "diffusion"))
-
-
-def _evals(run) -> list[list[str]]:
-    rows = [r.split(",") for r in (run / "evals.csv").read_text().splitlines()]
-    wall = rows[0].index("wall_s")
-    return [r[:wall] + r[wall + 1 :] for r in rows]
 
 
 def test_a_factory_task_reads_its_spec_from_the_env():
@@ -150,8 +139,8 @@ def test_probe_and_train_on_your_env_equal_the_built_in_tasks(tmp_path):
     for task, extra in ((MINE, ["--checkpoint", ck]), ("fetch-pick-place", [])):
         runs[task] = tmp_path / "train" / task.replace(":", "_")
         assert main(["train", "diffusion-fetch-pick-place-pss", "--task", task, *extra,
-                     "--run-dir", str(runs[task]), *TINY]) == 0  # fmt: skip
-    assert _evals(runs[MINE]) == _evals(runs["fetch-pick-place"])
+                     "--run-dir", str(runs[task]), *TINY_TRAIN]) == 0  # fmt: skip
+    assert evals_without_wall(runs[MINE]) == evals_without_wall(runs["fetch-pick-place"])
 
 
 # ------------------------------------------------------------------------------ recorded states
