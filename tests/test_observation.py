@@ -8,12 +8,16 @@ import pytest
 import torch
 
 from pss.errors import PSSError
-from pss.observation import Feature, ObservationSpec, stack, take
+from pss.observation import Feature, ObservationSpec
 from pss.rl import SAC, ReplayBuffer, SACConfig
 from pss.rl.encoders import ObservationEncoder
 
 TWO = ObservationSpec.vectors(state=5, goal=3)
 TINY = SACConfig(hidden=(16, 16), batch_size=8)
+
+
+def _rows(obs: dict, index) -> dict:
+    return {k: v[index] for k, v in obs.items()}
 
 
 def _two_obs(n: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -73,18 +77,14 @@ def test_as_dict_names_the_feature_that_is_missing_extra_or_misshapen():
     with pytest.raises(PSSError, match="must be a dict of features"):
         TWO.as_dict(np.zeros((3, 8)), batched=True)
     with pytest.raises(PSSError, match=r"must have shape \[5\]"):
-        TWO.as_dict(take(good, slice(0, 1)), batched=False)
+        TWO.as_dict(_rows(good, slice(0, 1)), batched=False)
 
 
-def test_vector_part_concatenates_in_spec_order_and_stack_take_invert():
+def test_vector_part_concatenates_in_spec_order():
     obs = _two_obs(4)
     flat = TWO.vector_part(TWO.as_dict(obs, batched=True))
     np.testing.assert_array_equal(flat[:, :5], obs["state"].astype(np.float32))
     np.testing.assert_array_equal(flat[:, 5:], obs["goal"].astype(np.float32))
-    rows = [take(obs, i) for i in range(4)]
-    again = stack(rows)
-    for n in obs:
-        np.testing.assert_array_equal(again[n], obs[n])
 
 
 # ------------------------------------------------------------------------------ networks
@@ -146,7 +146,7 @@ def test_two_feature_sac_learns_from_dicts_and_matches_the_concatenated_state():
     m_flat = flat.update(rbf.sample(3, 8, g2))
     assert m_two == m_flat and m_two["critic_loss"] > 0
     np.testing.assert_array_equal(
-        two.act(take(obs, slice(0, 4)), deterministic=True),
+        two.act(_rows(obs, slice(0, 4)), deterministic=True),
         flat.act(cat(obs)[:4], deterministic=True),
     )
 

@@ -246,23 +246,6 @@ class ObservationSpec(Mapping[str, Feature]):
             i += f.size
         return out
 
-    def zeros(self, batch: int | None = None) -> Observation:
-        """A zero observation (``batch`` rows, or unbatched), e.g. to size a network."""
-        lead = () if batch is None else (batch,)
-        return {n: np.zeros(lead + f.shape, dtype=f.dtype) for n, f in self.items()}
-
-
-def stack(observations: list[Observation]) -> Observation:
-    """Unbatched observations stacked into one batch (``{name: [B, ...]}``)."""
-    if not observations:
-        raise PSSError("cannot stack an empty list of observations")
-    return {n: np.stack([o[n] for o in observations]) for n in observations[0]}
-
-
-def take(obs: Observation, index: Any) -> Observation:
-    """Rows ``index`` of a batched observation (an int drops the batch axis)."""
-    return {n: a[index] for n, a in obs.items()}
-
 
 def with_batch_axis(obs: Observation | np.ndarray) -> Observation | np.ndarray:
     """One observation (a dict, or the flat state) as a batch of one."""

@@ -54,18 +54,12 @@ def to_tensors(
     """Observations (arrays or tensors, a dict or, for a one-feature spec, one array) on
     ``device`` at each feature's dtype (float32 for float features)."""
     if not isinstance(obs, Mapping):
-        return torch.as_tensor(
-            np.asarray(obs) if not isinstance(obs, Tensor) else obs,
-            dtype=torch.float32,
-            device=device,
-        )
+        return torch.as_tensor(obs, dtype=torch.float32, device=device)
     out = {}
     for name, feat in spec.items():
         x = obs[name]
         dtype = torch.uint8 if feat.dtype == "uint8" else torch.float32
-        out[name] = torch.as_tensor(
-            x if isinstance(x, Tensor) else np.asarray(x), dtype=dtype, device=device
-        )
+        out[name] = torch.as_tensor(x, dtype=dtype, device=device)
     return out
 
 
