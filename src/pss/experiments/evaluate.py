@@ -144,8 +144,7 @@ def generator_policy(gen, seed: int = 0) -> ChunkPolicy:
     g = torch.Generator(device=gen.device).manual_seed(seed)
 
     def act(obs: np.ndarray) -> np.ndarray:
-        o = obs if isinstance(obs, dict) else np.asarray(obs, np.float32)
-        return gen.sample(o, generator=g).cpu().numpy()
+        return gen.sample(obs, generator=g).cpu().numpy()
 
     return act
 

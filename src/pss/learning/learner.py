@@ -50,6 +50,7 @@ import torch
 from torch import nn
 
 from pss.errors import PSSError
+from pss.generators.base import batch_size
 from pss.learning.policy import SteeringPolicy
 from pss.observation import ObservationSpec
 from pss.rl.replay import ReplayBuffer
@@ -179,10 +180,8 @@ class Learner:
         During the warm-up: prior noise ``N(0, I)`` clipped to the bound (DSRL); afterwards a
         sample of the SAC actor.
         """
-        if not isinstance(obs, dict):
-            obs = np.asarray(obs, np.float32)
         if self.warming_up:
-            n = len(next(iter(obs.values()))) if isinstance(obs, dict) else obs.shape[0]
+            n = batch_size(obs)
             return self.latent.clip(self.warmup_rng.standard_normal((n, self.act_dim)))
         return self.policy.latent_action(obs).cpu().numpy()
 

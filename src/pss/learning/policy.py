@@ -94,7 +94,4 @@ class SteeringPolicy:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """``chunk [B, H, A]`` (normalized) at ``obs [B, o]``: what evaluation executes."""
         w = self.noise(obs)
-        if isinstance(obs, dict):  # the generator reads its own features of the dict
-            return self.gen.decode(obs, w).cpu().numpy()
-        o = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=self.gen.device)
-        return self.gen.decode(o, w).cpu().numpy()
+        return self.gen.decode(obs, w).cpu().numpy()  # it checks and converts obs

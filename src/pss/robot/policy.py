@@ -68,11 +68,11 @@ class TimedPolicy:
         if self.faults.die_at is not None and q >= self.faults.die_at:
             raise PolicyDied(f"the policy stopped answering at query {q} (server died)")
         t0 = time.perf_counter()
-        if isinstance(obs, dict):  # named features: the generator reads its own of them
-            o = with_batch_axis(obs)
-        else:
-            o = torch.as_tensor(np.asarray(obs, np.float32)[None], device=self.gen.device)
-        chunk = self.gen.decode(o, noise.reshape(1, -1).to(self.gen.device))[0].cpu().numpy()
+        chunk = (
+            self.gen.decode(with_batch_axis(obs), noise.reshape(1, -1).to(self.gen.device))[0]
+            .cpu()
+            .numpy()
+        )
         real = time.perf_counter() - t0
         lat = self.latency.sample(self.rng) if self.latency is not None else real
         if self.faults.stall_at is not None and q == self.faults.stall_at:

@@ -48,11 +48,7 @@ class LatentVectorEnv(gym.vector.VectorWrapper):
     def decode(self, obs: np.ndarray, action: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """``(w [B, D], chunk [B, H, A])`` for latent ``action [B, k]`` at ``obs``: one decode call."""
         w = self.latent(action)
-        if isinstance(obs, dict):  # named features: the generator reads its own of them
-            return w, self.gen.decode(obs, w)
-        return w, self.gen.decode(
-            torch.as_tensor(obs, dtype=torch.float32, device=self.gen.device), w
-        )
+        return w, self.gen.decode(obs, w)  # it checks and converts obs, a dict or an array
 
     def step(self, action):
         if self._obs is None:
@@ -97,12 +93,7 @@ class LatentActionEnv(gym.Wrapper):
 
     def step(self, action):
         w = self.latent(np.asarray(action, np.float32)[None])
-        if isinstance(self._obs, dict):  # named features: the generator reads its own of them
-            chunk = self.gen.decode(with_batch_axis(self._obs), w)
-        else:
-            chunk = self.gen.decode(
-                torch.as_tensor(self._obs[None], dtype=torch.float32, device=self.gen.device), w
-            )
+        chunk = self.gen.decode(with_batch_axis(self._obs), w)
         obs, r, term, trunc, info = self.env.step(chunk[0].cpu().numpy())
         self._obs = obs
         info: dict[str, Any] = dict(info, noise=w[0].cpu().numpy(), chunk=chunk[0].cpu().numpy())
