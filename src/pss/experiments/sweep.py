@@ -36,12 +36,12 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import tyro
 
 from pss.errors import MissingExtraError, PSSError
-from pss.experiments.sweeps import Sweep, sweep
+from pss.experiments.sweeps import SWEEPS, Sweep, sweep
 from pss.utils import stopping
 from pss.utils.common import progress_bar, read_json, write_json
 from pss.utils.fields import ranged
@@ -61,12 +61,15 @@ SUMMARY_FILES = (
 """A run's small files: what a sweep brings back from Ray and what a campaign commits."""
 
 
+_NAME_HELP = f"Sweep name (pss.experiments.sweeps): {', '.join(SWEEPS)}."
+"""Computed from the registry, so that ``--help`` lists every sweep there is."""
+
+
 @dataclass
 class SweepArgs:
     """Run a named sweep (preset x seeds x overrides) locally or on a Ray cluster; resumable."""
 
-    name: tyro.conf.Positional[str]
-    """Sweep name (pss.experiments.sweeps): paper-main, paper-basis, paper-k, fetch-main, fetch-basis, fetch-k, fetch-timelimit, can-main, can-cpu, can-flow-cpu, can-flow-diagnosis, fetch-smoke, fetch-smoke-long."""
+    name: Annotated[str, tyro.conf.Positional, tyro.conf.arg(help=_NAME_HELP)]
     seeds: tuple[int, ...] | None = None
     """Seeds to run (default: the sweep's own, e.g. 0-9 for fetch-main, 0-4 for fetch-k)."""
     workers: ranged(int | None, ge=1) = None
