@@ -159,7 +159,7 @@ def test_replay_keeps_each_feature_at_its_dtype_and_saves_and_loads_them(tmp_pat
         o = {"cam": rng.integers(0, 256, (1, 2, 2, 3), dtype=np.uint8), "state": np.full((1, 3), i)}
         n = {"cam": o["cam"] // 2, "state": np.full((1, 3), i + 1)}
         rb.add(o, [[i]], [i], n, [0])
-    assert rb.obs["cam"].dtype == torch.uint8 and rb.obs["state"].dtype == torch.float32
+    assert rb.frames["cam"].frames.dtype == torch.uint8 and rb.obs["state"].dtype == torch.float32
     b = rb.sample(1, 4, torch.Generator().manual_seed(0))
     assert set(b.obs) == {"cam", "state"} and b.obs["cam"].shape == (1, 4, 2, 2, 3)
     assert torch.equal(b.obs["state"][..., 0], b.reward) and torch.equal(
@@ -170,8 +170,12 @@ def test_replay_keeps_each_feature_at_its_dtype_and_saves_and_loads_them(tmp_pat
     back = ReplayBuffer(6, spec, 1)
     back.load(tmp_path / "r.npz")
     for which in ("obs", "next_obs"):
+        assert torch.equal(getattr(rb, which)["state"], getattr(back, which)["state"]), which
+    g1, g2 = torch.Generator().manual_seed(1), torch.Generator().manual_seed(1)
+    b1, b2 = rb.sample(2, 5, g1), back.sample(2, 5, g2)
+    for which in ("obs", "next_obs"):
         for name in spec:
-            assert torch.equal(getattr(rb, which)[name], getattr(back, which)[name]), (which, name)
+            assert torch.equal(getattr(b1, which)[name], getattr(b2, which)[name]), (which, name)
     with pytest.raises(PSSError, match=r"observation cam uint8\[2, 2, 3\]"):
         ReplayBuffer(
             6,

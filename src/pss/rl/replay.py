@@ -2,8 +2,10 @@
 (never for time-limit truncation). For PSS ``a`` is z, for full latent it is w.
 
 Observations follow an :class:`~pss.observation.ObservationSpec`: one tensor per feature at the
-feature's dtype (float32 vector features on ``device``; uint8 image features in host memory, a
-quarter of float32's bytes, moved to ``device`` per sampled batch)."""
+feature's dtype: float32 vector features on ``device``; uint8 image features in host memory, a
+quarter of float32's bytes, each frame once (:mod:`pss.rl.frames`), moved to ``device`` per
+sampled batch. At 64x64x3 one camera costs 1.25 x 12,288 bytes of frames plus two 8-byte
+serials per transition, against 24,576 bytes for two copies (docs/visual.md)."""
 
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from torch import Tensor
 from pss.errors import PSSError
 from pss.observation import STATE, ObservationSpec
 from pss.rl.encoders import ObsTensor, map_obs
+from pss.rl.frames import FrameStore
 
 
 @dataclass(frozen=True)
@@ -45,8 +48,27 @@ class Batch:
         return self.map(lambda x: x[i])
 
 
+FRAMES_PER_TRANSITION = 1.25
+"""Default frame slots per transition slot for image features: one frame per transition
+(the next observation is the next transition's observation) plus a quarter for the frames
+that end episodes (an episode's last next observation is not the reset observation). With
+``3 n`` slots more for a batch of ``n`` rows (the chains' first frames and the batch being
+written), episodes of four or more transitions never drop a transition early: a full window
+of ``capacity`` transitions uses at most ``capacity (1 + 1/4) + 2 n`` frames."""
+
+
 class ReplayBuffer:
-    """A ring buffer of fixed capacity, stored as tensors (see the module docstring)."""
+    """A ring buffer of fixed capacity, stored as tensors (see the module docstring).
+
+    Image features go to a :class:`~pss.rl.frames.FrameStore` each: a transition keeps the
+    serials of its two frames, and an observation byte-equal to the previous batch's next
+    observation in the same row reuses that frame instead of storing a copy. When the frame
+    ring must overwrite a frame that a live transition still uses, the oldest transitions are
+    dropped first; with ``frames_per_transition`` 1.25 that happens only for episodes shorter
+    than four transitions. The frames are allocated at the first :meth:`add`, which fixes the
+    batch size ``n`` they leave room for. Live transitions are the ring span
+    ``[ptr - size, ptr)``.
+    """
 
     def __init__(
         self,
@@ -54,6 +76,7 @@ class ReplayBuffer:
         obs_spec: ObservationSpec,
         act_dim: int,
         device: torch.device | str = "cpu",
+        frames_per_transition: float = FRAMES_PER_TRANSITION,
     ) -> None:
         if capacity < 1:
             raise PSSError(f"field 'replay_capacity' must be >= 1, got {capacity}")
@@ -70,11 +93,25 @@ class ReplayBuffer:
                 return torch.zeros(capacity, *f.shape, dtype=torch.uint8)
             return z(capacity, *f.shape)
 
-        self.obs = {n: feature_store(f) for n, f in obs_spec.items()}
-        self.next_obs = {n: feature_store(f) for n, f in obs_spec.items()}
+        images = set(obs_spec.image_features)
+        vectors = [(n, f) for n, f in obs_spec.items() if n not in images]
+        self.obs = {n: feature_store(f) for n, f in vectors}
+        self.next_obs = {n: feature_store(f) for n, f in vectors}
+        self.frames_per_transition = float(frames_per_transition)
+        self.images = tuple(obs_spec.image_features)
+        self.frames: dict[str, FrameStore] = {}
+        """Per image feature, its frames (from the first add); ``obs_ref`` / ``next_ref`` hold
+        each transition slot's two serials."""
+        self.obs_ref = {n: torch.zeros(capacity, dtype=torch.int64) for n in images}
+        self.next_ref = {n: torch.zeros(capacity, dtype=torch.int64) for n in images}
+        self._last_next: dict[str, np.ndarray] = {
+            n: np.zeros(0, np.int64) for n in images
+        }  # the previous add's next-observation serials, row by row
         self.action, self.reward, self.done = z(capacity, act_dim), z(capacity), z(capacity)
         self.ptr = 0
         self.size = 0
+        self.filled = 0
+        """Slots written at least once (``size`` unless transitions were dropped early)."""
 
     def __len__(self) -> int:
         return self.size
@@ -89,6 +126,7 @@ class ReplayBuffer:
             for x in (action, reward, done)
         ]
         n = arrays[0].shape[0]
+        refs = self._store_frames(obs, next_obs, n) if self.images else {}
         idx = (torch.arange(n, device=self.device) + self.ptr) % self.capacity
         for buf, x in zip((self.action, self.reward, self.done), arrays, strict=True):
             buf[idx] = x
@@ -97,8 +135,61 @@ class ReplayBuffer:
                 buf[idx.to(buf.device)] = torch.as_tensor(
                     o[name], dtype=buf.dtype, device=buf.device
                 )
+        for name, (o_ref, n_ref) in refs.items():
+            self.obs_ref[name][idx.cpu()] = torch.as_tensor(o_ref)
+            self.next_ref[name][idx.cpu()] = torch.as_tensor(n_ref)
         self.ptr = (self.ptr + n) % self.capacity
         self.size = min(self.size + n, self.capacity)
+        self.filled = min(self.filled + n, self.capacity)
+
+    def _store_frames(self, obs, next_obs, n: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Write the batch's new frames, dropping the oldest transitions whose frames they
+        overwrite; returns ``(obs serials, next serials)`` per image feature."""
+        if not self.frames:
+            self._allocate_frames(int(np.ceil(self.capacity * self.frames_per_transition)) + 3 * n)
+        plan = {}
+        for name, store in self.frames.items():
+            if 3 * n > store.slots:  # the reused serials are among the last n written
+                raise PSSError(
+                    f"replay: a batch of {n} image observations needs {3 * n} frame slots; this "
+                    f"buffer has {store.slots}, sized at its first batch (add at most "
+                    f"{store.slots // 3} rows at once)"
+                )
+            o = np.ascontiguousarray(obs[name])
+            last = self._last_next[name]
+            reuse = store.equal_rows(last, o) if len(last) == n else np.zeros(n, dtype=bool)
+            fresh = int((~reuse).sum()) + n
+            plan[name] = (o, reuse, store.count + fresh - store.slots)  # serials below: gone
+        self._drop_before({name: threshold for name, (_, _, threshold) in plan.items()}, incoming=n)
+        refs = {}
+        for name, (o, reuse, _) in plan.items():
+            store = self.frames[name]
+            o_ref = np.empty(n, np.int64)
+            if reuse.any():
+                o_ref[reuse] = self._last_next[name][reuse]
+            o_ref[~reuse] = store.write(o[~reuse])
+            n_ref = store.write(np.ascontiguousarray(next_obs[name]))
+            self._last_next[name] = n_ref
+            refs[name] = (o_ref, n_ref)
+        return refs
+
+    def _allocate_frames(self, slots: int) -> None:
+        self.frames = {n: FrameStore(slots, self.spec[n].shape) for n in self.images}
+
+    def _drop_before(self, threshold: dict[str, int], incoming: int) -> None:
+        """Drop the oldest live transitions up to the youngest one that uses a frame serial
+        below its feature's ``threshold`` (those frames are about to be overwritten). The
+        ``incoming`` transitions' slots are overwritten anyway and are not counted."""
+        keep = min(self.size, self.capacity - incoming)  # what survives the ring's overwrite
+        if keep <= 0:
+            return
+        live = (self.ptr - keep + torch.arange(keep)) % self.capacity  # oldest first
+        stale = torch.zeros(keep, dtype=torch.bool)
+        for name, t in threshold.items():
+            stale |= (self.obs_ref[name][live] < t) | (self.next_ref[name][live] < t)
+        if stale.any():
+            drop = int(torch.nonzero(stale)[-1]) + 1
+            self.size = min(self.size, keep) - drop
 
     def sample(
         self, n_batches: int, batch_size: int, generator: torch.Generator | None = None
@@ -109,40 +200,75 @@ class ReplayBuffer:
         idx = torch.randint(
             0, self.size, (n_batches, batch_size), generator=generator, device=self.device
         )
+        if self.size < self.capacity:  # the live span, which starts at slot 0 unless dropped
+            idx = (idx + (self.ptr - self.size)) % self.capacity
         return Batch(
-            self._rows(self.obs, idx),
+            self._rows(self.obs, self.obs_ref, idx),
             self.action[idx],
             self.reward[idx],
-            self._rows(self.next_obs, idx),
+            self._rows(self.next_obs, self.next_ref, idx),
             self.done[idx],
         )
 
-    def _rows(self, stores: dict[str, Tensor], idx: Tensor) -> ObsTensor:
-        rows = {
-            n: buf[idx.to(buf.device)].to(self.device, non_blocking=True)
-            for n, buf in stores.items()
-        }
+    def _rows(self, stores: dict[str, Tensor], refs: dict[str, Tensor], idx: Tensor) -> ObsTensor:
+        rows = {}
+        for n in self.spec:
+            if n in self.obs_ref:  # an image: the frames of the slots' serials
+                rows[n] = self.frames[n].read(refs[n][idx.cpu()]).to(self.device, non_blocking=True)
+            else:
+                buf = stores[n]
+                rows[n] = buf[idx.to(buf.device)].to(self.device, non_blocking=True)
         # the one-feature state spec samples one tensor, as before observation specs
         return rows[STATE] if self.spec.is_state else rows
 
+    def bytes_per_transition(self) -> float:
+        """Bytes this buffer holds per transition slot, frames included (its allocated size
+        divided by ``capacity``); before the first add, without the batch's ``3 n`` frames."""
+        if self.images and not self.frames:
+            return _allocated_bytes(self, int(np.ceil(self.capacity * self.frames_per_transition)))
+        return _allocated_bytes(self, None)
+
+    def _tensors(self) -> list[Tensor]:
+        return [
+            *self.obs.values(),
+            *self.next_obs.values(),
+            *self.obs_ref.values(),
+            *self.next_ref.values(),
+            *(s.frames for s in self.frames.values()),
+            self.action,
+            self.reward,
+            self.done,
+        ]
+
     def _keys(self, which: str) -> dict[str, str]:
-        """npz member per feature: ``obs`` / ``next_obs`` for the state spec (the files written
-        before observation specs), ``obs.<feature>`` otherwise."""
+        """npz member per vector feature: ``obs`` / ``next_obs`` for the state spec (the files
+        written before observation specs), ``obs.<feature>`` otherwise."""
         if self.spec.is_state:
             return {STATE: which}
-        return {n: f"{which}.{n}" for n in self.spec}
+        return {n: f"{which}.{n}" for n in self.spec if n not in self.obs_ref}
 
     # io ---------------------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
-        """The filled part as an ``.npz`` (written aside, then renamed into place)."""
+        """The written part as an ``.npz`` (written aside, then renamed into place): slots
+        ``[0, filled)`` at their positions, and each image feature's written frames with the
+        serial counters, so that a resumed run adds, drops and samples as an unbroken one."""
         from pss.utils.common import save_npz
 
-        n = self.size
+        n = self.filled
         members = {
             key: stores[name][:n].cpu().numpy()
             for which, stores in (("obs", self.obs), ("next_obs", self.next_obs))
             for name, key in self._keys(which).items()
         }
+        for name, store in self.frames.items():
+            members[f"frame_slots.{name}"] = store.slots
+            members[f"frames.{name}"] = store.frames[: store.filled].numpy()
+            members[f"frame_count.{name}"] = store.count
+            members[f"obs_ref.{name}"] = self.obs_ref[name][:n].numpy()
+            members[f"next_ref.{name}"] = self.next_ref[name][:n].numpy()
+            members[f"last_next.{name}"] = self._last_next[name]
+        if self.images:
+            members["filled"] = n
         save_npz(
             path,
             **members,
@@ -150,7 +276,7 @@ class ReplayBuffer:
             reward=self.reward[:n].cpu().numpy(),
             done=self.done[:n].cpu().numpy(),
             ptr=self.ptr,
-            size=n,
+            size=self.size,
             capacity=self.capacity,
         )
 
@@ -165,12 +291,18 @@ class ReplayBuffer:
             for name, key in self._keys(which).items()
         ]
         keys = (*(k for _, _, k in obs_keys), "action", "reward", "done", "ptr", "size", "capacity")
-        f = load_npz(path, "replay file", keys)
+        f = load_npz(path, "replay file", (*keys, *(("filled",) if self.images else ())))
+        # a buffer saved before its first add has no frames yet
+        framed = [n for n in self.images if f"frame_slots.{n}" in f]
+        parts = ("frame_slots", "frames", "frame_count", "obs_ref", "next_ref", "last_next")
         try:
-            n, ptr, cap = int(f["size"]), int(f["ptr"]), int(f["capacity"])
-        except (TypeError, ValueError):
+            size, ptr, cap = int(f["size"]), int(f["ptr"]), int(f["capacity"])
+            n = int(f["filled"]) if self.images else size
+            counts = {m: int(f[f"frame_count.{m}"]) for m in framed}
+            slots = {m: int(f[f"frame_slots.{m}"]) for m in framed}
+        except (TypeError, ValueError, KeyError):
             raise PSSError(
-                f"replay file '{path}' is damaged (its counters are not numbers)"
+                f"replay file '{path}' is damaged (its counters are missing or not numbers)"
             ) from None
         shapes_ok = (
             cap == self.capacity
@@ -179,7 +311,18 @@ class ReplayBuffer:
             and f["reward"].shape == (n,)
             and f["done"].shape == (n,)
             and 0 <= ptr < max(cap, 1)
-            and n <= cap
+            and 0 <= size <= n <= cap
+            and (len(framed) == len(self.images) or (not framed and n == 0))
+            and all(f"{part}.{m}" in f for m in framed for part in parts)
+            and len(set(slots.values())) <= 1
+            and all(
+                f[f"frames.{m}"].shape == (min(counts[m], slots[m]), *self.spec[m].shape)
+                and f[f"obs_ref.{m}"].shape == (n,)
+                and f[f"next_ref.{m}"].shape == (n,)
+                and f[f"last_next.{m}"].ndim == 1
+                and 3 <= slots[m]
+                for m in framed
+            )
         )
         if not shapes_ok:
             raise PSSError(
@@ -192,7 +335,24 @@ class ReplayBuffer:
         for stores, name, k in obs_keys:
             buf = stores[name]
             buf[:n] = torch.as_tensor(f[k], dtype=buf.dtype, device=buf.device)
-        self.ptr, self.size = ptr, n
+        self.frames = {}
+        if framed:
+            self._allocate_frames(slots[framed[0]])
+        for name, store in self.frames.items():
+            store.frames[: min(counts[name], store.slots)] = torch.as_tensor(f[f"frames.{name}"])
+            store.count = counts[name]
+            self.obs_ref[name][:n] = torch.as_tensor(f[f"obs_ref.{name}"], dtype=torch.int64)
+            self.next_ref[name][:n] = torch.as_tensor(f[f"next_ref.{name}"], dtype=torch.int64)
+            self._last_next[name] = np.asarray(f[f"last_next.{name}"], np.int64)
+        self.ptr, self.size, self.filled = ptr, size, n
+
+
+def _allocated_bytes(rb: ReplayBuffer, planned_slots: int | None) -> float:
+    """``rb``'s bytes per transition slot; ``planned_slots`` counts frames not yet allocated."""
+    total = sum(t.numel() * t.element_size() for t in rb._tensors())
+    if planned_slots is not None:
+        total += sum(planned_slots * rb.spec[n].size for n in rb.images)
+    return total / rb.capacity
 
 
 def _numpy(obs):

@@ -1,0 +1,182 @@
+"""The replay of image observations stores each frame once (pss.rl.frames): checked against
+a plain two-copies ring written here, on streams whose frames encode the transition they
+belong to, so that a wrong, stale or shifted frame shows in the sampled batch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pss.errors import PSSError
+from pss.observation import Feature, ObservationSpec
+from pss.rl.replay import ReplayBuffer
+
+SPEC = ObservationSpec({"image.cam": Feature((4, 4, 3), "uint8", "image"), "state": Feature((2,))})
+
+
+def _frame(tag: int) -> np.ndarray:
+    """A 4x4x3 frame that names ``tag`` (three base-256 digits), so any two differ."""
+    digits = np.array([tag % 256, (tag // 256) % 256, tag // 65536], np.uint8)
+    return np.broadcast_to(digits, (4, 4, 3)).copy()
+
+
+class _Stream:
+    """``n`` envs stepping episodes of the given lengths: row i's observation is the previous
+    next observation of row i unless its episode just ended (then a fresh reset frame)."""
+
+    def __init__(self, n: int, lengths, seed: int = 0) -> None:
+        self.n, self.rng, self.lengths = n, np.random.default_rng(seed), lengths
+        self.tag = 0
+        self.obs = [self._new() for _ in range(n)]
+        self.left = [self._length() for _ in range(n)]
+
+    def _new(self) -> np.ndarray:
+        self.tag += 1
+        return _frame(self.tag)
+
+    def _length(self) -> int:
+        lo, hi = self.lengths
+        return int(self.rng.integers(lo, hi + 1))
+
+    def batch(self, step: int):
+        nxt = [self._new() for _ in range(self.n)]
+        obs = np.stack(self.obs)
+        out = {
+            "obs": {"image.cam": obs, "state": np.full((self.n, 2), step, np.float32)},
+            "action": np.arange(self.n, dtype=np.float32)[:, None] + 100 * step,
+            "reward": np.full(self.n, step, np.float32),
+            "next_obs": {"image.cam": np.stack(nxt), "state": np.full((self.n, 2), step + 1.0)},
+            "done": np.zeros(self.n, np.float32),
+        }
+        for i in range(self.n):
+            self.left[i] -= 1
+            if self.left[i] == 0:  # the episode ends: the next observation is a reset frame
+                self.obs[i], self.left[i] = self._new(), self._length()
+            else:
+                self.obs[i] = nxt[i]
+        return out
+
+
+class _TwoCopies:
+    """The plain ring: every transition keeps both frames."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity, self.rows, self.ptr = capacity, [None] * capacity, 0
+
+    def add(self, b) -> None:
+        for i in range(len(b["reward"])):
+            self.rows[self.ptr] = (
+                b["obs"]["image.cam"][i],
+                b["next_obs"]["image.cam"][i],
+                float(b["action"][i, 0]),
+            )
+            self.ptr = (self.ptr + 1) % self.capacity
+
+
+def _add(rb: ReplayBuffer, b) -> None:
+    rb.add(b["obs"], b["action"], b["reward"], b["next_obs"], b["done"])
+
+
+def test_long_episodes_store_each_frame_once_and_sample_what_two_copies_would():
+    cap, n = 40, 4
+    rb, ref, stream = ReplayBuffer(cap, SPEC, 1), _TwoCopies(cap), _Stream(n, (6, 9))
+    resets, last_next = 0, None
+    for step in range(30):  # 120 transitions through a ring of 40: it wraps three times
+        b = stream.batch(step)
+        _add(rb, b)
+        ref.add(b)
+        if step:
+            resets += int((b["obs"]["image.cam"] != last_next).any(axis=(1, 2, 3)).sum())
+        last_next = b["next_obs"]["image.cam"]
+    # one frame per transition, plus the first observations and one per reset
+    assert rb.frames["image.cam"].count == 30 * n + n + resets
+    assert len(rb) == cap  # episodes of 6+ transitions never drop one early
+    g = torch.Generator().manual_seed(3)
+    batch = rb.sample(3, 50, g)
+    idx = torch.randint(0, cap, (3, 50), generator=torch.Generator().manual_seed(3))
+    for j, slot in enumerate(idx.flatten().tolist()):
+        o, nx, a = ref.rows[slot]
+        k = np.unravel_index(j, (3, 50))
+        assert float(batch.action[k][0]) == a
+        np.testing.assert_array_equal(batch.obs["image.cam"][k].numpy(), o)
+        np.testing.assert_array_equal(batch.next_obs["image.cam"][k].numpy(), nx)
+
+
+def test_one_transition_episodes_drop_the_oldest_and_never_serve_an_overwritten_frame():
+    cap, n = 40, 4
+    rb, ref, stream = ReplayBuffer(cap, SPEC, 1), _TwoCopies(cap), _Stream(n, (1, 2), seed=1)
+    for step in range(40):
+        b = stream.batch(step)
+        _add(rb, b)
+        ref.add(b)
+        assert 0 < len(rb) <= cap
+        batch = rb.sample(1, 64, torch.Generator().manual_seed(step))
+        by_action = {a: (o, nx) for o, nx, a in (r for r in ref.rows if r is not None)}
+        for j in range(64):
+            o, nx = by_action[float(batch.action[0, j, 0])]
+            np.testing.assert_array_equal(batch.obs["image.cam"][0, j].numpy(), o)
+            np.testing.assert_array_equal(batch.next_obs["image.cam"][0, j].numpy(), nx)
+        # the live span is the newest transitions: the sampled steps are the last len(rb) / n
+        assert float(batch.reward.min()) >= step - len(rb) / n
+    assert len(rb) < cap  # most transitions need two frames: 50 slots hold 25-40 of them
+
+
+def test_a_saved_and_loaded_buffer_adds_drops_and_samples_as_the_unbroken_one(tmp_path):
+    cap, n = 24, 3
+    a, stream = ReplayBuffer(cap, SPEC, 1), _Stream(n, (1, 5), seed=2)
+    batches = [stream.batch(s) for s in range(30)]
+    for b in batches[:17]:
+        _add(a, b)
+    a.save(tmp_path / "r.npz")
+    b_ = ReplayBuffer(cap, SPEC, 1)
+    b_.load(tmp_path / "r.npz")
+    for b in batches[17:]:
+        _add(a, b)
+        _add(b_, b)
+        assert (a.ptr, a.size, a.filled) == (b_.ptr, b_.size, b_.filled)
+    s1 = a.sample(2, 32, torch.Generator().manual_seed(0))
+    s2 = b_.sample(2, 32, torch.Generator().manual_seed(0))
+    for which in ("obs", "next_obs"):
+        for name in SPEC:
+            assert torch.equal(getattr(s1, which)[name], getattr(s2, which)[name]), (which, name)
+    assert torch.equal(s1.action, s2.action)
+    assert a.frames["image.cam"].count == b_.frames["image.cam"].count
+
+
+def test_bytes_per_transition_at_64_px_are_about_one_frame_not_two():
+    spec = ObservationSpec(
+        {"image.cam": Feature((64, 64, 3), "uint8", "image"), "state": Feature((10,))}
+    )
+    rb = ReplayBuffer(1000, spec, 8)
+    frame = 64 * 64 * 3
+    # 1.25 frames, two int64 serials, state and next state, action, reward, done (float32)
+    assert rb.bytes_per_transition() == 1.25 * frame + 16 + 4 * (2 * 10 + 8 + 2)
+    two_copies = 2 * frame + 4 * (2 * 10 + 8 + 2)
+    assert rb.bytes_per_transition() / two_copies < 0.64
+
+
+def test_bad_capacity_and_damaged_files_are_one_line(tmp_path):
+    rb = ReplayBuffer(2, SPEC, 1)
+    _add(rb, _Stream(1, (3, 3)).batch(0))  # sized for batches of one: 3 + 3 slots
+    b = _Stream(4, (3, 3)).batch(0)
+    with pytest.raises(
+        PSSError,
+        match=r"a batch of 4 image observations needs 12 frame slots; "
+        r"this buffer has 6, .* at most 2 rows",
+    ):
+        _add(rb, b)
+    assert len(rb) == 1 and rb.frames["image.cam"].count == 2  # nothing half-written
+    ok = ReplayBuffer(20, SPEC, 1)
+    _add(ok, b)
+    ok.save(tmp_path / "r.npz")
+    with pytest.raises(PSSError, match="does not match this run's buffer"):
+        ReplayBuffer(30, SPEC, 1).load(tmp_path / "r.npz")
+    other = ObservationSpec(
+        {"image.cam": Feature((8, 8, 3), "uint8", "image"), "state": Feature((2,))}
+    )
+    with pytest.raises(PSSError, match=r"image.cam uint8\[8, 8, 3\]"):
+        ReplayBuffer(20, other, 1).load(tmp_path / "r.npz")
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(PSSError, match="replay file"):
+        ReplayBuffer(20, SPEC, 1).load(tmp_path / "bad.npz")
