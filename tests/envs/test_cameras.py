@@ -131,5 +131,11 @@ def test_a_camera_that_is_not_there_is_one_line():
 
 
 def test_a_suite_without_rendering_refuses_the_camera():
+    from pss.envs.base import TaskEnv
+    from pss.tasks import task_spec
+
+    class NoRendering(TaskEnv):  # a suite that never implemented _render_frame
+        pass
+
     with pytest.raises(PSSError, match="has no camera rendering yet"):
-        make_env("robomimic-lift", camera="agentview")
+        NoRendering(task_spec("fetch-pick-place"), camera="external_camera_0")

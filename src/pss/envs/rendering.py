@@ -42,7 +42,16 @@ def camera_names(model: Any) -> list[str]:
 class CameraRenderer:
     """``frame(data) -> uint8 [size, size, 3]`` from one named camera of ``model``."""
 
-    def __init__(self, model: Any, camera: str, size: int, task: str) -> None:
+    def __init__(
+        self,
+        model: Any,
+        camera: str,
+        size: int,
+        task: str,
+        hidden_geom_groups: tuple[int, ...] = (),
+    ) -> None:
+        """``hidden_geom_groups``: MuJoCo geom groups not drawn (robosuite hides group 0, its
+        collision meshes, from its cameras)."""
         names = camera_names(model)
         if camera not in names:
             raise PSSError(
@@ -69,9 +78,12 @@ class CameraRenderer:
                 "libEGL) or MUJOCO_GL=osmesa (libOSMesa)"
             ) from None
         self.camera, self.size = camera, int(size)
+        self._option = mujoco.MjvOption()
+        for g in hidden_geom_groups:
+            self._option.geomgroup[g] = 0
 
     def frame(self, data: Any) -> np.ndarray:
-        self._renderer.update_scene(data, camera=self.camera)
+        self._renderer.update_scene(data, camera=self.camera, scene_option=self._option)
         return np.array(self._renderer.render(), dtype=np.uint8, copy=True)
 
     def close(self) -> None:

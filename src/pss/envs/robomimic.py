@@ -1,4 +1,5 @@
-"""RoboMimic Lift / Can / Square on robosuite 1.5.2 (MuJoCo < 3.4), low-dim observations.
+"""RoboMimic Lift / Can / Square on robosuite 1.5.2 (MuJoCo < 3.4), low-dim observations, and
+optionally one camera (``camera="agentview"`` or ``"robot0_eye_in_hand"``, docs/tasks.md).
 
 Settings of the RoboMimic MH datasets (docs/tasks.md): Panda, OSC_POSE delta control (outputs
 +/-0.05 m and +/-0.5 rad, kp 150; robosuite's ``BASIC`` composite controller), control_freq 20,
@@ -27,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from pss.envs.base import TaskEnv, TaskSpec
-from pss.errors import MissingExtraError
+from pss.errors import MissingExtraError, PSSError
 from pss.utils.quiet import quiet_import
 
 # Keys of the 'object' block in RoboMimic's (robosuite <= 1.4) order.
@@ -92,6 +93,25 @@ class RoboMimicEnv(TaskEnv):
 
         self._T = transform_utils
         self._od: dict[str, np.ndarray] = {}
+        self._camera = None
+        if self.camera is not None:
+            # robosuite's cameras (agentview, robot0_eye_in_hand, ...) rendered by PSS's one
+            # renderer on robosuite's own MuJoCo model: the same view as robosuite's camera
+            # observations, right way up (robosuite's are upside down; robomimic flips them),
+            # and only the chosen camera is drawn. hard_reset=False keeps the model alive.
+            from pss.envs.rendering import CameraRenderer
+
+            try:
+                self._camera = CameraRenderer(
+                    self.sim.sim.model._model,
+                    self.camera,
+                    self.image_size,
+                    spec.name,
+                    hidden_geom_groups=(0,),  # robosuite's render_collision_mesh=False
+                )
+            except PSSError:
+                self.sim.close()  # a refused camera leaves nothing open
+                raise
 
     def _flat(self, od: dict[str, np.ndarray]) -> np.ndarray:
         od = dict(od)
@@ -125,6 +145,9 @@ class RoboMimicEnv(TaskEnv):
         od, _, _, _ = self.sim.step(action)
         return self._flat(od), bool(self.sim._check_success())
 
+    def _render_frame(self) -> np.ndarray:
+        return self._camera.frame(self.sim.sim.data._data)
+
     def raw_state(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(v).copy() for k, v in self._od.items()}
 
@@ -133,5 +156,7 @@ class RoboMimicEnv(TaskEnv):
         return np.asarray(self._od[key], np.float64).copy() if key in self._od else None
 
     def close(self) -> None:
+        if self._camera is not None:
+            self._camera.close()
         self.sim.close()
         super().close()
