@@ -88,7 +88,7 @@ def test_vector_part_concatenates_in_spec_order():
 
 
 # ------------------------------------------------------------------------------ networks
-def test_the_vector_encoder_has_no_weights_and_refuses_images_in_one_line():
+def test_the_vector_encoder_has_no_weights():
     enc = ObservationEncoder(TWO)
     assert enc.out_dim == 8 and not list(enc.parameters())
     x = enc({"state": torch.ones(2, 5), "goal": torch.zeros(2, 3)})
@@ -97,9 +97,6 @@ def test_the_vector_encoder_has_no_weights_and_refuses_images_in_one_line():
     assert x[:, :5].eq(1).all() and x[:, 5:].eq(0).all()
     with pytest.raises(PSSError, match="got one tensor"):
         enc(torch.ones(2, 8))
-    cam = ObservationSpec({"cam": Feature((4, 4, 3), "uint8", "image"), "state": Feature((2,))})
-    with pytest.raises(PSSError, match="feature 'cam' is an image"):
-        ObservationEncoder(cam)
 
 
 def test_a_state_sac_keeps_its_weight_names_so_old_checkpoints_load():

@@ -22,6 +22,7 @@ from typing import Any
 import pss
 from pss.errors import PSSError
 from pss.learning.config import TrainConfig
+from pss.rl.encoders import ImageEncoderConfig
 from pss.rl.sac import SACConfig
 from pss.utils.common import dumps, git_revision, read_json
 from pss.utils.fields import differing_fields
@@ -82,6 +83,11 @@ def config_from_record(rec: dict[str, Any], run_dir: Path | None = None) -> Trai
     if "hidden" in sac_rec:
         sac_rec["hidden"] = tuple(sac_rec["hidden"])
     try:
+        if isinstance(sac_rec.get("image"), dict):
+            image = dict(sac_rec["image"])
+            if "strides" in image:
+                image["strides"] = tuple(image["strides"])
+            sac_rec["image"] = ImageEncoderConfig(**image)
         sac_cfg = SACConfig(**sac_rec)
         paths = {
             k: rec.get(k) and Path(rec[k]) for k in ("checkpoint", "normalization", "basis_file")

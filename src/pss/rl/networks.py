@@ -85,9 +85,10 @@ class EnsembleCritic(nn.Module):
         n: int = 2,
         act: str = "Tanh",
         layernorm: bool = True,
+        encoder: ObservationEncoder | None = None,
     ) -> None:
         super().__init__()
-        self.encoder = ObservationEncoder(obs_spec)
+        self.encoder = encoder if encoder is not None else ObservationEncoder(obs_spec)
         layers: list[nn.Module] = []
         d = self.encoder.out_dim + act_dim
         for h in hidden:
@@ -100,8 +101,9 @@ class EnsembleCritic(nn.Module):
         self.net = nn.Sequential(*layers)
         self.n = n
 
-    def forward(self, obs: ObsTensor, act: Tensor) -> Tensor:
-        x = torch.cat([self.encoder(obs), act], dim=-1)
+    def forward(self, obs: ObsTensor, act: Tensor, encoded: bool = False) -> Tensor:
+        """``encoded``: ``obs`` is already the encoder's output ``[B, encoder.out_dim]``."""
+        x = torch.cat([obs if encoded else self.encoder(obs), act], dim=-1)
         x = x.unsqueeze(0).expand(self.n, *x.shape)
         return self.net(x).squeeze(-1)
 
@@ -120,9 +122,10 @@ class SquashedGaussianActor(nn.Module):
         layernorm: bool = True,
         log_std_range: tuple[float, float] = (-5.0, 2.0),
         init_log_std: float | None = None,
+        encoder: ObservationEncoder | None = None,
     ) -> None:
         super().__init__()
-        self.encoder = ObservationEncoder(obs_spec)
+        self.encoder = encoder if encoder is not None else ObservationEncoder(obs_spec)
         self.trunk = mlp(self.encoder.out_dim, hidden, 2 * act_dim, act, layernorm)
         self.act_dim = act_dim
         self.bound = float(bound)
@@ -136,8 +139,8 @@ class SquashedGaussianActor(nn.Module):
                 head.weight[act_dim:].mul_(0.01)
                 head.bias[act_dim:].fill_(math.atanh(2 * frac - 1))
 
-    def dist_params(self, obs: ObsTensor) -> tuple[Tensor, Tensor]:
-        mean, raw = self.trunk(self.encoder(obs)).chunk(2, dim=-1)
+    def dist_params(self, obs: ObsTensor, encoded: bool = False) -> tuple[Tensor, Tensor]:
+        mean, raw = self.trunk(obs if encoded else self.encoder(obs)).chunk(2, dim=-1)
         # Smoothly map into [log_std_min, log_std_max] (no hard clamp: gradients everywhere).
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (
             torch.tanh(raw) + 1
@@ -150,6 +153,7 @@ class SquashedGaussianActor(nn.Module):
         deterministic: bool = False,
         generator: torch.Generator | None = None,
         eps: Tensor | None = None,
+        encoded: bool = False,
     ) -> tuple[Tensor, Tensor]:
         """``(action [B, a] in [-bound, bound], log_prob [B])``.
 
@@ -162,7 +166,7 @@ class SquashedGaussianActor(nn.Module):
         ``eps`` (standard normal, ``[B, a]``) may be drawn by the caller: the learner draws all of
         an update call's noise at once, which keeps the compiled update free of RNG state.
         """
-        action, logp, _, _ = self.sample_stats(obs, deterministic, generator, eps)
+        action, logp, _, _ = self.sample_stats(obs, deterministic, generator, eps, encoded)
         return action, logp
 
     def sample_stats(
@@ -171,10 +175,12 @@ class SquashedGaussianActor(nn.Module):
         deterministic: bool = False,
         generator: torch.Generator | None = None,
         eps: Tensor | None = None,
+        encoded: bool = False,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """:meth:`sample` plus the Gaussian's ``mean [B, a]`` and ``log_std [B, a]`` before the
-        squash (what the update's diagnostics read: saturation and spread)."""
-        mean, log_std = self.dist_params(obs)
+        squash (what the update's diagnostics read: saturation and spread). ``encoded``: ``obs``
+        is already the encoder's output."""
+        mean, log_std = self.dist_params(obs, encoded)
         if deterministic:
             u = mean
         else:

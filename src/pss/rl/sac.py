@@ -18,7 +18,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -27,7 +27,14 @@ from torch import Tensor
 
 from pss.errors import PSSError
 from pss.observation import ObservationSpec
-from pss.rl.encoders import ObsTensor, map_obs, to_tensors
+from pss.rl.encoders import (
+    ImageEncoderConfig,
+    ObservationEncoder,
+    ObsTensor,
+    map_obs,
+    random_shift,
+    to_tensors,
+)
 from pss.rl.networks import EnsembleCritic, SquashedGaussianActor
 from pss.rl.replay import Batch
 from pss.utils.common import derive_seed
@@ -64,6 +71,8 @@ class SACConfig:
     log_std_max: float = 2.0
     init_log_std: float = 0.0
     """Initial log std of the actor's Gaussian (0: unit std, the prior's spread before squashing)."""
+    image: ImageEncoderConfig = field(default_factory=ImageEncoderConfig)
+    """The pixel encoder, for observations with image features (pss.rl.encoders)."""
     compile: Literal["auto", "on", "off"] = "auto"
     """torch.compile the gradient step (with CUDA-graph capture on a GPU). auto: on for CUDA,
     off on the CPU, where it measured no faster (benchmarks/sac.py)."""
@@ -123,11 +132,18 @@ def _adam(params, lr: float) -> torch.optim.Adam:
 
 
 def make_actor(
-    obs_spec: ObservationSpec, act_dim: int, bound: float, cfg: SACConfig
+    obs_spec: ObservationSpec,
+    act_dim: int,
+    bound: float,
+    cfg: SACConfig,
+    encoder: ObservationEncoder | None = None,
 ) -> SquashedGaussianActor:
     """The squashed Gaussian actor of ``cfg`` (observations following ``obs_spec``, ``[B, ...]``
     per feature, -> action ``[B, act_dim]`` in ``[-bound, bound]``); what a trained actor's
-    weights are loaded into."""
+    weights are loaded into (an image encoder included). ``encoder``: one to share (SAC's
+    critic's, read detached)."""
+    if encoder is None:
+        encoder = ObservationEncoder(obs_spec, cfg.image)
     return SquashedGaussianActor(
         obs_spec,
         act_dim,
@@ -137,6 +153,7 @@ def make_actor(
         cfg.layernorm,
         (cfg.log_std_min, cfg.log_std_max),
         cfg.init_log_std,
+        encoder,
     )
 
 
@@ -167,31 +184,46 @@ class SAC:
         # stream: initialized on the CPU inside a forked RNG, then moved to the device
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(derive_seed(seed, "sac-init"))
-            self.actor = make_actor(obs_spec, act_dim, bound, cfg)
+            # image features: the critic's encoder learns from its loss; the actor reads the
+            # same modules detached; the target critic takes the online encoder's features of
+            # s' (DrQ-v2), so it has none of its own. Vector-only specs: no encoder weights.
+            self.encoder = ObservationEncoder(obs_spec, cfg.image)
+            actor_encoder = ObservationEncoder(obs_spec, cfg.image, detach_images=True)
+            actor_encoder.share_images_of(self.encoder)
+            self.actor = make_actor(obs_spec, act_dim, bound, cfg, actor_encoder)
             self.critic = EnsembleCritic(
-                obs_spec, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
+                obs_spec,
+                act_dim,
+                cfg.hidden,
+                cfg.n_critics,
+                cfg.activation,
+                cfg.layernorm,
+                self.encoder,
             )
+            features = ObservationSpec.state(self.encoder.out_dim)  # what the target reads
             self.critic_target = EnsembleCritic(
-                obs_spec, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
+                features, act_dim, cfg.hidden, cfg.n_critics, cfg.activation, cfg.layernorm
             )
         self.actor.to(self.device)
         self.critic.to(self.device)
         self.critic_target.to(self.device)
-        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_target.net.load_state_dict(self.critic.net.state_dict())
         self.critic_target.requires_grad_(False)
         self.log_alpha = torch.tensor(
             math.log(cfg.init_temperature), device=self.device, requires_grad=True
         )
         self.target_entropy = target_entropy_for(cfg, act_dim)
-        self.actor_opt = _adam(self.actor.parameters(), cfg.actor_lr)
+        self.actor_opt = _adam(self.actor.trunk.parameters(), cfg.actor_lr)
         self.critic_opt = _adam(self.critic.parameters(), cfg.critic_lr)
         self.alpha_opt = _adam([self.log_alpha], cfg.alpha_lr)
         self.rng = torch.Generator(device=self.device).manual_seed(derive_seed(seed, "sac"))
         self.updates = 0
-        self._critic_params = list(self.critic.parameters())
+        self._critic_params = list(self.critic.parameters())  # the image encoder's included
         self._critic_named = list(self.critic.named_parameters())
-        self._actor_params = list(self.actor.parameters())
-        self._target_params = list(self.critic_target.parameters())
+        self._actor_params = list(self.actor.trunk.parameters())  # not the shared encoder
+        self._head_params = list(self.critic.net.parameters())  # what the target averages
+        self._target_params = list(self.critic_target.net.parameters())
+        self.images = obs_spec.image_features
         self._compiled = None
 
     @property
@@ -251,13 +283,26 @@ class SAC:
             batches = batches.map(lambda x: x.unsqueeze(0))
         n, b = batches.action.shape[:2]
         eps = torch.randn((n, 2, b, self.act_dim), generator=self.rng, device=self.device)
+        pad = self.cfg.image.shift_pad
+        if self.images and pad:  # DrQ-v2's random shift, drawn for all U steps at once
+            shifts = torch.randint(
+                0, 2 * pad + 1, (n, 2, len(self.images), b, 2), generator=self.rng,
+                device=self.device,
+            )  # fmt: skip
         step = self._compiled_step() if self.compiled else self._step
         total = torch.zeros(len(self.METRICS), device=self.device)
         for u in range(n):
             one = batches[u]
-            total += step(
-                one.obs, one.action, one.reward, one.next_obs, one.done, eps[u, 0], eps[u, 1]
-            )
+            obs, next_obs = one.obs, one.next_obs
+            if self.images and pad:
+                obs, next_obs = (
+                    {
+                        **o,
+                        **{m: random_shift(o[m], pad, shifts[u, j, i]) for i, m in enumerate(self.images)},
+                    }
+                    for j, o in enumerate((obs, next_obs))
+                )  # fmt: skip
+            total += step(obs, one.action, one.reward, next_obs, one.done, eps[u, 0], eps[u, 1])
         self.updates += n
         return dict(zip(self.METRICS, (total / n).tolist(), strict=True))
 
@@ -288,14 +333,17 @@ class SAC:
         cfg = self.cfg
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():
-            a2, logp2 = self.actor.sample(next_obs, eps=eps_next)
-            q_next_all = self.critic_target(next_obs, a2)
+            # the online encoder's features of s' (for vector features: the features themselves)
+            next_feat = self.encoder(next_obs)
+            a2, logp2 = self.actor.sample(next_feat, eps=eps_next, encoded=True)
+            q_next_all = self.critic_target(next_feat, a2, encoded=True)
             spread = (q_next_all.max(0).values - q_next_all.min(0).values).mean()
             q_next = q_next_all.min(0).values
             if cfg.backup_entropy:
                 q_next = q_next - alpha * logp2
             y = reward + cfg.gamma * (1.0 - done) * q_next
-        q = self.critic(obs, action)
+        feat = self.encoder(obs)  # image encoders: trained by the critic's loss only
+        q = self.critic(feat, action, encoded=True)
         critic_loss = ((q - y) ** 2).mean(-1).sum()
         grads = torch.autograd.grad(critic_loss, self._critic_params)
         critic_norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
@@ -306,9 +354,14 @@ class SAC:
         # the actor's gradient flows through the critic to the action only: asking autograd for
         # the actor's parameters alone spares the critic's weight gradients (no requires_grad
         # toggles, which would break a captured graph)
-        a, logp, mean, log_std = self.actor.sample_stats(obs, eps=eps_cur)
+        feat = feat.detach()  # the actor never moves the encoder (DrQ-v2)
+        a, logp, mean, log_std = self.actor.sample_stats(feat, eps=eps_cur, encoded=True)
         frozen = {k: v.detach() for k, v in self._critic_named}  # views: no copy, no grads
-        q_pi = torch.func.functional_call(self.critic, frozen, (obs, a)).min(0).values
+        q_pi = (
+            torch.func.functional_call(self.critic, frozen, (feat, a), {"encoded": True})
+            .min(0)
+            .values
+        )
         actor_loss = (alpha * logp - q_pi).mean()
         grads = torch.autograd.grad(actor_loss, self._actor_params)
         actor_norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
@@ -322,7 +375,7 @@ class SAC:
         self.alpha_opt.step()
 
         with torch.no_grad():
-            torch._foreach_lerp_(self._target_params, self._critic_params, cfg.tau)
+            torch._foreach_lerp_(self._target_params, self._head_params, cfg.tau)
             return torch.stack(
                 [
                     critic_loss.detach(),
