@@ -16,9 +16,11 @@ CAM = "external_camera_0"
 
 @pytest.fixture(scope="module")
 def camera_env():
+    env = make_env("fetch-pick-place", camera=CAM, image_size=32)
     try:
-        env = make_env("fetch-pick-place", camera=CAM, image_size=32)
+        env.reset(seed=0)  # the GL context opens at the first frame
     except PSSError as e:
+        env.close()
         if "MUJOCO_GL" in str(e):
             pytest.skip(f"no offscreen rendering here: {e}")
         raise
@@ -139,3 +141,33 @@ def test_a_suite_without_rendering_refuses_the_camera():
 
     with pytest.raises(PSSError, match="has no camera rendering yet"):
         NoRendering(task_spec("fetch-pick-place"), camera="external_camera_0")
+
+
+def test_forked_camera_workers_render_when_the_parent_read_the_spaces():
+    """Gymnasium's AsyncVectorEnv builds one env in the parent (for its spaces) before it forks
+    the workers; a GL context opened there hangs every forked worker under Mesa's EGL. The
+    context opens at the first frame instead, so the parent has none. A fresh interpreter:
+    this one may hold contexts of the other tests."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from pss.envs.vector import make_vector_env\n"
+        f"v = make_vector_env('fetch-pick-place', 2, None, chunk_horizon=2, camera='{CAM}', "
+        "image_size=16)\n"
+        "o, _ = v.reset(seed=0)\n"
+        "o, *_ = v.step(np.zeros((2, 2, 4), np.float32))\n"
+        f"print(o['image.{CAM}'].shape, o['image.{CAM}'].std() > 1)\n"
+        "v.close()\n"
+    )
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=120
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail("the forked camera workers hung")
+    if "MUJOCO_GL" in out.stderr:
+        pytest.skip(f"no offscreen rendering here: {out.stderr.strip().splitlines()[-1]}")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "(2, 16, 16, 3) True"

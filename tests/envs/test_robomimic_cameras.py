@@ -19,9 +19,12 @@ _KINEMATICS = (
 
 
 def _camera_env(camera: str):
+    env = make_env("robomimic-lift", camera=camera, image_size=SIZE)
     try:
-        return make_env("robomimic-lift", camera=camera, image_size=SIZE)
+        env.reset(seed=0)  # the GL context opens at the first frame
+        return env
     except PSSError as e:
+        env.close()
         if "MUJOCO_GL" in str(e):
             pytest.skip(f"no offscreen rendering here: {e}")
         raise

@@ -3,7 +3,7 @@
 MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when it is first imported; an env built with
 a camera sets it to ``egl`` (Mesa renders offscreen on a CPU-only machine) when nothing chose one,
 no display is present and MuJoCo is not imported yet (state-only runs never touch it). A renderer that cannot start is one line naming ``MUJOCO_GL`` and the two
-offscreen backends. Every renderer is closed explicitly (an unclosed EGL context prints errors
+offscreen backends (at the first frame, when the context opens). Every renderer is closed explicitly (an unclosed EGL context prints errors
 when the interpreter exits).
 """
 
@@ -68,8 +68,20 @@ class CameraRenderer:
             )
         import mujoco
 
+        self._model, self._renderer = model, None
+        self.camera, self.size = camera, int(size)
+        self._option = mujoco.MjvOption()
+        for g in hidden_geom_groups:
+            self._option.geomgroup[g] = 0
+
+    def _start(self):
+        """The GL context, opened at the first frame: an env made only to read its spaces
+        (Gymnasium's AsyncVectorEnv makes one in the parent before it forks its workers) opens
+        none, and a forked worker never inherits a live EGL context, where Mesa hangs."""
+        import mujoco
+
         try:
-            self._renderer = mujoco.Renderer(model, size, size)
+            self._renderer = mujoco.Renderer(self._model, self.size, self.size)
         except Exception as e:  # noqa: BLE001 - GL backends fail in many ways
             backend = os.environ.get("MUJOCO_GL", "(unset: glfw)")
             raise PSSError(
@@ -77,14 +89,12 @@ class CameraRenderer:
                 f"{str(e).splitlines()[0] if str(e) else ''}); start with MUJOCO_GL=egl (Mesa "
                 "libEGL) or MUJOCO_GL=osmesa (libOSMesa)"
             ) from None
-        self.camera, self.size = camera, int(size)
-        self._option = mujoco.MjvOption()
-        for g in hidden_geom_groups:
-            self._option.geomgroup[g] = 0
+        return self._renderer
 
     def frame(self, data: Any) -> np.ndarray:
-        self._renderer.update_scene(data, camera=self.camera, scene_option=self._option)
-        return np.array(self._renderer.render(), dtype=np.uint8, copy=True)
+        r = self._renderer or self._start()
+        r.update_scene(data, camera=self.camera, scene_option=self._option)
+        return np.array(r.render(), dtype=np.uint8, copy=True)
 
     def close(self) -> None:
         r, self._renderer = getattr(self, "_renderer", None), None
