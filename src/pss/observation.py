@@ -172,6 +172,17 @@ class ObservationSpec(Mapping[str, Feature]):
     def image_features(self) -> tuple[str, ...]:
         return tuple(n for n, f in self.items() if f.kind == "image")
 
+    def without_images(self) -> ObservationSpec:
+        """The vector features only (what a state-conditioned base reads of a camera task)."""
+        return ObservationSpec({n: f for n, f in self.items() if f.kind != "image"})
+
+    def with_camera(self, camera: str, size: int) -> ObservationSpec:
+        """This spec and ``image.<camera>`` uint8 ``[size, size, 3]`` after it (what an env
+        made with ``camera=`` observes)."""
+        return ObservationSpec(
+            {**self, f"image.{camera}": Feature((int(size), int(size), 3), "uint8", "image")}
+        )
+
     # adapters ----------------------------------------------------------------------------------
     def as_dict(
         self, obs: Observation | np.ndarray, *, batched: bool, what: str = "observation"

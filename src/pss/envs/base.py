@@ -19,7 +19,7 @@ import numpy as np
 
 from pss.data.normalization import Normalization
 from pss.errors import PSSError
-from pss.observation import Feature, ObservationSpec
+from pss.observation import ObservationSpec
 from pss.tasks import TaskSpec
 
 
@@ -79,13 +79,7 @@ class TaskEnv(gym.Env):
 
             default_backend()
             # the frame beside the task's features: what a visual policy sees
-            name = f"image.{camera}"
-            self.observation_spec = ObservationSpec(
-                {
-                    **self._vector_spec,
-                    name: Feature((self.image_size, self.image_size, 3), "uint8", "image"),
-                }
-            )
+            self.observation_spec = self._vector_spec.with_camera(camera, self.image_size)
         self.observation_space = observation_space(self.observation_spec)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.action_dim,), np.float32)
         self._t = 0

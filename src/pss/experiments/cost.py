@@ -71,7 +71,14 @@ def _time_updates(
     B = cfg.sac.batch_size
 
     def obs() -> dict[str, torch.Tensor]:
-        return {n: torch.randn(1, B, *f.shape, generator=g).to(device) for n, f in obs_spec.items()}
+        return {
+            n: (
+                torch.randint(0, 256, (1, B, *f.shape), generator=g, dtype=torch.uint8)
+                if f.dtype == "uint8"
+                else torch.randn(1, B, *f.shape, generator=g)
+            ).to(device)
+            for n, f in obs_spec.items()
+        }
 
     def batch() -> Batch:
         return Batch(
@@ -137,12 +144,20 @@ def estimate_cost(
         base_pending = cfg.eval_base and done_env_steps == 0
     base_evaluations = int(base_pending)
     act_dim = cfg.k if cfg.mode == "pss" else gen.noise_dim
-    update_s = _time_updates(cfg, act_dim, spec.observation_spec, device) if gradient_steps else 0.0
+    obs_spec = spec.observation_spec
+    if cfg.camera is not None:  # pixel SAC: the frame beside the task's features
+        obs_spec = obs_spec.with_camera(cfg.camera, cfg.image_size)
+    update_s = _time_updates(cfg, act_dim, obs_spec, device) if gradient_steps else 0.0
     own = venv is None
     try:
         if own:
             venv = make_vector_env(
-                cfg.task, 1, gen.normalization, chunk_horizon=H, asynchronous=False
+                cfg.task,
+                1,
+                gen.normalization,
+                chunk_horizon=H,
+                asynchronous=False,
+                **cfg.env_options(),
             )
         vs = _time_vector_steps(gen, venv)
         n_eval = venv.num_envs

@@ -62,11 +62,12 @@ def evaluate(
     on_episode: Callable[[int, int, int], None] | None = None,
     on_step: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
     | None = None,
+    env_options: dict | None = None,
 ) -> EvalResult:
     """Run ``episodes`` episodes of ``policy`` on ``task``; success rate with a Wilson 95 % CI.
 
     ``venv`` may be an existing vector env of :class:`~pss.envs.base.ChunkEnv` (it is reset, not
-    closed); otherwise one is made and closed here. ``on_episode(done, total, successes)`` is
+    closed); otherwise one is made (with ``env_options``: a camera) and closed here. ``on_episode(done, total, successes)`` is
     called after every counted episode (the training bar shows evaluation progress with it).
     ``on_step(rewards [n], steps [n], ended [n], success [n], counted [n])`` is called after every
     vector step with each worker's summed chunk reward, its executed low-level steps, whether its
@@ -82,7 +83,12 @@ def evaluate(
     n_envs = max(1, min(n_envs, episodes))
     if own:
         venv = make_vector_env(
-            task, n_envs, normalization, chunk_horizon=horizon, end_on_success=end_on_success
+            task,
+            n_envs,
+            normalization,
+            chunk_horizon=horizon,
+            end_on_success=end_on_success,
+            **(env_options or {}),
         )
     n_envs = venv.num_envs
     quota = np.full(n_envs, episodes // n_envs)
@@ -215,6 +221,7 @@ def evaluate_run(
             seed,
             True,
             progress,
+            env_options=ta.cfg.env_options(),  # the run's camera, for a pixel actor
         ).to_dict()
     finally:
         ta.gen.close()  # a served base's connection

@@ -203,6 +203,7 @@ class _Evaluations:
                     self.gen.normalization,
                     chunk_horizon=self.gen.horizon,
                     end_on_success=True,
+                    **self.cfg.env_options(),
                 )
             )
         return self.envs[0]
@@ -348,7 +349,12 @@ def _train(
         learner.write("resume", {"time/resumed_at_env_steps": c.env_steps})
 
     venv = make_vector_env(
-        cfg.task, cfg.n_envs, gen.normalization, chunk_horizon=H, end_on_success=cfg.end_on_success
+        cfg.task,
+        cfg.n_envs,
+        gen.normalization,
+        chunk_horizon=H,
+        end_on_success=cfg.end_on_success,
+        **cfg.env_options(),
     )
     if started is not None:
         started()  # resumed and the workers are up: from here a failure is not a refusal

@@ -82,6 +82,8 @@ def conditioning(spec: ObservationSpec, obs: ArrayLike | dict) -> ArrayLike:
     flat state, or the vector part already) passes through for :func:`as_batch` to check."""
     if not isinstance(obs, Mapping):
         return obs
+    # the base reads its own features; others (a camera SAC observes, say) are not its input
+    obs = {k: v for k, v in obs.items() if k in spec} if set(obs) - set(spec) else obs
     as_np = {k: v.detach().cpu().numpy() if isinstance(v, Tensor) else v for k, v in obs.items()}
     try:
         checked = spec.as_dict(as_np, batched=True, what="argument 'obs'")
@@ -167,7 +169,10 @@ def bind_observation_spec(gen: Any, spec: ObservationSpec, where: str = "the bas
     own = observation_spec_of(gen)
     if own == spec:
         return
-    if not own.is_state or spec.image_features or spec.vector_dim != own.vector_dim:
+    spec = spec.without_images()  # a state base reads the vector features of a camera task
+    if own == spec:
+        return
+    if not own.is_state or spec.vector_dim != own.vector_dim:
         raise PSSError(
             f"{where} conditions on ({own.describe()}), but the task gives ({spec.describe()})"
         )

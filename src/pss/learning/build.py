@@ -23,6 +23,7 @@ from pss.generators.bases import load_frozen_base
 from pss.learning.config import TrainConfig
 from pss.learning.learner import Learner, WriteHook, load_run_checkpoint
 from pss.learning.run_folder import load_run_config
+from pss.observation import ObservationSpec
 from pss.rl.sac import make_actor
 from pss.steering.basis import SteeringBasis, make_basis
 from pss.steering.latent_map import LatentMap
@@ -108,6 +109,15 @@ def latent_map(cfg: TrainConfig, gen: Generator, basis: SteeringBasis | None) ->
     return LatentMap(gen, basis, cfg.bound, derive_seed(cfg.seed, "complement"))
 
 
+def sac_observation_spec(cfg: TrainConfig, gen: Generator) -> ObservationSpec:
+    """What SAC observes: the base's features, and with ``cfg.camera`` the camera's frame
+    after them (the base itself never reads the frame: pixel SAC on a state base)."""
+    spec = observation_spec_of(gen)
+    if cfg.camera is None:
+        return spec
+    return spec.with_camera(cfg.camera, cfg.image_size)
+
+
 def learner_rate(cfg: TrainConfig, loop: Loop) -> tuple[float, int]:
     """``(gradient steps per learner step, warm-up learner steps)`` for ``loop``: per vector
     step in simulation, per block (= per transition) on the robot, the same per transition."""
@@ -132,8 +142,8 @@ def make_learner(
     rate, warm = learner_rate(cfg, loop)
     return Learner(
         out,
-        # what the base reads (bound to the task's or the robot's named features)
-        observation_spec_of(gen),
+        # what the base reads (bound to the task's or the robot's named features), and a frame
+        sac_observation_spec(cfg, gen),
         latent_map(cfg, gen, basis),
         cfg.sac,
         gradient_steps_per_step=rate
@@ -215,7 +225,7 @@ def _load_actor(
         st = load_run_checkpoint(path, device)
         actor_sd, steps = st["sac"]["actor"], st["counters"]["env_steps"]
     latent = latent_map(cfg, gen, basis)
-    actor = make_actor(observation_spec_of(gen), latent.action_dim, cfg.bound, cfg.sac)
+    actor = make_actor(sac_observation_spec(cfg, gen), latent.action_dim, cfg.bound, cfg.sac)
     try:
         actor.load_state_dict(actor_sd)
     except (RuntimeError, KeyError) as e:

@@ -54,6 +54,12 @@ class TrainConfig:
     probe_delta: ranged(float, gt=0) = 0.05
     bound: ranged(float, gt=0) = 1.5
     """Latent action bound b: actions in [-b, b] (DSRL 1.5; the paper's Flow-Square PSS uses 1)."""
+    camera: str | None = None
+    """A simulator camera whose frames SAC observes beside the task's features, as the feature
+    image.<camera> (uint8; pixel SAC, docs/visual.md): Fetch's external_camera_0, or RoboMimic's
+    agentview / robot0_eye_in_hand. The base keeps reading its own features."""
+    image_size: ranged(int, ge=8) = 64
+    """Side of the square camera frame, in pixels (with --camera)."""
     n_envs: ranged(int, ge=1) = 4
     total_env_steps: ranged(int, ge=1) = 2_000_000
     eval_every: ranged(int, ge=1) = 48_000
@@ -126,6 +132,7 @@ class TrainConfig:
             ("log_every", self.log_every >= 1, "an integer >= 1"),
             ("threads", self.threads >= 0, "an integer >= 0 (0: torch's default)"),
             ("server_timeout_s", self.server_timeout_s > 0, "a positive number"),
+            ("image_size", self.image_size >= 8, "an integer >= 8"),
         ]
         for name, ok, expected in checks:
             if not ok:
@@ -149,6 +156,12 @@ class TrainConfig:
     def gradient_steps_per_transition(self) -> float:
         """The same rate per collected transition (what a robot's training block owes)."""
         return self.gradient_steps_per_vector_step / self.n_envs
+
+    def env_options(self) -> dict:
+        """What the task's envs are made with beyond the task (``make_env``'s keywords)."""
+        if self.camera is None:
+            return {}
+        return {"camera": self.camera, "image_size": self.image_size}
 
     def resolved_dir(self) -> Path:
         return (

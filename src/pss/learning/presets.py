@@ -113,6 +113,21 @@ def fetch_preset(family: str, mode: str) -> TrainConfig:
     )
 
 
+def fetch_camera_preset(family: str, mode: str) -> TrainConfig:
+    """Pixel SAC on the built-in (state) Fetch base: ``fetch_preset``'s recipe, with SAC
+    observing the state and the 64 x 64 frames of ``external_camera_0`` through its image
+    encoder (docs/visual.md). The base still reads the state: what this measures is the pixel
+    learner, not a visual base."""
+    cfg = fetch_preset(family, mode)
+    return dataclasses.replace(
+        cfg,
+        camera="external_camera_0",
+        image_size=64,
+        replay_capacity=100_000,  # 1.25 frames of 12 KiB a transition: about 1.6 GB at most
+        name=f"{family}-fetch-pick-place-camera-{mode}",
+    )
+
+
 def _registry() -> dict[str, tuple[str, Callable[[], TrainConfig]]]:
     reg: dict[str, tuple[str, Callable[[], TrainConfig]]] = {}
     for family in ("diffusion", "flow"):
@@ -133,6 +148,11 @@ def _registry() -> dict[str, tuple[str, Callable[[], TrainConfig]]]:
             reg[f"{family}-fetch-pick-place-{mode}"] = (
                 f"{family.title()} Fetch pick-and-place (built-in base), {what}: CPU-native settings.",
                 lambda f=family, m=mode: fetch_preset(f, m),
+            )
+            reg[f"{family}-fetch-pick-place-camera-{mode}"] = (
+                f"{family.title()} Fetch pick-and-place (built-in state base), {what}, pixel SAC: "
+                "SAC sees the state and 64x64 frames of external_camera_0.",
+                lambda f=family, m=mode: fetch_camera_preset(f, m),
             )
     return reg
 
