@@ -90,3 +90,45 @@ def test_demos_killed_midway_resume_to_the_uninterrupted_result(tmp_path, monkey
 
     with pytest.raises(PSSError, match="different settings"):
         collect_demos(DemosConfig(out=tmp_path / "full", **{**cfg, "episodes": 7}))
+
+
+def test_demos_with_a_camera_record_the_frame_the_policy_saw_at_each_state(tmp_path):
+    """The same collection with and without a camera: identical states and actions, and one
+    frame per state, the first of each episode that episode's reset view."""
+    from pss.envs import make_env
+    from pss.errors import PSSError
+
+    cam = "external_camera_0"
+    cfg = dict(task="fetch-pick-place", episodes=2, progress=False, seed=1)
+    plain = collect_demos(DemosConfig(out=tmp_path / "plain", **cfg))
+    try:
+        seen = collect_demos(DemosConfig(out=tmp_path / "cam", camera=cam, image_size=16, **cfg))
+    except PSSError as e:
+        if "MUJOCO_GL" in str(e):
+            pytest.skip(f"no offscreen rendering here: {e}")
+        raise
+    for key in ("states", "actions", "traj_lengths"):
+        np.testing.assert_array_equal(
+            np.load(tmp_path / "cam" / "train.npz")[key],
+            np.load(tmp_path / "plain" / "train.npz")[key],
+        )
+    frames = np.load(tmp_path / "cam" / "images.npz")[f"image.{cam}"]
+    n = plain["transitions"]
+    assert frames.shape == (n, 16, 16, 3) and frames.dtype == np.uint8
+    assert seen["images"] == {"file": "images.npz", "feature": f"image.{cam}",
+                              "shape": [n, 16, 16, 3]}  # fmt: skip
+    log = [json.loads(x) for x in open(tmp_path / "cam" / ".parts" / "attempts.jsonl")]
+    kept = sorted((r for r in log if r["success"]), key=lambda r: r["attempt"])
+    env = make_env("fetch-pick-place", camera=cam, image_size=16)
+    try:
+        start = 0
+        for rec in kept:
+            o, _ = env.reset(seed=rec["seed"])
+            np.testing.assert_array_equal(frames[start], o[f"image.{cam}"])
+            assert not np.array_equal(frames[start], frames[start + rec["length"] - 1])  # it moved
+            start += rec["length"]
+    finally:
+        env.close()
+    # a collection begun without the camera does not continue with one
+    with pytest.raises(PSSError, match="different settings"):
+        collect_demos(DemosConfig(out=tmp_path / "plain", camera=cam, image_size=16, **cfg))

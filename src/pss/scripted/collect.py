@@ -8,6 +8,9 @@ continues where it stopped when the same command is run again. At the end::
     OUT/train.npz           normalized states/actions, rewards, terminals, traj_lengths (DPPO)
     OUT/normalization.npz   obs/action min/max (from +/-inf)
     OUT/demos.json          per operator: attempts, successes, mean length; totals
+    OUT/images.npz          with --camera: image.<camera> uint8 [N, H, W, 3], row i the frame
+                            the policy saw at train.npz's state i (the operators act on the
+                            simulator's state; the frames are what a visual policy sees)
 """
 
 from __future__ import annotations
@@ -73,6 +76,10 @@ class DemosConfig:
     max_attempts_factor: ranged(float, ge=1) = 30.0
     """Give up on an operator after quota * factor attempts."""
     seed: int = 0
+    camera: str | None = None
+    """Also record this simulator camera's frame at every step (images.npz, docs/visual.md)."""
+    image_size: ranged(int, ge=8) = 64
+    """Side of the square frames, in pixels (with --camera)."""
     progress: bool = True
 
 
@@ -81,13 +88,17 @@ def run_episode(env, expert: Expert, seed: int) -> tuple[dict[str, np.ndarray], 
     with named features records their vector part (DPPO's npz holds one state vector)."""
     spec = env.unwrapped.observation_spec
     flat = (lambda o: o) if spec.is_state else spec.vector_part  # noqa: E731
+    cameras = spec.image_features
     obs, _ = env.reset(seed=seed)
     states, actions, rewards = [], [], []
+    frames: dict[str, list[np.ndarray]] = {c: [] for c in cameras}
     terminated = truncated = False
     info = {"is_success": False}
     while not (terminated or truncated):
         a = expert.act(env)
         states.append(flat(obs))
+        for c in cameras:
+            frames[c].append(obs[c])
         actions.append(a)
         obs, r, terminated, truncated, info = env.step(a)
         rewards.append(r)
@@ -100,6 +111,7 @@ def run_episode(env, expert: Expert, seed: int) -> tuple[dict[str, np.ndarray], 
             "actions": np.asarray(actions, np.float64),
             "rewards": np.asarray(rewards, np.float32),
             "terminals": term,
+            **{c: np.asarray(f, np.uint8) for c, f in frames.items()},
         },
         bool(info["is_success"]),
     )
@@ -131,6 +143,8 @@ def collect_demos(cfg: DemosConfig) -> dict:
         "operators": [o.name for o in ops],
         "seed": cfg.seed,
     }
+    if cfg.camera is not None:  # a collection without a camera keeps its record as before
+        meta.update(camera=cfg.camera, image_size=cfg.image_size)
     if meta_path.exists():
         held = read_json(meta_path, "collection record (resume)")
         if held != meta:
@@ -160,7 +174,7 @@ def collect_demos(cfg: DemosConfig) -> dict:
             lengths[rec["operator"]].append(rec["length"])
         next_attempt = max(next_attempt, rec["attempt"] + 1)
 
-    env = make_env(spec.name)
+    env = make_env(spec.name, **camera_options(cfg))
     bar = progress_bar(
         total=cfg.episodes,
         initial=sum(successes.values()),
@@ -269,12 +283,22 @@ def _read_attempts(log_path: Path, parts: Path) -> list[dict]:
     return kept
 
 
+def camera_options(cfg: DemosConfig) -> dict:
+    """``make_env``'s camera keywords for ``cfg`` (none without a camera)."""
+    if cfg.camera is None:
+        return {}
+    return {"camera": cfg.camera, "image_size": cfg.image_size}
+
+
 def _assemble(out, task, ops, attempts, successes, lengths, log_path, cfg) -> dict:
     recs = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
     ok = sorted({r["attempt"] for r in recs if r["success"]})
     if not ok:
         raise PSSError(f"no successful demonstration for task '{task}'; nothing written")
     eps = [load_npz(out / ".parts" / f"attempt_{a:06d}.npz", "demonstration part") for a in ok]
+    if cfg.camera is not None:
+        feature = f"image.{cfg.camera}"
+        save_arrays(out / "images.npz", **{feature: np.concatenate([e[feature] for e in eps])})
     raw = Trajectories(
         np.concatenate([e["states"] for e in eps]).astype(np.float64),
         np.concatenate([e["actions"] for e in eps]).astype(np.float64),
@@ -316,6 +340,12 @@ def _assemble(out, task, ops, attempts, successes, lengths, log_path, cfg) -> di
         "seed": cfg.seed,
         "source": "scripted (pss demos)",
     }
+    if cfg.camera is not None:
+        summary["images"] = {
+            "file": "images.npz",
+            "feature": f"image.{cfg.camera}",
+            "shape": [int(raw.n_steps), cfg.image_size, cfg.image_size, 3],
+        }
     if raw.n_traj < cfg.episodes:
         summary["shortfall"] = (
             f"{cfg.episodes - raw.n_traj} operator quota(s) unmet within max_attempts_factor"
