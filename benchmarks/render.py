@@ -1,8 +1,9 @@
 """Camera frames: low-level env steps/s of one in-process env with an offscreen camera at 64 and
-84 px, beside the same env's state-only steps/s, in one run (random actions in the normalized
-box, episode resets included; the ratio is camera over state-only).
+84 px, beside the same env's state-only steps/s, in one run, per task (random actions in the
+normalized box, episode resets included; the ratio is camera over state-only). Each task's
+camera: Fetch's external_camera_0, RoboMimic's agentview (--camera overrides both).
 
-    MUJOCO_GL=egl python benchmarks/render.py [--task fetch-pick-place] [--camera external_camera_0] [--steps 300]
+    MUJOCO_GL=egl python benchmarks/render.py [--tasks fetch-pick-place robomimic-can] [--camera NAME] [--steps 300]
 """
 
 from __future__ import annotations
@@ -11,22 +12,27 @@ import argparse
 
 from envs import single  # benchmarks/envs.py: the same loop, state-only or with a camera
 
+CAMERAS = {"fetch": "external_camera_0", "robomimic": "agentview"}
+"""The default camera of each suite (the task name's prefix)."""
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--task", default="fetch-pick-place")
-    ap.add_argument("--camera", default="external_camera_0")
+    ap.add_argument("--tasks", nargs="+", default=["fetch-pick-place", "robomimic-can"])
+    ap.add_argument("--camera", default=None, help="one camera for every task")
     ap.add_argument("--steps", type=int, default=300)
     a = ap.parse_args()
-    state = single(a.task, a.steps)
-    rows = [("state only", "-", state, 1.0)]
-    for size in (64, 84):
-        sps = single(a.task, a.steps, camera=a.camera, image_size=size)
-        rows.append((f"camera {a.camera}", f"{size}x{size}", sps, sps / state))
-    print(f"| {a.task}, one env, {a.steps} steps | image | steps/s | ratio to state only |")
-    print("|---|---|---|---|")
-    for what, size, sps, ratio in rows:
-        print(f"| {what} | {size} | {sps:.0f} | {ratio:.2f} |")
+    print(f"| task, one env, {a.steps} steps | camera | image | steps/s | ratio to state only |")
+    print("|---|---|---|---|---|")
+    for task in a.tasks:
+        camera = a.camera or CAMERAS[task.split("-")[0]]
+        state = single(task, a.steps)
+        print(f"| {task} | state only | - | {state:.0f} | 1.00 |", flush=True)
+        for size in (64, 84):
+            sps = single(task, a.steps, camera=camera, image_size=size)
+            print(
+                f"| {task} | {camera} | {size}x{size} | {sps:.0f} | {sps / state:.2f} |", flush=True
+            )
 
 
 if __name__ == "__main__":

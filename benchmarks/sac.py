@@ -17,7 +17,11 @@ Each row is timed ``--rounds`` times, the rows taking turns (round-robin), and t
 shown, so a burst of load on the shared machine hits every implementation alike.
 
     python benchmarks/sac.py [--device cpu|cuda] [--widths 256 2048] [--updates 300] [--threads 1]
-                             [--rounds 3]
+                             [--rounds 3] [--pixel-sizes 64] [--pixel-only]
+
+A last table puts pixel SAC (observation 28 + one 64 x 64 camera, the default image encoder,
+random shift) beside the state SAC at 256 x 3, in the same run; a pixel row times a twentieth of
+--updates on a CPU.
 """
 
 from __future__ import annotations
@@ -83,6 +87,7 @@ def matmul_rate(hidden: tuple[int, ...], device: str, reps: int = 30) -> float:
 def bench_ours(
     updates: int, device: str, hidden, activation: str, layernorm: bool, compile_: bool, data
 ) -> tuple[float, float]:
+    from pss.observation import ObservationSpec
     from pss.rl import SAC, ReplayBuffer, SACConfig
 
     if compile_:
@@ -90,7 +95,7 @@ def bench_ours(
         # reuse the process would otherwise hit its recompile limit and fall back to eager
         torch._dynamo.reset()
     sac = SAC(
-        OBS,
+        ObservationSpec.state(OBS),
         ACT,
         1.0,
         SACConfig(
@@ -103,7 +108,7 @@ def bench_ours(
         ),
         device=device,
     )
-    rb = ReplayBuffer(len(data[0]), OBS, ACT, device)
+    rb = ReplayBuffer(len(data[0]), ObservationSpec.state(OBS), ACT, device)
     rb.add(*data)
     for _ in range(2):  # warm-up (and compilation)
         sac.update(rb.sample(5, BATCH, sac.rng))
@@ -115,6 +120,72 @@ def bench_ours(
             sac.update(rb.sample(n, BATCH, sac.rng))
             done += n
     return updates / t.wall, updates / t.cpu
+
+
+def bench_pixel(updates: int, device: str, size: int | None, n: int = 2_000) -> tuple[float, float]:
+    """Pixel SAC (pss.rl.encoders' default image encoder, random shift on) at 256 x 3 LayerNorm +
+    Tanh: the state of width OBS and one ``size`` x ``size`` camera (``None``: the state only)."""
+    from pss.observation import ObservationSpec
+    from pss.rl import SAC, ReplayBuffer, SACConfig
+
+    spec = (
+        ObservationSpec.state(OBS)
+        if size is None
+        else ObservationSpec.state(OBS).with_camera("cam", size)
+    )
+    cfg = SACConfig(hidden=(256, 256, 256), batch_size=BATCH, target_entropy=None, compile="off")
+    sac = SAC(spec, ACT, 1.0, cfg, device=device)
+    rb = ReplayBuffer(n, spec, ACT, device)
+    rng = np.random.default_rng(1)
+    obs = {"state": rng.normal(size=(n, OBS)).astype(np.float32)}
+    nxt = {"state": rng.normal(size=(n, OBS)).astype(np.float32)}
+    if size is not None:
+        # frames of one stream: each next frame is the following observation (stored once)
+        frames = rng.integers(0, 256, (n + 1, size, size, 3), dtype=np.uint8)
+        obs["image.cam"], nxt["image.cam"] = frames[:-1], frames[1:]
+    for i in range(0, n, 100):  # in rows of 100, as envs add them
+        sl = slice(i, i + 100)
+        rb.add(
+            {k: v[sl] for k, v in obs.items()},
+            rng.uniform(-1, 1, (100, ACT)).astype(np.float32),
+            rng.normal(size=100).astype(np.float32),
+            {k: v[sl] for k, v in nxt.items()},
+            np.zeros(100, np.float32),
+        )
+    sac.update(rb.sample(2, BATCH, sac.rng))  # warm-up
+    with Timer(device) as t:
+        done = 0
+        while done < updates:
+            k = min(10, updates - done)
+            sac.update(rb.sample(k, BATCH, sac.rng))
+            done += k
+    return updates / t.wall, updates / t.cpu
+
+
+def pixel_table(args) -> None:
+    """Pixel SAC beside the state SAC at the same networks, in one run (rows take turns)."""
+    cpu = args.device == "cpu"
+    sizes = [None, *args.pixel_sizes]
+    ups = {None: args.updates}
+    ups.update({s: max(5, args.updates // 20) if cpu else args.updates for s in args.pixel_sizes})
+    timings: dict = {s: [] for s in sizes}
+    for _ in range(max(1, args.rounds)):
+        for s in sizes:
+            timings[s].append(bench_pixel(ups[s], args.device, s))
+    print()
+    print(f"| 256x3, LayerNorm + Tanh, batch {BATCH} | observation | updates/s | ratio to state |")
+    print("|---|---|---|---|")
+    med = {
+        s: (float(np.median([t[0] for t in ts])), float(np.median([t[1] for t in ts])))
+        for s, ts in timings.items()
+    }
+    ref = med[None][1] if cpu else med[None][0]
+    for s in sizes:
+        wall, c = med[s]
+        r = c if cpu else wall
+        what = f"state {OBS}" if s is None else f"state {OBS} + camera {s}x{s} (random shift)"
+        shown = f"{r:.1f} ({wall:.1f})" if cpu else f"{r:.1f}"
+        print(f"| ours, pixel SAC | {what} | {shown} | {r / ref:.3f} |")
 
 
 def bench_sb3(updates: int, device: str, hidden, activation: str, data) -> tuple[float, float]:
@@ -172,6 +243,10 @@ def main() -> None:
     ap.add_argument("--no-compile", action="store_true", help="skip the compiled rows")
     ap.add_argument("--no-sb3", action="store_true")
     ap.add_argument("--rounds", type=int, default=3, help="timings per row (median shown)")
+    ap.add_argument(
+        "--pixel-sizes", type=int, nargs="*", default=[64], help="camera sides of the pixel rows"
+    )
+    ap.add_argument("--pixel-only", action="store_true", help="only the pixel-SAC table")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
@@ -183,6 +258,11 @@ def main() -> None:
         rng.normal(size=(n, OBS)).astype(np.float32),
         (rng.random(n) < 0.02).astype(np.float32),
     )
+    if args.pixel_only:
+        torch.set_num_threads(args.threads)
+        print(f"device {args.device}, torch {torch.__version__}, {args.threads} thread(s)")
+        pixel_table(args)
+        return
     cpu = args.device == "cpu"
     name = torch.cuda.get_device_name() if args.device.startswith("cuda") else "CPU"
     print(
@@ -255,6 +335,8 @@ def main() -> None:
         print(
             f"| {w}x{args.depth} | plain matmul [2, {BATCH}, {w}] x [2, {w}, {w}] | — | {rate / 1e9:.1f} GFLOP/s | — | 100% |"
         )
+    if args.pixel_sizes:
+        pixel_table(args)
 
 
 if __name__ == "__main__":
