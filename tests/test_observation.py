@@ -249,3 +249,29 @@ def test_a_task_with_named_features_states_its_width():
     assert TASKS["robomimic-can"].observation_spec == ObservationSpec.state(23)
     with pytest.raises(PSSError, match="obs_dim 9 is not the width of its vector features"):
         TaskSpec("t", 9, 2, 10, "fetch", "x", "fetch", observation=TWO)
+
+
+def test_a_base_reads_its_own_features_of_a_dict_with_a_camera():
+    from pss.generators.base import bind_observation_spec, conditioning
+
+    obs = {
+        "state": np.ones((2, 5), np.float32),
+        "goal": np.zeros((2, 3), np.float32),
+        "image.cam": np.zeros((2, 4, 4, 3), np.uint8),
+    }
+    np.testing.assert_array_equal(conditioning(TWO, obs), TWO.vector_part(TWO.as_dict(
+        {k: obs[k] for k in TWO}, batched=True)))  # fmt: skip
+    with pytest.raises(PSSError, match="missing goal"):
+        conditioning(TWO, {"state": obs["state"], "image.cam": obs["image.cam"]})
+
+    class StateBase:
+        obs_dim, metadata = 8, {}
+
+    base = StateBase()
+    bind_observation_spec(base, TWO.with_camera("cam", 4))  # the frame is SAC's, not the base's
+    assert ObservationSpec.from_json(base.metadata["observation_spec"]) == TWO
+    other = StateBase()
+    other.metadata = {}
+    other.observation_spec = ObservationSpec.vectors(a=4, b=4)
+    with pytest.raises(PSSError, match="conditions on"):
+        bind_observation_spec(other, TWO.with_camera("cam", 4))

@@ -143,17 +143,21 @@ def test_a_suite_without_rendering_refuses_the_camera():
         NoRendering(task_spec("fetch-pick-place"), camera="external_camera_0")
 
 
-def test_forked_camera_workers_render_when_the_parent_read_the_spaces():
-    """Gymnasium's AsyncVectorEnv builds one env in the parent (for its spaces) before it forks
-    the workers; a GL context opened there hangs every forked worker under Mesa's EGL. The
-    context opens at the first frame instead, so the parent has none. A fresh interpreter:
-    this one may hold contexts of the other tests."""
+def test_camera_workers_render_after_their_parent_opened_a_gl_context():
+    """A forked worker that opens an EGL context hangs under Mesa once its parent has opened
+    one: camera workers are spawned, and the context opens at the first frame (Gymnasium's
+    AsyncVectorEnv builds one env in the parent for its spaces). A fresh interpreter: this one
+    may hold contexts of the other tests."""
     import subprocess
     import sys
 
     code = (
         "import numpy as np\n"
+        "from pss.envs import make_env\n"
         "from pss.envs.vector import make_vector_env\n"
+        f"e = make_env('fetch-pick-place', camera='{CAM}', image_size=16)\n"
+        "e.reset(seed=0)\n"
+        "e.close()\n"
         f"v = make_vector_env('fetch-pick-place', 2, None, chunk_horizon=2, camera='{CAM}', "
         "image_size=16)\n"
         "o, _ = v.reset(seed=0)\n"
@@ -163,11 +167,27 @@ def test_forked_camera_workers_render_when_the_parent_read_the_spaces():
     )
     try:
         out = subprocess.run(
-            [sys.executable, "-c", code], capture_output=True, text=True, timeout=120
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=180
         )
     except subprocess.TimeoutExpired:
-        pytest.fail("the forked camera workers hung")
+        pytest.fail("the camera workers hung")
     if "MUJOCO_GL" in out.stderr:
         pytest.skip(f"no offscreen rendering here: {out.stderr.strip().splitlines()[-1]}")
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "(2, 16, 16, 3) True"
+
+
+def test_the_gl_context_opens_at_the_first_frame_not_when_the_env_is_made():
+    env = make_env("fetch-pick-place", camera=CAM, image_size=16)
+    try:
+        assert env.observation_space is not None
+        assert env.unwrapped._camera._renderer is None  # reading the spaces opens nothing
+        try:
+            env.reset(seed=0)
+        except PSSError as e:
+            if "MUJOCO_GL" in str(e):
+                pytest.skip(f"no offscreen rendering here: {e}")
+            raise
+        assert env.unwrapped._camera._renderer is not None
+    finally:
+        env.close()

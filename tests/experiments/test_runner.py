@@ -433,6 +433,8 @@ def test_fetch_presets_run_on_the_builtin_bases(name, tmp_path):
         "--device",
         "cpu",
     ]
+    if "camera" in name:  # pixel SAC: small frames and batches keep it seconds long
+        args += ["--image-size", "16", "--sac.batch-size", "32"]
     assert main(args) == 0
     rows = list(csv.DictReader(open(tmp_path / name / "evals.csv")))
     assert len(rows) == 1 and rows[0]["env_steps"] == "0"

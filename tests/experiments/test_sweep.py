@@ -69,9 +69,8 @@ def test_named_sweeps_list_the_papers_experiments():
 def test_sweep_help_lists_every_named_sweep(capsys):
     # the list is computed from the registry: a sweep added later shows in --help too
     assert main(["sweep", "--help"]) == 0
-    words = set(re.findall(r"[a-z0-9-]+", capsys.readouterr().out))
-    missing = [name for name in SWEEPS if name not in words]
-    assert not missing, f"pss sweep --help leaves out {missing}"
+    out = " ".join(re.sub(r"[│╭╮╰╯─]", " ", capsys.readouterr().out).split())
+    assert ", ".join(SWEEPS) in out.replace("- ", "-")  # a name wrapped at its hyphen
 
 
 def test_unknown_sweep_and_conflicting_definitions_give_one_line(tmp_path, capsys):

@@ -106,20 +106,39 @@ def test_long_episodes_store_each_frame_once_and_sample_what_two_copies_would():
 def test_one_transition_episodes_drop_the_oldest_and_never_serve_an_overwritten_frame():
     cap, n = 40, 4
     rb, ref, stream = ReplayBuffer(cap, SPEC, 1), _TwoCopies(cap), _Stream(n, (1, 2), seed=1)
+    slots = int(np.ceil(cap * 1.25)) + 3 * n  # the store's size for batches of n
+    serials, count, last_next = [], 0, None  # an independent count of the frames written
     for step in range(40):
         b = stream.batch(step)
         _add(rb, b)
         ref.add(b)
-        assert 0 < len(rb) <= cap
+        obs_serials = []
+        for i in range(n):  # observations first (reused or new), then the next observations
+            reused = last_next is not None and np.array_equal(
+                b["obs"]["image.cam"][i], last_next[0][i]
+            )
+            obs_serials.append(last_next[1][i] if reused else count)
+            count += 0 if reused else 1
+        nxt = list(range(count, count + n))
+        count += n
+        serials += list(zip(obs_serials, nxt, strict=True))
+        last_next = (b["next_obs"]["image.cam"], nxt)
+        # live: the newest transitions whose two frames are both still in the store
+        live = 0
+        for o, x in reversed(serials[-cap:]):
+            if min(o, x) < count - slots:
+                break
+            live += 1
+        assert len(rb) == live, (step, len(rb), live)
         batch = rb.sample(1, 64, torch.Generator().manual_seed(step))
         by_action = {a: (o, nx) for o, nx, a in (r for r in ref.rows if r is not None)}
         for j in range(64):
             o, nx = by_action[float(batch.action[0, j, 0])]
             np.testing.assert_array_equal(batch.obs["image.cam"][0, j].numpy(), o)
             np.testing.assert_array_equal(batch.next_obs["image.cam"][0, j].numpy(), nx)
-        # the live span is the newest transitions: the sampled steps are the last len(rb) / n
-        assert float(batch.reward.min()) >= step - len(rb) / n
-    assert len(rb) < cap  # most transitions need two frames: 50 slots hold 25-40 of them
+        # the live span is the newest transitions: the sampled steps are the last of them
+        assert float(batch.reward.min()) >= step - int(np.ceil(len(rb) / n)) + 1
+    assert 25 <= len(rb) < cap  # most transitions need two frames: 62 slots hold 31-40
 
 
 def test_a_saved_and_loaded_buffer_adds_drops_and_samples_as_the_unbroken_one(tmp_path):
@@ -131,17 +150,24 @@ def test_a_saved_and_loaded_buffer_adds_drops_and_samples_as_the_unbroken_one(tm
     a.save(tmp_path / "r.npz")
     b_ = ReplayBuffer(cap, SPEC, 1)
     b_.load(tmp_path / "r.npz")
+    _assert_same_samples(a, b_, seed=5)  # what was loaded, before anything is added
     for b in batches[17:]:
         _add(a, b)
         _add(b_, b)
         assert (a.ptr, a.size, a.filled) == (b_.ptr, b_.size, b_.filled)
-    s1 = a.sample(2, 32, torch.Generator().manual_seed(0))
-    s2 = b_.sample(2, 32, torch.Generator().manual_seed(0))
+    _assert_same_samples(a, b_, seed=0)
+    assert a.frames["image.cam"].count == b_.frames["image.cam"].count
+
+
+def _assert_same_samples(a: ReplayBuffer, b: ReplayBuffer, seed: int) -> None:
+    assert (a.ptr, a.size, a.filled) == (b.ptr, b.size, b.filled)
+    s1 = a.sample(2, 64, torch.Generator().manual_seed(seed))
+    s2 = b.sample(2, 64, torch.Generator().manual_seed(seed))
     for which in ("obs", "next_obs"):
         for name in SPEC:
             assert torch.equal(getattr(s1, which)[name], getattr(s2, which)[name]), (which, name)
-    assert torch.equal(s1.action, s2.action)
-    assert a.frames["image.cam"].count == b_.frames["image.cam"].count
+    for field in ("action", "reward", "done"):
+        assert torch.equal(getattr(s1, field), getattr(s2, field)), field
 
 
 def test_bytes_per_transition_at_64_px_are_about_one_frame_not_two():
@@ -154,6 +180,11 @@ def test_bytes_per_transition_at_64_px_are_about_one_frame_not_two():
     assert rb.bytes_per_transition() == 1.25 * frame + 16 + 4 * (2 * 10 + 8 + 2)
     two_copies = 2 * frame + 4 * (2 * 10 + 8 + 2)
     assert rb.bytes_per_transition() / two_copies < 0.64
+    frames = np.zeros((8, 64, 64, 3), np.uint8)
+    o = {"image.cam": frames, "state": np.zeros((8, 10), np.float32)}
+    rb.add(o, np.zeros((8, 8)), np.zeros(8), o, np.zeros(8))
+    assert rb.frames["image.cam"].frames.dtype == torch.uint8  # allocated at the first add
+    assert rb.bytes_per_transition() == (1250 + 3 * 8) * frame / 1000 + 16 + 4 * (2 * 10 + 8 + 2)
 
 
 def test_bad_capacity_and_damaged_files_are_one_line(tmp_path):

@@ -62,6 +62,13 @@ def test_the_critic_trains_the_image_encoder_and_the_actor_never_moves_it():
     actor_opt = {id(p) for g in sac.actor_opt.param_groups for p in g["params"]}
     assert not enc_params & actor_opt
     assert not enc_params & {id(p) for p in sac.critic_target.parameters()}
+    # the target critic has no encoder of its own: it reads the online encoder's features
+    from pss.rl.encoders import ConvEncoder
+
+    assert not any(isinstance(m, ConvEncoder) for m in sac.critic_target.modules())
+    assert sum(p.numel() for p in sac.critic_target.parameters()) == sum(
+        p.numel() for p in sac.critic.net.parameters()
+    )
     # the actor's output does not reach the encoder's weights: its backward stops at the features
     o, _ = _obs(np.random.default_rng(0), 4)
     a, _ = sac.actor.sample({k: torch.as_tensor(v) for k, v in o.items()})
@@ -137,3 +144,32 @@ def test_strides_that_shrink_the_image_away_are_one_line():
     cfg = ImageEncoderConfig(strides=(2, 2, 2, 2))
     with pytest.raises(PSSError, match=r"field 'sac.image.strides' \[2, 2, 2, 2\] shrink a 16x16"):
         ObservationEncoder(SPEC, cfg)
+
+
+def test_each_gradient_step_shifts_s_and_s_prime_with_their_own_offsets(monkeypatch):
+    import pss.rl.sac as sac_module
+
+    calls = []
+    real = sac_module.random_shift
+
+    def recording(img, pad, shifts):
+        calls.append((pad, shifts.clone()))
+        return real(img, pad, shifts)
+
+    monkeypatch.setattr(sac_module, "random_shift", recording)
+    sac = SAC(SPEC, 1, 1.0, CFG, seed=0)
+    rng = np.random.default_rng(2)
+    rb = ReplayBuffer(256, SPEC, 1)
+    o, _ = _obs(rng, 64)
+    rb.add(o, rng.uniform(-1, 1, (64, 1)), rng.normal(size=64), o, np.zeros(64))
+    batch = rb.sample(3, 32, torch.Generator().manual_seed(0))
+    m_shift = sac.update(batch)
+    assert len(calls) == 3 * 2  # U steps x (s, s'), one camera
+    assert all(pad == 2 and s.shape == (32, 2) for pad, s in calls)
+    assert all(int(s.min()) >= 0 and int(s.max()) <= 4 for _, s in calls)
+    assert not torch.equal(calls[0][1], calls[1][1])  # s and s' shifted differently
+    assert not torch.equal(calls[0][1], calls[2][1])  # and anew at each step
+    plain = SAC(SPEC, 1, 1.0, dataclasses.replace(CFG, image=dataclasses.replace(CFG.image, shift_pad=0)), seed=0)  # fmt: skip
+    calls.clear()
+    m_plain = plain.update(batch)
+    assert not calls and m_plain != m_shift  # pad 0: no shift, another update

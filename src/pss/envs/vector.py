@@ -61,7 +61,8 @@ def make_vector_env(
     """``n_envs`` copies of ``task`` (each a :class:`ChunkEnv` when ``chunk_horizon`` is set).
 
     ``asynchronous`` runs them in subprocesses (forked: workers only step simulators, never
-    torch, and fork works without a ``__main__`` guard); otherwise in this process.
+    torch, and fork works without a ``__main__`` guard; camera workers are spawned, see
+    below); otherwise in this process.
     """
     task_spec(task)  # unknown names fail here, in the parent, with the list of known ones
     fn = functools.partial(
@@ -72,6 +73,12 @@ def make_vector_env(
         env_kwargs,
     )
     if asynchronous and n_envs > 1:
+        if env_kwargs.get("camera") is not None and context == "fork":
+            # a forked worker that opens an EGL context hangs under Mesa once its parent has
+            # ever opened one (a test suite, an in-process env, a notebook): camera workers
+            # start fresh interpreters (the calling script needs a __main__ guard; pss's
+            # commands and pytest have one)
+            context = "spawn"
         worker_fn = functools.partial(_make_in_worker, os.getpid(), *fn.args)
         return AsyncVectorEnv(
             [worker_fn] * n_envs, context=context, autoreset_mode=AutoresetMode.SAME_STEP

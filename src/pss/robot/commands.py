@@ -89,8 +89,9 @@ def _robot_base(task: str, family: str) -> Path:
     return robot_base(task_spec(task).bases_of, family)
 
 
-def _robot(args: SimArgs, clock, gen, seed: int):
-    """The simulated robot, or the ``--robot`` adapter (checked against the base)."""
+def _robot(args: SimArgs, clock, gen, seed: int, env_options: dict | None = None):
+    """The simulated robot, or the ``--robot`` adapter (checked against the base).
+    ``env_options``: the simulator's camera, for a learner that observes one."""
     if args.robot:
         from pss.robot.plugin import load_robot
 
@@ -101,6 +102,7 @@ def _robot(args: SimArgs, clock, gen, seed: int):
         clock,
         SimRobotConfig(args.waypoint_s, args.settle_s, args.obs_dropout, args.obs_delay_s, seed),
         args.max_waypoints,
+        env_options=env_options,
     )
 
 
@@ -163,7 +165,8 @@ def _session(args: RobotTrainArgs, cfg: TrainConfig, device, out: Path, gen, ck)
             "with a longer chunk (--checkpoint)"
         )
     clock = VirtualClock() if args.virtual_clock else RealClock()
-    robot = _robot(args, clock, gen, derive_seed(args.seed, "robot"))  # checked before writing
+    # checked before writing; it renders the camera a pixel learner observes
+    robot = _robot(args, clock, gen, derive_seed(args.seed, "robot"), cfg.env_options())
     changes = FolderChanges(out)
     out.mkdir(parents=True, exist_ok=True)
     lock = RunLock(out)
@@ -281,9 +284,10 @@ def _served_for_deploy(args: RobotDeployArgs, device) -> Any:
     return served
 
 
-def _deploy_policy(args: RobotDeployArgs, device) -> tuple[Any, Any, Path]:
-    """``(base, noise function, default output folder)`` of a deployment: the frozen base with
-    prior noise, or a session's actor steering it (its checkpoint hash checked)."""
+def _deploy_policy(args: RobotDeployArgs, device) -> tuple[Any, Any, Path, dict]:
+    """``(base, noise function, default output folder, env options)`` of a deployment: the
+    frozen base with prior noise, or a session's actor steering it (its checkpoint hash
+    checked; the env options render the camera its actor observes)."""
     from pss.robot.deploy import prior_noise, steering_noise
 
     served = _served_for_deploy(args, device)
@@ -302,6 +306,7 @@ def _deploy_policy(args: RobotDeployArgs, device) -> tuple[Any, Any, Path]:
             gen,
             noise,
             Path(args.out or Path("runs") / "robot" / f"deploy-base-{task_spec(args.sim).name}"),
+            {},
         )
     try:
         ta = load_actor(Path(args.run_dir), device, gen=served)  # type: ignore[arg-type]
@@ -314,7 +319,8 @@ def _deploy_policy(args: RobotDeployArgs, device) -> tuple[Any, Any, Path]:
     noise = steering_noise(
         ta.actor, latent, derive_seed(args.seed, "deploy-actor"), args.deterministic
     )
-    return ta.gen, noise, Path(args.out or Path(args.run_dir) / "deploy")  # type: ignore[arg-type]
+    out = Path(args.out or Path(args.run_dir) / "deploy")  # type: ignore[arg-type]
+    return ta.gen, noise, out, ta.cfg.env_options()
 
 
 def run_robot_deploy(args: RobotDeployArgs) -> dict:
@@ -330,10 +336,10 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
     if args.server:
         check_server_url(args.server)
     clock = VirtualClock() if args.virtual_clock else RealClock()
-    gen, noise, out = _deploy_policy(args, device)
+    gen, noise, out, env_options = _deploy_policy(args, device)
     try:  # from here the base is open: a refusal closes it
         out = check_output_dir(out, "out")
-        robot = _robot(args, clock, gen, derive_seed(args.seed, "deploy-robot"))
+        robot = _robot(args, clock, gen, derive_seed(args.seed, "deploy-robot"), env_options)
     except BaseException:
         gen.close()
         raise

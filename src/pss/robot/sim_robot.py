@@ -55,7 +55,9 @@ class SimRobot:
         clock: Clock,
         cfg: SimRobotConfig = SimRobotConfig(),
         max_waypoints: int | None = None,
+        env_options: dict | None = None,
     ) -> None:
+        """``env_options``: ``make_env``'s camera keywords (the robot then observes its frame)."""
         from pss.envs.registry import make_env
 
         spec = task_spec(task)
@@ -63,7 +65,11 @@ class SimRobot:
         self.clock, self.cfg = clock, cfg
         # the robot never ends an episode itself: the operator labels it at the boundary
         self.env = make_env(
-            spec.name, normalization=normalization, end_on_success=False, horizon=10**9
+            spec.name,
+            normalization=normalization,
+            end_on_success=False,
+            horizon=10**9,
+            **(env_options or {}),
         )
         self.spec = RobotSpec(
             name=f"sim:{spec.name}",
@@ -72,7 +78,8 @@ class SimRobot:
             waypoint_s=cfg.waypoint_s,
             settle_s=cfg.settle_s,
             max_waypoints=max_waypoints or spec.horizon,
-            observation=spec.observation,
+            # the task's features, and the camera's frame where the env renders one
+            observation=self.env.unwrapped.observation_spec if env_options else spec.observation,
         )
         self.rng = np.random.default_rng(cfg.seed)
         self._moving = False
