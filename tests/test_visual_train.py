@@ -59,9 +59,20 @@ def test_a_camera_run_stores_rendered_frames_and_a_pixel_actor(visual_run):
     assert [r[0] for r in rows[1:]][-1] == "320"
 
 
+def _replay_counts(run) -> tuple[int, int]:
+    import numpy as np
+
+    f = np.load(sorted((run / "checkpoints").glob("replay-*.npz"))[-1])
+    return int(f["size"]), int(f[f"frame_count.{FEATURE}"])
+
+
 def test_a_camera_run_resumes_and_its_actor_is_evaluated_with_the_camera(visual_run):
+    size, count = _replay_counts(visual_run)
     out = _train(visual_run, 480)
     assert out.returncode == 0, out.stderr[-3000:]
+    size2, count2 = _replay_counts(visual_run)
+    # the resumed replay kept its transitions and frames, and went on adding to them
+    assert size2 > size and count2 > count and count2 - count <= 1.25 * (size2 - size) + 4
     assert int(evals_without_wall(visual_run)[-1][0]) >= 480  # whole chunks: 484
     ev = subprocess.run(
         [sys.executable, "-m", "pss.cli", "eval", str(visual_run), "--episodes", "2",

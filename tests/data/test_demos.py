@@ -122,9 +122,12 @@ def test_demos_with_a_camera_record_the_frame_the_policy_saw_at_each_state(tmp_p
     env = make_env("fetch-pick-place", camera=cam, image_size=16)
     try:
         start = 0
-        for rec in kept:
+        for rec in kept:  # replay each episode's recorded actions: every frame is its state's
+            part = np.load(tmp_path / "cam" / ".parts" / f"attempt_{rec['attempt']:06d}.npz")
             o, _ = env.reset(seed=rec["seed"])
-            np.testing.assert_array_equal(frames[start], o[f"image.{cam}"])
+            for t, a in enumerate(part["actions"]):
+                np.testing.assert_array_equal(frames[start + t], o[f"image.{cam}"], err_msg=str(t))
+                o, *_ = env.step(a)
             assert not np.array_equal(frames[start], frames[start + rec["length"] - 1])  # it moved
             start += rec["length"]
     finally:

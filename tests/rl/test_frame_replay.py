@@ -208,6 +208,13 @@ def test_bad_capacity_and_damaged_files_are_one_line(tmp_path):
     )
     with pytest.raises(PSSError, match=r"image.cam uint8\[8, 8, 3\]"):
         ReplayBuffer(20, other, 1).load(tmp_path / "r.npz")
+    from pss.utils.common import load_npz, save_npz
+
+    members = load_npz(tmp_path / "r.npz", "replay")
+    members["next_ref.image.cam"] = members["next_ref.image.cam"] + 100  # past what it holds
+    save_npz(tmp_path / "refs.npz", **members)
+    with pytest.raises(PSSError, match="names a frame the file does not hold"):
+        ReplayBuffer(20, SPEC, 1).load(tmp_path / "refs.npz")
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(PSSError, match="replay file"):
         ReplayBuffer(20, SPEC, 1).load(tmp_path / "bad.npz")

@@ -324,6 +324,15 @@ class ReplayBuffer:
                 for m in framed
             )
         )
+        if shapes_ok and framed and size:  # the live transitions' frames are all present
+            live = (ptr - size + np.arange(size)) % cap
+            for m in framed:
+                refs = np.concatenate([f[f"obs_ref.{m}"][live], f[f"next_ref.{m}"][live]])
+                if refs.min() < max(0, counts[m] - slots[m]) or refs.max() >= counts[m]:
+                    raise PSSError(
+                        f"replay file '{path}' is damaged (feature '{m}': a transition names a "
+                        "frame the file does not hold)"
+                    )
         if not shapes_ok:
             raise PSSError(
                 f"replay file '{path}' does not match this run's buffer (capacity "
