@@ -92,3 +92,28 @@ class Raises:
 
     def __init__(self, config: dict, *, clock, normalization) -> None:
         raise ConnectionError("no arm on /dev/ttyUSB0")
+
+
+class ShortState(SomeRobot):
+    """Measures one number too few: what a miswired sensor gives."""
+
+    def observe(self) -> Observation:
+        ob = self._sim.observe()
+        return Observation(ob.state[:-1], ob.time, ob.seq)
+
+
+class CameraRobot(SomeRobot):
+    """An adapter with a wrist camera of its own: its spec names the frame beside the state."""
+
+    def __init__(self, config: dict, *, clock, normalization) -> None:
+        super().__init__(config, clock=clock, normalization=normalization)
+        self._sim.__exit__(None, None, None)
+        self._sim = SimRobot(
+            config.get("task", "fetch-pick-place"),
+            normalization,
+            clock,
+            SimRobotConfig(waypoint_s=config.get("waypoint_s", 0.2), seed=config.get("seed", 0)),
+            config.get("max_waypoints"),
+            env_options={"camera": "gripper_camera_rgb", "image_size": 16},
+        )
+        self.spec = RobotSpec(**{**self._sim.spec.__dict__, "name": "plugin:camera"})

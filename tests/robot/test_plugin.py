@@ -104,3 +104,36 @@ def test_deploy_runs_on_a_plugged_in_robot(tmp_path):
     assert main(cli) == 0
     d = json.loads((out / "deploy.json").read_text())
     assert d["episodes"] == 2 and d["commands"] > 0
+
+
+def test_an_observation_that_breaks_the_robots_spec_holds_it_in_one_line(tmp_path, capsys):
+    """Caught where the observation arrives, not deep in a network: the robot holds, the line
+    names the feature and the shape expected, and the session's folder keeps what it wrote."""
+    rc = main(_cli(tmp_path, "tests.plugins:ShortState"))
+    err = capsys.readouterr().err
+    assert rc != 0 and err.count("\n") == 1, err
+    assert "robot 'plugin:some' observation feature 'state' must have shape [28], got [27]" in err
+    ev = [json.loads(x) for x in open(tmp_path / "s" / "session.jsonl")]
+    assert ev[-1]["phase"] == "HOLD" and "must have shape [28]" in ev[-1]["reason"]
+    assert (tmp_path / "s" / "config.json").exists()
+
+
+def test_an_adapter_with_a_camera_trains_and_deploys_an_actor_that_sees_it(tmp_path, capsys):
+    import torch
+
+    rc = main(_cli(tmp_path, "tests.plugins:CameraRobot"))
+    err = capsys.readouterr().err
+    if rc != 0 and "MUJOCO_GL" in err:
+        pytest.skip(f"no offscreen rendering here: {err.strip()}")
+    assert rc == 0, err
+    ck = torch.load(tmp_path / "s" / "checkpoints" / "latest.pt", weights_only=True)
+    spec = ck["sac"]["observation_spec"]
+    assert list(spec) == ["state", "image.gripper_camera_rgb"]  # SAC observes what it gives
+    assert spec["image.gripper_camera_rgb"]["shape"] == [16, 16, 3]
+    rc = main(
+        ["robot", "deploy", str(tmp_path / "s"), "--robot", "tests.plugins:CameraRobot",
+         "--robot-config", str(tmp_path / "robot.json"), "--episodes", "1", "--virtual-clock",
+         "--no-progress"]
+    )  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    assert json.loads((tmp_path / "s" / "deploy" / "deploy.json").read_text())["episodes"] == 1

@@ -137,13 +137,16 @@ def make_learner(
     gradient_steps_per_step: float | None = None,
     warmup_steps: int | None = None,
     on_write: WriteHook | None = None,
+    observation_spec: ObservationSpec | None = None,
 ) -> Learner:
-    """The run's :class:`Learner`, its rate and warm-up in ``loop``'s unit (or as given)."""
+    """The run's :class:`Learner`, its rate and warm-up in ``loop``'s unit (or as given).
+    ``observation_spec``: what SAC observes when not :func:`sac_observation_spec` (a robot
+    adapter's features, cameras included)."""
     rate, warm = learner_rate(cfg, loop)
     return Learner(
         out,
         # what the base reads (bound to the task's or the robot's named features), and a frame
-        sac_observation_spec(cfg, gen),
+        observation_spec or sac_observation_spec(cfg, gen),
         latent_map(cfg, gen, basis),
         cfg.sac,
         gradient_steps_per_step=rate
@@ -218,14 +221,17 @@ def _load_actor(
         raise PSSError(
             f"'{path}' does not exist yet (the run has not written its first checkpoint)"
         )
+    spec = sac_observation_spec(cfg, gen)
     if best:
         st = safe_torch_load(path, "actor checkpoint", device)
         actor_sd, steps = st["actor"], st["env_steps"]
     else:
         st = load_run_checkpoint(path, device)
         actor_sd, steps = st["sac"]["actor"], st["counters"]["env_steps"]
+        if st["sac"].get("observation_spec") is not None:  # what it observed (a robot's cameras)
+            spec = ObservationSpec.from_json(st["sac"]["observation_spec"], f"'{path}'")
     latent = latent_map(cfg, gen, basis)
-    actor = make_actor(sac_observation_spec(cfg, gen), latent.action_dim, cfg.bound, cfg.sac)
+    actor = make_actor(spec, latent.action_dim, cfg.bound, cfg.sac)
     try:
         actor.load_state_dict(actor_sd)
     except (RuntimeError, KeyError) as e:

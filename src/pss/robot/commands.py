@@ -190,6 +190,10 @@ def _session(args: RobotTrainArgs, cfg: TrainConfig, device, out: Path, gen, ck)
             loop="robot",
             gradient_steps_per_step=args.gradient_steps_per_block,
             warmup_steps=args.warmup_blocks,
+            # an adapter with cameras: SAC observes every feature it gives (the base reads its own)
+            observation_spec=robot_obs
+            if (robot_obs := robot.spec.observation_spec).image_features
+            else None,
         )
     except BaseException as e:
         lock.release()

@@ -31,7 +31,7 @@ from pss.observation import copied, with_batch_axis
 from pss.remote.faults import InferenceTimeout
 from pss.robot.aggregation import TemporalAggregator
 from pss.robot.clock import Clock
-from pss.robot.interface import Operator, Outcome, Robot
+from pss.robot.interface import Operator, Outcome, Robot, check_observation
 from pss.robot.policy import TimedPolicy
 from pss.robot.state_machine import SessionFault
 from pss.utils.common import JsonlLog, progress_bar
@@ -313,6 +313,12 @@ def _deploy(robot, operator, clock, noise, cfg, log, worker, agg, stats) -> None
                     )
                 if worker.in_flight < cfg.max_in_flight:
                     ob = robot.observe()
+                    try:  # a frame or state that breaks the robot's spec holds it, named
+                        check_observation(spec, ob)
+                    except PSSError as e:
+                        robot.hold()
+                        ev(event="fault", reason=str(e))
+                        raise SessionFault(f"robot holding in episode {episode}: {e}") from None
                     if last_seq is not None and ob.seq == last_seq and worker.in_flight > 0:
                         ev(event="drop_obs", reason="stale (same sequence number)", seq=ob.seq)
                     else:

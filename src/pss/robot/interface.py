@@ -64,6 +64,12 @@ class Observation:
     seq: int
 
 
+def check_observation(spec: RobotSpec, ob: Observation) -> None:
+    """One :class:`PSSError` line where a robot's observation does not follow its spec: a
+    missing or unknown feature, or a frame or state of the wrong shape or dtype, named."""
+    spec.observation_spec.as_dict(ob.state, batched=False, what=f"robot '{spec.name}' observation")
+
+
 @runtime_checkable
 class Robot(Protocol):
     """A robot arm driven by normalized waypoints. Connect with ``with robot:``."""

@@ -44,7 +44,7 @@ from pss.learning.policy import SteeringPolicy
 from pss.learning.rewards import RewardShaping
 from pss.observation import with_batch_axis
 from pss.robot.clock import Clock
-from pss.robot.interface import Operator, Outcome, Robot
+from pss.robot.interface import Operator, Outcome, Robot, check_observation
 from pss.robot.policy import TimedPolicy
 from pss.utils.common import JsonlLog, derive_seed
 
@@ -261,6 +261,10 @@ class TrainingSession:
     def _fresh_observation(self, last_seq: int | None):
         for _ in range(self.cfg.fresh_obs_retries + 1):
             ob = self.robot.observe()
+            try:  # an adapter's frame or state that breaks its spec holds the robot, named
+                check_observation(self.robot.spec, ob)
+            except PSSError as e:
+                raise self.fault(str(e)) from None
             if last_seq is None or ob.seq > last_seq:
                 return ob
             self.event("STALE_OBS", seq=ob.seq)
