@@ -14,6 +14,10 @@ from pss.robot.sim_robot import SimRobot, SimRobotConfig
 
 
 class SomeRobot:
+    ENV_OPTIONS: dict | None = None
+    """``make_env``'s keywords for the simulated arm (a camera, say)."""
+    NAME = "some"
+
     def __init__(self, config: dict, *, clock, normalization) -> None:
         self.max_step = float(config.get("max_step", 1.0))
         self._sim = SimRobot(
@@ -22,9 +26,10 @@ class SomeRobot:
             clock,
             SimRobotConfig(waypoint_s=config.get("waypoint_s", 0.2), seed=config.get("seed", 0)),
             config.get("max_waypoints"),
+            env_options=self.ENV_OPTIONS,
         )
         self.spec = RobotSpec(
-            **{**self._sim.spec.__dict__, "name": "plugin:" + config.get("name", "some")}
+            **{**self._sim.spec.__dict__, "name": "plugin:" + config.get("name", self.NAME)}
         )
         self.sent: list[np.ndarray] = []
 
@@ -105,15 +110,5 @@ class ShortState(SomeRobot):
 class CameraRobot(SomeRobot):
     """An adapter with a wrist camera of its own: its spec names the frame beside the state."""
 
-    def __init__(self, config: dict, *, clock, normalization) -> None:
-        super().__init__(config, clock=clock, normalization=normalization)
-        self._sim.__exit__(None, None, None)
-        self._sim = SimRobot(
-            config.get("task", "fetch-pick-place"),
-            normalization,
-            clock,
-            SimRobotConfig(waypoint_s=config.get("waypoint_s", 0.2), seed=config.get("seed", 0)),
-            config.get("max_waypoints"),
-            env_options={"camera": "gripper_camera_rgb", "image_size": 16},
-        )
-        self.spec = RobotSpec(**{**self._sim.spec.__dict__, "name": "plugin:camera"})
+    ENV_OPTIONS = {"camera": "gripper_camera_rgb", "image_size": 16}
+    NAME = "camera"

@@ -17,6 +17,7 @@ import torch
 
 from pss.experiments.evaluate import generator_policy
 from pss.generators.base import Generator
+from pss.learning.build import sac_observation_spec
 from pss.observation import ObservationSpec
 from pss.rl.replay import Batch
 from pss.rl.sac import SAC
@@ -144,9 +145,7 @@ def estimate_cost(
         base_pending = cfg.eval_base and done_env_steps == 0
     base_evaluations = int(base_pending)
     act_dim = cfg.k if cfg.mode == "pss" else gen.noise_dim
-    obs_spec = spec.observation_spec
-    if cfg.camera is not None:  # pixel SAC: the frame beside the task's features
-        obs_spec = obs_spec.with_camera(cfg.camera, cfg.image_size)
+    obs_spec = sac_observation_spec(cfg, gen)  # what the run's SAC observes, a camera included
     update_s = _time_updates(cfg, act_dim, obs_spec, device) if gradient_steps else 0.0
     own = venv is None
     try:

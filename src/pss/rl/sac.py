@@ -296,15 +296,20 @@ class SAC:
             obs, next_obs = one.obs, one.next_obs
             if self.images and pad:
                 obs, next_obs = (
-                    {
-                        **o,
-                        **{m: random_shift(o[m], pad, shifts[u, j, i]) for i, m in enumerate(self.images)},
-                    }
-                    for j, o in enumerate((obs, next_obs))
-                )  # fmt: skip
+                    self._shifted(obs, shifts[u, 0]),
+                    self._shifted(next_obs, shifts[u, 1]),
+                )
             total += step(obs, one.action, one.reward, next_obs, one.done, eps[u, 0], eps[u, 1])
         self.updates += n
         return dict(zip(self.METRICS, (total / n).tolist(), strict=True))
+
+    def _shifted(self, obs: ObsTensor, shifts: Tensor) -> ObsTensor:
+        """``obs`` with each image feature ``i`` randomly shifted by ``shifts[i] [B, 2]``."""
+        pad = self.cfg.image.shift_pad
+        return {
+            **obs,
+            **{m: random_shift(obs[m], pad, shifts[i]) for i, m in enumerate(self.images)},
+        }
 
     def _compiled_step(self):
         if self._compiled is None:
