@@ -43,7 +43,16 @@ class TaskSpec:
     of ``obs_dim``. ``obs_dim`` is then the width of its vector features (what a
     state-conditioned base reads)."""
 
+    proprioception: tuple[int, ...] = ()
+    """Entries of the state vector a visual base reads beside its camera frame: the robot's own
+    state and the goal, never the object's (docs/visual.md). Empty: the task names none."""
+
     def __post_init__(self) -> None:
+        if any(not 0 <= i < self.obs_dim for i in self.proprioception):
+            raise PSSError(
+                f"task '{self.name}': proprioception {list(self.proprioception)} must index "
+                f"its {self.obs_dim} state entries"
+            )
         if self.observation is not None and self.observation.vector_dim != self.obs_dim:
             raise PSSError(
                 f"task '{self.name}': obs_dim {self.obs_dim} is not the width of its vector "
@@ -61,6 +70,14 @@ class TaskSpec:
         return ObservationSpec.named_or_state(self.observation, self.obs_dim)
 
 
+_ROBOMIMIC_PROPRIO = tuple(range(9))
+"""robot0_eef_pos (3), robot0_eef_quat (4), robot0_gripper_qpos (2): the first nine entries
+(pss.envs.robomimic); the object block after them is left out."""
+_FETCH_PROPRIO = (0, 1, 2, 9, 10, 20, 21, 22, 23, 24, 25, 26, 27)
+"""Gymnasium-Robotics' Fetch observation (``fetch/fetch_env.py`` ``_get_obs``) then the goal:
+grip_pos (0-2), gripper_state (9-10), grip_velp (20-22), gripper_vel (23-24), desired_goal
+(25-27); the object's position, relative position, rotation and velocities are left out."""
+
 TASKS: dict[str, TaskSpec] = {
     "robomimic-lift": TaskSpec(
         "robomimic-lift",
@@ -73,6 +90,7 @@ TASKS: dict[str, TaskSpec] = {
         "lift",
         "Panda lifts a cube (RoboMimic Lift)",
         demo_mean_length=104,
+        proprioception=_ROBOMIMIC_PROPRIO,
     ),
     "robomimic-can": TaskSpec(
         "robomimic-can",
@@ -85,6 +103,7 @@ TASKS: dict[str, TaskSpec] = {
         "can",
         "Panda places a can in its bin (RoboMimic Can)",
         demo_mean_length=209,
+        proprioception=_ROBOMIMIC_PROPRIO,
     ),
     "robomimic-square": TaskSpec(
         "robomimic-square",
@@ -97,6 +116,7 @@ TASKS: dict[str, TaskSpec] = {
         "square",
         "Panda fits a square nut on its peg (RoboMimic Square)",
         demo_mean_length=269,
+        proprioception=_ROBOMIMIC_PROPRIO,
     ),
     "fetch-pick-place": TaskSpec(
         "fetch-pick-place",
@@ -108,6 +128,7 @@ TASKS: dict[str, TaskSpec] = {
         "fetch",
         "small",
         "Fetch picks a block and places it at a goal, on the table or in the air",
+        proprioception=_FETCH_PROPRIO,
     ),
     "fetch-push": TaskSpec(
         "fetch-push",
@@ -119,6 +140,7 @@ TASKS: dict[str, TaskSpec] = {
         "fetch",
         "small",
         "Fetch pushes a block to a goal on the table",
+        proprioception=_FETCH_PROPRIO,
     ),
 }
 # fetch-pick-place's one vector in two named features: the same simulator, horizon and bases

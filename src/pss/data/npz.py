@@ -40,10 +40,13 @@ class Trajectories:
     rewards: np.ndarray
     terminals: np.ndarray
     traj_lengths: np.ndarray
+    images: np.ndarray | None = None
+    """uint8 ``[N, S, S, 3]``: the camera frame at each state (a visual dataset), or None."""
 
     def __post_init__(self) -> None:
         n = int(np.sum(self.traj_lengths))
-        for name in ("states", "actions", "rewards", "terminals"):
+        names = ("states", "actions", "rewards", "terminals")
+        for name in names + (("images",) if self.images is not None else ()):
             arr = getattr(self, name)
             if arr.shape[0] != n:
                 raise DatasetError(
@@ -92,6 +95,7 @@ class Trajectories:
             self.rewards[rows],
             self.terminals[rows],
             self.traj_lengths[np.asarray(traj_indices, dtype=np.int64)],
+            None if self.images is None else self.images[rows],
         )
 
     def trajectory(self, i: int) -> dict[str, np.ndarray]:
@@ -101,11 +105,15 @@ class Trajectories:
 
     @staticmethod
     def concat(parts: list[Trajectories]) -> Trajectories:
+        with_images = [p.images is not None for p in parts]
+        if any(with_images) and not all(with_images):
+            raise DatasetError("trajectories with and without images cannot be concatenated")
         return Trajectories(
             *(
                 np.concatenate([getattr(p, k) for p in parts])
                 for k in ("states", "actions", "rewards", "terminals", "traj_lengths")
-            )
+            ),
+            np.concatenate([p.images for p in parts]) if parts and all(with_images) else None,
         )
 
 
@@ -220,17 +228,59 @@ def _looks_minmax_normalized(a: np.ndarray, tol: float = 1e-3) -> bool:
     return bool(np.all(np.abs(lo[varying] + 1) <= tol) and np.all(np.abs(hi[varying] - 1) <= tol))
 
 
-def load_dataset(directory: str | Path, val_split: float = 0.1, seed: int = 0) -> Dataset:
+def load_images(directory: str | Path, camera: str, n_steps: int) -> np.ndarray:
+    """``DIR/images.npz``'s ``image.<camera>``: uint8 ``[n_steps, S, S, 3]``, row i the frame at
+    train.npz's state i (what ``pss demos --camera`` writes)."""
+    from pss.utils.common import load_npz as read_arrays
+
+    path = Path(directory) / "images.npz"
+    feature = f"image.{camera}"
+    if not path.is_file():
+        raise DatasetError(
+            f"dataset '{directory}' has no images.npz; collect it with "
+            f"`pss demos --camera {camera}` (a visual base trains on its frames)"
+        )
+    try:
+        f = read_arrays(path, "dataset images")
+    except PSSError as e:
+        raise DatasetError(str(e)) from None
+    if feature not in f:
+        raise DatasetError(f"'{path}' lacks '{feature}' (found {', '.join(sorted(f))})")
+    img = np.asarray(f[feature])
+    if img.dtype != np.uint8 or img.ndim != 4 or img.shape[-1] != 3 or img.shape[1] != img.shape[2]:
+        raise DatasetError(
+            f"'{path}': field '{feature}' must be uint8 [N, S, S, 3], got {img.dtype} {list(img.shape)}"
+        )
+    if img.shape[0] != n_steps:
+        raise DatasetError(
+            f"'{path}': field '{feature}' has {img.shape[0]} frames but train.npz has "
+            f"{n_steps} states"
+        )
+    return img
+
+
+def load_dataset(
+    directory: str | Path, val_split: float = 0.1, seed: int = 0, camera: str | None = None
+) -> Dataset:
     """Load ``DIR/train.npz`` (+ ``val.npz``, ``normalization.npz`` when present), normalized.
 
     Without ``val.npz`` a seeded ``val_split`` fraction of whole trajectories is held out.
+    ``camera``: also read ``images.npz``'s frames of that camera (a visual base's data); they
+    follow their states through the split.
     """
     d = Path(directory)
     if not d.is_dir():
         raise DatasetError(f"dataset directory '{d}' does not exist")
     train = load_npz(d / "train.npz")
+    if camera is not None:
+        train = replace(train, images=load_images(d, camera, train.n_steps))
     val_path = d / "val.npz"
     val: Trajectories | None = None
+    if val_path.is_file() and camera is not None:
+        raise DatasetError(
+            f"dataset '{d}': images.npz holds train.npz's frames only, so a visual base "
+            "splits its validation from train.npz; move val.npz away"
+        )
     if val_path.is_file():
         val = load_npz(val_path)
         if val.n_traj == 0 or val.n_steps == 0:
@@ -288,19 +338,33 @@ def load_dataset(directory: str | Path, val_split: float = 0.1, seed: int = 0) -
         val = train.select(np.zeros(0, np.int64))
         val_from = "none"
     h = hashlib.sha256()
-    for name in ("train.npz", "val.npz", "normalization.npz"):
+    for name in ("train.npz", "val.npz", "normalization.npz") + (
+        ("images.npz",) if camera is not None else ()
+    ):
         if (d / name).is_file():
             h.update((d / name).read_bytes())
     return Dataset(train, val, norm, str(d), val_from, h.hexdigest()[:16])
 
 
 class WindowBatches:
-    """Random access to ``(obs [B, obs_dim], chunk [B, H, A])`` training windows as tensors."""
+    """Random access to ``(obs [B, obs_dim], chunk [B, H, A])`` training windows as tensors;
+    with ``image_feature`` (a visual dataset) ``obs`` is ``{"state": [B, obs_dim],
+    image_feature: uint8 [B, S, S, 3]}``, the frame at the window's first state."""
 
     def __init__(
-        self, traj: Trajectories, horizon: int, device: torch.device | str = "cpu"
+        self,
+        traj: Trajectories,
+        horizon: int,
+        device: torch.device | str = "cpu",
+        image_feature: str | None = None,
     ) -> None:
         self.horizon = horizon
+        self.image_feature = image_feature
+        if image_feature is not None and traj.images is None:
+            raise DatasetError(f"'{image_feature}' was asked for, but the data has no images")
+        self.images = (
+            torch.as_tensor(traj.images, device=device) if image_feature is not None else None
+        )
         self.states = torch.as_tensor(traj.states, dtype=torch.float32, device=device)
         self.actions = torch.as_tensor(traj.actions, dtype=torch.float32, device=device)
         self.starts = torch.as_tensor(window_starts(traj.traj_lengths, horizon), device=device)
@@ -309,7 +373,10 @@ class WindowBatches:
     def __len__(self) -> int:
         return int(self.starts.shape[0])
 
-    def get(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def get(self, idx: torch.Tensor) -> tuple[torch.Tensor | dict, torch.Tensor]:
         """Windows ``idx [B]`` (indices into the window list) -> ``(obs, chunk)``."""
         s = self.starts[idx]
-        return self.states[s], self.actions[s[:, None] + self._offsets]
+        chunk = self.actions[s[:, None] + self._offsets]
+        if self.images is None:
+            return self.states[s], chunk
+        return {"state": self.states[s], self.image_feature: self.images[s]}, chunk

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import torch
 
 from pss.experiments.evaluate import generator_policy
-from pss.generators.base import Generator
+from pss.generators.base import Generator, camera_options
 from pss.learning.build import sac_observation_spec
 from pss.observation import ObservationSpec
 from pss.rl.replay import Batch
@@ -156,7 +156,7 @@ def estimate_cost(
                 gen.normalization,
                 chunk_horizon=H,
                 asynchronous=False,
-                **cfg.env_options(),
+                **camera_options(gen, cfg.env_options()),
             )
         vs = _time_vector_steps(gen, venv)
         n_eval = venv.num_envs

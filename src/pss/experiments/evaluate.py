@@ -169,6 +169,7 @@ def evaluate_base(
 ) -> dict[str, Any]:
     """Evaluate a frozen base with prior noise (``checkpoint``, or the built-in base of
     ``task`` and ``family``); the result with the base's provenance."""
+    from pss.generators.base import camera_options
     from pss.generators.bases import load_frozen_base
     from pss.utils.common import resolve_device
 
@@ -185,6 +186,7 @@ def evaluate_base(
         seed=seed,
         end_on_success=end_on_success,
         progress=progress,
+        env_options=camera_options(gen),  # a visual base's camera
     ).to_dict()
     res.update(
         checkpoint=str(ck),
@@ -205,6 +207,7 @@ def evaluate_run(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Evaluate a run's latest (or best) actor with the stochastic policy."""
+    from pss.generators.base import camera_options
     from pss.learning.build import load_actor
     from pss.learning.policy import SteeringPolicy
     from pss.utils.common import derive_seed, resolve_device
@@ -221,7 +224,8 @@ def evaluate_run(
             seed,
             True,
             progress,
-            env_options=ta.cfg.env_options(),  # the run's camera, for a pixel actor
+            # the run's camera (a pixel actor), the base's (a visual base)
+            env_options=camera_options(ta.gen, ta.cfg.env_options()),
         ).to_dict()
     finally:
         ta.gen.close()  # a served base's connection

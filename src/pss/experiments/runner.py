@@ -31,6 +31,7 @@ from pss.envs.vector import episode_ends, final_observations, make_vector_env, w
 from pss.errors import PSSError
 from pss.experiments.base_eval import SharedBaseEval, base_eval_key
 from pss.experiments.evaluate import EvalResult, evaluate, generator_policy
+from pss.generators.base import camera_options
 from pss.learning.build import load_base, make_learner, prepare_basis
 from pss.learning.config import TrainConfig
 from pss.learning.diagnostics import ValueCheck
@@ -203,7 +204,7 @@ class _Evaluations:
                     self.gen.normalization,
                     chunk_horizon=self.gen.horizon,
                     end_on_success=True,
-                    **self.cfg.env_options(),
+                    **camera_options(self.gen, self.cfg.env_options()),
                 )
             )
         return self.envs[0]
@@ -354,7 +355,7 @@ def _train(
         gen.normalization,
         chunk_horizon=H,
         end_on_success=cfg.end_on_success,
-        **cfg.env_options(),
+        **camera_options(gen, cfg.env_options()),
     )
     if started is not None:
         started()  # resumed and the workers are up: from here a failure is not a refusal

@@ -92,6 +92,34 @@ def conditioning(spec: ObservationSpec, obs: ArrayLike | dict) -> ArrayLike:
     return spec.vector_part(checked)
 
 
+def base_inputs(gen: Any, obs: ArrayLike | dict) -> ArrayLike | dict[str, np.ndarray]:
+    """What ``gen`` decodes from a batch of observations, as numpy: the vector part ``[B,
+    obs_dim]`` for a state base (:func:`conditioning`), the dict of its own features (its
+    camera's frames among them) for a base that reads images."""
+    spec = observation_spec_of(gen)
+    if not spec.image_features or not isinstance(obs, Mapping):
+        return np.asarray(conditioning(spec, obs), np.float32)
+    return {
+        k: np.array(v.detach().cpu().numpy() if isinstance(v, Tensor) else v)
+        for k, v in obs.items()
+        if k in spec
+    }
+
+
+def take_rows(obs: np.ndarray | Mapping[str, np.ndarray], rows: Any) -> Any:
+    """Rows of a batch of observations (an array or a dict of arrays)."""
+    if isinstance(obs, Mapping):
+        return {k: v[rows] for k, v in obs.items()}
+    return obs[rows]
+
+
+def concat_rows(parts: list) -> Any:
+    """Batches of observations (arrays, or dicts of arrays with the same keys) one after another."""
+    if parts and isinstance(parts[0], Mapping):
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return np.concatenate(parts)
+
+
 def as_batch(
     value: ArrayLike,
     name: str,
@@ -169,14 +197,40 @@ def bind_observation_spec(gen: Any, spec: ObservationSpec, where: str = "the bas
     own = observation_spec_of(gen)
     if own == spec:
         return
-    spec = spec.without_images()  # a state base reads the vector features of a camera task
-    if own == spec:
+    # the vector features are bound; a camera the task adds is SAC's, the base's own frames
+    # come from the env it is run in (camera_options)
+    vectors, own_vectors = spec.without_images(), own.without_images()
+    if own_vectors == vectors:
         return
-    if not own.is_state or spec.vector_dim != own.vector_dim:
+    if not own_vectors.is_state or vectors.vector_dim != own_vectors.vector_dim:
         raise PSSError(
             f"{where} conditions on ({own.describe()}), but the task gives ({spec.describe()})"
         )
-    gen.metadata["observation_spec"] = spec.to_json()
+    frames = {n: own[n] for n in own.image_features}
+    gen.metadata["observation_spec"] = ObservationSpec({**vectors, **frames}).to_json()
+
+
+def camera_options(gen: Any, options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """``make_env``'s keywords for an env that ``gen`` runs in: ``options`` (SAC's camera, say)
+    and, for a base that reads a frame (a visual base), its camera at its frame size. An env
+    renders one camera, so a second one is one line naming ``camera``."""
+    out = dict(options or {})
+    frames = observation_spec_of(gen).image_features
+    if not frames:
+        return out
+    if len(frames) > 1:
+        raise PSSError(
+            f"the base reads {len(frames)} cameras ({', '.join(frames)}); an env renders one"
+        )
+    camera, size = frames[0].removeprefix("image."), observation_spec_of(gen)[frames[0]].shape[0]
+    asked = out.get("camera")
+    if asked is not None and (asked, out.get("image_size", 64)) != (camera, size):
+        raise PSSError(
+            f"field 'camera': the base reads {frames[0]} at {size}x{size}, but "
+            f"{asked} at {out.get('image_size', 64)} px was asked for; an env renders one camera "
+            f"(use --camera {camera} --image-size {size}, or leave --camera out)"
+        )
+    return {**out, "camera": camera, "image_size": int(size)}
 
 
 def check_decode_inputs(gen: Generator, obs: ArrayLike, noise: ArrayLike) -> tuple[Tensor, Tensor]:

@@ -64,10 +64,52 @@ class SamplerConfig:
 
 
 @dataclass(frozen=True)
+class VisionConfig:
+    """The image encoder of a visual base (docs/visual.md): a camera frame and a few state
+    entries (the robot's own state and the goal, never the object's) become the condition of
+    the same DDIM / Euler decoders.
+
+    Each convolution is 3x3 with GroupNorm and Mish, the last is followed by a spatial softmax
+    (keypoint coordinates, as robomimic's ``VisualCore`` and Diffusion Policy's image encoder
+    do) and a linear projection to ``features`` numbers."""
+
+    camera: str = "external_camera_0"
+    """The camera whose frames the base reads: its feature is ``image.<camera>``."""
+    image_size: int = 64
+    """Side of the square frame, in pixels."""
+    channels: tuple[int, ...] = (16, 32, 32)
+    """Output channels of each convolution (the default trains about twice as fast on this CPU
+    as three of 32 at strides 2, 2, 1, docs/visual.md)."""
+    strides: tuple[int, ...] = (2, 2, 2)
+    """Stride of each convolution (one per entry of ``channels``)."""
+    groups: int = 8
+    """GroupNorm groups (Diffusion Policy replaces BatchNorm with GroupNorm: EMA-friendly)."""
+    keypoints: int = 32
+    """Spatial-softmax keypoints; each gives an expected (x, y)."""
+    features: int = 64
+    """Width of the image features after the projection."""
+    state_indices: tuple[int, ...] = ()
+    """Entries of the ``state`` vector the base reads beside the frame (empty: none)."""
+
+    @property
+    def feature(self) -> str:
+        """The observation feature of the frame."""
+        return f"image.{self.camera}"
+
+    @property
+    def cond_dim(self) -> int:
+        """Width of the condition the decoder sees: image features, then the state entries."""
+        return self.features + len(self.state_indices)
+
+
+@dataclass(frozen=True)
 class GeneratorConfig:
     family: Family = "diffusion"
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
+    vision: VisionConfig | None = None
+    """Present for a visual base: it conditions on a camera frame and ``vision.state_indices``
+    of the state (``backbone.obs_dim`` stays the width of the whole state vector)."""
 
     @property
     def nfe(self) -> int:
@@ -82,14 +124,21 @@ class GeneratorConfig:
             bb = dict(d["backbone"])
             for k in ("mlp_dims", "cond_mlp_dims"):
                 bb[k] = tuple(bb.get(k) or ())
+            vision = d.get("vision")
+            if vision is not None:
+                vision = dict(vision)
+                for k in ("channels", "strides", "state_indices"):
+                    vision[k] = tuple(vision.get(k) or ())
+                vision = VisionConfig(**vision)
             return cls(
                 family=d["family"],
                 backbone=BackboneConfig(**bb),
                 sampler=SamplerConfig(**d["sampler"]),
+                vision=vision,
             )
         except (KeyError, TypeError) as e:
             raise PSSError(
-                f"generator config is malformed ({e}); expected family/backbone/sampler"
+                f"generator config is malformed ({e}); expected family/backbone/sampler[/vision]"
             ) from e
 
 

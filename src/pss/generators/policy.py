@@ -2,25 +2,36 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import torch
 from torch import Tensor
 
 from pss.data.normalization import Normalization
-from pss.generators.base import ArrayLike, batch_size, check_decode_inputs, spec_of
+from pss.errors import PSSError
+from pss.generators.base import (
+    ArrayLike,
+    GeneratorInputError,
+    as_batch,
+    batch_size,
+    check_decode_inputs,
+    spec_of,
+)
 from pss.generators.config import GeneratorConfig
 from pss.generators.mlp import DiffusionMLP
+from pss.generators.vision import VisualBackbone
 from pss.observation import ObservationSpec
 
 
-def build_network(cfg: GeneratorConfig) -> DiffusionMLP:
-    """A freshly initialised backbone of the shape ``cfg.backbone`` describes."""
+def build_network(cfg: GeneratorConfig) -> DiffusionMLP | VisualBackbone:
+    """A freshly initialised backbone of the shape ``cfg.backbone`` describes (behind the
+    image encoder of ``cfg.vision`` for a visual base)."""
     b = cfg.backbone
-    return DiffusionMLP(
+    core = DiffusionMLP(
         action_dim=b.action_dim,
         horizon_steps=b.horizon,
-        cond_dim=b.obs_dim,
+        cond_dim=b.obs_dim if cfg.vision is None else cfg.vision.cond_dim,
         time_dim=b.time_dim,
         mlp_dims=list(b.mlp_dims),
         cond_mlp_dims=list(b.cond_mlp_dims) or None,
@@ -28,6 +39,7 @@ def build_network(cfg: GeneratorConfig) -> DiffusionMLP:
         use_layernorm=b.use_layernorm,
         residual_style=b.residual,
     )
+    return core if cfg.vision is None else VisualBackbone(core, cfg.vision)
 
 
 class MLPGenerator:
@@ -44,7 +56,7 @@ class MLPGenerator:
 
     def __init__(
         self,
-        network: DiffusionMLP,
+        network: DiffusionMLP | VisualBackbone,
         config: GeneratorConfig,
         normalization: Normalization | None = None,
         metadata: dict[str, Any] | None = None,
@@ -64,19 +76,33 @@ class MLPGenerator:
         """Capture the whole K-step decode as one CUDA graph per batch size (GPU only)."""
         self._graphs: dict[int, tuple] = {}
         self._setup()
+        if config.vision is not None:
+            spec = self.observation_spec  # a recorded spec must hold the frame the base reads
+            frame = spec.get(config.vision.feature)
+            size = config.vision.image_size
+            if frame is None or frame.shape != (size, size, 3):
+                raise GeneratorInputError(
+                    f"the base reads {config.vision.feature} uint8[{size}, {size}, 3], but its "
+                    f"observation_spec is ({spec.describe()})"
+                )
 
     # subclasses ---------------------------------------------------------------------------
     def _setup(self) -> None:
         """Precompute sampler constants on ``self.device``."""
 
-    def _decode(self, obs: Tensor, noise: Tensor) -> Tensor:
-        """``obs [B, obs_dim], noise [B, D] -> [B, H, A]``; inputs already validated."""
+    def _decode(self, obs: Tensor | dict[str, Tensor], noise: Tensor) -> Tensor:
+        """``obs [B, obs_dim]`` (a visual base: ``{"state", "image.<camera>"}``), ``noise [B, D]`` ->
+        ``[B, H, A]``; inputs already validated."""
         raise NotImplementedError
 
     def loss(
-        self, actions: Tensor, obs: Tensor, generator: torch.Generator | None = None
+        self,
+        actions: Tensor,
+        obs: Tensor | dict[str, Tensor],
+        generator: torch.Generator | None = None,
     ) -> Tensor:
-        """Training loss of the backbone on ``actions [B, H, A]`` given ``obs [B, obs_dim]``."""
+        """Training loss of the backbone on ``actions [B, H, A]`` given ``obs [B, obs_dim]``
+        (a visual base: ``{"state": [B, obs_dim], "image.<camera>": [B, S, S, 3]}``)."""
         raise NotImplementedError
 
     # contract -----------------------------------------------------------------------------
@@ -91,14 +117,50 @@ class MLPGenerator:
 
     @property
     def observation_spec(self) -> ObservationSpec:
-        """The spec recorded in the checkpoint's metadata, else the flat state of ``obs_dim``."""
+        """The spec recorded in the checkpoint's metadata, else the flat state of ``obs_dim``
+        (and, for a visual base, its camera's frame after it)."""
+        v = self.config.vision
+        if v is not None and "observation_spec" not in self.metadata:
+            return ObservationSpec.state(self.obs_dim).with_camera(v.camera, v.image_size)
         return spec_of(self.metadata, self.obs_dim)
 
-    def decode(self, obs: ArrayLike, noise: ArrayLike) -> Tensor:
-        """``obs [B, obs_dim], noise [B, D] -> chunk [B, H, A]`` in [-clip, clip], no autograd."""
-        o, w = check_decode_inputs(self, obs, noise)
+    @property
+    def reads_images(self) -> bool:
+        """Whether the base conditions on a camera frame (a visual base)."""
+        return self.config.vision is not None
+
+    def _inputs(self, obs: ArrayLike | dict, noise: ArrayLike) -> tuple:
+        """Checked decode inputs on the device: ``(obs, noise [B, D])`` where ``obs`` is the
+        vector part ``[B, obs_dim]``, or for a visual base ``{"state", "image.<camera>"}``."""
+        v = self.config.vision
+        if v is None:
+            return check_decode_inputs(self, obs, noise)
+        spec = self.observation_spec
+        if not isinstance(obs, Mapping):
+            raise GeneratorInputError(
+                f"argument 'obs' must be a dict of the features {', '.join(spec)}: this base "
+                f"reads the camera frame {v.feature} beside the state"
+            )
+        as_np = {
+            k: x.detach().cpu().numpy() if isinstance(x, Tensor) else x
+            for k, x in obs.items()
+            if k in spec  # the base reads its own features (SAC may observe more)
+        }
+        try:
+            checked = spec.as_dict(as_np, batched=True, what="argument 'obs'")
+        except PSSError as e:
+            raise GeneratorInputError(str(e)) from None
+        state = as_batch(spec.vector_part(checked), "obs", self.obs_dim, device=self.device)
+        w = as_batch(noise, "noise", self.noise_dim, device=self.device, batch=state.shape[0])
+        image = torch.from_numpy(checked[v.feature]).to(self.device)
+        return {"state": state, v.feature: image}, w
+
+    def decode(self, obs: ArrayLike | dict, noise: ArrayLike) -> Tensor:
+        """``obs [B, obs_dim]`` (or a dict following :attr:`observation_spec`; a visual base
+        needs one), ``noise [B, D]`` -> chunk ``[B, H, A]`` in [-clip, clip], no autograd."""
+        o, w = self._inputs(obs, noise)
         with torch.no_grad():
-            if self.cuda_graphs and self.device.type == "cuda":
+            if self.cuda_graphs and self.device.type == "cuda" and not self.reads_images:
                 return self._graph_decode(o, w)
             return self._decode(o, w)
 
@@ -155,5 +217,6 @@ class MLPGenerator:
             "parameters": sum(p.numel() for p in self.network.parameters()),
             "config": self.config.to_dict(),
             "has_normalization": self.normalization is not None,
+            "observation_spec": self.observation_spec.describe(),
             "metadata": self.metadata,
         }

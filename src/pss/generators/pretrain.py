@@ -38,9 +38,11 @@ from pss.generators.config import (
     Family,
     GeneratorConfig,
     SamplerConfig,
+    VisionConfig,
     architecture,
 )
 from pss.generators.policy import MLPGenerator
+from pss.generators.vision import shift_images
 from pss.utils.checkpoint import atomic_torch_save, safe_torch_load
 from pss.utils.common import (
     JsonlLog,
@@ -109,10 +111,46 @@ class PretrainConfig:
     """Task the data came from (recorded in the checkpoint; eval refuses a mismatched task)."""
     progress: bool = operational(True)
     """Show a progress bar."""
+    camera: str | None = None
+    """Train a visual base: it reads this camera's frames (the data folder's images.npz, from
+    `pss demos --camera`) and --state-indices of the state, never the rest (docs/visual.md)."""
+    state_indices: tuple[int, ...] | None = None
+    """With --camera: the state entries the visual base reads beside the frame (default: the
+    task's proprioception, the robot's own state and the goal; an empty list reads none)."""
+    image_shift: ranged(int, ge=0) = 4
+    """With --camera: random-shift augmentation of the training frames, in pixels (0: none)."""
 
 
-def generator_config(cfg: PretrainConfig, obs_dim: int, action_dim: int) -> GeneratorConfig:
-    """Resolve the architecture name and overrides into a :class:`GeneratorConfig`."""
+def vision_config(cfg: PretrainConfig, image_size: int, obs_dim: int) -> VisionConfig | None:
+    """The image encoder of a visual base (``cfg.camera``), or None for a state base."""
+    if cfg.camera is None:
+        return None
+    indices = cfg.state_indices
+    if indices is None:
+        if not cfg.task:
+            raise PSSError(
+                "field 'state_indices': a visual base without --task must name the state "
+                "entries it reads (--state-indices, or an empty list for none)"
+            )
+        from pss.tasks import task_spec
+
+        indices = task_spec(cfg.task).proprioception
+    bad = [i for i in indices if not 0 <= int(i) < obs_dim]
+    if bad or len(set(indices)) != len(indices):
+        raise PSSError(
+            f"field 'state_indices' must be distinct entries of the {obs_dim}-wide state, got "
+            f"{list(indices)}"
+        )
+    return VisionConfig(
+        camera=cfg.camera, image_size=image_size, state_indices=tuple(int(i) for i in indices)
+    )
+
+
+def generator_config(
+    cfg: PretrainConfig, obs_dim: int, action_dim: int, image_size: int | None = None
+) -> GeneratorConfig:
+    """Resolve the architecture name and overrides into a :class:`GeneratorConfig`
+    (``image_size``: the frames' side, for a visual base)."""
     arch = architecture(cfg.arch)
     t = cfg.denoising_steps or arch["denoising_steps"]
     return GeneratorConfig(
@@ -128,6 +166,7 @@ def generator_config(cfg: PretrainConfig, obs_dim: int, action_dim: int) -> Gene
         sampler=SamplerConfig(
             denoising_steps=t, ddim_steps=cfg.ddim_steps, flow_steps=cfg.flow_steps
         ),
+        vision=vision_config(cfg, image_size or 0, obs_dim),
     )
 
 
@@ -222,7 +261,7 @@ def pretrain(cfg: PretrainConfig) -> Path:
     """Run (or resume) pretraining; returns the path of the selected (best) checkpoint."""
     _validate(cfg)
     device = resolve_device(cfg.device)
-    ds = load_dataset(cfg.data, cfg.val_split, cfg.seed)
+    ds = load_dataset(cfg.data, cfg.val_split, cfg.seed, camera=cfg.camera)
     if cfg.task:
         from pss.tasks import task_spec
 
@@ -232,7 +271,8 @@ def pretrain(cfg: PretrainConfig) -> Path:
                 f"dataset '{cfg.data}' has obs/action dims {ds.obs_dim}/{ds.action_dim}, but task "
                 f"'{spec.name}' needs {spec.obs_dim}/{spec.action_dim}"
             )
-    gcfg = generator_config(cfg, ds.obs_dim, ds.action_dim)
+    size = None if ds.train.images is None else int(ds.train.images.shape[1])
+    gcfg = generator_config(cfg, ds.obs_dim, ds.action_dim, size)
     out = Path(cfg.out)
     changes = FolderChanges(out)  # a refusal before the first epoch leaves the folder as it was
     out.mkdir(parents=True, exist_ok=True)
@@ -259,8 +299,10 @@ def _pretrain(cfg: PretrainConfig, ds, gcfg, device, out: Path, started) -> Path
     write_json(out / "config.json", record)
     ds.normalization.save(out / "normalization.npz")
 
-    train = WindowBatches(ds.train, cfg.horizon, device)
-    val = WindowBatches(ds.val, cfg.horizon, device)
+    vision = gcfg.vision
+    feature = None if vision is None else vision.feature
+    train = WindowBatches(ds.train, cfg.horizon, device, feature)
+    val = WindowBatches(ds.val, cfg.horizon, device, feature)
     if len(train) == 0:
         raise PSSError(
             f"dataset '{cfg.data}' has no trajectory of at least horizon={cfg.horizon} steps"
@@ -318,6 +360,8 @@ def _pretrain(cfg: PretrainConfig, ds, gcfg, device, out: Path, started) -> Path
         from pss.tasks import task_spec
 
         features = task_spec(cfg.task).observation_spec
+        if vision is not None:  # the task's features and the frame after them
+            features = features.with_camera(vision.camera, vision.image_size)
         if not features.is_state:  # named features: the base reads them concatenated so
             base_meta["observation_spec"] = features.to_json()
 
@@ -366,6 +410,8 @@ def _pretrain(cfg: PretrainConfig, ds, gcfg, device, out: Path, started) -> Path
             loss_sum = 0.0
             for b in range(steps_per_epoch):
                 obs, act = train.get(perm[b * cfg.batch_size : (b + 1) * cfg.batch_size])
+                if feature is not None:  # a fresh random shift of every frame, every epoch
+                    obs = {**obs, feature: shift_images(obs[feature], cfg.image_shift, gen_dev)}
                 loss = model.loss(act, obs, generator=gen_dev)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()

@@ -19,12 +19,12 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from pss.errors import PSSError
 from pss.observation import ObservationSpec
 from pss.utils.fields import ranged
+from pss.utils.nn import random_shift  # noqa: F401 - where the SAC update takes it from
 
 ObsTensor = Tensor | Mapping[str, Tensor]
 """A batch of observations as tensors: ``{name: [..., *shape]}``, or one ``[..., n]`` tensor
@@ -129,21 +129,6 @@ class ObservationEncoder(nn.Module):
 def _key(name: str) -> str:
     """A ModuleDict key for a feature name (``image.cam`` has a dot, which modules refuse)."""
     return name.replace(".", "__")
-
-
-def random_shift(img: Tensor, pad: int, shifts: Tensor) -> Tensor:
-    """DrQ-v2's random shift (``drqv2.py``, ``RandomShiftsAug``): ``img [N, H, W, C]`` padded
-    by ``pad`` pixels (edges replicated) and cropped back at the integer offsets
-    ``shifts [N, 2]`` in ``[0, 2 pad]`` (x, y); returns float ``[N, H, W, C]`` (0-255)."""
-    n, h, w, _ = img.shape
-    x = F.pad(img.permute(0, 3, 1, 2).float(), (pad, pad, pad, pad), mode="replicate")
-    rows = torch.arange(h, device=img.device)[None, :] + shifts[:, 1:2]  # [N, H]
-    cols = torch.arange(w, device=img.device)[None, :] + shifts[:, 0:1]  # [N, W]
-    idx_r = rows[:, None, :, None].expand(n, x.shape[1], h, x.shape[3])
-    x = torch.gather(x, 2, idx_r)
-    idx_c = cols[:, None, None, :].expand(n, x.shape[1], h, w)
-    x = torch.gather(x, 3, idx_c)
-    return x.permute(0, 2, 3, 1)
 
 
 def to_tensors(

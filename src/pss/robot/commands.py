@@ -20,6 +20,7 @@ from typing import Any
 import torch
 
 from pss.errors import PSSError
+from pss.generators.base import camera_options
 from pss.learning.build import load_actor, load_base, make_learner, prepare_basis
 from pss.learning.config import TrainConfig
 from pss.learning.presets import preset
@@ -166,7 +167,9 @@ def _session(args: RobotTrainArgs, cfg: TrainConfig, device, out: Path, gen, ck)
         )
     clock = VirtualClock() if args.virtual_clock else RealClock()
     # checked before writing; it renders the camera a pixel learner observes
-    robot = _robot(args, clock, gen, derive_seed(args.seed, "robot"), cfg.env_options())
+    robot = _robot(
+        args, clock, gen, derive_seed(args.seed, "robot"), camera_options(gen, cfg.env_options())
+    )
     changes = FolderChanges(out)
     out.mkdir(parents=True, exist_ok=True)
     lock = RunLock(out)
@@ -324,7 +327,7 @@ def _deploy_policy(args: RobotDeployArgs, device) -> tuple[Any, Any, Path, dict]
         ta.actor, latent, derive_seed(args.seed, "deploy-actor"), args.deterministic
     )
     out = Path(args.out or Path(args.run_dir) / "deploy")  # type: ignore[arg-type]
-    return ta.gen, noise, out, ta.cfg.env_options()
+    return ta.gen, noise, out, camera_options(ta.gen, ta.cfg.env_options())
 
 
 def run_robot_deploy(args: RobotDeployArgs) -> dict:

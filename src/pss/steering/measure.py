@@ -11,7 +11,15 @@ import torch
 
 from pss.envs.vector import episode_ends, make_vector_env, workers_closed
 from pss.errors import PSSError
-from pss.generators.base import Generator, conditioning, observation_spec_of
+from pss.generators.base import (
+    Generator,
+    base_inputs,
+    camera_options,
+    concat_rows,
+    conditioning,
+    observation_spec_of,
+    take_rows,
+)
 from pss.steering.basis import BasisKind, make_basis
 from pss.steering.probe import ResponseSpectrum, response_spectrum
 from pss.tasks import task_spec
@@ -27,18 +35,21 @@ def probe_states(
     n_envs: int = 4,
     min_episodes: int | None = None,
     progress: bool = False,
-) -> np.ndarray:
+) -> np.ndarray | dict[str, np.ndarray]:
     """``[n, obs_dim]`` normalized observations at query times of frozen-policy rollouts with
     i.i.d. N(0, I) noise, drawn uniformly without replacement from all visited query states.
 
     For a task with named features each state is what the base conditions on: their vector
-    part (``pss.generators.base.conditioning``), the rows the probe's decodes read."""
+    part (``pss.generators.base.conditioning``), the rows the probe's decodes read. A base
+    that reads a camera gets ``{feature: [n, ...]}``, its frames rendered by the rollouts."""
     if n < 1:
         raise PSSError(f"field 'n' must be >= 1, got {n}")
     if gen.normalization is None:
         raise PSSError("the generator has no normalization statistics; pass --normalization")
     min_episodes = min_episodes or max(4, n // 8)
-    venv = make_vector_env(task, n_envs, gen.normalization, chunk_horizon=gen.horizon)
+    venv = make_vector_env(
+        task, n_envs, gen.normalization, chunk_horizon=gen.horizon, **camera_options(gen)
+    )
     g = torch.Generator(device=gen.device).manual_seed(derive_seed(seed, "probe-policy"))
     seen: list[np.ndarray] = []
     episodes = 0
@@ -50,24 +61,25 @@ def probe_states(
         try:
             obs, _ = venv.reset(seed=derive_seed(seed, "probe-episodes"))
             while episodes < min_episodes or len(seen) < n:
-                flat = np.asarray(conditioning(observation_spec_of(gen), obs), np.float32)
-                seen.append(flat.copy())
-                chunk = gen.sample(flat, generator=g).cpu().numpy()
+                state = base_inputs(gen, obs)
+                seen.append(state)
+                chunk = gen.sample(state, generator=g).cpu().numpy()
                 obs, _, term, trunc, _ = venv.step(chunk)
                 ended = int(episode_ends(term, trunc).sum())
                 episodes += ended
                 bar.update(min(ended, max(0, min_episodes - bar.n)))
         finally:
             bar.close()
-    pool = np.concatenate(seen)
+    pool = concat_rows(seen)
+    size = len(next(iter(pool.values()))) if isinstance(pool, dict) else len(pool)
     rng = np.random.default_rng(derive_seed(seed, "probe-states"))
-    idx = rng.choice(len(pool), size=n, replace=len(pool) < n)
-    return pool[np.sort(idx)]
+    idx = rng.choice(size, size=n, replace=size < n)
+    return take_rows(pool, np.sort(idx))
 
 
 def recorded_states(
     gen: Generator, path: str | Path, n: int, seed: int = 0, raw: bool = False
-) -> np.ndarray:
+) -> np.ndarray | dict[str, np.ndarray]:
     """``[n, obs_dim]`` probe states read from an ``.npz`` of recorded observations (a robot
     with no simulator): one ``state`` array ``[M, obs_dim]``, or one array ``[M, ...]`` per
     feature of the base's observation spec. ``raw``: the file holds the robot's units, which
@@ -99,6 +111,8 @@ def recorded_states(
                 f"features {', '.join(spec)}; missing {', '.join(missing)}"
             )
         try:
+            if spec.image_features:  # a visual base: its features, frames among them
+                return _recorded_features(gen, spec, {k: f[k] for k in spec}, n, seed, raw, path)
             obs = np.asarray(conditioning(spec, {k: f[k] for k in spec}))
         except PSSError as e:
             raise PSSError(f"recorded states '{path}': {e}") from None
@@ -116,9 +130,38 @@ def recorded_states(
     return np.asarray(obs[np.sort(idx)], np.float32)
 
 
+def _recorded_features(gen, spec, feats: dict, n: int, seed: int, raw: bool, path) -> dict:
+    """:func:`recorded_states` for a base that reads images: ``{feature: [n, ...]}`` checked
+    against its spec, the vector features normalized when ``raw``."""
+    checked = spec.as_dict(feats, batched=True, what="the file")
+    m = len(next(iter(checked.values())))
+    if m < n:
+        raise PSSError(f"holds {m} states; pass --n {m} or fewer")
+    for name, feat in spec.items():
+        if feat.kind == "vector" and not np.isfinite(checked[name]).all():
+            raise PSSError(f"feature '{name}' must be finite numbers")
+    if raw:
+        if gen.normalization is None or len(spec) - len(spec.image_features) != 1:
+            raise PSSError(
+                "raw recorded states of a visual base need one vector feature and the "
+                "base's normalization statistics"
+            )
+        vec = next(k for k, f in spec.items() if f.kind == "vector")
+        checked[vec] = gen.normalization.normalize_obs(checked[vec].astype(np.float64)).astype(
+            np.float32
+        )
+    rng = np.random.default_rng(derive_seed(seed, "probe-states"))
+    idx = rng.choice(m, size=n, replace=False) if m > n else np.arange(m)
+    return take_rows(checked, np.sort(idx))
+
+
 def device_batch(gen: Generator, max_batch: int) -> int:
     """On a GPU, as many decode rows at once as a quarter of the free memory holds (all N(D+1)
-    rows in one batch for the paper's probe); on the CPU, ``max_batch`` as given."""
+    rows in one batch for the paper's probe); on the CPU, ``max_batch`` as given. A base that
+    reads a camera decodes at most 1024 rows at once: every row carries a frame through the
+    image encoder."""
+    if observation_spec_of(gen).image_features:
+        return min(max_batch, 1024)
     if gen.device.type != "cuda":
         return max_batch
     free, _ = torch.cuda.mem_get_info(gen.device)

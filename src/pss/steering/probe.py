@@ -14,6 +14,7 @@ isotropic ``k / D``. All N (D + 1) decodes are batched (in chunks of ``max_batch
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -70,32 +71,43 @@ class ResponseSpectrum:
 
 def response_matrices(
     gen: Generator,
-    states: np.ndarray | torch.Tensor,
+    states: np.ndarray | torch.Tensor | Mapping[str, np.ndarray],
     base_noise: np.ndarray | torch.Tensor,
     delta: float = 0.05,
     max_batch: int = 8192,
 ) -> torch.Tensor:
     """Finite-difference responses ``R [N, D, M]`` (float64), all N (D + 1) decodes batched.
 
-    states: [N, obs_dim]; base_noise: [N, D].
+    states: [N, obs_dim], or for a base that reads images ``{feature: [N, ...]}`` (its own
+    features, frames among them); base_noise: [N, D].
     """
     if delta <= 0:
         raise PSSError(f"field 'delta' must be positive, got {delta}")
-    s = torch.as_tensor(states, dtype=torch.float32, device=gen.device)
     w = torch.as_tensor(base_noise, dtype=torch.float32, device=gen.device)
     n, d = w.shape
-    if s.shape[0] != n:
-        raise PSSError(f"probe: {s.shape[0]} states but {n} base noises")
+    if isinstance(states, Mapping):
+        # every feature repeated D + 1 times per state, as the rows of the decodes
+        feats = {k: np.asarray(v) for k, v in states.items()}
+        rows = {len(v) for v in feats.values()}
+        if rows != {n}:
+            raise PSSError(f"probe: {sorted(rows)} states but {n} base noises")
+        flat_s: Any = {k: np.repeat(v, d + 1, axis=0) for k, v in feats.items()}
+    else:
+        s = torch.as_tensor(states, dtype=torch.float32, device=gen.device)
+        if s.shape[0] != n:
+            raise PSSError(f"probe: {s.shape[0]} states but {n} base noises")
+        flat_s = s[:, None, :].expand(n, d + 1, s.shape[1]).reshape(n * (d + 1), -1)
     # Row block j: [w_j, w_j + delta e_1, ..., w_j + delta e_D]  -> [N, D + 1, D]
     eye = torch.eye(d, device=gen.device) * delta
     perturbed = torch.cat([w[:, None, :], w[:, None, :] + eye[None]], dim=1)
-    obs = s[:, None, :].expand(n, d + 1, s.shape[1])
     flat_w = perturbed.reshape(n * (d + 1), d)
-    flat_s = obs.reshape(n * (d + 1), -1)
+
+    def rows_of(i: int) -> Any:
+        part = slice(i, i + max_batch)
+        return {k: v[part] for k, v in flat_s.items()} if isinstance(flat_s, dict) else flat_s[part]
+
     outs = [
-        gen.decode(flat_s[i : i + max_batch], flat_w[i : i + max_batch]).reshape(
-            -1, gen.horizon * gen.action_dim
-        )
+        gen.decode(rows_of(i), flat_w[i : i + max_batch]).reshape(-1, gen.horizon * gen.action_dim)
         for i in range(0, flat_w.shape[0], max_batch)
     ]
     chunks = torch.cat(outs).double().reshape(n, d + 1, -1)
@@ -104,7 +116,7 @@ def response_matrices(
 
 def response_spectrum(
     gen: Generator,
-    states: np.ndarray | torch.Tensor,
+    states: np.ndarray | torch.Tensor | Mapping[str, np.ndarray],
     base_noise: np.ndarray | torch.Tensor,
     delta: float = 0.05,
     max_batch: int = 8192,
