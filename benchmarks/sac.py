@@ -20,8 +20,9 @@ shown, so a burst of load on the shared machine hits every implementation alike.
                              [--rounds 3] [--pixel-sizes 64] [--pixel-only]
 
 A last table puts pixel SAC (observation 28 + one 64 x 64 camera, the default image encoder,
-random shift) beside the state SAC at 256 x 3, in the same run; a pixel row times a twentieth of
---updates on a CPU.
+random shift) and SAC on a visual base's frozen image features (observation 28 + 64 features,
+``--sac-image-encoder base``) beside the state SAC at 256 x 3, in the same run; a pixel row
+times a twentieth of --updates on a CPU.
 """
 
 from __future__ import annotations
@@ -122,23 +123,40 @@ def bench_ours(
     return updates / t.wall, updates / t.cpu
 
 
-def bench_pixel(updates: int, device: str, size: int | None, n: int = 2_000) -> tuple[float, float]:
+BASE_FEATURES = 64
+"""Width of the shipped visual base's image features (what SAC observes with
+``--sac-image-encoder base``)."""
+
+
+def bench_pixel(
+    updates: int, device: str, size: int | str | None, n: int = 2_000
+) -> tuple[float, float]:
     """Pixel SAC (pss.rl.encoders' default image encoder, random shift on) at 256 x 3 LayerNorm +
-    Tanh: the state of width OBS and one ``size`` x ``size`` camera (``None``: the state only)."""
-    from pss.observation import ObservationSpec
+    Tanh: the state of width OBS and one ``size`` x ``size`` camera (``None``: the state only;
+    ``"features"``: the state and a visual base's frozen image features of the frame, stored in
+    the replay in place of it)."""
+    from pss.observation import Feature, ObservationSpec
     from pss.rl import SAC, ReplayBuffer, SACConfig
 
-    spec = (
-        ObservationSpec.state(OBS)
-        if size is None
-        else ObservationSpec.state(OBS).with_camera("cam", size)
-    )
+    features = size == "features"
+    if features:
+        spec = ObservationSpec(state=Feature((OBS,)), **{"features.cam": Feature((BASE_FEATURES,))})
+        size = None
+    else:
+        spec = (
+            ObservationSpec.state(OBS)
+            if size is None
+            else ObservationSpec.state(OBS).with_camera("cam", size)
+        )
     cfg = SACConfig(hidden=(256, 256, 256), batch_size=BATCH, target_entropy=None, compile="off")
     sac = SAC(spec, ACT, 1.0, cfg, device=device)
     rb = ReplayBuffer(n, spec, ACT, device)
     rng = np.random.default_rng(1)
     obs = {"state": rng.normal(size=(n, OBS)).astype(np.float32)}
     nxt = {"state": rng.normal(size=(n, OBS)).astype(np.float32)}
+    if features:
+        obs["features.cam"] = rng.normal(size=(n, BASE_FEATURES)).astype(np.float32)
+        nxt["features.cam"] = rng.normal(size=(n, BASE_FEATURES)).astype(np.float32)
     if size is not None:
         # frames of one stream: each next frame is the following observation (stored once)
         frames = rng.integers(0, 256, (n + 1, size, size, 3), dtype=np.uint8)
@@ -165,8 +183,8 @@ def bench_pixel(updates: int, device: str, size: int | None, n: int = 2_000) -> 
 def pixel_table(args) -> None:
     """Pixel SAC beside the state SAC at the same networks, in one run (rows take turns)."""
     cpu = args.device == "cpu"
-    sizes = [None, *args.pixel_sizes]
-    ups = {None: args.updates}
+    sizes = [None, "features", *args.pixel_sizes]
+    ups = {None: args.updates, "features": args.updates}
     ups.update({s: max(5, args.updates // 20) if cpu else args.updates for s in args.pixel_sizes})
     timings: dict = {s: [] for s in sizes}
     for _ in range(max(1, args.rounds)):
@@ -183,9 +201,15 @@ def pixel_table(args) -> None:
     for s in sizes:
         wall, c = med[s]
         r = c if cpu else wall
-        what = f"state {OBS}" if s is None else f"state {OBS} + camera {s}x{s} (random shift)"
+        if s is None:
+            what, who = f"state {OBS}", "ours, state SAC"
+        elif s == "features":
+            what = f"state {OBS} + the base's {BASE_FEATURES} image features"
+            who = "ours, SAC on base features"
+        else:
+            what, who = f"state {OBS} + camera {s}x{s} (random shift)", "ours, pixel SAC"
         shown = f"{r:.1f} ({wall:.1f})" if cpu else f"{r:.1f}"
-        print(f"| ours, pixel SAC | {what} | {shown} | {r / ref:.3f} |")
+        print(f"| {who} | {what} | {shown} | {r / ref:.3f} |")
 
 
 def bench_sb3(updates: int, device: str, hidden, activation: str, data) -> tuple[float, float]:

@@ -17,9 +17,12 @@ import torch
 
 
 def split_name(name: str) -> tuple[str, str]:
-    """``task_family`` or ``task_family_h8`` -> (task, "family" or "family, H = 8")."""
+    """``task_family``, ``task_family_h8`` or ``task_family_visual`` -> (task, "family",
+    "family, H = 8" or "family, visual")."""
     m = re.match(r"(.*)_h(\d+)$", name)
     base, suffix = (m.group(1), f", H = {m.group(2)}") if m else (name, "")
+    if base.endswith("_visual"):
+        base, suffix = base[: -len("_visual")], ", visual (camera + proprioception)"
     task, fam = base.rsplit("_", 1)
     return task, fam + suffix
 

@@ -6,6 +6,8 @@
 #   scripts/make_bases.sh [TASK ...]   env: EPOCHS_FETCH (3000), EPOCHS_ROBOMIMIC (200), EPOCHS_SQUARE (200),
 #                                       EPOCHS_ROBOT (1000: the long-chunk Fetch base of the robot runtime)
 # TASK fetch-pick-place-h8 is the robot runtime's base: Fetch pick-and-place, diffusion, chunks of 8.
+# TASK fetch-pick-place-visual is the visual base: 64x64 frames of external_camera_0 and the
+# robot's proprioception (docs/visual.md), diffusion; env EPOCHS_VISUAL (150).
 #
 # The paper trains 3000 epochs; on 2 CPU cores the RoboMimic bases get fewer (documented in the README).
 #
@@ -18,9 +20,10 @@ EPOCHS_FETCH=${EPOCHS_FETCH:-3000}
 EPOCHS_ROBOMIMIC=${EPOCHS_ROBOMIMIC:-200}
 EPOCHS_SQUARE=${EPOCHS_SQUARE:-200}
 EPOCHS_ROBOT=${EPOCHS_ROBOT:-1000}
+EPOCHS_VISUAL=${EPOCHS_VISUAL:-150}
 EVAL_EPISODES=${EVAL_EPISODES:-200}
 TASKS=("$@")
-[ ${#TASKS[@]} -eq 0 ] && TASKS=(fetch-pick-place fetch-push robomimic-lift robomimic-can robomimic-square fetch-pick-place-h8)
+[ ${#TASKS[@]} -eq 0 ] && TASKS=(fetch-pick-place fetch-push robomimic-lift robomimic-can robomimic-square fetch-pick-place-h8 fetch-pick-place-visual)
 export OMP_NUM_THREADS=1
 
 robot_base() { # the robot runtime's long-chunk base (diffusion, H = 8), shipped beside the others
@@ -33,8 +36,24 @@ robot_base() { # the robot runtime's long-chunk base (diffusion, H = 8), shipped
   cp "$out/best.pt" src/pss/assets/bases/fetch-pick-place_diffusion_h8.pt
 }
 
+visual_base() { # the visual base: it reads a camera frame and the proprioception, not the object
+  local data=data/fetch-pick-place-visual out=outputs/bases/fetch-pick-place_diffusion_visual
+  [ -f "$data/demos.json" ] || MUJOCO_GL=${MUJOCO_GL:-egl} $PSS demos --task fetch-pick-place --out "$data" \
+    --episodes 300 --camera external_camera_0 --image-size 64 --no-progress > /dev/null
+  [ -f "$out/summary.json" ] || $PSS pretrain --data "$data" --out "$out" --arch small --family diffusion \
+    --horizon 4 --camera external_camera_0 --task fetch-pick-place --batch-size 64 --lr 3e-4 \
+    --epochs "$EPOCHS_VISUAL" --val-every 10 --save-every 5 --snapshot-every 50 --warmup-steps 500 \
+    --device cpu --no-progress > "$out.log" 2>&1
+  [ -f "$out/eval.json" ] || { MUJOCO_GL=${MUJOCO_GL:-egl} $PSS eval --checkpoint "$out/best.pt" \
+    --task fetch-pick-place --episodes "$EVAL_EPISODES" --n-envs 2 --no-progress --json > "$out/eval.json.tmp"
+    mv "$out/eval.json.tmp" "$out/eval.json"; }
+  cp "$out/best.pt" src/pss/assets/bases/fetch-pick-place_diffusion_visual.pt
+  cp "$out/eval.json" docs/bases/fetch-pick-place_diffusion_visual.eval.json
+}
+
 for task in "${TASKS[@]}"; do
   [ "$task" = fetch-pick-place-h8 ] && { robot_base; continue; }
+  [ "$task" = fetch-pick-place-visual ] && { visual_base; continue; }
   case "$task" in
     fetch-*) arch=small; epochs=$EPOCHS_FETCH ;;
     robomimic-lift) arch=lift; epochs=$EPOCHS_ROBOMIMIC ;;

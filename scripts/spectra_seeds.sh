@@ -10,7 +10,7 @@ PSS="${PSS:-.venv/bin/pss}"
 SEEDS="${1:-0 1 2 3 4}"
 BASES="${2:-fetch-pick-place_diffusion fetch-pick-place_flow robomimic-can_diffusion robomimic-can_flow robomimic-lift_diffusion robomimic-lift_flow robomimic-square_diffusion robomimic-square_flow}"
 for base in $BASES; do
-  task="${base%_*}"; family="${base##*_}"
+  task="${base%%_*}"; rest="${base#*_}"; family="${rest%%_*}"  # task_family[_visual]
   for s in $SEEDS; do
     out="docs/spectra/$base/seeds/s$s"
     [ -f "$out/spectrum.json" ] && continue

@@ -273,7 +273,7 @@ def _first_lines(cfg: TrainConfig, learner, out: Path, obs, horizon: int, device
     if (out / "base_eval.json").exists():
         rate = read_json(out / "base_eval.json")["success_rate"]
         learner.write("base", {"eval/base_success_rate": rate})
-    ent = learner.sac.entropy_estimate(to_tensors(learner.obs_spec, obs, device))
+    ent = learner.sac.entropy_estimate(to_tensors(learner.obs_spec, learner.sac_view(obs), device))
     learner.write(
         "init",
         {

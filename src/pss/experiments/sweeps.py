@@ -10,7 +10,9 @@ CPU scale (``fetch-*``): the built-in Fetch pick-and-place diffusion base, prese
 4 envs), 30k env steps per run with a 100-episode evaluation every 3k (11 points per curve, so
 the final-five window, stable-80 and late-training spread mean something), plus the frozen base
 on the first evaluation's episodes; ``fetch-main`` runs 10 seeds, ``fetch-basis`` and ``fetch-k``
-5. ``fetch-timelimit`` is ``fetch-main`` with DSRL's time-limit rule. ``can-main``: presets
+5. ``fetch-timelimit`` is ``fetch-main`` with DSRL's time-limit rule. ``fetch-visual`` (3 seeds)
+steers the built-in visual Fetch base (``diffusion-fetch-pick-place-visual-*``, every frame
+rendered) with 4 evaluations of 100 episodes, see ``_FETCH_VISUAL``. ``can-main``: presets
 ``diffusion-can-{pss,full}-cpu`` (150k env steps) with a 100-episode evaluation every 15k (11
 points); ``can-cpu`` the same pair at the smallest size that keeps 9 evaluations of 50 episodes
 (24k env steps, 300 warm-up vector steps; about 2.7 h per run here, see ``_CAN_CPU``), and
@@ -140,6 +142,14 @@ _FETCH = {
     "eval_base": True,
 }
 _FETCH_PSS = "diffusion-fetch-pick-place-pss"
+_FETCH_VISUAL = {
+    "total_env_steps": 30_000,
+    "eval_every": 10_000,
+    "eval_episodes": 100,
+    "eval_base": True,
+}
+"""The visual presets' own schedule (4 evaluations of 100 episodes: every evaluation renders
+its frames, so fewer than ``_FETCH``'s 11) with the frozen base's evaluation beside it."""
 _CAN_CPU = {
     "total_env_steps": 24_000,
     "eval_every": 3_000,
@@ -415,6 +425,29 @@ def _registry() -> dict[str, Sweep]:
             seeds=(0, 1, 2),
             scale="cpu",
         ),
+        Sweep(
+            "fetch-visual",
+            "CPU scale: full latent vs PSS k = 8 on the built-in visual Fetch diffusion base "
+            "(64x64 frames of external_camera_0 and proprioception), SAC on the state and the "
+            "base's frozen image features; 30k env steps, 4 evaluations of 100 episodes",
+            (
+                SweepRun(
+                    "full",
+                    "diffusion-fetch-pick-place-visual-full",
+                    _FETCH_VISUAL,
+                    label="full latent",
+                ),
+                SweepRun(
+                    "pss-top-k8",
+                    "diffusion-fetch-pick-place-visual-pss",
+                    _FETCH_VISUAL,
+                    label="PSS",
+                ),
+            ),
+            "main",
+            seeds=(0, 1, 2),
+            scale="cpu",
+        ),  # fmt: skip
         _can_diagnosis(),
         _can_confirm("flow"),
         _can_confirm("diffusion"),

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -129,6 +130,22 @@ class MLPGenerator:
         """Whether the base conditions on a camera frame (a visual base)."""
         return self.config.vision is not None
 
+    @torch.no_grad()
+    def image_features(self, frames: ArrayLike) -> Tensor:
+        """``[B, vision.features]``: the frozen image encoder's features of ``frames`` uint8
+        ``[B, S, S, 3]`` (a visual base; what SAC observes in place of the frame when it
+        borrows the base's encoder, docs/visual.md)."""
+        v = self.config.vision
+        if v is None:
+            raise GeneratorInputError("this base reads no camera: it has no image features")
+        img = torch.as_tensor(np.asarray(frames) if not isinstance(frames, Tensor) else frames)
+        if img.dtype != torch.uint8 or tuple(img.shape[1:]) != (v.image_size, v.image_size, 3):
+            raise GeneratorInputError(
+                f"argument 'frames' must be uint8 of shape [B, {v.image_size}, {v.image_size}, 3], "
+                f"got {img.dtype} {list(img.shape)}"
+            )
+        return self.network.encoder(img.to(self.device))
+
     def _inputs(self, obs: ArrayLike | dict, noise: ArrayLike) -> tuple:
         """Checked decode inputs on the device: ``(obs, noise [B, D])`` where ``obs`` is the
         vector part ``[B, obs_dim]``, or for a visual base ``{"state", "image.<camera>"}``."""
@@ -152,7 +169,9 @@ class MLPGenerator:
             raise GeneratorInputError(str(e)) from None
         state = as_batch(spec.vector_part(checked), "obs", self.obs_dim, device=self.device)
         w = as_batch(noise, "noise", self.noise_dim, device=self.device, batch=state.shape[0])
-        image = torch.from_numpy(checked[v.feature]).to(self.device)
+        image = torch.from_numpy(np.array(checked[v.feature])).to(
+            self.device
+        )  # a copy: never read-only
         return {"state": state, v.feature: image}, w
 
     def decode(self, obs: ArrayLike | dict, noise: ArrayLike) -> Tensor:

@@ -29,13 +29,15 @@ def robot_base(task: str, family: str = "diffusion") -> Path:
     return long if long.is_file() else builtin_checkpoint(task, family)
 
 
-def builtin_checkpoint(task: str, family: str = "diffusion") -> Path:
-    """Path of the shipped base for ``task`` and ``family``; a clear error when there is none."""
-    path = bases_dir() / f"{task}_{family}.pt"
+def builtin_checkpoint(task: str, family: str = "diffusion", visual: bool = False) -> Path:
+    """Path of the shipped base for ``task`` and ``family`` (``visual``: the one that reads a
+    camera frame and the robot's proprioception, ``<task>_<family>_visual.pt``); a clear error
+    when there is none."""
+    path = bases_dir() / f"{task}_{family}{'_visual' if visual else ''}.pt"
     if not path.is_file():
         have = sorted(p.stem for p in bases_dir().glob("*.pt") if "_h" not in p.stem)
         raise PSSError(
-            f"no built-in {family} base for task '{task}' (shipped: {have or 'none'}); "
-            "pass --checkpoint, or build one with `make bases`"
+            f"no built-in {family}{' visual' if visual else ''} base for task '{task}' "
+            f"(shipped: {have or 'none'}); pass --checkpoint, or build one with `make bases`"
         )
     return path

@@ -20,6 +20,7 @@ from torch import nn
 from pss.errors import PSSError
 from pss.generators.base import Generator, observation_spec_of
 from pss.generators.bases import load_frozen_base
+from pss.learning.base_features import with_base_features
 from pss.learning.config import TrainConfig
 from pss.learning.learner import Learner, WriteHook, load_run_checkpoint
 from pss.learning.run_folder import load_run_config
@@ -55,7 +56,9 @@ def load_base(cfg: TrainConfig, device: torch.device) -> tuple[Generator, Path |
             local=local,
         )
         return gen, ck
-    gen, ck, _ = load_frozen_base(cfg.task, cfg.checkpoint, cfg.family, cfg.normalization, device)
+    gen, ck, _ = load_frozen_base(
+        cfg.task, cfg.checkpoint, cfg.family, cfg.normalization, device, cfg.visual_base
+    )
     return gen, ck
 
 
@@ -111,11 +114,15 @@ def latent_map(cfg: TrainConfig, gen: Generator, basis: SteeringBasis | None) ->
 
 def sac_observation_spec(cfg: TrainConfig, gen: Generator) -> ObservationSpec:
     """What SAC observes: the base's features, and with ``cfg.camera`` the camera's frame
-    after them (the base itself never reads the frame: pixel SAC on a state base)."""
+    after them (a state base never reads that frame: pixel SAC on a state base). With
+    ``cfg.sac_image_encoder == "base"`` the frames the base reads are replaced by its frozen
+    encoder's features of them (pss.learning.base_features)."""
     spec = observation_spec_of(gen)
-    if cfg.camera is None:
-        return spec
-    return spec.with_camera(cfg.camera, cfg.image_size)
+    if cfg.camera is not None and f"image.{cfg.camera}" not in spec:
+        spec = spec.with_camera(cfg.camera, cfg.image_size)
+    if cfg.sac_image_encoder == "base":
+        spec = with_base_features(spec, gen)
+    return spec
 
 
 def learner_rate(cfg: TrainConfig, loop: Loop) -> tuple[float, int]:

@@ -60,6 +60,15 @@ class TrainConfig:
     agentview / robot0_eye_in_hand. The base keeps reading its own features."""
     image_size: ranged(int, ge=8) = 64
     """Side of the square camera frame, in pixels (with --camera)."""
+    visual_base: bool = False
+    """Without --checkpoint: steer the task's built-in visual base (it reads a camera frame and
+    the robot's proprioception, never the object's state; docs/visual.md) instead of its state
+    base. The envs render the base's camera."""
+    sac_image_encoder: Literal["sac", "base"] = "sac"
+    """How SAC sees a camera frame: 'sac' trains its own convolutional encoder with the critic's
+    loss (DrQ-v2, pixel SAC); 'base' borrows a visual base's frozen image encoder, each frame
+    encoded once and its features (features.<camera>) stored in the replay in place of the
+    frame, so SAC runs at the speed of a state SAC (docs/visual.md)."""
     n_envs: ranged(int, ge=1) = 4
     total_env_steps: ranged(int, ge=1) = 2_000_000
     eval_every: ranged(int, ge=1) = 48_000

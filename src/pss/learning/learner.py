@@ -51,6 +51,7 @@ from torch import nn
 
 from pss.errors import PSSError
 from pss.generators.base import batch_size
+from pss.learning.base_features import add_base_features
 from pss.learning.policy import SteeringPolicy
 from pss.observation import ObservationSpec
 from pss.rl.replay import ReplayBuffer
@@ -174,6 +175,11 @@ class Learner:
         self.logs[name] = log
 
     # ------------------------------------------------------------------------------ act
+    def sac_view(self, obs: Any) -> Any:
+        """``obs`` as SAC reads it: the base's features of the frames it sees through the
+        base's encoder (pss.learning.base_features); unchanged otherwise."""
+        return add_base_features(self.obs_spec, self.latent.gen, obs)
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Latent actions ``[B, k or D]`` in ``[-bound, bound]`` for normalized ``obs [B, o]``.
 
@@ -209,6 +215,10 @@ class Learner:
         n = int(np.shape(action)[0])
         if n == 0:
             return
+        # a frame SAC sees through the base's encoder is stored as those features
+        obs, next_obs = (
+            add_base_features(self.obs_spec, self.latent.gen, o) for o in (obs, next_obs)
+        )
         self.replay.add(obs, action, reward, next_obs, np.asarray(terminal, np.float32))
         c = self.counters
         c.transitions += n

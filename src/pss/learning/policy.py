@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from pss.learning.base_features import add_base_features
 from pss.rl.encoders import to_tensors
 from pss.steering.latent_map import LatentMap
 from pss.utils.common import derive_seed
@@ -79,7 +80,8 @@ class SteeringPolicy:
     def latent_action(self, obs: np.ndarray | torch.Tensor) -> torch.Tensor:
         """``z [B, k or D]`` sampled (or the mean, when deterministic) at normalized
         ``obs [B, o]``, inside ``[-bound, bound]``."""
-        o = to_tensors(self.actor.encoder.spec, obs, self.device)
+        spec = self.actor.encoder.spec
+        o = to_tensors(spec, add_base_features(spec, self.gen, obs), self.device)
         a, logp = self.actor.sample(o, self.deterministic, self.actor_rng)
         self.last = (o, a, logp)
         return a

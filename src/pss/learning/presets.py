@@ -128,6 +128,20 @@ def fetch_camera_preset(family: str, mode: str) -> TrainConfig:
     )
 
 
+def fetch_visual_preset(family: str, mode: str) -> TrainConfig:
+    """The built-in visual Fetch base (64 x 64 frames of ``external_camera_0`` and the robot's
+    proprioception and goal; docs/visual.md), steered with ``fetch_preset``'s recipe. SAC
+    observes the state and the base's frozen image features of each frame (``sac_image_encoder
+    = "base"``: encoded once per frame, stored in the replay, updates at state speed)."""
+    cfg = fetch_preset(family, mode)
+    return dataclasses.replace(
+        cfg,
+        visual_base=True,
+        sac_image_encoder="base",
+        name=f"{family}-fetch-pick-place-visual-{mode}",
+    )
+
+
 def _registry() -> dict[str, tuple[str, Callable[[], TrainConfig]]]:
     reg: dict[str, tuple[str, Callable[[], TrainConfig]]] = {}
     for family in ("diffusion", "flow"):
@@ -154,6 +168,14 @@ def _registry() -> dict[str, tuple[str, Callable[[], TrainConfig]]]:
                 "SAC sees the state and 64x64 frames of external_camera_0.",
                 lambda f=family, m=mode: fetch_camera_preset(f, m),
             )
+    for mode in ("pss", "full"):  # the one visual base shipped is a diffusion base
+        what = "PSS k=8" if mode == "pss" else "full latent (DSRL)"
+        reg[f"diffusion-fetch-pick-place-visual-{mode}"] = (
+            f"Diffusion Fetch pick-and-place, the built-in visual base (64x64 frames of "
+            f"external_camera_0 and proprioception), {what}: SAC sees the state and the base's "
+            "frozen image features.",
+            lambda m=mode: fetch_visual_preset("diffusion", m),
+        )
     return reg
 
 

@@ -179,14 +179,20 @@ class PolicyClient:
         return self._call({"type": "health"})
 
     def infer(
-        self, obs: np.ndarray, noise: np.ndarray, extra: dict[str, Any] | None = None
+        self,
+        obs: np.ndarray,
+        noise: np.ndarray,
+        extra: dict[str, Any] | None = None,
+        features: dict[str, np.ndarray] | None = None,
     ) -> np.ndarray:
         """``chunk [B, H, A]`` (float32) for normalized ``obs [B, obs_dim]`` and ``noise [B, D]``.
 
         Sent as openpi observation dicts (``{"state": ..., "noise": [H, A] or [D]}`` plus
-        ``extra``): to a batched (PSS) server as many rows per request as its ``max_rows``
-        allows, one request per row otherwise.
+        ``extra``, which every row shares, and ``features``, ``{name: [B, ...]}`` such as a
+        camera's uint8 frames, each row its own): to a batched (PSS) server as many rows per
+        request as its ``max_rows`` allows, one request per row otherwise.
         """
+        features = features or {}
         obs = np.ascontiguousarray(obs, np.float32)
         noise = np.ascontiguousarray(noise, np.float32)
         h, a = self.meta.get("horizon"), self.meta.get("action_dim")
@@ -203,6 +209,7 @@ class PolicyClient:
                         self.state_key: obs[i : i + step],
                         "noise": shape(noise[i : i + step]),
                         **(extra or {}),
+                        **{k: np.ascontiguousarray(f[i : i + step]) for k, f in features.items()},
                     },
                     True,
                 )
@@ -210,8 +217,16 @@ class PolicyClient:
             ]
         else:
             rows = [
-                self._actions({self.state_key: o, "noise": shape(w), **(extra or {})}, False)[None]
-                for o, w in zip(obs, noise, strict=True)
+                self._actions(
+                    {
+                        self.state_key: o,
+                        "noise": shape(w),
+                        **(extra or {}),
+                        **{k: np.ascontiguousarray(f[j]) for k, f in features.items()},
+                    },
+                    False,
+                )[None]
+                for j, (o, w) in enumerate(zip(obs, noise, strict=True))
             ]
         return np.concatenate(rows, 0)
 

@@ -10,7 +10,7 @@ which are checked against the digest the server announces beside them.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,7 @@ from pss.data.normalization import Normalization
 from pss.errors import PSSError
 from pss.generators.base import (
     Generator,
+    GeneratorInputError,
     batch_size,
     bind_observation_spec,
     check_decode_inputs,
@@ -189,8 +190,26 @@ class RemoteGenerator:
         return self.client.health()
 
     def decode(self, obs, noise) -> torch.Tensor:
+        """The served decode: the observation's vector part travels as ``"state"`` and, for a
+        served visual base, each frame it reads as ``image.<camera>`` (uint8, per row)."""
+        spec = self.observation_spec
+        frames = None
+        if spec.image_features:
+            if not isinstance(obs, Mapping):
+                raise GeneratorInputError(
+                    f"argument 'obs' must be a dict of the features {', '.join(spec)}: the "
+                    "served base reads camera frames"
+                )
+            mine = {k: v for k, v in obs.items() if k in spec}
+            try:
+                checked = spec.as_dict(mine, batched=True, what="argument 'obs'")
+            except PSSError as e:
+                raise GeneratorInputError(str(e)) from None
+            frames = {n: checked[n] for n in spec.image_features}
         o, w = check_decode_inputs(self, obs, noise)
-        return torch.from_numpy(self.client.infer(o.cpu().numpy(), w.cpu().numpy()))
+        return torch.from_numpy(
+            self.client.infer(o.cpu().numpy(), w.cpu().numpy(), features=frames)
+        )
 
     def sample(self, obs, generator: torch.Generator | None = None) -> torch.Tensor:
         n = batch_size(obs)

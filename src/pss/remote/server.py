@@ -12,7 +12,9 @@ Protocol (msgpack frames with openpi's array encoding, ``pss.remote.wire``; docs
 - a request is an observation dict: ``{"state": [obs_dim], "noise": [H, A] or [D]}`` ->
   ``{"actions": [H, A], "server_timing": {"infer_ms"}}``. Without ``"noise"`` the server draws
   from the prior. A leading batch dimension (``state [B, obs_dim]``, ``noise [B, H, A]`` or
-  ``[B, D]``) gives ``actions [B, H, A]``; other keys (images, a prompt) are ignored;
+  ``[B, D]``) gives ``actions [B, H, A]``. A base that reads a camera (a visual base) takes its
+  frame beside the state, ``"image.<camera>": uint8 [S, S, 3]`` (``[B, S, S, 3]`` batched, as
+  the metadata's ``observation_spec`` announces); other keys (a prompt) are ignored;
 - ``{"type": "health"}`` -> ``{"type": "health", "ok", "uptime_s", "served"}``; plain HTTP
   ``GET /healthz`` answers ``ok`` too;
 - an error is a *text* frame holding its message (what openpi clients expect); the connection
@@ -146,6 +148,39 @@ def observation_arrays(msg: Any, gen, max_rows: int) -> tuple[np.ndarray, np.nda
     return state, np.array(w, np.float32).reshape(B, D), batched
 
 
+def frame_arrays(msg: dict, gen, rows: int, batched: bool) -> dict[str, np.ndarray]:
+    """The camera frames a visual base reads, ``{image.<camera>: uint8 [rows, S, S, 3]}``,
+    from an observation dict (empty for a state base)."""
+    spec = observation_spec_of(gen)
+    out = {}
+    for name in spec.image_features:
+        shape = spec[name].shape
+        want = (rows, *shape) if batched else shape
+        text = "[" + ", ".join(map(str, want)) + "]"
+        if name not in msg:
+            raise RequestError(
+                f"the observation dict has no '{name}' (keys: {_keys_text(msg)}); this base "
+                f"reads its camera frame, uint8 {text}"
+            )
+        a = np.asarray(msg[name])
+        if a.dtype != np.uint8 or tuple(a.shape) != want:
+            raise RequestError(
+                f"'{name}' must be uint8 of shape {text}, got {a.dtype} {list(a.shape)}"
+            )
+        out[name] = a.reshape(rows, *shape)
+    return out
+
+
+def decode_request(gen, state: np.ndarray, frames: dict, w: torch.Tensor) -> torch.Tensor:
+    """``chunk [B, H, A]`` of a checked request: the state (the vector part) and, for a visual
+    base, its frames."""
+    if not frames:
+        obs, w = check_decode_inputs(gen, state, w)
+        return gen.decode(obs, w)
+    vectors = observation_spec_of(gen).without_images()
+    return gen.decode({**vectors.split(state), **frames}, w)
+
+
 class PolicyServer:
     """Serve ``gen`` on ``host:port`` (port 0: any free port; see :attr:`port`)."""
 
@@ -174,8 +209,12 @@ class PolicyServer:
             raise PSSError(f"field 'port' must be in 0..65535 (0: any free port), got {port}")
         self.gen, self.max_bytes, self.max_rows = gen, max_bytes, int(max_rows)
         # warm-up before the handshake: the first decode allocates and picks kernels
+        spec = observation_spec_of(gen)
+        frames = {n: np.zeros((1, *spec[n].shape), np.uint8) for n in spec.image_features}
         with torch.no_grad():
-            gen.decode(torch.zeros(1, gen.obs_dim), torch.zeros(1, gen.noise_dim))
+            decode_request(
+                gen, np.zeros((1, gen.obs_dim), np.float32), frames, torch.zeros(1, gen.noise_dim)
+            )
         self.meta = metadata_of(gen, self.max_rows, task)
         self.started = time.time()
         self.served = 0
@@ -214,13 +253,13 @@ class PolicyServer:
             }
         t0 = time.perf_counter()
         state, noise, batched = observation_arrays(msg, self.gen, self.max_rows)
+        frames = frame_arrays(msg, self.gen, len(state), batched)
         with torch.no_grad(), self._lock:  # one decode at a time on this generator
             if noise is None:
                 w = torch.randn(len(state), self.gen.noise_dim, generator=self._prior)
             else:
                 w = torch.from_numpy(noise)
-            obs, w = check_decode_inputs(self.gen, state, w)
-            chunk = self.gen.decode(obs, w).cpu().numpy().astype(np.float32)
+            chunk = decode_request(self.gen, state, frames, w).cpu().numpy().astype(np.float32)
         self.served += 1
         return {
             "actions": chunk if batched else chunk[0],
