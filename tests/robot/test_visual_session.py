@@ -43,3 +43,59 @@ def test_a_camera_session_learns_from_rendered_frames_and_deploys_with_them(tmp_
     )  # fmt: skip
     assert rc == 0, capsys.readouterr().err
     assert json.loads((run / "deploy" / "deploy.json").read_text())["episodes"] == 1
+
+
+def _tiny_visual_base(path, size: int = 16):
+    """An untrained visual base for Fetch (the shipped state base's statistics, the task's
+    proprioception, a 16-pixel frame of external_camera_0), saved to ``path``."""
+    from pss.generators import load_generator, save_generator
+    from pss.generators.checkpoint import make_generator
+    from pss.generators.config import BackboneConfig, GeneratorConfig, VisionConfig
+    from pss.generators.zoo import builtin_checkpoint
+    from pss.tasks import task_spec
+
+    state = load_generator(builtin_checkpoint("fetch-pick-place", "diffusion"))
+    cfg = GeneratorConfig(
+        "diffusion",
+        BackboneConfig(obs_dim=28, horizon=4, action_dim=4, mlp_dims=(32, 32, 32)),
+        vision=VisionConfig(
+            camera="external_camera_0", image_size=size, channels=(8, 8), strides=(2, 2),
+            groups=4, keypoints=4, features=8,
+            state_indices=task_spec("fetch-pick-place").proprioception,
+        ),
+    )  # fmt: skip
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        gen = make_generator(cfg, normalization=state.normalization)
+    gen.metadata.update(task="fetch-pick-place")
+    save_generator(gen, path)
+    return path
+
+
+def test_a_session_steers_a_visual_base_on_its_features_and_deploys_it(tmp_path, capsys):
+    ck = _tiny_visual_base(tmp_path / "visual.pt")
+    run = tmp_path / "visual-session"
+    rc = main(
+        ["robot", "train", "--sim", "fetch-pick-place", "--preset",
+         "diffusion-fetch-pick-place-visual-pss", "--checkpoint", str(ck),
+         "--waypoints-per-block", "4", "--virtual-clock", "--episodes", "2",
+         "--warmup-blocks", "1", "--hidden", "16", "16", "--latency-s", "0.3",
+         "--run-dir", str(run), "--no-progress"]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    if rc != 0 and "MUJOCO_GL" in err:
+        pytest.skip(f"no offscreen rendering here: {err.strip()}")
+    assert rc == 0, err
+    ck_state = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)
+    # SAC observed the state and the base's features of the rendered frames, not the frames
+    assert list(ck_state["sac"]["observation_spec"]) == ["state", "features.external_camera_0"]
+    f = np.load(sorted((run / "checkpoints").glob("replay-*.npz"))[-1])
+    assert not any(k.startswith("frames.") for k in f.files)
+    feats = f["obs.features.external_camera_0"][: int(f["size"])]
+    assert feats.shape[1] == 8 and np.abs(feats).sum() > 0
+    rc = main(
+        ["robot", "deploy", str(run), "--sim", "fetch-pick-place", "--episodes", "1",
+         "--virtual-clock", "--no-progress"]
+    )  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    assert json.loads((run / "deploy" / "deploy.json").read_text())["episodes"] == 1

@@ -148,8 +148,11 @@ def make_learner(
 ) -> Learner:
     """The run's :class:`Learner`, its rate and warm-up in ``loop``'s unit (or as given).
     ``observation_spec``: what SAC observes when not :func:`sac_observation_spec` (a robot
-    adapter's features, cameras included)."""
+    adapter's features, cameras included; with ``sac_image_encoder == "base"`` the frames the
+    base reads become its features of them)."""
     rate, warm = learner_rate(cfg, loop)
+    if observation_spec is not None and cfg.sac_image_encoder == "base":
+        observation_spec = with_base_features(observation_spec, gen)
     return Learner(
         out,
         # what the base reads (bound to the task's or the robot's named features), and a frame
