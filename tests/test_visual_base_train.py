@@ -54,6 +54,17 @@ def test_the_base_trained_on_rendered_frames_reads_them_and_the_proprioception(v
     assert frames.std() > 5  # rendered scenes, not blanks
 
 
+def test_the_probe_s_rollouts_keep_the_rendered_frames_of_their_states(visual_base):
+    from pss.generators import load_generator
+    from pss.steering.measure import probe_states
+
+    gen = load_generator(visual_base / "base" / "best.pt")
+    states = probe_states(gen, "fetch-pick-place", 8, seed=0, n_envs=2)
+    frames = states[f"image.{CAM}"]
+    assert list(states) == ["state", f"image.{CAM}"] and frames.shape == (8, SIZE, SIZE, 3)
+    assert frames.std() > 5 and len({f.tobytes() for f in frames}) >= 2
+
+
 def test_the_probe_renders_the_frames_the_base_reads(visual_base):
     out = _pss("probe", "--checkpoint", str(visual_base / "base" / "best.pt"), "--task",
                "fetch-pick-place", "--n", "8", "--n-envs", "2", "--out",
@@ -83,14 +94,14 @@ def test_sac_on_the_base_features_stores_features_not_frames(visual_base):
     assert not any(k.startswith("encoder.images.") for k in ck["sac"]["actor"])
     replay = np.load(sorted((run / "checkpoints").glob("replay-*.npz"))[-1])
     assert not any(k.startswith("frames.") for k in replay.files)
-    # the stored features are the frozen encoder's: the same frame gives the same numbers
-    from pss.generators import load_generator
-
-    gen = load_generator(visual_base / "base" / "best.pt")
-    stored = next(replay[k] for k in replay.files if CAM in k and "next" not in k)
+    # the stored features are a function of the rendered frames: they vary from row to row,
+    # and a next observation's features are the following observation's (the same frame)
     n = int(replay["size"])
-    assert stored.shape[1] == 64 and np.abs(stored[:n]).sum() > 0
-    assert gen.image_features(np.zeros((1, SIZE, SIZE, 3), np.uint8)).shape == (1, 64)
+    obs = replay[f"obs.features.{CAM}"][:n]
+    nxt = replay[f"next_obs.features.{CAM}"][:n]
+    assert obs.shape[1] == 64 and obs.std(0).max() > 1e-4
+    rows = {r.tobytes() for r in obs}
+    assert np.mean([r.tobytes() in rows for r in nxt]) > 0.5
     ev = _pss("eval", str(run), "--episodes", "2", "--n-envs", "2", "--json")
     assert ev.returncode == 0, ev.stderr[-3000:]
     assert json.loads(ev.stdout)["episodes"] == 2

@@ -57,9 +57,10 @@ def test_the_decode_reads_the_frame_and_only_the_chosen_state_entries(family):
     assert out.shape == (3, 2, 2) and torch.equal(out, gen.decode(obs, w))
     other_frame = {**obs, FEATURE: observation(seed=1)[FEATURE]}
     assert not torch.allclose(gen.decode(other_frame, w), out)
-    read = {**obs, "state": obs["state"].copy()}
-    read["state"][:, 2] += 1.0  # an entry the base reads
-    assert not torch.allclose(gen.decode(read, w), out)
+    for entry in (0, 2):  # each entry the base reads, alone
+        read = {**obs, "state": obs["state"].copy()}
+        read["state"][:, entry] += 1.0
+        assert not torch.allclose(gen.decode(read, w), out), entry
     unread = {**obs, "state": obs["state"].copy()}
     unread["state"][:, [1, 3, 4]] += 1.0  # entries it does not read (an object's state)
     assert torch.equal(gen.decode(unread, w), out)
@@ -67,8 +68,9 @@ def test_the_decode_reads_the_frame_and_only_the_chosen_state_entries(family):
     assert torch.equal(gen.decode({**obs, "image.other": obs[FEATURE]}, w), out)
 
 
-def test_the_image_is_encoded_once_per_decode_not_once_per_step(monkeypatch):
-    gen = make_generator(visual_config())
+@pytest.mark.parametrize("family", ["diffusion", "flow"])
+def test_the_image_is_encoded_once_per_decode_not_once_per_step(monkeypatch, family):
+    gen = make_generator(visual_config(family))
     calls = []
     encoder = gen.network.encoder
     real = type(encoder).forward
@@ -118,12 +120,14 @@ def test_a_visual_checkpoint_round_trips_exactly(tmp_path):
     save_generator(gen, tmp_path / "v.pt")
     back = load_generator(tmp_path / "v.pt")
     assert back.config == gen.config and back.config.vision.state_indices == (0, 2)
+    assert back.normalization.digest() == gen.normalization.digest()
     obs, w = observation(), torch.randn(3, 4)
     assert torch.equal(back.decode(obs, w), gen.decode(obs, w))
     assert back.describe()["observation_spec"] == "state float32[5], image.cam uint8[16, 16, 3]"
 
 
 def test_probe_responses_of_a_visual_base_match_decodes_one_state_at_a_time():
+    torch.manual_seed(0)
     gen = make_generator(visual_config())
     obs, w = observation(n=2), torch.randn(2, 4, generator=torch.Generator().manual_seed(0))
     R = response_matrices(gen, obs, w, delta=0.1, max_batch=3)  # batches cut across states
@@ -135,7 +139,28 @@ def test_probe_responses_of_a_visual_base_match_decodes_one_state_at_a_time():
             moved = w[j : j + 1].clone()
             moved[0, i] += 0.1
             want = (gen.decode(one, moved).double().reshape(-1) - base) / 0.1
-            assert torch.allclose(R[j, i], want, atol=1e-6)
+            # float32 decodes of 1 and of 3 rows may round apart: 1e-6 / delta at most
+            assert torch.allclose(R[j, i], want, atol=1e-4), (R[j, i], want)
+
+
+def test_sac_reads_the_frozen_encoder_s_features_of_each_frame_in_place_of_it():
+    from pss.learning.base_features import add_base_features, with_base_features
+
+    gen = make_generator(visual_config())
+    spec = with_base_features(gen.observation_spec, gen)
+    assert list(spec) == ["state", "features.cam"] and spec["features.cam"].shape == (6,)
+    obs = observation(n=4, seed=2)
+    seen = add_base_features(spec, gen, obs)
+    assert set(seen) == {"state", "features.cam"}
+    assert np.array_equal(seen["state"], obs["state"])
+    with torch.no_grad():
+        want = gen.network.encoder(torch.from_numpy(obs[FEATURE]))
+    np.testing.assert_array_equal(seen["features.cam"], want.numpy())
+    assert seen["features.cam"].std(0).max() > 1e-6  # each row its own frame's features
+    assert add_base_features(gen.observation_spec, gen, obs) is obs  # nothing to add: unchanged
+    state_gen = make_generator(GeneratorConfig(backbone=BackboneConfig(obs_dim=5, action_dim=2)))
+    with pytest.raises(PSSError, match=r"field 'sac_image_encoder': 'base' borrows"):
+        with_base_features(ObservationSpec.state(5).with_camera(CAM, SIZE), state_gen)
 
 
 def test_the_env_renders_the_camera_the_base_reads():
@@ -145,8 +170,13 @@ def test_the_env_renders_the_camera_the_base_reads():
         "camera": CAM,
         "image_size": SIZE,
     }
-    with pytest.raises(PSSError, match=r"field 'camera': the base reads image.cam at 16x16"):
-        camera_options(gen, {"camera": "other", "image_size": SIZE})
+    for asked in (
+        {"camera": "other", "image_size": SIZE},
+        {"camera": CAM, "image_size": 64},
+        {"camera": CAM},
+    ):  # another camera, or its own at another size (64: the default)
+        with pytest.raises(PSSError, match=r"field 'camera': the base reads image.cam at 16x16"):
+            camera_options(gen, asked)  # fmt: skip
     state_gen = make_generator(GeneratorConfig(backbone=BackboneConfig(obs_dim=5, action_dim=2)))
     assert camera_options(state_gen, {"camera": "x", "image_size": 8}) == {
         "camera": "x",
@@ -166,6 +196,10 @@ def test_a_visual_base_binds_a_tasks_named_features_and_keeps_its_frame():
     assert torch.equal(gen.decode(named, w), fresh.decode(obs, w))
     with pytest.raises(PSSError, match="conditions on"):
         bind_observation_spec(make_generator(visual_config()), ObservationSpec.state(6))
+    # a task spec with SAC's own camera: the base keeps its frame, not SAC's
+    other = make_generator(visual_config())
+    bind_observation_spec(other, ObservationSpec.state(5).with_camera("sac_cam", 32))
+    assert list(other.observation_spec) == ["state", FEATURE]
 
 
 # ------------------------------------------------------------------------------ pretraining
@@ -243,7 +277,18 @@ def test_a_killed_visual_pretraining_resumes_to_the_same_weights(
         pretrain(visual_pretrain(visual_dataset, tmp_path / "b", epochs=4))
     monkeypatch.setattr(npz.WindowBatches, "get", real_get)
     assert torch.load(tmp_path / "b" / "state.pt", weights_only=True)["epoch"] == 2
+    calls.clear()
+    monkeypatch.setattr(
+        npz.WindowBatches, "get", lambda self, idx: calls.append(1) or real_get(self, idx)
+    )
     pretrain(visual_pretrain(visual_dataset, tmp_path / "b", epochs=4))  # the same command
+    assert len(calls) == 6 * 2 + 1  # epochs 3 and 4 and one validation: it resumed, not restarted
+    epochs = [
+        json.loads(line)["epoch"]
+        for line in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()
+        if '"train"' in line
+    ]
+    assert epochs == [1, 2, 3, 4]
     a = torch.load(straight / "last.pt", weights_only=True)["ema"]
     b = torch.load(tmp_path / "b" / "last.pt", weights_only=True)["ema"]
     assert a.keys() == b.keys() and any(k.startswith("encoder.") for k in a)
@@ -268,6 +313,36 @@ def test_the_random_shift_augments_the_training_frames(visual_dataset, tmp_path,
     assert any(not torch.equal(a[k], b[k]) for k in a)
 
 
+def test_shift_images_moves_each_frame_by_its_own_drawn_offset():
+    from pss.generators.vision import shift_images
+    from pss.utils.nn import random_shift
+
+    img = torch.randint(0, 256, (6, SIZE, SIZE, 3), dtype=torch.uint8)
+    out = shift_images(img, 4, torch.Generator().manual_seed(5))
+    shifts = torch.randint(0, 9, (6, 2), generator=torch.Generator().manual_seed(5))
+    assert torch.equal(out, random_shift(img, 4, shifts))
+    assert not torch.equal(out, img.float()) and (shifts != 4).any()
+    assert torch.equal(shift_images(img, 0), img.float())
+
+
+def test_window_batches_pair_each_window_with_the_frame_of_its_first_state():
+    from pss.data.npz import WindowBatches, window_starts
+
+    lengths = np.array([5, 7, 4])
+    n = int(lengths.sum())
+    images = np.zeros((n, SIZE, SIZE, 3), np.uint8)
+    images[:, 0, 0, 0] = np.arange(n)  # each frame names its row
+    states = np.arange(n, dtype=np.float32)[:, None].repeat(5, 1)
+    traj = Trajectories(states, np.zeros((n, 2), np.float32), np.zeros(n, np.float32),
+                        np.zeros(n, bool), lengths, images)  # fmt: skip
+    wb = WindowBatches(traj, 3, "cpu", FEATURE)
+    idx = torch.arange(len(wb))
+    obs, _ = wb.get(idx)
+    starts = window_starts(lengths, 3)
+    assert obs[FEATURE][:, 0, 0, 0].tolist() == starts.tolist()
+    assert obs["state"][:, 0].tolist() == starts.tolist()
+
+
 def test_visual_data_errors_are_one_line(visual_dataset, tmp_path):
     (visual_dataset / "images.npz").rename(tmp_path / "images.npz")
     with pytest.raises(
@@ -284,6 +359,16 @@ def test_visual_data_errors_are_one_line(visual_dataset, tmp_path):
         save_arrays(visual_dataset / "images.npz", **{FEATURE: f[FEATURE]})
         pretrain(visual_pretrain(visual_dataset, tmp_path / "bad", state_indices=(0, 7)))
     assert not (tmp_path / "bad").exists()  # the refusal wrote nothing
+    before = load_dataset(visual_dataset, camera=CAM).content_hash
+    f2 = f[FEATURE].copy()
+    f2[0, 0, 0, 0] ^= 1
+    save_arrays(visual_dataset / "images.npz", **{FEATURE: f2})
+    assert load_dataset(visual_dataset, camera=CAM).content_hash != before  # frames are hashed
+    import shutil
+
+    shutil.copy(visual_dataset / "train.npz", visual_dataset / "val.npz")
+    with pytest.raises(DatasetError, match=r"images.npz holds train.npz's frames only"):
+        load_dataset(visual_dataset, camera=CAM)
 
 
 def test_the_split_keeps_each_frame_with_its_state(visual_dataset):
@@ -291,6 +376,6 @@ def test_the_split_keeps_each_frame_with_its_state(visual_dataset):
     raw = np.load(visual_dataset / "images.npz")[FEATURE]
     states = ds.normalization.normalize_obs(np.load(visual_dataset / "train.npz")["states"])
     for part in (ds.train, ds.val):
-        for s, img in zip(part.states[::7], part.images[::7]):
+        for s, img in zip(part.states[::7], part.images[::7], strict=True):
             row = int(np.flatnonzero(np.all(np.isclose(states, s), 1))[0])
             assert np.array_equal(raw[row], img)

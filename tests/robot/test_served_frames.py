@@ -79,6 +79,26 @@ def test_a_missing_or_malformed_frame_is_one_error_and_the_connection_stays(serv
     c.close()
 
 
+def test_a_served_visual_base_bound_to_named_features_decodes_as_the_local_one(visual):
+    from pss.generators.base import bind_observation_spec
+    from pss.observation import ObservationSpec
+    from pss.remote.generator import RemoteGenerator
+    from pss.remote.server import PolicyServer
+
+    bind_observation_spec(visual, ObservationSpec.vectors(robot=3, goal=2))
+    srv = PolicyServer(visual, "127.0.0.1", 0).start()
+    try:
+        r = RemoteGenerator(f"ws://127.0.0.1:{srv.port}")
+        assert list(r.observation_spec) == ["robot", "goal", FEATURE]
+        o = observation(n=3, seed=6)
+        named = {"robot": o["state"][:, :3], "goal": o["state"][:, 3:], FEATURE: o[FEATURE]}
+        w = torch.randn(3, 4)
+        torch.testing.assert_close(r.decode(named, w), visual.decode(named, w), atol=1e-6, rtol=0)
+        r.close()
+    finally:
+        srv.stop()
+
+
 def test_a_remote_visual_base_refuses_a_bare_state_in_one_line(served):
     from pss.generators.base import GeneratorInputError
     from pss.remote.generator import RemoteGenerator

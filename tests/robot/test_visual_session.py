@@ -92,7 +92,7 @@ def test_a_session_steers_a_visual_base_on_its_features_and_deploys_it(tmp_path,
     f = np.load(sorted((run / "checkpoints").glob("replay-*.npz"))[-1])
     assert not any(k.startswith("frames.") for k in f.files)
     feats = f["obs.features.external_camera_0"][: int(f["size"])]
-    assert feats.shape[1] == 8 and np.abs(feats).sum() > 0
+    assert feats.shape[1] == 8 and feats.std(0).max() > 1e-6  # each block its own frame
     rc = main(
         ["robot", "deploy", str(run), "--sim", "fetch-pick-place", "--episodes", "1",
          "--virtual-clock", "--no-progress"]
