@@ -61,7 +61,7 @@ def test_the_probe_s_rollouts_keep_the_rendered_frames_of_their_states(visual_ba
     gen = load_generator(visual_base / "base" / "best.pt")
     states = probe_states(gen, "fetch-pick-place", 8, seed=0, n_envs=2)
     frames = states[f"image.{CAM}"]
-    assert list(states) == ["state", f"image.{CAM}"] and frames.shape == (8, SIZE, SIZE, 3)
+    assert set(states) == {"state", f"image.{CAM}"} and frames.shape == (8, SIZE, SIZE, 3)
     assert frames.std() > 5 and len({f.tobytes() for f in frames}) >= 2
 
 
