@@ -29,7 +29,9 @@ def main() -> None:
     print()
     print("| base | D | n (seeds) | E(1) | E(8) | λ1 | isotropic 8/D | probe s (mean) | command |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for base in sorted(p.parent for p in Path("docs/spectra").glob("*/spectrum.json")):
+    root = Path("docs/spectra")
+    bases = {p.parent for p in root.glob("*/spectrum.json")} | {p.parent for p in root.glob("*/seeds")}
+    for base in sorted(bases):
         files = sorted((base / "seeds").glob("s*/spectrum.json"))
         seeds = [int(p.parent.name[1:]) for p in files]
         stale = not files
@@ -37,7 +39,6 @@ def main() -> None:
             files, seeds = [base / "spectrum.json"], [0]
         ds = [json.loads(p.read_text()) for p in files]
         D = ds[0]["D"]
-        task, fam = base.name.rsplit("_", 1)
         s_text = f"{min(seeds)}–{max(seeds)}" if len(seeds) > 1 else str(seeds[0])
         cmd = f'scripts/spectra_seeds.sh "{" ".join(map(str, sorted(seeds)))}" {base.name}'
         print(
