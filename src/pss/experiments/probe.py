@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from pss.errors import PSSError
 from pss.steering.basis import BasisKind
@@ -47,6 +48,12 @@ class ProbeConfig:
     """Controlled directions marked on the plot and kept in basis.npz."""
     basis: BasisKind = "top"
     """Basis kind saved in basis.npz: top, random or least."""
+    method: Literal["fd", "jacobian", "sketch"] = "fd"
+    """How the responses are measured: fd (forward differences, N (D + 1) decodes, the
+    paper's), jacobian (exact, forward-mode autodiff; a local torch base), or sketch (a served
+    base: 1 + directions + 2k decodes per state; its error is in benchmarks/probe.py)."""
+    directions: ranged(int, ge=1) = 64
+    """With --method sketch: Gaussian directions per state."""
     seed: int = 0
     n_envs: ranged(int, ge=1) = 4
     max_batch: ranged(int, ge=1) = 8192
@@ -71,6 +78,7 @@ def run_probe_command(cfg: ProbeConfig) -> dict:
         ("k", cfg.k >= 1, "an integer >= 1"),
         ("n_envs", cfg.n_envs >= 1, "an integer >= 1"),
         ("max_batch", cfg.max_batch >= 1, "an integer >= 1"),
+        ("directions", cfg.directions >= 1, "an integer >= 1"),
     ):
         if not ok:
             raise PSSError(f"field '{name}' must be {expected}, got {getattr(cfg, name)!r}")
@@ -114,6 +122,8 @@ def run_probe_command(cfg: ProbeConfig) -> dict:
             cfg.max_batch,
             progress=cfg.progress,
             states=states,
+            method=cfg.method,
+            directions=cfg.directions,
         )
     finally:
         gen.close()
@@ -132,6 +142,7 @@ def run_probe_cli(cfg: ProbeConfig) -> None:
     d, k = len(e), min(cfg.k, len(e))
     print(
         f"D={d}  E(2)={e[min(1, d - 1)]:.3f}  E(4)={e[min(3, d - 1)]:.3f}  "
-        f"E({k})={e[k - 1]:.3f} (isotropic {k / d:.3f})  {spec.get('seconds', 0.0):.2f} s "
+        f"E({k})={e[k - 1]:.3f} (isotropic {k / d:.3f})  {spec.get('method', 'fd')}, "
+        f"{spec.get('decodes', 0):,} decodes, {spec.get('seconds', 0.0):.2f} s "
         f"-> {cfg.out}/spectrum.json, spectrum.png, basis.npz"
     )

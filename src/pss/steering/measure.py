@@ -185,9 +185,18 @@ def run_probe(
     basis_seed: int = 0,
     progress: bool = False,
     states: np.ndarray | None = None,
+    method: str = "fd",
+    directions: int = 64,
 ) -> ResponseSpectrum:
     """Probe ``gen`` on ``task``; writes spectrum.json / spectrum.png / basis.npz into ``out``.
-    ``states`` (``[n, obs_dim]``, e.g. :func:`recorded_states`) replace the rollouts' states."""
+    ``states`` (``[n, obs_dim]``, e.g. :func:`recorded_states`) replace the rollouts' states.
+    ``method``: ``fd`` (the reference), ``jacobian`` or ``sketch`` (``directions`` Gaussian
+    directions per state; pss.steering.probe)."""
+    if method == "sketch" and basis_kind == "least":
+        raise PSSError(
+            "field 'basis': 'least' needs the whole spectrum, which 'sketch' does not resolve "
+            "(use --method fd or jacobian)"
+        )
     task = task_spec(task).name
     max_batch = device_batch(gen, max_batch)
     recorded = states is not None
@@ -196,7 +205,16 @@ def run_probe(
     g = torch.Generator().manual_seed(derive_seed(seed, "probe-noise"))
     w = torch.randn(n, gen.noise_dim, generator=g)  # one base noise per probe state
     spec = response_spectrum(
-        gen, states, w, delta, max_batch, gen.metadata.get("checkpoint_hash", "")
+        gen,
+        states,
+        w,
+        delta,
+        max_batch,
+        gen.metadata.get("checkpoint_hash", ""),
+        method=method,
+        k=min(k, gen.noise_dim),
+        directions=directions,
+        seed=derive_seed(seed, "probe-sketch"),
     )
     spec = ResponseSpectrum(
         spec.eigenvalues,
@@ -207,6 +225,7 @@ def run_probe(
         spec.checkpoint_hash,
         spec.seconds,
         {
+            **spec.meta,
             "task": task,
             "family": gen.family,
             "k": k,
