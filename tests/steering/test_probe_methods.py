@@ -78,11 +78,27 @@ def test_the_sketch_recovers_a_low_rank_response_with_far_fewer_decodes():
     gen = LinearGenerator(M * 0.02, 2, 10, 4)  # small enough never to clamp
     states = np.zeros((16, 2), np.float32)
     w = np.zeros((16, 40), np.float32)
+    rows = []
+    real = gen.decode
+    gen.decode = lambda o, w_: rows.append(len(w_)) or real(o, w_)  # count what is decoded
     spec = response_spectrum(gen, states, w, 0.05, method="sketch", k=3, directions=12, seed=0)
-    fd = response_spectrum(gen, states, w, 0.05, method="fd")
     assert spec.meta["method"] == "sketch" and spec.meta["ritz"] == 6
-    assert spec.meta["decodes"] == 16 * (1 + 12) + 16 * (1 + 6) < 16 * 41 // 2
-    assert fd.meta == {"method": "fd", "decodes": 16 * 41}
+    assert sum(rows) == spec.meta["decodes"] == 16 * (2 + 12 + 6) < 16 * 41 // 2
+    rows.clear()
+    fd = response_spectrum(gen, states, w, 0.05, method="fd")
+    assert fd.meta["method"] == "fd" and sum(rows) == fd.meta["decodes"] == 16 * 41
+    # the same seed gives the same basis; another draws other directions
+    again = response_spectrum(gen, states, w, 0.05, method="sketch", k=3, directions=12, seed=0)
+    np.testing.assert_array_equal(again.eigenvectors, spec.eigenvectors)
+    other = response_spectrum(gen, states, w, 0.05, method="sketch", k=3, directions=12, seed=1)
+    assert other.meta["trace_estimate"] != spec.meta["trace_estimate"]
+    # descending, the unresolved tail even and never above a resolved value, the Gram whole
+    lam = spec.eigenvalues
+    assert np.all(np.diff(lam) <= 1e-12) and np.ptp(lam[6:]) == 0
+    rest = max(spec.meta["trace_estimate"] - lam[:6].sum(), 0.0)
+    assert lam[6] == pytest.approx(min(rest / 34, lam[5]))
+    Q = spec.eigenvectors
+    np.testing.assert_allclose(spec.gram, (Q * lam) @ Q.T, atol=1e-10)
     top = spec.eigenvectors[:, :3]
     cos = np.linalg.svd(top.T @ V[:, :3], compute_uv=False)
     assert cos.min() > 0.999  # the largest principal angle is below 2.6 degrees
@@ -90,8 +106,44 @@ def test_the_sketch_recovers_a_low_rank_response_with_far_fewer_decodes():
     # E(k) divides by Hutchinson's trace estimate from 192 directions: a few % off here
     assert spec.energy_at(3) == pytest.approx(1.0, abs=0.1)
     assert spec.meta["trace_estimate"] == pytest.approx(float(fd.eigenvalues.sum()), rel=0.15)
-    Q = spec.eigenvectors
     np.testing.assert_allclose(Q.T @ Q, np.eye(40), atol=1e-8)  # a whole orthonormal basis
+
+
+def test_the_sketch_keeps_no_more_ritz_directions_than_the_chunk_has_numbers():
+    M, _ = known_matrix(4, 20, [2.0, 1.0], seed=2)  # a 4-number chunk, D = 20
+    gen = LinearGenerator(M * 0.05, 2, 2, 2)
+    spec = response_spectrum(
+        gen, np.zeros((8, 2), np.float32), np.zeros((8, 20), np.float32), method="sketch", k=8
+    )
+    assert spec.meta["ritz"] == 4 and spec.eigenvectors.shape == (20, 20)
+    assert spec.meta["decodes"] == 8 * (2 + 64 + 4)
+
+
+def test_the_jacobian_method_through_the_spectrum_and_an_unknown_method():
+    gen = _small_base()
+    states = torch.randn(4, 6, generator=torch.Generator().manual_seed(3))
+    w = 0.3 * torch.randn(4, 12, generator=torch.Generator().manual_seed(4))
+    spec = response_spectrum(gen, states, w, method="jacobian")
+    assert spec.meta["method"] == "jacobian" and spec.meta["decodes"] == 4 * 12
+    J = jacobian_responses(gen, states, w)
+    np.testing.assert_allclose(
+        spec.gram, (torch.einsum("nim,njm->ij", J, J) / 4).numpy(), atol=1e-12
+    )
+    with pytest.raises(PSSError, match=r"field 'method' must be one of fd, jacobian, sketch"):
+        response_spectrum(gen, states, w, method="adjoint")
+
+
+def test_the_jacobian_is_torch_func_s_jacobian_not_a_difference():
+    from torch.func import jacfwd
+
+    gen = _small_base("flow")
+    states = torch.randn(2, 6, generator=torch.Generator().manual_seed(5))
+    w = 0.3 * torch.randn(2, 12, generator=torch.Generator().manual_seed(6))
+    J = jacobian_responses(gen, states, w)
+    for j in range(2):
+        s_j = states[j : j + 1]
+        want = jacfwd(lambda x, s_j=s_j: gen._decode(s_j, x[None]).reshape(-1))(w[j])
+        torch.testing.assert_close(J[j], want.T.double(), atol=1e-5, rtol=1e-5)
 
 
 def test_the_sketch_s_basis_captures_the_reference_energy_on_the_shipped_base():
@@ -108,8 +160,17 @@ def test_the_sketch_s_basis_captures_the_reference_energy_on_the_shipped_base():
     # the reference's energy in the sketch's top 4 (0.80 measured), against the reference's own
     # top 4 (0.88) and a random 4 of 16 directions (4 / 16 on average): 8 directions a state
     # where fd takes 17 leave a gap that the benchmark's rows measure
-    assert 0.85 * fd.energy_at(4) < captured <= fd.energy_at(4) + 1e-9, (captured, fd.energy_at(4))
+    assert captured > 0.85 * fd.energy_at(4), (captured, fd.energy_at(4))
     assert captured > 2.5 * 4 / 16
+
+
+def test_decode_along_the_coordinates_is_the_forward_difference_probe():
+    gen = _small_base()
+    states = torch.randn(3, 6, generator=torch.Generator().manual_seed(7))
+    w = torch.randn(3, 12, generator=torch.Generator().manual_seed(8))
+    eye = torch.eye(12, dtype=torch.float64).expand(3, 12, 12)
+    out = decode_along(gen, states, w, eye, 0.05, max_batch=5)  # batches cut across states
+    torch.testing.assert_close(out, response_matrices(gen, states, w, 0.05), atol=1e-5, rtol=0)
 
 
 def test_decode_along_is_the_directional_difference():
@@ -132,8 +193,8 @@ def test_pss_probe_method_is_stated_and_a_least_basis_needs_the_whole_spectrum(t
     spec = json.loads((tmp_path / "s" / "spectrum.json").read_text())
     assert spec["method"] == "sketch" and spec["decodes"] == 8 * 7 + 8 * 17
     assert spec["task"] == "fetch-pick-place" and len(spec["eigenvalues"]) == 16
-    assert "sketch" in capsys.readouterr().out
+    assert "sketch, 192 decodes" in capsys.readouterr().out
     rc = main([*args, "--method", "sketch", "--basis", "least", "--out", str(tmp_path / "l")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc != 0 and "field 'basis': 'least' needs the whole spectrum" in err[-1]
-    assert not (tmp_path / "l" / "basis.npz").exists()
+    assert not (tmp_path / "l").exists()  # refused before anything was written

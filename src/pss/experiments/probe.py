@@ -51,7 +51,7 @@ class ProbeConfig:
     method: Literal["fd", "jacobian", "sketch"] = "fd"
     """How the responses are measured: fd (forward differences, N (D + 1) decodes, the
     paper's), jacobian (exact, forward-mode autodiff; a local torch base), or sketch (a served
-    base: 1 + directions + 2k decodes per state; its error is in benchmarks/probe.py)."""
+    base: 2 + directions + 2k decodes per state; its error is in benchmarks/probe.py)."""
     directions: ranged(int, ge=1) = 64
     """With --method sketch: Gaussian directions per state."""
     seed: int = 0

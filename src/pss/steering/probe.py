@@ -16,15 +16,15 @@ Three methods (``method``, recorded in ``spectrum.json``):
 - ``jacobian``: the exact Jacobian ``d f / d w`` at each ``w_j`` by forward-mode automatic
   differentiation (one dual decode of N D rows; a local torch base only). No step size, no
   truncation error, and no kink where a clamp saturates between ``w`` and ``w + delta e_i``;
-- ``sketch``: for a black-box (served) base, ``1 + s + r`` decodes per state instead of
-  ``D + 1``. Directional differences ``y = J g`` along ``s`` Gaussian directions per state
+- ``sketch``: for a black-box (served) base, ``2 + s + r`` decodes per state instead of
+  ``D + 1`` (the base chunk is decoded with each of its two batches). Directional differences ``y = J g`` along ``s`` Gaussian directions per state
   estimate the output-side Gram ``E[y y^T] = E_j[J_j J_j^T]`` (same nonzero eigenvalues as C);
   its top ``r`` eigenvectors ``U`` pull back to noise directions ``E_j[J_j]^T U`` by least
   squares of ``U^T y`` on ``g``. In the subspace they span, a Rayleigh-Ritz
   step with ``r`` more directional differences per state gives the compressions ``V^T C V``,
   whose eigenvectors are the basis. The mean ``||J g||^2`` estimates ``tr(C)`` (Hutchinson);
   the eigenvalues beyond ``r`` are unresolved, and the trace left over is spread evenly over
-  them (stated in ``spectrum.json``). Its error against ``fd`` grows with ``D / (N s)``;
+  them, capped at the last Ritz value so that the order holds (stated in ``spectrum.json``). Its error against ``fd`` grows with ``D / (N s)``;
   ``benchmarks/probe.py`` measures it.
 """
 
@@ -237,7 +237,8 @@ def sketch_spectrum(
     Rayleigh-Ritz step in the top ``ritz`` (default ``min(D, 2k)``) eigenvectors of the sketch."""
     w = torch.as_tensor(base_noise, dtype=torch.float32, device=gen.device)
     n, d = w.shape
-    r = min(d, ritz or 2 * k)
+    # at most M Ritz directions: the output-side Gram has rank M at most
+    r = min(d, gen.horizon * gen.action_dim, 2 * k if ritz is None else ritz)
     if directions < 1 or not 1 <= r <= d:
         raise PSSError(
             f"field 'directions' must be >= 1 and 'ritz' in [1, D={d}], got {directions}, {r}"
@@ -264,18 +265,20 @@ def sketch_spectrum(
     lam_r, U = _spectrum_of(0.5 * (CV + CV.T))
     Vr = V.numpy() @ U  # the Ritz vectors, [D, r]
     rest = max(trace - float(lam_r.sum()), 0.0)
-    lam = np.concatenate([lam_r, np.full(d - r, rest / max(d - r, 1))])
+    tail = min(rest / max(d - r, 1), float(lam_r[-1]))  # never above a resolved eigenvalue
+    lam = np.concatenate([lam_r, np.full(d - r, tail)])
     # an orthonormal completion of the Ritz vectors (their order beyond r carries no meaning)
     Q, _ = np.linalg.qr(
         np.concatenate([Vr, np.random.default_rng(seed).standard_normal((d, d - r))], 1)
     )
     Q[:, :r] = Vr
-    gram = (Vr * lam_r) @ Vr.T + (rest / max(d - r, 1)) * (np.eye(d) - Vr @ Vr.T)
+    gram = (Vr * lam_r) @ Vr.T + tail * (np.eye(d) - Vr @ Vr.T)
     facts = {
         "directions": int(directions),
         "ritz": int(r),
         "trace_estimate": trace,
-        "unresolved": "eigenvalues beyond 'ritz' share the trace left over evenly",
+        "unresolved": "eigenvalues beyond 'ritz' share the trace left over evenly, capped at "
+        "the last Ritz value",
     }
     return lam, Q, gram, facts
 
