@@ -11,7 +11,7 @@ CPU scale (``fetch-*``): the built-in Fetch pick-and-place diffusion base, prese
 the final-five window, stable-80 and late-training spread mean something), plus the frozen base
 on the first evaluation's episodes; ``fetch-main`` runs 10 seeds, ``fetch-basis`` and ``fetch-k``
 5. ``fetch-timelimit`` is ``fetch-main`` with DSRL's time-limit rule. ``fetch-visual`` (3 seeds)
-steers the built-in visual Fetch base (``diffusion-fetch-pick-place-visual-*``, every frame
+and ``fetch-visual-flow`` steer the built-in visual Fetch bases (``diffusion-fetch-pick-place-visual-*``, every frame
 rendered) with 4 evaluations of 100 episodes, see ``_FETCH_VISUAL``. ``can-main``: presets
 ``diffusion-can-{pss,full}-cpu`` (150k env steps) with a 100-episode evaluation every 15k (11
 points); ``can-cpu`` the same pair at the smallest size that keeps 9 evaluations of 50 episodes
@@ -425,28 +425,31 @@ def _registry() -> dict[str, Sweep]:
             seeds=(0, 1, 2),
             scale="cpu",
         ),
-        Sweep(
-            "fetch-visual",
-            "CPU scale: full latent vs PSS k = 8 on the built-in visual Fetch diffusion base "
-            "(64x64 frames of external_camera_0 and proprioception), SAC on the state and the "
-            "base's frozen image features; 30k env steps, 4 evaluations of 100 episodes",
-            (
-                SweepRun(
-                    "full",
-                    "diffusion-fetch-pick-place-visual-full",
-                    _FETCH_VISUAL,
-                    label="full latent",
+        *(
+            Sweep(
+                name,
+                f"CPU scale: full latent vs PSS k = 8 on the built-in visual Fetch {family} base "
+                "(64x64 frames of external_camera_0 and proprioception), SAC on the state and "
+                "the base's frozen image features; 30k env steps, 4 evaluations of 100 episodes",
+                (
+                    SweepRun(
+                        "full",
+                        f"{family}-fetch-pick-place-visual-full",
+                        _FETCH_VISUAL,
+                        label="full latent",
+                    ),
+                    SweepRun(
+                        "pss-top-k8",
+                        f"{family}-fetch-pick-place-visual-pss",
+                        _FETCH_VISUAL,
+                        label="PSS",
+                    ),
                 ),
-                SweepRun(
-                    "pss-top-k8",
-                    "diffusion-fetch-pick-place-visual-pss",
-                    _FETCH_VISUAL,
-                    label="PSS",
-                ),
-            ),
-            "main",
-            seeds=(0, 1, 2),
-            scale="cpu",
+                "main",
+                seeds=(0, 1, 2),
+                scale="cpu",
+            )
+            for name, family in (("fetch-visual", "diffusion"), ("fetch-visual-flow", "flow"))
         ),  # fmt: skip
         _can_diagnosis(),
         _can_confirm("flow"),

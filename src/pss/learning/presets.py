@@ -168,14 +168,14 @@ def _registry() -> dict[str, tuple[str, Callable[[], TrainConfig]]]:
                 "SAC sees the state and 64x64 frames of external_camera_0.",
                 lambda f=family, m=mode: fetch_camera_preset(f, m),
             )
-    for mode in ("pss", "full"):  # the one visual base shipped is a diffusion base
-        what = "PSS k=8" if mode == "pss" else "full latent (DSRL)"
-        reg[f"diffusion-fetch-pick-place-visual-{mode}"] = (
-            f"Diffusion Fetch pick-and-place, the built-in visual base (64x64 frames of "
-            f"external_camera_0 and proprioception), {what}: SAC sees the state and the base's "
-            "frozen image features.",
-            lambda m=mode: fetch_visual_preset("diffusion", m),
-        )
+        for mode in ("pss", "full"):
+            what = "PSS k=8" if mode == "pss" else "full latent (DSRL)"
+            reg[f"{family}-fetch-pick-place-visual-{mode}"] = (
+                f"{family.title()} Fetch pick-and-place, the built-in visual base (64x64 frames "
+                f"of external_camera_0 and proprioception), {what}: SAC sees the state and the "
+                "base's frozen image features.",
+                lambda f=family, m=mode: fetch_visual_preset(f, m),
+            )
     return reg
 
 
