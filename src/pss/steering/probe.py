@@ -103,33 +103,11 @@ def response_matrices(
         raise PSSError(f"field 'delta' must be positive, got {delta}")
     w = torch.as_tensor(base_noise, dtype=torch.float32, device=gen.device)
     n, d = w.shape
-    if isinstance(states, Mapping):
-        # every feature repeated D + 1 times per state, as the rows of the decodes
-        feats = {k: np.asarray(v) for k, v in states.items()}
-        rows = {len(v) for v in feats.values()}
-        if rows != {n}:
-            raise PSSError(f"probe: {sorted(rows)} states but {n} base noises")
-        flat_s: Any = {k: np.repeat(v, d + 1, axis=0) for k, v in feats.items()}
-    else:
-        s = torch.as_tensor(states, dtype=torch.float32, device=gen.device)
-        if s.shape[0] != n:
-            raise PSSError(f"probe: {s.shape[0]} states but {n} base noises")
-        flat_s = s[:, None, :].expand(n, d + 1, s.shape[1]).reshape(n * (d + 1), -1)
-    # Row block j: [w_j, w_j + delta e_1, ..., w_j + delta e_D]  -> [N, D + 1, D]
-    eye = torch.eye(d, device=gen.device) * delta
-    perturbed = torch.cat([w[:, None, :], w[:, None, :] + eye[None]], dim=1)
-    flat_w = perturbed.reshape(n * (d + 1), d)
-
-    def rows_of(i: int) -> Any:
-        part = slice(i, i + max_batch)
-        return {k: v[part] for k, v in flat_s.items()} if isinstance(flat_s, dict) else flat_s[part]
-
-    outs = [
-        gen.decode(rows_of(i), flat_w[i : i + max_batch]).reshape(-1, gen.horizon * gen.action_dim)
-        for i in range(0, flat_w.shape[0], max_batch)
-    ]
-    chunks = torch.cat(outs).double().reshape(n, d + 1, -1)
-    return (chunks[:, 1:, :] - chunks[:, :1, :]) / delta
+    if _n_states(states) != n:
+        raise PSSError(f"probe: {_n_states(states)} states but {n} base noises")
+    # Row block j: [w_j, w_j + delta e_1, ..., w_j + delta e_D], the coordinate directions
+    eye = torch.eye(d, device=gen.device).expand(n, d, d)
+    return decode_along(gen, states, w, eye, delta, max_batch)
 
 
 PROBE_METHODS = ("fd", "jacobian", "sketch")
