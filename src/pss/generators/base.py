@@ -82,14 +82,22 @@ def conditioning(spec: ObservationSpec, obs: ArrayLike | dict) -> ArrayLike:
     flat state, or the vector part already) passes through for :func:`as_batch` to check."""
     if not isinstance(obs, Mapping):
         return obs
-    # the base reads its own features; others (a camera SAC observes, say) are not its input
-    obs = {k: v for k, v in obs.items() if k in spec} if set(obs) - set(spec) else obs
-    as_np = {k: v.detach().cpu().numpy() if isinstance(v, Tensor) else v for k, v in obs.items()}
+    return spec.vector_part(checked_features(spec, obs))
+
+
+def checked_features(spec: ObservationSpec, obs: Mapping) -> dict[str, np.ndarray]:
+    """A batch's features that ``spec`` names, as numpy, checked against it (one
+    :class:`GeneratorInputError` line); the others (a camera SAC observes, say) are not the
+    base's input and are left out."""
+    mine = {
+        k: v.detach().cpu().numpy() if isinstance(v, Tensor) else v
+        for k, v in obs.items()
+        if k in spec
+    }
     try:
-        checked = spec.as_dict(as_np, batched=True, what="argument 'obs'")
+        return spec.as_dict(mine, batched=True, what="argument 'obs'")
     except PSSError as e:
         raise GeneratorInputError(str(e)) from None
-    return spec.vector_part(checked)
 
 
 def base_inputs(gen: Any, obs: ArrayLike | dict) -> ArrayLike | dict[str, np.ndarray]:

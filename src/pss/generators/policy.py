@@ -10,13 +10,13 @@ import torch
 from torch import Tensor
 
 from pss.data.normalization import Normalization
-from pss.errors import PSSError
 from pss.generators.base import (
     ArrayLike,
     GeneratorInputError,
     as_batch,
     batch_size,
     check_decode_inputs,
+    checked_features,
     spec_of,
 )
 from pss.generators.config import GeneratorConfig
@@ -158,15 +158,7 @@ class MLPGenerator:
                 f"argument 'obs' must be a dict of the features {', '.join(spec)}: this base "
                 f"reads the camera frame {v.feature} beside the state"
             )
-        as_np = {
-            k: x.detach().cpu().numpy() if isinstance(x, Tensor) else x
-            for k, x in obs.items()
-            if k in spec  # the base reads its own features (SAC may observe more)
-        }
-        try:
-            checked = spec.as_dict(as_np, batched=True, what="argument 'obs'")
-        except PSSError as e:
-            raise GeneratorInputError(str(e)) from None
+        checked = checked_features(spec, obs)
         state = as_batch(spec.vector_part(checked), "obs", self.obs_dim, device=self.device)
         w = as_batch(noise, "noise", self.noise_dim, device=self.device, batch=state.shape[0])
         image = torch.from_numpy(np.array(checked[v.feature])).to(

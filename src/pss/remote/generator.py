@@ -25,6 +25,7 @@ from pss.generators.base import (
     batch_size,
     bind_observation_spec,
     check_decode_inputs,
+    checked_features,
     spec_of,
 )
 from pss.observation import ObservationSpec
@@ -200,11 +201,7 @@ class RemoteGenerator:
                     f"argument 'obs' must be a dict of the features {', '.join(spec)}: the "
                     "served base reads camera frames"
                 )
-            mine = {k: v for k, v in obs.items() if k in spec}
-            try:
-                checked = spec.as_dict(mine, batched=True, what="argument 'obs'")
-            except PSSError as e:
-                raise GeneratorInputError(str(e)) from None
+            checked = checked_features(spec, obs)
             frames = {n: checked[n] for n in spec.image_features}
         o, w = check_decode_inputs(self, obs, noise)
         return torch.from_numpy(
