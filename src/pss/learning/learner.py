@@ -147,6 +147,8 @@ class Learner:
         self._seq = 0
         self._replay_file: str | None = None
         self._replay_saved_at = -1
+        self._views: list[tuple[Any, Any]] = []
+        """``(observation, sac_view of it)``, newest first (:meth:`sac_view`)."""
 
     # ------------------------------------------------------------------------------ properties
     @property
@@ -177,8 +179,16 @@ class Learner:
     # ------------------------------------------------------------------------------ act
     def sac_view(self, obs: Any) -> Any:
         """``obs`` as SAC reads it: the base's features of the frames it sees through the
-        base's encoder (pss.learning.base_features); unchanged otherwise."""
-        return add_base_features(self.obs_spec, self.latent.gen, obs)
+        base's encoder (pss.learning.base_features); unchanged otherwise. The last few views
+        are kept by identity, so the observation a step acts on is not encoded again when
+        that step is stored (the loops pass the same object to :meth:`act` and :meth:`observe`)."""
+        for seen, view in self._views:
+            if seen is obs:
+                return view
+        view = add_base_features(self.obs_spec, self.latent.gen, obs)
+        if view is not obs:  # only observations that were encoded are worth keeping
+            self._views = [(obs, view), *self._views[:2]]
+        return view
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Latent actions ``[B, k or D]`` in ``[-bound, bound]`` for normalized ``obs [B, o]``.
@@ -189,7 +199,7 @@ class Learner:
         if self.warming_up:
             n = batch_size(obs)
             return self.latent.clip(self.warmup_rng.standard_normal((n, self.act_dim)))
-        return self.policy.latent_action(obs).cpu().numpy()
+        return self.policy.latent_action(self.sac_view(obs)).cpu().numpy()
 
     def noise(self, action: np.ndarray | torch.Tensor) -> torch.Tensor:
         """``w [B, D]`` for latent ``action [B, k or D]`` (PSS draws a fresh complement)."""
