@@ -15,14 +15,25 @@ pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasi
 FEATURE = "image.external_camera_0"
 
 
+def _session(run, preset: str, *extra: str) -> int:
+    """A 2-episode session on the simulated Fetch robot at 300 ms latency (virtual clock)."""
+    return main(
+        ["robot", "train", "--sim", "fetch-pick-place", "--preset", preset, *extra,
+         "--virtual-clock", "--episodes", "2", "--warmup-blocks", "1", "--hidden", "16", "16",
+         "--latency-s", "0.3", "--run-dir", str(run), "--no-progress"]
+    )  # fmt: skip
+
+
+def _deploy(run) -> int:
+    return main(
+        ["robot", "deploy", str(run), "--sim", "fetch-pick-place", "--episodes", "1",
+         "--virtual-clock", "--no-progress"]
+    )  # fmt: skip
+
+
 def test_a_camera_session_learns_from_rendered_frames_and_deploys_with_them(tmp_path, capsys):
     run = tmp_path / "session"
-    rc = main(
-        ["robot", "train", "--sim", "fetch-pick-place", "--preset",
-         "diffusion-fetch-pick-place-camera-pss", "--virtual-clock", "--episodes", "2",
-         "--warmup-blocks", "1", "--hidden", "16", "16", "--latency-s", "0.3",
-         "--run-dir", str(run), "--no-progress"]
-    )  # fmt: skip
+    rc = _session(run, "diffusion-fetch-pick-place-camera-pss")
     err = capsys.readouterr().err
     if rc != 0 and "MUJOCO_GL" in err:
         pytest.skip(f"no offscreen rendering here: {err.strip()}")
@@ -37,10 +48,7 @@ def test_a_camera_session_learns_from_rendered_frames_and_deploys_with_them(tmp_
     assert n >= 2 and frames.shape[1:] == (64, 64, 3) and frames.std() > 5
     # one block is one transition: the blocks of an episode share their frames
     assert n < len(frames) <= n + 2 * 2
-    rc = main(
-        ["robot", "deploy", str(run), "--sim", "fetch-pick-place", "--episodes", "1",
-         "--virtual-clock", "--no-progress"]
-    )  # fmt: skip
+    rc = _deploy(run)
     assert rc == 0, capsys.readouterr().err
     assert json.loads((run / "deploy" / "deploy.json").read_text())["episodes"] == 1
 
@@ -75,12 +83,9 @@ def _tiny_visual_base(path, size: int = 16):
 def test_a_session_steers_a_visual_base_on_its_features_and_deploys_it(tmp_path, capsys):
     ck = _tiny_visual_base(tmp_path / "visual.pt")
     run = tmp_path / "visual-session"
-    rc = main(
-        ["robot", "train", "--sim", "fetch-pick-place", "--preset",
-         "diffusion-fetch-pick-place-visual-pss", "--checkpoint", str(ck),
-         "--waypoints-per-block", "4", "--virtual-clock", "--episodes", "2",
-         "--warmup-blocks", "1", "--hidden", "16", "16", "--latency-s", "0.3",
-         "--run-dir", str(run), "--no-progress"]
+    rc = _session(
+        run, "diffusion-fetch-pick-place-visual-pss", "--checkpoint", str(ck),
+        "--waypoints-per-block", "4",
     )  # fmt: skip
     err = capsys.readouterr().err
     if rc != 0 and "MUJOCO_GL" in err:
@@ -93,9 +98,6 @@ def test_a_session_steers_a_visual_base_on_its_features_and_deploys_it(tmp_path,
     assert not any(k.startswith("frames.") for k in f.files)
     feats = f["obs.features.external_camera_0"][: int(f["size"])]
     assert feats.shape[1] == 8 and feats.std(0).max() > 1e-6  # each block its own frame
-    rc = main(
-        ["robot", "deploy", str(run), "--sim", "fetch-pick-place", "--episodes", "1",
-         "--virtual-clock", "--no-progress"]
-    )  # fmt: skip
+    rc = _deploy(run)
     assert rc == 0, capsys.readouterr().err
     assert json.loads((run / "deploy" / "deploy.json").read_text())["episodes"] == 1
