@@ -16,7 +16,9 @@ rendered) with 4 evaluations of 100 episodes, see ``_FETCH_VISUAL``. ``can-main`
 ``diffusion-can-{pss,full}-cpu`` (150k env steps) with a 100-episode evaluation every 15k (11
 points); ``can-cpu`` the same pair at the smallest size that keeps 9 evaluations of 50 episodes
 (24k env steps, 300 warm-up vector steps; about 2.7 h per run here, see ``_CAN_CPU``), and
-``can-flow-cpu`` the same on the shipped Can flow base.
+``can-flow-cpu`` the same on the shipped Can flow base. ``can-confirm``, ``can-flow-confirm``
+and ``lift-confirm`` (diffusion Lift) confirm the ``-cpu`` fix at 96k env steps on fresh seeds
+10-12, see ``_CAN_CONFIRM``.
 """
 
 from __future__ import annotations
@@ -221,17 +223,18 @@ episodes (every 16k; a final window of three, 60 episodes); the seeds are fresh 
 diagnosis and the earlier sweeps used 0-2)."""
 
 
-def _can_confirm(family: str) -> Sweep:
-    name = "can-confirm" if family == "diffusion" else "can-flow-confirm"
+def _confirm(family: str, task: str = "can") -> Sweep:
+    """The confirmation pair (PSS, full latent) of the -cpu fix on one RoboMimic task."""
+    name = f"{task}-confirm" if family == "diffusion" else f"{task}-{family}-confirm"
     return Sweep(
         name,
-        f"CPU scale: full latent vs PSS k = 8 on the shipped Can {family} base with the -cpu fix "
-        "(bound 1.0, target entropy +1/2 per dimension), 96k env steps, 7 evaluations of 20 "
-        "episodes, fresh seeds",
+        f"CPU scale: full latent vs PSS k = 8 on the shipped {task.title()} {family} base with "
+        "the -cpu fix (bound 1.0, target entropy +1/2 per dimension), 96k env steps, 7 "
+        "evaluations of 20 episodes, fresh seeds",
         tuple(
             SweepRun(
                 m,
-                f"{family}-can-{m}-cpu",
+                f"{family}-{task}-{m}-cpu",
                 _CAN_CONFIRM,
                 label="PSS" if m == "pss" else "full latent",
             )
@@ -452,8 +455,9 @@ def _registry() -> dict[str, Sweep]:
             for name, family in (("fetch-visual", "diffusion"), ("fetch-visual-flow", "flow"))
         ),  # fmt: skip
         _can_diagnosis(),
-        _can_confirm("flow"),
-        _can_confirm("diffusion"),
+        _confirm("flow"),
+        _confirm("diffusion"),
+        _confirm("diffusion", "lift"),  # the Lift pair at Can's confirmation protocol
         _smoke(
             "fetch-smoke",
             160,
