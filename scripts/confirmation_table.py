@@ -99,12 +99,16 @@ def table(folders: list[Path]) -> str:
                 diff = f"{d:+.3f} [{lo:+.3f}, {hi:+.3f}]"
             else:
                 base, diff = "—", "—"
-            out.append(f"| {r['run']} | {r['seed']} | {curve} | {s / n:.3f} ({n}) | {base} | {diff} |")
+            out.append(
+                f"| {r['run']} | {r['seed']} | {curve} | {s / n:.3f} ({n}) | {base} | {diff} |"
+            )
         final = {m: {r["seed"]: r["final"][0] / r["final"][1] for r in runs if r["mode"] == m}
                  for m in ("pss", "full")}  # fmt: skip
         # one base per seed (the starts are the seed's): the final window's where measured
         base, fallback = {}, set()
-        for r in sorted(runs, key=lambda r: r["base"] is not None and r["base"][2].startswith("the final")):
+        for r in sorted(
+            runs, key=lambda r: r["base"] is not None and r["base"][2].startswith("the final")
+        ):
             if r["base"]:
                 base[r["seed"]] = r["base"][0] / r["base"][1]
                 if not r["base"][2].startswith("the final"):

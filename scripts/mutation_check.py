@@ -288,9 +288,7 @@ MUTATIONS: dict[str, tuple[str, str, str, list[str]]] = {
         "src/pss/rl/sac.py",
         "return float(cfg.target_entropy_per_dim) * act_dim",
         "return float(-act_dim)",
-        [
-            "tests/rl/test_sac.py::test_target_entropy_per_dimension_scales_with_the_actor_width"
-        ],
+        ["tests/rl/test_sac.py::test_target_entropy_per_dimension_scales_with_the_actor_width"],
     ),
     "encoder-concatenates-in-dict-order": (
         "src/pss/rl/encoders.py",

@@ -56,6 +56,18 @@ def main(run: Path) -> str:
     episodes = t["episodes"]
     trials = d["deploy-base-aggregate"]["episodes"]
     wpb = cfg["robot"]["waypoints_per_block"]
+    train = cfg.get("train", {})
+    server, obs_map = train.get("server"), train.get("obs_map")
+    if server:  # a served base: what was steered, and how the session reached it
+        base = (
+            f"the base served at {server}"
+            + (f" through the observation map {obs_map}" if obs_map else "")
+            + f" (noise {cfg['generator'].get('noise_shape')}), chunks of H = {H}"
+        )
+        how = f" --server {server}" + (f" --obs-map {obs_map}" if obs_map else "")
+    else:
+        base = f"built-in {train.get('family', 'diffusion')} base with chunks of H = {H}"
+        how = ""
 
     def row(name: str, x: dict) -> str:
         agg = "on" if x["aggregate"] else "off (newest chunk)"
@@ -69,14 +81,14 @@ def main(run: Path) -> str:
         u for u, n in zip(t["update_s_per_reset"], t["updates_per_reset"], strict=True) if n > 0
     ]
     learned_mean = sum(learned) / max(len(learned), 1)
-    adapted = f"SAC + PSS (k = 8) after {episodes} training episodes"
+    adapted = f"SAC + PSS (k = {train.get('k', 8)}) after {episodes} training episodes"
     b = d["deploy-base-aggregate"]
     in_flight = "one query" if b["max_in_flight"] == 1 else f"{b['max_in_flight']} queries"
     rows = [
-        f"Simulated Fetch pick-and-place robot, built-in diffusion base with chunks of H = {H}, "
+        f"Simulated Fetch pick-and-place robot, {base}, "
         f"{1e3 * b['waypoint_s']:.0f} ms waypoints, {1e3 * b['latency_s']:.0f} ± 50 ms model "
         f"latency, {in_flight} in flight, {trials} asynchronous trials per row on the same scenes "
-        f"({b['clock']} clock, the trial seed of scripts/robot_session.sh, 7):",
+        f"({b['clock']} clock, trial seed 7 as in scripts/robot_session.sh):",
         "",
         "| policy | temporal aggregation | success | 95% Wilson CI | mean ESS | idle gaps | "
         "episodes without motion | mean squared jerk | timeouts retried |",
@@ -108,7 +120,7 @@ def main(run: Path) -> str:
             o["deploy-base-no-aggregate"],
         ),
         "",
-        f"Training session (`pss robot train --sim fetch-pick-place --virtual-clock --episodes "
+        f"Training session (`pss robot train --sim fetch-pick-place{how} --virtual-clock --episodes "
         f"{episodes}`, {wpb}-waypoint blocks): {t['episodes']} episodes ({t['aborted']} aborted), "
         f"{t['queries']:,} training queries, {t['wall_s'] / 3600:.1f} h on the virtual clock: "
         f"interaction {t['interaction_s'] / 3600:.1f} h (motion "

@@ -30,7 +30,9 @@ def main() -> None:
     print("| base | D | n (seeds) | E(1) | E(8) | λ1 | isotropic 8/D | probe s (mean) | command |")
     print("|---|---|---|---|---|---|---|---|---|")
     root = Path("docs/spectra")
-    bases = {p.parent for p in root.glob("*/spectrum.json")} | {p.parent for p in root.glob("*/seeds")}
+    bases = {p.parent for p in root.glob("*/spectrum.json")} | {
+        p.parent for p in root.glob("*/seeds")
+    }
     for base in sorted(bases):
         files = sorted((base / "seeds").glob("s*/spectrum.json"))
         seeds = [int(p.parent.name[1:]) for p in files]

@@ -1,17 +1,14 @@
 """openpi's wire, with real peers: openpi-client's WebsocketClientPolicy against `pss serve`, and
-PSS steering a policy behind a small openpi-protocol server assembled here from openpi-client's
-own msgpack_numpy and websockets -- the same chunks as decoding locally, for the same noise."""
-
-import threading
-import time
-import traceback
+PSS steering a policy behind a server that behaves as openpi's own (pss.remote.openpi_style:
+it closes the connection after an error) -- the same chunks as decoding locally, for the same
+noise, sent shaped [H, A] as the policy takes it."""
 
 import numpy as np
 import pytest
 import torch
 
 openpi_client = pytest.importorskip("openpi_client", reason="needs the dev extra (openpi-client)")
-from openpi_client import msgpack_numpy, websocket_client_policy  # noqa: E402
+from openpi_client import websocket_client_policy  # noqa: E402
 
 pytest.importorskip("websockets", reason="needs the robot extra (websockets)")
 
@@ -59,7 +56,8 @@ def test_openpis_client_gets_actions_from_pss_serve(pss_server, base):
 
 class PolicyWithNoise:
     """Stands in for an openpi ``Policy``: ``infer(obs, *, noise=None)`` (openpi's documented
-    signature) around a PSS base; noise [H, A], or prior noise when none is given."""
+    signature) around a PSS base. Like pi0, it takes its noise shaped as the chunk, [H, A], and
+    nothing else (a flat [D] is an error, as a reshape would hide a client that sends it flat)."""
 
     def __init__(self, gen) -> None:
         self.gen = gen
@@ -72,58 +70,21 @@ class PolicyWithNoise:
         if noise is None:
             w = torch.randn(1, self.gen.noise_dim, generator=self.rng)
         else:
+            shape = (self.gen.horizon, self.gen.action_dim)
+            if np.shape(noise) != shape:
+                raise ValueError(f"noise must be {list(shape)}, got {list(np.shape(noise))}")
             w = torch.as_tensor(np.array(noise, np.float32)).reshape(1, -1)
         return {"actions": self.gen.decode(s, w)[0].numpy()}
 
 
-class NoiseFromRequest:
-    """The wrapper an openpi server needs to pass the request's noise on (docs/remote-policies.md):
-    the stock server calls ``infer(obs)``."""
-
-    def __init__(self, policy) -> None:
-        self._policy = policy
-
-    def infer(self, obs):
-        obs = dict(obs)
-        noise = obs.pop("noise", None)
-        return self._policy.infer(obs, noise=noise)
-
-
-class OpenpiProtocolServer:
-    """openpi's WebsocketPolicyServer, reduced to its protocol: the metadata first, then for every
-    frame ``msgpack_numpy.unpackb`` -> ``policy.infer`` -> ``server_timing`` -> pack, and a
-    traceback as a text frame on error."""
-
-    def __init__(self, policy, metadata: dict) -> None:
-        from websockets.sync.server import serve
-
-        self.policy, self.metadata = policy, metadata
-        self._srv = serve(self._handle, "127.0.0.1", 0, compression=None, max_size=None)
-        self.port = self._srv.socket.getsockname()[1]
-        self._thread = threading.Thread(target=self._srv.serve_forever, daemon=True)
-        self._thread.start()
-
-    def _handle(self, ws) -> None:
-        packer = msgpack_numpy.Packer()
-        ws.send(packer.pack(self.metadata))
-        for frame in ws:
-            try:
-                t0 = time.monotonic()
-                action = self.policy.infer(msgpack_numpy.unpackb(frame))
-                action["server_timing"] = {"infer_ms": 1e3 * (time.monotonic() - t0)}
-                ws.send(packer.pack(action))
-            except Exception:  # noqa: BLE001 - openpi sends the traceback as text
-                ws.send(traceback.format_exc())
-
-    def stop(self) -> None:
-        self._srv.shutdown()
-        self._thread.join(timeout=5)
-
-
 @pytest.fixture(scope="module")
 def openpi_server(base):
+    """openpi's server as it behaves (pss.remote.openpi_style): metadata first, DSRL's noise
+    patch, a traceback as a text frame on error and then the connection closed."""
+    from pss.remote.openpi_style import OpenpiStyleServer, with_noise_from_request
+
     inner = PolicyWithNoise(base)
-    srv = OpenpiProtocolServer(NoiseFromRequest(inner), {"policy": "pss base"})
+    srv = OpenpiStyleServer(with_noise_from_request(inner), {"policy": "pss base"}).start()
     srv.inner = inner
     yield srv
     srv.stop()
@@ -143,12 +104,17 @@ def test_steering_through_an_openpi_server_equals_local_decoding(openpi_server, 
     torch.testing.assert_close(r.decode(obs, w), base.decode(obs, w), atol=1e-6, rtol=0)
     assert r.last_timing["infer_ms"] > 0
     from pss.errors import PSSError
+    from pss.remote.faults import PolicyDied
 
     with pytest.raises(PSSError, match="policy server at .*: KeyError") as e:
         r.client._actions({"not": "an observation"}, False)  # its traceback, as one line
     assert "\n" not in str(e.value)
-    torch.testing.assert_close(r.decode(obs, w), base.decode(obs, w), atol=1e-6, rtol=0)  # open
+    with pytest.raises(PolicyDied, match="closed the connection"):  # as openpi's server does
+        r.decode(obs, w)
     r.close()
+    again = RemoteGenerator(f"ws://127.0.0.1:{openpi_server.port}", expect=_expect(base))
+    torch.testing.assert_close(again.decode(obs, w), base.decode(obs, w), atol=1e-6, rtol=0)
+    again.close()
 
 
 def test_a_robot_session_through_an_openpi_server_equals_the_local_session(

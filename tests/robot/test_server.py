@@ -379,3 +379,37 @@ def test_a_served_session_deploys_through_its_recorded_server_and_refuses_anothe
     err = capsys.readouterr().err.strip()
     assert "was trained on the base with checkpoint hash" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "d2").exists()
+
+
+def test_many_noises_for_one_state_are_one_request_and_the_shape_is_announced(server, base):
+    """A probe's rows of one state travel in one request (``noise [N, H, A]`` beside an unbatched
+    state), bounded by ``noise_batch``; the metadata announces the noise shape and chunk."""
+    ws, meta = _raw(f"ws://127.0.0.1:{server.port}")
+    assert meta["noise_shape"] == [4, 4] and meta["action_horizon"] == 4
+    assert meta["noise_batch"] == server.max_rows
+    state = torch.rand(28, generator=torch.Generator().manual_seed(3)) * 2 - 1
+    w = torch.randn(5, 16, generator=torch.Generator().manual_seed(4))
+    served = server.served
+    ws.send(pack({"state": state.numpy(), "noise": w.numpy().reshape(5, 4, 4)}))
+    out = unpack(ws.recv(timeout=10))["actions"]
+    assert out.shape == (5, 4, 4) and server.served == served + 1
+    local = base.decode(state.expand(5, 28), w)
+    np.testing.assert_allclose(out, local.numpy(), atol=1e-6, rtol=0)
+    ws.send(pack({"state": state.numpy(), "noise": w.numpy()}))  # flat [N, D] too
+    np.testing.assert_allclose(unpack(ws.recv(timeout=10))["actions"], out, atol=0, rtol=0)
+    ws.send(pack({"state": state.numpy(), "noise": w[:1].numpy().reshape(1, 4, 4)}))  # N = 1
+    np.testing.assert_allclose(unpack(ws.recv(timeout=10))["actions"], out[:1], atol=1e-5, rtol=0)
+    ws.send(pack({"state": state.numpy(), "noise": w[0].numpy().reshape(4, 4)}))  # no batch axis
+    assert unpack(ws.recv(timeout=10))["actions"].shape == (4, 4)
+    too_many = np.zeros((server.max_rows + 1, 4, 4), np.float32)
+    ws.send(pack({"state": state.numpy(), "noise": too_many}))
+    reply = ws.recv(timeout=10)
+    assert isinstance(reply, str) and f"request has {server.max_rows + 1} noises" in reply
+    ws.send(
+        pack({"state": np.stack([state.numpy()] * 2), "noise": w.numpy()})
+    )  # 2 states, 5 noises
+    reply = ws.recv(timeout=10)
+    assert (
+        isinstance(reply, str) and "'noise' must be finite numbers of shape [4, 4] or [16]" in reply
+    )
+    ws.close()

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -33,6 +34,11 @@ class ProbeConfig:
     for a server that does not announce it."""
     server_timeout_s: ranged(float, gt=0) = 30.0
     """With --server: seconds to wait for one decode."""
+    obs_map: str | None = None
+    """With --server: an observation map (a .json/.toml file, or a shipped map: openpi-libero,
+    openpi-aloha, fetch-pi0-libero) for a server with its own request layout, such as an
+    openpi pi0 server: its keys, image sizes and layouts, prompt, noise shape and the action
+    columns the robot uses (docs/remote-policies.md)."""
     states: Path | None = None
     """Probe on recorded observations instead of rollouts (a robot with no simulator): an .npz
     with a 'state' array [M, obs_dim] or one array [M, ...] per feature of the base; N of its
@@ -91,7 +97,12 @@ def run_probe_command(cfg: ProbeConfig) -> dict:
                 "give either --checkpoint (a local base) or --server (a served one), not both"
             )
         gen, task = connect_base(
-            cfg.server, cfg.task, None, cfg.normalization, cfg.server_timeout_s
+            cfg.server,
+            cfg.task,
+            None,
+            cfg.normalization,
+            cfg.server_timeout_s,
+            obs_map=cfg.obs_map,
         )
     else:
         gen, _, task = load_frozen_base(
@@ -146,3 +157,11 @@ def run_probe_cli(cfg: ProbeConfig) -> None:
         f"{spec.get('decodes', 0):,} decodes, {spec.get('seconds', 0.0):.2f} s "
         f"-> {cfg.out}/spectrum.json, spectrum.png, basis.npz"
     )
+    pooled = spec.get("pooled_directions")
+    if pooled is not None and pooled < d:
+        print(
+            f"pss probe: note: N x directions = {pooled:,} < D = {d:,}, so the sketched basis "
+            f"lies in the span of the sampled directions; pass --directions >= {-(-d // cfg.n)} "
+            "to span the noise space (docs/remote-policies.md)",
+            file=sys.stderr,
+        )

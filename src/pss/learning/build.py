@@ -54,6 +54,7 @@ def load_base(cfg: TrainConfig, device: torch.device) -> tuple[Generator, Path |
             None if local is not None else cfg.normalization,
             cfg.server_timeout_s,
             local=local,
+            obs_map=cfg.obs_map,
         )
         return gen, ck
     gen, ck, _ = load_frozen_base(
@@ -103,6 +104,8 @@ def prepare_basis(
         min(cfg.n_envs, 4),
         cfg.basis,
         basis_seed=cfg.basis_seed,
+        method=cfg.probe_method,
+        directions=cfg.probe_directions,
     )
     return SteeringBasis.load(path, h, gen.noise_dim)
 

@@ -41,6 +41,11 @@ class TrainConfig:
     hash is checked)."""
     server_timeout_s: ranged(float, gt=0) = operational(30.0)
     """With --server: seconds to wait for one decode before the run stops with an error."""
+    obs_map: str | None = None
+    """With --server: an observation map (a .json/.toml file, or a shipped map: openpi-libero,
+    openpi-aloha, fetch-pi0-libero) for a server with its own request layout, such as an
+    openpi pi0 server: its keys, image sizes and layouts, prompt, noise shape and the action
+    columns the robot uses (docs/remote-policies.md)."""
     mode: Literal["pss", "full"] = "pss"
     """pss: SAC acts on z in R^k, complement resampled; full: SAC acts on w in R^D (DSRL)."""
     k: ranged(int, ge=1) = 8
@@ -52,6 +57,12 @@ class TrainConfig:
     """Use this basis.npz instead of probing (must belong to the same checkpoint)."""
     probe_n: ranged(int, ge=1) = 64
     probe_delta: ranged(float, gt=0) = 0.05
+    probe_method: Literal["fd", "jacobian", "sketch"] = "fd"
+    """How the run's probe measures the response (``pss probe --method``): fd, the paper's
+    finite differences, N (D + 1) decodes; jacobian, exact, a local torch base; sketch, 2 +
+    probe_directions + 2k decodes per state, for a served base with a large D (pi0: 1600)."""
+    probe_directions: ranged(int, ge=1) = 64
+    """With probe_method sketch: Gaussian directions per state."""
     bound: ranged(float, gt=0) = 1.5
     """Latent action bound b: actions in [-b, b] (DSRL 1.5; the paper's Flow-Square PSS uses 1)."""
     camera: str | None = None
@@ -135,6 +146,7 @@ class TrainConfig:
             ("warmup_steps", self.warmup_steps >= 0, "an integer >= 0"),
             ("probe_n", self.probe_n >= 1, "an integer >= 1"),
             ("probe_delta", self.probe_delta > 0, "a positive number"),
+            ("probe_directions", self.probe_directions >= 1, "an integer >= 1"),
             ("eval_n_envs", self.eval_n_envs >= 1, "an integer >= 1"),
             ("replay_capacity", self.replay_capacity >= 1, "an integer >= 1"),
             ("reward_scale", self.reward_scale > 0, "a positive number"),
@@ -151,6 +163,8 @@ class TrainConfig:
             from pss.remote.client import check_server_url
 
             check_server_url(self.server)
+        if self.obs_map is not None and self.server is None:
+            raise PSSError("field 'obs_map' maps a served policy's request; it needs --server")
         self.sac.validate()
 
     @property

@@ -184,22 +184,29 @@ class PolicyClient:
         noise: np.ndarray,
         extra: dict[str, Any] | None = None,
         features: dict[str, np.ndarray] | None = None,
+        noise_shape: tuple[int, ...] | None = None,
     ) -> np.ndarray:
         """``chunk [B, H, A]`` (float32) for normalized ``obs [B, obs_dim]`` and ``noise [B, D]``.
 
-        Sent as openpi observation dicts (``{"state": ..., "noise": [H, A] or [D]}`` plus
+        Sent as openpi observation dicts (``{"state": ..., "noise": noise_shape or [D]}`` plus
         ``extra``, which every row shares, and ``features``, ``{name: [B, ...]}`` such as a
         camera's uint8 frames, each row its own): to a batched (PSS) server as many rows per
-        request as its ``max_rows`` allows, one request per row otherwise.
+        request as its ``max_rows`` allows, one request per row otherwise. ``noise_shape`` is the
+        shape the base's policy takes its noise in (the generator's; default: the server's
+        announced ``noise_shape``, else ``[D]``).
         """
         features = features or {}
         obs = np.ascontiguousarray(obs, np.float32)
         noise = np.ascontiguousarray(noise, np.float32)
-        h, a = self.meta.get("horizon"), self.meta.get("action_dim")
-        shaped = h is not None and a is not None and noise.shape[-1] == int(h) * int(a)
+        shape = tuple(noise_shape or self.meta.get("noise_shape") or (noise.shape[-1],))
+        if int(np.prod(shape)) != noise.shape[-1]:
+            raise PSSError(
+                f"noise of width {noise.shape[-1]} cannot take the shape {list(shape)} of the base "
+                f"served at {self.url}"
+            )
 
-        def shape(w: np.ndarray) -> np.ndarray:
-            return w.reshape(*w.shape[:-1], int(h), int(a)) if shaped else w
+        def shaped(w: np.ndarray) -> np.ndarray:
+            return w.reshape(*w.shape[:-1], *shape)
 
         if self.batched:  # in requests of at most the server's max_rows (a probe asks ~2k)
             step = max(1, int(self.meta.get("max_rows") or len(obs) or 1))
@@ -207,7 +214,7 @@ class PolicyClient:
                 self._actions(
                     {
                         self.state_key: obs[i : i + step],
-                        "noise": shape(noise[i : i + step]),
+                        "noise": shaped(noise[i : i + step]),
                         **(extra or {}),
                         **{k: np.ascontiguousarray(f[i : i + step]) for k, f in features.items()},
                     },
@@ -220,7 +227,7 @@ class PolicyClient:
                 self._actions(
                     {
                         self.state_key: o,
-                        "noise": shape(w),
+                        "noise": shaped(w),
                         **(extra or {}),
                         **{k: np.ascontiguousarray(f[j]) for k, f in features.items()},
                     },
@@ -229,6 +236,13 @@ class PolicyClient:
                 for j, (o, w) in enumerate(zip(obs, noise, strict=True))
             ]
         return np.concatenate(rows, 0)
+
+    def call(self, msg: dict) -> dict:
+        """One request (an observation dict in the server's own layout) and its reply map; its
+        ``server_timing`` becomes :attr:`last_timing`."""
+        reply = self._call(msg)
+        self.last_timing = dict(reply.get("server_timing") or {})
+        return reply
 
     def _actions(self, msg: dict, batched: bool) -> np.ndarray:
         reply = self._call(msg)

@@ -30,9 +30,21 @@ from pss.generators.base import (
 )
 from pss.observation import ObservationSpec
 from pss.remote.client import MAX_BYTES, PolicyClient, check_server_url
+from pss.remote.obs_map import ObservationMap, ObservationMapError
 from pss.tasks import task_spec
 
 DIMS = ("obs_dim", "noise_dim", "horizon", "action_dim")
+
+
+def raw_values(obs_dim: int, action_dim: int) -> Normalization:
+    """The identity normalization: a server that normalizes inside its policy (openpi) takes
+    the robot's raw state and returns raw actions. ``2 (x - min) / (max - min + EPS) - 1`` is
+    ``x`` exactly for ``min = -1``, ``max = 1 - EPS``."""
+    from pss.data.normalization import EPS
+
+    lo, hi = -np.ones(obs_dim), np.full(obs_dim, 1.0 - EPS)
+    alo, ahi = -np.ones(action_dim), np.full(action_dim, 1.0 - EPS)
+    return Normalization(lo, hi, alo, ahi)
 
 
 def served_normalization(meta: dict[str, Any], url: str) -> Normalization | None:
@@ -77,7 +89,18 @@ class RemoteGenerator:
         connect_timeout_s: float = 10.0,
         max_bytes: int = MAX_BYTES,
         normalization: Normalization | None = None,
+        obs_map: ObservationMap | None = None,
     ) -> None:
+        self.obs_map = obs_map
+        if obs_map is not None:  # the map says what the server does not announce
+            self.client = PolicyClient(url, None, timeout_s, connect_timeout_s, max_bytes)
+            self.url = url
+            try:
+                self._read_map(obs_map, normalization)
+            except BaseException:
+                self.client.close()
+                raise
+            return
         if normalization is not None:
             expect = {**(expect or {}), "normalization_hash": normalization.digest()}
         self.client = PolicyClient(url, expect, timeout_s, connect_timeout_s, max_bytes)
@@ -153,6 +176,74 @@ class RemoteGenerator:
         except PSSError as e:
             raise PSSError(f"policy server at {url}: {e}") from None
 
+    def _read_map(self, m: ObservationMap, normalization: Normalization | None) -> None:
+        """Dims, noise shape and chunk of a server reached through an observation map: the
+        server's metadata where it announces them (``noise_shape``, ``action_horizon``),
+        otherwise the map's; each checked against the other."""
+        url, meta = self.url, self.client.meta
+        where = f"policy server at {url} with observation map {m.name or m.source_file!r}"
+        served = meta.get("noise_shape")
+        if served is not None and m.noise_shape is not None and tuple(served) != m.noise_shape:
+            raise PSSError(
+                f"{where}: the server announces noise_shape {list(served)}, the map "
+                f"{list(m.noise_shape)} (field 'noise.shape')"
+            )
+        shape = m.noise_shape or (tuple(int(d) for d in served) if served is not None else None)
+        if shape is None:
+            raise PSSError(
+                f"{where}: neither the server's metadata nor the map gives the noise shape; add "
+                '"noise": {"shape": [H, W]} to the map (pi0: [50, 32])'
+            )
+        self._noise_shape = shape
+        self.noise_dim = int(np.prod(shape))
+        horizon = meta.get("action_horizon", m.action_horizon)
+        if m.action_horizon is not None and horizon != m.action_horizon:
+            raise PSSError(
+                f"{where}: the server announces action_horizon {horizon}, the map "
+                f"{m.action_horizon} (field 'actions.horizon')"
+            )
+        self._map = m if horizon is None else dataclasses_replace(m, action_horizon=int(horizon))
+        width = m.use[1] - m.use[0] if m.use else m.action_width
+        if width is None:
+            raise PSSError(
+                f"{where}: the map gives neither 'actions.use' nor 'actions.width', so the "
+                "robot's action width is unknown"
+            )
+        steps = m.steps or self._map.action_horizon or shape[0]
+        self.horizon, self.action_dim = int(steps), int(width)
+        spec = m.observation_spec
+        self.obs_dim = spec.vector_dim
+        self.family = str(meta.get("family") or "remote")
+        self._nfe = int(meta.get("nfe") or 0)
+        self.device = torch.device("cpu")
+        self.metadata = {
+            "checkpoint_hash": str(meta.get("checkpoint_hash") or f"map:{m.digest}"),
+            "server": url,
+            "observation_spec": spec.to_json(),
+            "obs_map": m.to_json(),
+        }
+        if m.normalized:  # a PSS base: its statistics, announced or given, checked
+            announced = meta.get("normalization_hash")
+            if normalization is not None and announced and normalization.digest() != announced:
+                raise PSSError(
+                    f"{where}: the normalization given has digest {normalization.digest()}, the "
+                    f"server announces {announced}"
+                )
+            self.normalization = normalization or served_normalization(meta, url)
+            if self.normalization is None:
+                raise PSSError(
+                    f"{where}: the map says 'normalized': true, but the server announces no "
+                    "statistics; pass --normalization FILE"
+                )
+        elif meta.get("normalization") is not None:
+            raise PSSError(
+                f"{where}: the server announces normalization statistics (it takes normalized "
+                "states, as pss serve does), but the map sends raw values; set "
+                '"normalized": true in the map'
+            )
+        else:  # the server's policy normalizes (openpi's transforms): raw values both ways
+            self.normalization = normalization or raw_values(self.obs_dim, self.action_dim)
+
     @property
     def observation_spec(self) -> ObservationSpec:
         """The features the server announces (a flat state of ``obs_dim`` when it announces
@@ -190,10 +281,50 @@ class RemoteGenerator:
     def health(self) -> dict:
         return self.client.health()
 
+    def _decode_mapped(self, obs, noise) -> torch.Tensor:
+        """The decode through the observation map: one request per observation, carrying
+        consecutive rows of one observation (a probe's) as one batch of noises where the map
+        allows (``noise.batch``)."""
+        m, spec = self._map, self.observation_spec
+        o, w = check_decode_inputs(self, obs, noise)  # the vector part and the noise, checked
+        feats = checked_features(spec, obs) if isinstance(obs, Mapping) else {}
+        # the vector part in the map's own feature names and order; the frames as given
+        rows = {
+            **m.observation_spec.without_images().split(o.cpu().numpy()),
+            **{k: np.asarray(feats[k]) for k in spec.image_features},
+        }
+        noise_rows = w.cpu().numpy().reshape(len(w), *self._noise_shape)  # row-major: stated
+        out: list[np.ndarray] = []
+        i, n = 0, len(w)
+        while i < n:
+            j = i + 1
+            while j < n and j - i < m.noise_batch and _same_row(rows, i, j):
+                j += 1
+            one = {k: v[i] for k, v in rows.items()}
+            if m.noise_batch > 1:  # a batch of noises for one observation
+                reply = self.client.call(m.request(one, noise_rows[i:j]))
+                out.append(m.chunk(_actions_of(reply, m, self.url), j - i, self.url))
+            else:
+                reply = self.client.call(m.request(one, noise_rows[i]))
+                out.append(m.chunk(_actions_of(reply, m, self.url), None, self.url)[None])
+            i = j
+        return torch.from_numpy(
+            np.concatenate(out, 0)
+            if out
+            else np.zeros((0, self.horizon, self.action_dim), np.float32)
+        )
+
     def decode(self, obs, noise) -> torch.Tensor:
         """The served decode: the observation's vector part travels as ``"state"`` and, for a
         served visual base, each frame it reads as ``image.<camera>`` (uint8, per row)."""
         spec = self.observation_spec
+        if self.obs_map is not None:
+            if spec.image_features and not isinstance(obs, Mapping):
+                raise GeneratorInputError(
+                    f"argument 'obs' must be a dict of the features {', '.join(spec)}: the "
+                    "observation map sends camera frames"
+                )
+            return self._decode_mapped(obs, noise)
         frames = None
         if spec.image_features:
             if not isinstance(obs, Mapping):
@@ -205,7 +336,9 @@ class RemoteGenerator:
             frames = {n: checked[n] for n in spec.image_features}
         o, w = check_decode_inputs(self, obs, noise)
         return torch.from_numpy(
-            self.client.infer(o.cpu().numpy(), w.cpu().numpy(), features=frames)
+            self.client.infer(
+                o.cpu().numpy(), w.cpu().numpy(), features=frames, noise_shape=self.noise_shape
+            )
         )
 
     def sample(self, obs, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -214,7 +347,9 @@ class RemoteGenerator:
 
     def describe(self) -> dict[str, Any]:
         """What ``config.json`` records of this base (the server's metadata, statistics aside)."""
+        extra = {"obs_map": self.obs_map.to_json()} if self.obs_map is not None else {}
         return {
+            **extra,
             "family": self.family,
             "obs_dim": self.obs_dim,
             "observation_spec": self.observation_spec.to_json(),
@@ -231,6 +366,25 @@ class RemoteGenerator:
         self.client.close()
 
 
+def _same_row(rows: dict[str, np.ndarray], i: int, j: int) -> bool:
+    return all(np.array_equal(v[i], v[j]) for v in rows.values())
+
+
+def _actions_of(reply: dict, m: ObservationMap, url: str) -> Any:
+    if m.actions_key not in reply:
+        raise ObservationMapError(
+            f"policy server at {url} answered without '{m.actions_key}' ({sorted(reply)}); the "
+            "observation map's field 'actions.key' names the reply's chunk"
+        )
+    return reply[m.actions_key]
+
+
+def dataclasses_replace(m: ObservationMap, **kw: Any) -> ObservationMap:
+    import dataclasses
+
+    return dataclasses.replace(m, **kw)
+
+
 def connect_base(
     url: str,
     task: str | None,
@@ -239,6 +393,7 @@ def connect_base(
     timeout_s: float = 30.0,
     connect_timeout_s: float = 10.0,
     local: Generator | None = None,
+    obs_map: str | Path | None = None,
 ) -> tuple[RemoteGenerator, str]:
     """``(generator, task name)`` for the base served at ``url``, with the checks
     :func:`pss.generators.bases.load_frozen_base` makes of a local one.
@@ -249,14 +404,21 @@ def connect_base(
     server that serves another task, widths that do not fit the task, another ``family`` than
     asked (where the server announces one), and a base without normalization statistics
     (neither announced, nor given as ``normalization``, a normalization.npz, nor by ``local``).
+
+    ``obs_map`` (a map file or a shipped map's name, ``pss.remote.obs_map``): the server takes
+    its own request layout (an openpi pi0 server); the map gives the noise shape, the chunk
+    and the features, and ``local`` is not needed.
     """
     check_server_url(url)
     norm = Normalization.load(normalization) if normalization is not None else None
+    layout = ObservationMap.load(obs_map) if obs_map is not None else None
     expect = None
-    if local is not None:
+    if local is not None and layout is None:
         expect = {k: int(getattr(local, k)) for k in DIMS}
         norm = norm or local.normalization
-    gen = RemoteGenerator(url, expect, timeout_s, connect_timeout_s, normalization=norm)
+    gen = RemoteGenerator(
+        url, expect, timeout_s, connect_timeout_s, normalization=norm, obs_map=layout
+    )
     if local is not None and not gen.metadata["checkpoint_hash"]:
         gen.metadata["checkpoint_hash"] = str(local.metadata.get("checkpoint_hash") or "")
     try:

@@ -6,13 +6,16 @@ local base: the caller supplies the noise. The client side lives in ``pss.remote
 Protocol (msgpack frames with openpi's array encoding, ``pss.remote.wire``; docs/remote-policies.md):
 
 - first frame, after a warm-up decode: the metadata ``{obs_dim, noise_dim, noise_shape,
-  horizon, action_dim, nfe, family, task, checkpoint_hash, normalization (the four statistics,
-  or None), normalization_hash, state_key: "state", max_rows, batched: True,
+  horizon, action_horizon, action_dim, nfe, family, task, checkpoint_hash, normalization (the
+  four statistics, or None), normalization_hash, state_key: "state", max_rows, noise_batch,
+  batched: True,
   protocol: "openpi"}``;
 - a request is an observation dict: ``{"state": [obs_dim], "noise": [H, A] or [D]}`` ->
   ``{"actions": [H, A], "server_timing": {"infer_ms"}}``. Without ``"noise"`` the server draws
   from the prior. A leading batch dimension (``state [B, obs_dim]``, ``noise [B, H, A]`` or
-  ``[B, D]``) gives ``actions [B, H, A]``. A base that reads a camera (a visual base) takes its
+  ``[B, D]``) gives ``actions [B, H, A]``, and so do N noises for one state (``state
+  [obs_dim]``, ``noise [N, H, A]``: a probe's rows of one state in one request, at most
+  ``noise_batch`` of them). A base that reads a camera (a visual base) takes its
   frame beside the state, ``"image.<camera>": uint8 [S, S, 3]`` (``[B, S, S, 3]`` batched, as
   the metadata's ``observation_spec`` announces); other keys (a prompt) are ignored;
 - ``{"type": "health"}`` -> ``{"type": "health", "ok", "uptime_s", "served"}``; plain HTTP
@@ -32,7 +35,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -81,6 +84,8 @@ def metadata_of(
         "normalization_hash": normalization_hash(norm),
         "state_key": STATE_KEY,
         "max_rows": int(max_rows),
+        "action_horizon": int(gen.horizon),
+        "noise_batch": int(max_rows),
         "batched": True,
         "protocol": "openpi",
         "server": f"pss {pss.__version__}",
@@ -103,7 +108,8 @@ def _keys_text(msg: dict) -> str:
 
 
 def observation_arrays(msg: Any, gen, max_rows: int) -> tuple[np.ndarray, np.ndarray | None, bool]:
-    """``(state [B, obs_dim], noise [B, D] or None, batched)`` of an observation dict."""
+    """``(state [B, obs_dim], noise [B or N, D] or None, batched)`` of an observation dict
+    (``N`` noises for one unbatched state: the caller repeats the observation)."""
     if not isinstance(msg, dict):
         raise RequestError(
             f"a request must be a map (an observation dict), got a {type(msg).__name__}"
@@ -137,15 +143,33 @@ def observation_arrays(msg: Any, gen, max_rows: int) -> tuple[np.ndarray, np.nda
     if noise is None:
         return state, None, batched
     w = np.asarray(noise)
-    D, H, A, B = gen.noise_dim, gen.horizon, gen.action_dim, len(state)
-    shapes = {(D,), (B, D)} | ({(H, A), (B, H, A)} if H * A == D else set())
-    if w.dtype.kind not in "iuf" or tuple(w.shape) not in shapes or not np.isfinite(w).all():
-        want = f"[{H}, {A}] or [{D}]" if H * A == D else f"[{D}]"
-        raise RequestError(
-            f"'noise' must be finite numbers of shape {want} (with a leading batch of {B} for a batched "
-            f"state), got {w.dtype} {list(w.shape)}"
+    D, B = gen.noise_dim, len(state)
+    shaped = tuple(int(d) for d in getattr(gen, "noise_shape", (D,)))
+    forms = {(D,), shaped}
+    if w.dtype.kind not in "iuf" or not np.isfinite(w).all():
+        shapes = None
+    elif tuple(w.shape) in forms:  # one noise
+        shapes = 1
+    elif w.ndim >= 2 and tuple(w.shape[1:]) in forms and w.shape[0] >= 1:
+        shapes = w.shape[0]  # a batch: one per state, or many noises for one state
+    else:
+        shapes = None
+    if shapes is None or (shapes != B and not (B == 1 and not batched and shapes >= 1)):
+        want = " or ".join(
+            f"[{', '.join(map(str, f))}]" for f in sorted(forms, key=len, reverse=True)
         )
-    return state, np.array(w, np.float32).reshape(B, D), batched
+        raise RequestError(
+            f"'noise' must be finite numbers of shape {want}, with a leading batch of {B} for a "
+            f"batched state or of N noises for one state, got {w.dtype} {list(w.shape)}"
+        )
+    if shapes > max_rows:
+        raise RequestError(
+            f"request has {shapes} noises; this server decodes at most {max_rows} per request "
+            "(pss serve --max-rows)"
+        )
+    # noise with a leading axis beside one state asks for [N, H, A], N = 1 included
+    batched = batched or (tuple(w.shape) not in forms)
+    return state, np.array(w, np.float32).reshape(shapes, D), batched
 
 
 def frame_arrays(msg: dict, gen, rows: int, batched: bool) -> dict[str, np.ndarray]:
@@ -254,6 +278,10 @@ class PolicyServer:
         t0 = time.perf_counter()
         state, noise, batched = observation_arrays(msg, self.gen, self.max_rows)
         frames = frame_arrays(msg, self.gen, len(state), batched)
+        if noise is not None and len(noise) != len(state):  # N noises for one observation
+            state = np.repeat(state, len(noise), 0)
+            frames = {k: np.repeat(f, len(noise), 0) for k, f in frames.items()}
+            batched = True
         with torch.no_grad(), self._lock:  # one decode at a time on this generator
             if noise is None:
                 w = torch.randn(len(state), self.gen.noise_dim, generator=self._prior)
@@ -340,6 +368,12 @@ class ServeArgs:
     max_connections: ranged(int, ge=1) = MAX_CONNECTIONS
     """Most clients served at once (each holds a thread); one more is refused with a text frame
     and closed (1013, try again later)."""
+    layout: Literal["pss", "pi0-libero"] = "pss"
+    """pss: PSS's protocol above (metadata with every width). pi0-libero: the base behind a
+    server that behaves as a stock openpi pi0 server with DSRL's noise patch does (openpi's
+    LIBERO keys, noise and actions [50, 32], metadata {}, the connection closed after an
+    error; pss.remote.openpi_style), the stand-in of docs/remote-policies.md, reached with
+    --obs-map fetch-pi0-libero for the Fetch bases."""
 
 
 def run_serve(args: ServeArgs) -> None:
@@ -351,6 +385,30 @@ def run_serve(args: ServeArgs) -> None:
     gen, ck, task = load_frozen_base(
         args.task, args.checkpoint, args.family, None, resolve_device(args.device)
     )
+    if args.layout == "pi0-libero":
+        from pss.remote.openpi_style import (
+            OpenpiStyleServer,
+            Pi0LayoutPolicy,
+            with_noise_from_request,
+        )
+
+        try:
+            policy = Pi0LayoutPolicy(gen, seed=args.seed)
+        except ValueError as e:
+            raise PSSError(f"field 'layout': {e}") from None
+        try:
+            srv = OpenpiStyleServer(with_noise_from_request(policy), {}, args.host, args.port)
+        except OSError as e:
+            raise PSSError(
+                f"cannot serve on {args.host}:{args.port} ({e.strerror or e}); choose another --port or --host"
+            ) from None
+        print(
+            f"serving {ck.name} ({gen.family}, {task}) in openpi's pi0 LIBERO layout (noise and "
+            f"actions [50, 32], metadata {{}}) on {srv.url}; Ctrl-C stops",
+            flush=True,
+        )
+        srv.serve_forever()
+        return
     srv = PolicyServer(
         gen,
         args.host,

@@ -51,7 +51,13 @@ class SimArgs:
     max_waypoints: ranged(int | None, ge=1) = None
     """Episode limit in waypoints (default: the task's horizon)."""
     server: str | None = operational(None)
-    """ws://host:port of `pss serve`: decode remotely instead of with the local base."""
+    """ws://host:port of `pss serve` or an openpi server: decode remotely instead of with the
+    local base."""
+    obs_map: str | None = None
+    """With --server: an observation map (a .json/.toml file, or a shipped map: openpi-libero,
+    openpi-aloha, fetch-pi0-libero) for a server with its own request layout, such as an
+    openpi pi0 server: its keys, image sizes and layouts, prompt, noise shape and the action
+    columns the robot uses (docs/remote-policies.md)."""
     inference_timeout_s: ranged(float, gt=0) = operational(2.0)
     operator: Literal["sim", "console"] = operational("sim")
     """sim: labels from the task's success signal; console: a person at the keyboard."""
@@ -87,6 +93,12 @@ class RobotTrainArgs(SimArgs):
     """Longest READY waits for the learner after the reset; beyond it the robot holds."""
     hidden: tuple[ranged(int, ge=1), ...] | None = None
     """SAC widths (default: the preset's)."""
+    probe_method: Literal["fd", "jacobian", "sketch"] | None = None
+    """How the session's probe measures the response (default: the preset's, fd). sketch needs
+    2 + probe_directions + 2k decodes per state instead of D + 1: the choice for a served VLA
+    (pi0: D = 1600)."""
+    probe_directions: ranged(int, ge=1) = 64
+    """With --probe-method sketch: Gaussian directions per state."""
     abort: tuple[ranged(int, ge=0), ...] = operational(())
     """Attempts the simulated operator aborts half-way (a drill)."""
     seed: int = 0

@@ -55,6 +55,11 @@ def _default_preset(task: str) -> str:
     )
 
 
+ROBOT_FRAME_CAPACITY = 50_000
+"""Replay capacity (blocks) of a session whose learner stores camera frames: 0.6 GB of 64 px
+frames, against the paper's session of 141 episodes (at most a few thousand blocks)."""
+
+
 def session_config(args: RobotTrainArgs) -> TrainConfig:
     """The learning configuration of a session: its preset with the session's overrides."""
     cfg = preset(args.preset or _default_preset(args.sim))
@@ -74,7 +79,10 @@ def session_config(args: RobotTrainArgs) -> TrainConfig:
         else args.checkpoint or _robot_base(args.sim, args.family),
         server=args.server,
         server_timeout_s=args.inference_timeout_s,
+        obs_map=_map_reference(args.obs_map),
         sac=sac,
+        probe_method=args.probe_method or cfg.probe_method,
+        probe_directions=args.probe_directions,
         device=args.device,
         threads=args.threads,
         progress=args.progress,
@@ -82,6 +90,14 @@ def session_config(args: RobotTrainArgs) -> TrainConfig:
     )
     cfg.validate()
     return cfg
+
+
+def _map_reference(obs_map: str | None) -> str | None:
+    """A map file by its absolute path (a deployment may run from another folder); a shipped
+    map by its name."""
+    if obs_map is None or not Path(obs_map).is_file():
+        return obs_map
+    return str(Path(obs_map).resolve())
 
 
 def _robot_base(task: str, family: str) -> Path:
@@ -170,6 +186,9 @@ def _session(args: RobotTrainArgs, cfg: TrainConfig, device, out: Path, gen, ck)
     robot = _robot(
         args, clock, gen, derive_seed(args.seed, "robot"), camera_options(gen, cfg.env_options())
     )
+    if robot.spec.observation_spec.image_features and cfg.replay_capacity > ROBOT_FRAME_CAPACITY:
+        # the replay allocates its frame store whole: 1M frames of 64 px would be 12 GB
+        cfg = dataclasses.replace(cfg, replay_capacity=ROBOT_FRAME_CAPACITY)
     changes = FolderChanges(out)
     out.mkdir(parents=True, exist_ok=True)
     lock = RunLock(out)
@@ -287,8 +306,18 @@ def _served_for_deploy(args: RobotDeployArgs, device) -> Any:
         None,
         args.inference_timeout_s,
         local=local,
+        obs_map=args.obs_map or _recorded_map(args),
     )
     return served
+
+
+def _recorded_map(args: RobotDeployArgs) -> str | None:
+    """The observation map a served session was trained through (its ``config.json``)."""
+    if args.base or args.run_dir is None:
+        return None
+    from pss.learning.run_folder import load_run_config
+
+    return load_run_config(Path(args.run_dir)).obs_map
 
 
 def _deploy_policy(args: RobotDeployArgs, device) -> tuple[Any, Any, Path, dict]:

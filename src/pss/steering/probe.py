@@ -253,6 +253,9 @@ def sketch_spectrum(
     gram = (Vr * lam_r) @ Vr.T + tail * (np.eye(d) - Vr @ Vr.T)
     facts = {
         "directions": int(directions),
+        # N s >= D: the pooled directions span the noise space, so the least squares above
+        # recovers the noise directions; below it the basis is confined to their span
+        "pooled_directions": int(n * directions),
         "ritz": int(r),
         "trace_estimate": trace,
         "unresolved": "eigenvalues beyond 'ritz' share the trace left over evenly, capped at "
