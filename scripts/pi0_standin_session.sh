@@ -6,11 +6,14 @@
 # on the simulated Fetch camera robot at 300 ms latency on a virtual clock, then deploys the
 # frozen base and the adapted policy asynchronously through the same server, with temporal
 # aggregation on and off, on the same scenes. Tables and figure -> docs/robot/pi0-standin/.
-#   scripts/pi0_standin_session.sh   env: EPISODES (40), TRIALS (30), SEED (0), PORT (8790)
+# The warm-up is counted in blocks (WARMUP, 60: about five episodes of prior noise); the
+# preset's own, 300 vector steps x 4 envs = 1,200 blocks, would outlast a short session.
+#   scripts/pi0_standin_session.sh   env: EPISODES (100), WARMUP (60), TRIALS (50), SEED (0), PORT (8790)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-EPISODES=${EPISODES:-40}
-TRIALS=${TRIALS:-30}
+EPISODES=${EPISODES:-100}
+WARMUP=${WARMUP:-60}
+TRIALS=${TRIALS:-50}
 SEED=${SEED:-0}
 PORT=${PORT:-8790}
 RUN=runs/robot/pi0-standin-s$SEED
@@ -23,7 +26,7 @@ SERVER=$!
 trap 'kill $SERVER 2>/dev/null || true' EXIT
 SERVED=(--sim fetch-pick-place --server "ws://127.0.0.1:$PORT" --obs-map fetch-pi0-libero --latency-s 0.3 --virtual-clock --no-progress)
 $PSS robot train "${SERVED[@]}" --probe-method sketch --probe-directions 100 \
-  --waypoints-per-block 4 --inference-timeout-s 10 --episodes "$EPISODES" --seed "$SEED" --run-dir "$RUN"
+  --waypoints-per-block 4 --warmup-blocks "$WARMUP" --inference-timeout-s 10 --episodes "$EPISODES" --seed "$SEED" --run-dir "$RUN"
 for agg in aggregate no-aggregate; do
   $PSS robot deploy --base "${SERVED[@]}" --family flow --episodes "$TRIALS" --seed 7 --"$agg" --out "$RUN/deploy-base-$agg"
   $PSS robot deploy "$RUN" "${SERVED[@]}" --episodes "$TRIALS" --seed 7 --"$agg" --out "$RUN/deploy-$agg"

@@ -293,3 +293,10 @@ def test_probe_train_deploy_against_the_pi0_standin(standin, tmp_path, capsys):
     assert rc == 0, capsys.readouterr().err
     assert json.loads((run / "deploy" / "deploy.json").read_text())["episodes"] == 1
     assert standin.policy.calls > queries  # the deployment decoded through the stand-in
+    # the frozen base through the same server: it renders the camera the map sends
+    queries = standin.policy.calls
+    rc = main(["robot", "deploy", "--base", "--sim", "fetch-pick-place", *served, "--episodes",
+               "1", "--virtual-clock", "--out", str(tmp_path / "base"), "--no-progress"])  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    assert json.loads((tmp_path / "base" / "deploy.json").read_text())["episodes"] == 1
+    assert standin.policy.calls > queries

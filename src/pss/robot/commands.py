@@ -342,7 +342,7 @@ def _deploy_policy(args: RobotDeployArgs, device) -> tuple[Any, Any, Path, dict]
             gen,
             noise,
             Path(args.out or Path("runs") / "robot" / f"deploy-base-{task_spec(args.sim).name}"),
-            {},
+            camera_options(gen),  # a visual base (local or served) sees its camera
         )
     try:
         ta = load_actor(Path(args.run_dir), device, gen=served)  # type: ignore[arg-type]
