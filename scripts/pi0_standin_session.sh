@@ -37,7 +37,7 @@ mkdir -p "$OUT"
 cp "$RUN/timing.png" "$RUN/timing.json" "$RUN/config.json" "$RUN/spectrum.json" "$OUT/"
 for d in deploy-base-aggregate deploy-base-no-aggregate deploy-aggregate deploy-no-aggregate; do
   cp "$RUN/$d/deploy.json" "$OUT/$d.json"
-  cp "$RUN/$d/deploy.jsonl" "$OUT/$d.jsonl"  # the per-trial labels behind the paired tests
+  grep '"event": "label"' "$RUN/$d/deploy.jsonl" > "$OUT/$d-labels.jsonl"  # the per-trial labels behind the paired tests
 done
 .venv/bin/python scripts/robot_session_table.py "$RUN" > "$OUT/session.md"
 cat "$OUT/session.md"
