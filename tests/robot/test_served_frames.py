@@ -109,3 +109,21 @@ def test_a_remote_visual_base_refuses_a_bare_state_in_one_line(served):
     with pytest.raises(GeneratorInputError, match=r"missing image.cam"):
         r.decode({"state": np.zeros((1, 5), np.float32)}, np.zeros((1, 4), np.float32))
     r.close()
+
+
+def test_noises_for_one_visual_observation_share_its_frame(served, visual):
+    """``state [obs_dim]``, one frame and ``noise [N, D]`` in one request: the server repeats
+    the observation, frame included, for each noise (what a probe sends)."""
+    from pss.remote.wire import pack, unpack
+    from tests.robot.test_server import _raw
+
+    ws, _ = _raw(f"ws://127.0.0.1:{served.port}")
+    obs, w = observation(n=1, seed=5), torch.randn(2, 4)
+    ws.send(pack({"state": obs["state"][0], FEATURE: obs[FEATURE][0], "noise": w.numpy()}))
+    out = unpack(ws.recv(timeout=10))["actions"]
+    rows = {k: np.repeat(v, 2, 0) for k, v in obs.items()}
+    torch.testing.assert_close(torch.from_numpy(out), visual.decode(rows, w), atol=1e-6, rtol=0)
+    other = {k: v.copy() for k, v in rows.items()}
+    other[FEATURE] = 255 - other[FEATURE]  # another frame, the same state: another chunk
+    assert not torch.allclose(torch.from_numpy(out), visual.decode(other, w))
+    ws.close()

@@ -277,7 +277,8 @@ class PolicyServer:
             }
         t0 = time.perf_counter()
         state, noise, batched = observation_arrays(msg, self.gen, self.max_rows)
-        frames = frame_arrays(msg, self.gen, len(state), batched)
+        # the frames come as the state does (batched or one); the reply as the noise asks
+        frames = frame_arrays(msg, self.gen, len(state), np.ndim(msg[STATE_KEY]) == 2)
         if noise is not None and len(noise) != len(state):  # N noises for one observation
             state = np.repeat(state, len(noise), 0)
             frames = {k: np.repeat(f, len(noise), 0) for k, f in frames.items()}
