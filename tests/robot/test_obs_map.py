@@ -203,6 +203,14 @@ def test_a_bad_observation_is_one_line_naming_the_feature(tmp_path):
         assert "\n" not in str(e.value)
     with pytest.raises(
         PSSError,
+        match=r"noise of shape \[16\] does not fit the map's field 'noise.shape' \[50, 32\]",
+    ):
+        m.request(good, np.zeros(16, np.float32))
+    assert m.request(good, np.zeros((3, 50, 32)))["noise"].shape == (3, 50, 32)
+    with pytest.raises(PSSError, match=r"noise of shape \[2, 3, 50, 32\]"):
+        m.request(good, np.zeros((2, 3, 50, 32)))
+    with pytest.raises(
+        PSSError,
         match=r"no map file 'nope.json'.*shipped map: fetch-pi0-libero, openpi-aloha, openpi-libero",
     ):
         ObservationMap.load("nope.json")

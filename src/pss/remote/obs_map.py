@@ -409,7 +409,16 @@ class ObservationMap:
                 node = node.setdefault(key, {})
             node[r.path[-1]] = v
         if noise is not None:
-            out[self.noise_key] = np.ascontiguousarray(noise, np.float32)
+            w = np.ascontiguousarray(noise, np.float32)
+            shape = self.noise_shape
+            if shape is not None and (
+                tuple(w.shape[-len(shape) :]) != shape or w.ndim > len(shape) + 1
+            ):
+                raise ObservationMapError(
+                    f"noise of shape {list(w.shape)} does not fit the map's field 'noise.shape' "
+                    f"{list(shape or ())} (one noise, or [N, ...] for N of one observation)"
+                )
+            out[self.noise_key] = w
         return out
 
     def chunk(self, actions: Any, batch: int | None, url: str) -> np.ndarray:
