@@ -137,7 +137,7 @@ def test_pss_through_the_map_decodes_what_the_policy_decodes_in_batches_of_noise
     from pss.remote.generator import RemoteGenerator
 
     for cap, requests in ((2, 4), (1, 6)):  # 3 + 3 rows: ceil(3 / cap) requests each
-        g = RemoteGenerator(standin.url, obs_map=dataclasses.replace(gen._map, noise_batch=cap))
+        g = RemoteGenerator(standin.url, obs_map=dataclasses.replace(gen.obs_map, noise_batch=cap))
         calls = standin.policy.calls
         torch.testing.assert_close(g.decode(obs, w), chunk, atol=1e-6, rtol=0)
         assert standin.policy.calls - calls == requests
@@ -151,7 +151,9 @@ def test_pss_through_the_map_decodes_what_the_policy_decodes_in_batches_of_noise
     with pytest.raises(
         PSSError, match=r"policy server at .*TypeError: 'prompt' must be a string"
     ) as e:
-        gen.client.call({**gen._map.request({k: v[0] for k, v in obs.items()}, None), "prompt": 7})
+        gen.client.call(
+            {**gen.obs_map.request({k: v[0] for k, v in obs.items()}, None), "prompt": 7}
+        )
     assert "\n" not in str(e.value)
     with pytest.raises(PolicyDied, match="closed the connection"):
         gen.decode(obs, w)

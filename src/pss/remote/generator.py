@@ -10,6 +10,7 @@ which are checked against the digest the server announces beside them.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -202,14 +203,17 @@ class RemoteGenerator:
                 f"{where}: the server announces action_horizon {horizon}, the map "
                 f"{m.action_horizon} (field 'actions.horizon')"
             )
-        self._map = m if horizon is None else dataclasses_replace(m, action_horizon=int(horizon))
+        # one map from here on: the server's chunk length where it announces one
+        self.obs_map = m = (
+            m if horizon is None else dataclasses.replace(m, action_horizon=int(horizon))
+        )
         width = m.use[1] - m.use[0] if m.use else m.action_width
         if width is None:
             raise PSSError(
                 f"{where}: the map gives neither 'actions.use' nor 'actions.width', so the "
                 "robot's action width is unknown"
             )
-        steps = m.steps or self._map.action_horizon or shape[0]
+        steps = m.steps or m.action_horizon or shape[0]
         self.horizon, self.action_dim = int(steps), int(width)
         spec = m.observation_spec
         self.obs_dim = spec.vector_dim
@@ -285,7 +289,7 @@ class RemoteGenerator:
         """The decode through the observation map: one request per observation, carrying
         consecutive rows of one observation (a probe's) as one batch of noises where the map
         allows (``noise.batch``)."""
-        m, spec = self._map, self.observation_spec
+        m, spec = self.obs_map, self.observation_spec
         o, w = check_decode_inputs(self, obs, noise)  # the vector part and the noise, checked
         feats = checked_features(spec, obs) if isinstance(obs, Mapping) else {}
         # the vector part in the map's own feature names and order; the frames as given
@@ -377,12 +381,6 @@ def _actions_of(reply: dict, m: ObservationMap, url: str) -> Any:
             "observation map's field 'actions.key' names the reply's chunk"
         )
     return reply[m.actions_key]
-
-
-def dataclasses_replace(m: ObservationMap, **kw: Any) -> ObservationMap:
-    import dataclasses
-
-    return dataclasses.replace(m, **kw)
 
 
 def connect_base(

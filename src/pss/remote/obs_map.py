@@ -44,6 +44,7 @@ torch.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
@@ -359,7 +360,9 @@ class ObservationMap:
             raise ObservationMapError(f"observation map {p}: {e}") from None
         # a shipped map by its name; a user's file by its absolute path (a deploy may run elsewhere)
         shipped = p.parent == SHIPPED and p.stem == str(path_or_name)
-        return _replace(m, source_file=str(path_or_name) if shipped else str(p.resolve()))
+        return dataclasses.replace(
+            m, source_file=str(path_or_name) if shipped else str(p.resolve())
+        )
 
     # --- what PSS sees -------------------------------------------------------------------
     @property
@@ -450,9 +453,3 @@ class ObservationMap:
             )
         a = a[..., : self.steps or a.shape[-2], :]
         return a[..., self.use[0] : self.use[1]] if self.use else a
-
-
-def _replace(m: ObservationMap, **kw: Any) -> ObservationMap:
-    import dataclasses
-
-    return dataclasses.replace(m, **kw)
