@@ -147,14 +147,14 @@ def observation_arrays(msg: Any, gen, max_rows: int) -> tuple[np.ndarray, np.nda
     shaped = tuple(int(d) for d in getattr(gen, "noise_shape", (D,)))
     forms = {(D,), shaped}
     if w.dtype.kind not in "iuf" or not np.isfinite(w).all():
-        shapes = None
+        n = None
     elif tuple(w.shape) in forms:  # one noise
-        shapes = 1
+        n = 1
     elif w.ndim >= 2 and tuple(w.shape[1:]) in forms and w.shape[0] >= 1:
-        shapes = w.shape[0]  # a batch: one per state, or many noises for one state
+        n = w.shape[0]  # a batch: one per state, or many noises for one state
     else:
-        shapes = None
-    if shapes is None or (shapes != B and not (B == 1 and not batched and shapes >= 1)):
+        n = None
+    if n is None or (n != B and not (B == 1 and not batched)):  # N noises need one state
         want = " or ".join(
             f"[{', '.join(map(str, f))}]" for f in sorted(forms, key=len, reverse=True)
         )
@@ -162,14 +162,14 @@ def observation_arrays(msg: Any, gen, max_rows: int) -> tuple[np.ndarray, np.nda
             f"'noise' must be finite numbers of shape {want}, with a leading batch of {B} for a "
             f"batched state or of N noises for one state, got {w.dtype} {list(w.shape)}"
         )
-    if shapes > max_rows:
+    if n > max_rows:
         raise RequestError(
-            f"request has {shapes} noises; this server decodes at most {max_rows} per request "
+            f"request has {n} noises; this server decodes at most {max_rows} per request "
             "(pss serve --max-rows)"
         )
     # noise with a leading axis beside one state asks for [N, H, A], N = 1 included
     batched = batched or (tuple(w.shape) not in forms)
-    return state, np.array(w, np.float32).reshape(shapes, D), batched
+    return state, np.array(w, np.float32).reshape(n, D), batched
 
 
 def frame_arrays(msg: dict, gen, rows: int, batched: bool) -> dict[str, np.ndarray]:
