@@ -245,12 +245,11 @@ class PolicyClient:
         return reply
 
     def _actions(self, msg: dict, batched: bool) -> np.ndarray:
-        reply = self._call(msg)
+        reply = self.call(msg)
         if "actions" not in reply:
             raise PSSError(
                 f"policy server at {self.url} answered without 'actions' ({sorted(reply)})"
             )
-        self.last_timing = dict(reply.get("server_timing") or {})
         out = np.array(reply["actions"], np.float32)
         if out.ndim != (3 if batched else 2):
             raise PSSError(
