@@ -87,8 +87,8 @@ def check_same(resumed, run_dir, uninterrupted, resumed_from_checkpoint=True):
     if resume:
         i = ev.index(resume[0])
         assert resume[0]["t"] > 0 and resume[0]["t"] >= ev[i - 1]["t"]  # the clock continued
-    # the virtual clock is charged the real duration of the last update: equal to within that
-    assert resumed.clock.now() == pytest.approx(t_end, abs=1.0)
+    # the virtual clock charges updates from the cost model, not their real duration: exact
+    assert resumed.clock.now() == t_end
 
 
 # (write, occurrence): the first checkpoint (after the first reset's update), the first LABEL,

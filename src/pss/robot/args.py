@@ -14,6 +14,7 @@ from typing import Any, Literal
 
 import tyro
 
+from pss.robot.clock import DEFAULT_UPDATE_COST_S
 from pss.utils.fields import operational, ranged
 
 
@@ -84,11 +85,22 @@ class RobotTrainArgs(SimArgs):
     """SAC gradient steps owed per completed block (one block is one transition; default: the
     preset's rate per transition, i.e. its updates per vector step / n_envs)."""
     warmup_blocks: ranged(int | None, ge=0) = None
-    """Blocks acting with prior noise before the actor acts (default: the preset's warm-up
-    transitions, i.e. its warm-up vector steps x n_envs)."""
+    """Blocks acting with prior noise before the actor acts (default: ROBOT_WARMUP_EPISODES = 5
+    episodes' worth, i.e. 5 x ceil(episode limit / --waypoints-per-block): 50 blocks on Fetch,
+    so a 141-episode session spends most of its episodes learning; a simulation run's warm-up
+    is the preset's vector steps instead, docs/robot.md)."""
     max_updates_per_reset: ranged(int | None, ge=0) = None
     max_update_s: ranged(float, gt=0) = operational(30.0)
-    """Longest one UPDATE may run; the debt left is paid at later resets."""
+    """Longest one UPDATE may run (on a virtual clock: its charged time); the debt left is paid
+    at later resets."""
+    overlap: bool = True
+    """Learn while the operator resets the scene (the paper). --no-overlap: the
+    overlap-disabled timing control, where the update starts once the reset has finished and
+    everything else is equal (`pss robot report S --control C` compares the two)."""
+    update_cost_s: ranged(float, ge=0) = DEFAULT_UPDATE_COST_S
+    """With --virtual-clock: seconds charged per SAC gradient step (the cost model; default the
+    rate measured here for 256x3 networks at batch 256). The measured durations go to
+    updates.jsonl, so the session is a pure function of its seed."""
     barrier_timeout_s: ranged(float, gt=0) = operational(60.0)
     """Longest READY waits for the learner after the reset; beyond it the robot holds."""
     hidden: tuple[ranged(int, ge=1), ...] | None = None

@@ -3,9 +3,10 @@ in seconds (docs/design.md).
 
 - :class:`RealClock` is the wall clock (``time.monotonic``).
 - :class:`VirtualClock` advances only when told to: ``sleep(dt)`` moves it by ``dt`` at once.
-  Computation that really runs (SAC updates, decodes) is charged to it by ``charge``, which
-  advances it by the real seconds the computation took, so a virtual session's timing profile
-  shows the learner's true cost.
+  What computation costs on it comes from stated models, never from how long it really took:
+  a query's latency from the simulated latency model, an SAC update from
+  :data:`DEFAULT_UPDATE_COST_S` per gradient step (``--update-cost-s``), so a virtual session
+  is a pure function of its seed on any machine. The measured durations are recorded apart.
 """
 
 from __future__ import annotations
@@ -13,6 +14,11 @@ from __future__ import annotations
 import threading
 import time
 from typing import Protocol, runtime_checkable
+
+DEFAULT_UPDATE_COST_S = 0.064
+"""The virtual clock's charge per SAC gradient step: the rate measured on this project's 2-core
+CPU for the Fetch preset's 256x3 networks at batch 256 during a session (4,850 updates in
+309 s, docs/robot/timing.json of the 400-episode session)."""
 
 
 @runtime_checkable
@@ -68,10 +74,3 @@ class VirtualClock:
     def load_state(self, st: dict[str, float]) -> None:
         with self._lock:
             self._t = float(st["t"])
-
-
-def charge(clock: Clock, real_seconds: float) -> None:
-    """Account ``real_seconds`` of real computation on ``clock`` (a no-op on the real clock,
-    where that time has already passed)."""
-    if clock.virtual:
-        clock.sleep(real_seconds)

@@ -60,6 +60,19 @@ ROBOT_FRAME_CAPACITY = 50_000
 frames, against the paper's session of 141 episodes (at most a few thousand blocks)."""
 
 
+ROBOT_WARMUP_EPISODES = 5
+"""Episodes' worth of blocks a session acts with prior noise by default (the paper's session
+has 141 episodes; the simulation's warm-up, counted in vector steps, would fill 130 of them)."""
+
+
+def robot_warmup_blocks(args: RobotTrainArgs, max_waypoints: int) -> int:
+    """``--warmup-blocks``, or :data:`ROBOT_WARMUP_EPISODES` episodes of at most
+    ``max_waypoints`` waypoints in blocks of ``--waypoints-per-block``."""
+    if args.warmup_blocks is not None:
+        return args.warmup_blocks
+    return ROBOT_WARMUP_EPISODES * -(-max_waypoints // args.waypoints_per_block)
+
+
 def session_config(args: RobotTrainArgs) -> TrainConfig:
     """The learning configuration of a session: its preset with the session's overrides."""
     cfg = preset(args.preset or _default_preset(args.sim))
@@ -145,6 +158,7 @@ def _check_args(args: RobotTrainArgs) -> None:
         ("warmup_blocks", args.warmup_blocks is None or args.warmup_blocks >= 0, "an integer >= 0"),
         ("barrier_timeout_s", args.barrier_timeout_s > 0, "a positive number"),
         ("max_update_s", args.max_update_s > 0, "a positive number"),
+        ("update_cost_s", args.update_cost_s >= 0, "a number >= 0"),
         ("inference_timeout_s", args.inference_timeout_s > 0, "a positive number"),
         ("waypoint_s", args.waypoint_s > 0, "a positive number"),
         ("max_waypoints", args.max_waypoints is None or args.max_waypoints >= 1, "an integer >= 1"),
@@ -193,6 +207,10 @@ def _session(args: RobotTrainArgs, cfg: TrainConfig, device, out: Path, gen, ck)
     out.mkdir(parents=True, exist_ok=True)
     lock = RunLock(out)
     try:
+        # the warm-up a session uses is recorded resolved: a later default changes no session
+        args = dataclasses.replace(
+            args, warmup_blocks=robot_warmup_blocks(args, robot.spec.max_waypoints)
+        )
         record = config_record(cfg, ck, gen, robot=_robot_record(args))
         if (out / "config.json").exists() and (out / "checkpoints" / "latest.pt").exists():
             check_resume(
@@ -249,6 +267,8 @@ def _session(args: RobotTrainArgs, cfg: TrainConfig, device, out: Path, gen, ck)
         reward=reward_shaping(cfg),
         seed=args.seed,
         progress=args.progress,
+        overlap=args.overlap,
+        update_cost_s=args.update_cost_s,
     )
     session = TrainingSession(robot, operator, clock, learner, policy, scfg, out)
     session.lock = lock
@@ -460,7 +480,13 @@ def run_robot_command(args: Any) -> None:
         run_robot_deploy(args)
     else:
         prof = run_robot_report(args)
-        out = args.out or args.session_dir
+        if "comparison" in prof:
+            from pss.robot.timing import comparison_markdown
+
+            print(comparison_markdown(prof["comparison"]), end="")
+            print(f"-> {prof['comparison_dir']}/timing_comparison.md, timing_comparison.json")
+            return
+        out = args.out or args.session_dir[0]
         print(
             f"{prof['episodes']} episodes: interaction {prof['interaction_s'] / 60:.1f} min, reset + learning "
             f"{prof['reset_and_learning_s'] / 60:.1f} min, SAC update {1e3 * prof['mean_update_s_per_reset']:.0f} ms "

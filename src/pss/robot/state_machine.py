@@ -3,7 +3,7 @@
 Phases, in order, for every episode::
 
     RESET  (the operator resets the scene)  ||  UPDATE (SAC pays its update debt, bounded)
-      \\__ join barrier (with a timeout) __/
+      \\__ join barrier (with a timeout) __/     (overlap off: RESET, then UPDATE, then the barrier)
     READY  (the updated actor is swapped in, atomically)
     INFER  (robot stationary: z -> w = V_k z + V_perp eps -> chunk)  ⇄  EXECUTE (waypoints,
            then settle before s' is recorded)  ... until the operator labels the episode
@@ -25,6 +25,11 @@ when that was taken after a reset and the robot can restore its scene (a simulat
 is put back as it was, otherwise the operator resets it again. ``session.jsonl`` (one JSON line
 per phase event) is cut back to what the checkpoint covers, and a ``RESUME`` line marks each
 attempt, so ``pss robot report`` sees every episode once.
+
+On a virtual clock the session is a pure function of its seed: learning is charged to the clock
+from a stated cost model (``update_cost_s`` per gradient step), never from how long the updates
+really took, and ``max_update_s`` bounds the charged time. The measured durations are kept apart,
+in ``updates.jsonl`` (one line per UPDATE), which ``pss robot report`` reads beside the log.
 """
 
 from __future__ import annotations
@@ -43,7 +48,7 @@ from pss.learning.learner import Learner
 from pss.learning.policy import SteeringPolicy
 from pss.learning.rewards import RewardShaping
 from pss.observation import with_batch_axis
-from pss.robot.clock import Clock
+from pss.robot.clock import DEFAULT_UPDATE_COST_S, Clock
 from pss.robot.interface import Operator, Outcome, Robot, check_observation
 from pss.robot.policy import TimedPolicy
 from pss.utils.common import JsonlLog, derive_seed
@@ -73,6 +78,12 @@ class SessionConfig:
     seed: int = 0
     progress: bool = False
     """A progress bar over the labelled episodes (with the success rate so far)."""
+    overlap: bool = True
+    """Learn while the operator resets the scene (the paper); False: the overlap-disabled
+    timing control, which starts the update once the reset has finished, all else equal."""
+    update_cost_s: float = DEFAULT_UPDATE_COST_S
+    """On a virtual clock: seconds charged per SAC gradient step (the cost model that keeps a
+    virtual session a pure function of its seed); a real clock charges what really passes."""
 
 
 @dataclass
@@ -109,8 +120,13 @@ class TrainingSession:
         self.robot, self.operator, self.clock = robot, operator, clock
         self.learner, self.policy, self.cfg = learner, policy, cfg
         self.run_dir = Path(run_dir)
-        self.log = JsonlLog(self.run_dir / "session.jsonl")
+        # on a virtual clock its times are the clock's only, so the log is a function of the seed
+        self.log = JsonlLog(self.run_dir / "session.jsonl", stamp=not clock.virtual)
         learner.track("session.jsonl", self.log)
+        # measured update durations: kept out of session.jsonl, whose virtual times they would
+        # otherwise make depend on the machine
+        self.measured = JsonlLog(self.run_dir / "updates.jsonl")
+        learner.track("updates.jsonl", self.measured)
         self.phase = "IDLE"
         self.episode = 0
         """Labelled episodes (an aborted one does not count and is redone)."""
@@ -213,13 +229,23 @@ class TrainingSession:
         self.learner.checkpoint({"session": session})
 
     # ---------------------------------------------------------------------------- learning
+    def _update_limits(self) -> tuple[int | None, float | None]:
+        """``(max steps, max real seconds)`` of one UPDATE. On a virtual clock the time bound is
+        a step bound through the cost model, so how fast this machine is changes nothing."""
+        steps, seconds = self.cfg.max_updates_per_reset, self.cfg.max_update_s
+        if not self.clock.virtual:
+            return steps, seconds
+        if self.cfg.update_cost_s > 0:
+            cap = int(seconds / self.cfg.update_cost_s)
+            steps = cap if steps is None else min(steps, cap)
+        return steps, None
+
     def _learn(self) -> None:
         t0 = time.perf_counter()
         try:
-            n = self.learner.update(
-                self.cfg.max_updates_per_reset, self.cfg.max_update_s, stop=self._stop_learning
-            )
-            self._learn_result = {"updates": n, "update_s": time.perf_counter() - t0}
+            max_steps, max_seconds = self._update_limits()
+            n = self.learner.update(max_steps, max_seconds, stop=self._stop_learning)
+            self._learn_result = {"updates": n, "measured_s": time.perf_counter() - t0}
         except BaseException as e:  # surfaced at the barrier
             self._learn_error = e
 
@@ -231,8 +257,14 @@ class TrainingSession:
         self._learn_thread.start()
         return t0
 
-    def _barrier(self, t_real0: float, t_clock0: float, phase: str = "UPDATE") -> None:
-        """READY only after both the reset and the update are done (or a fault)."""
+    def _barrier(self, t_real0: float, t_learn0: float, phase: str = "UPDATE") -> None:
+        """READY only after both the reset and the update are done (or a fault).
+
+        ``t_learn0``: the clock time the update started (the start of RESET with overlap, its
+        end without). ``barrier_wait_s`` is what the robot waited for the learner once the
+        reset was over: on a virtual clock the update's charged time past the reset, on a real
+        clock the time the join really took."""
+        t_ready = self.clock.now()  # the reset is over (or there was none)
         th = self._learn_thread
         assert th is not None
         th.join(timeout=max(0.0, self.cfg.barrier_timeout_s - (time.perf_counter() - t_real0)))
@@ -241,21 +273,39 @@ class TrainingSession:
             # end with the learner thread inside torch; the partial update is never checkpointed
             self._stop_learning.set()
             th.join()
-            raise self.fault(
-                f"the learner did not finish within the {self.cfg.barrier_timeout_s:.1f} s "
-                "barrier timeout; rerun with a larger --barrier-timeout-s to continue"
-            )
+            raise self.fault(self._barrier_timeout_reason())
         if self._learn_error is not None:
             e = self._learn_error
             if isinstance(e, KeyboardInterrupt):
                 raise e
             raise self.fault(f"the learner raised {type(e).__name__}: {e}") from e
-        res = self._learn_result
-        wait = 0.0
-        if self.clock.virtual:  # the update's real duration, counted from the start of RESET
-            wait = max(0.0, t_clock0 + res.get("update_s", 0.0) - self.clock.now())
+        n, measured = self._learn_result["updates"], self._learn_result["measured_s"]
+        if self.clock.virtual:
+            update_s = n * self.cfg.update_cost_s  # the cost model, not the measured time
+            wait = max(0.0, t_learn0 + update_s - t_ready)
+            if wait > self.cfg.barrier_timeout_s:
+                raise self.fault(self._barrier_timeout_reason())
             self.clock.sleep(wait)
-        self.event(phase, **res, barrier_wait_s=wait, owed_after=self.learner.owed)
+        else:
+            update_s, wait = measured, max(0.0, self.clock.now() - t_ready)
+        self.event(
+            phase, updates=n, update_s=update_s, barrier_wait_s=wait, owed_after=self.learner.owed
+        )
+        self.measured.write(
+            phase=phase,
+            episode=self.episode,
+            attempt=self.attempt,
+            updates=n,
+            measured_s=measured,
+            charged_s=update_s,
+            overlap=self.cfg.overlap,
+        )
+
+    def _barrier_timeout_reason(self) -> str:
+        return (
+            f"the learner did not finish within the {self.cfg.barrier_timeout_s:.1f} s "
+            "barrier timeout; rerun with a larger --barrier-timeout-s to continue"
+        )
 
     # ---------------------------------------------------------------------------- acting
     def _fresh_observation(self, last_seq: int | None):
@@ -398,12 +448,17 @@ class TrainingSession:
                     self.operator.restore(self.robot, self.attempt)
                     self.event("RESTORE")
                 else:
-                    # RESET || UPDATE, then the barrier, then READY
-                    t_real0, t_clock0 = self._start_update(), self.clock.now()
+                    # RESET || UPDATE (or RESET, then UPDATE: the control), the barrier, READY
+                    t_clock0 = self.clock.now()
+                    if self.cfg.overlap:
+                        t_real0 = self._start_update()
                     self.event("RESET_START", owed_updates=self.learner.owed)
                     self.operator.reset(self.robot, self.attempt)
                     self.event("RESET", dt=self.clock.now() - t_clock0)
-                    self._barrier(t_real0, t_clock0)
+                    t_learn0 = t_clock0
+                    if not self.cfg.overlap:
+                        t_real0, t_learn0 = self._start_update(), self.clock.now()
+                    self._barrier(t_real0, t_learn0)
                     self.checkpoint(scene_ready=True)
                 restore = False
                 self.acting = self.learner.actor_snapshot()  # the swap: one reference assignment
@@ -418,8 +473,8 @@ class TrainingSession:
                 )
                 bar.update(0)
             # pay what the last episode owes, so the saved actor has learned from it
-            t_real0, t_clock0 = self._start_update(), self.clock.now()
-            self._barrier(t_real0, t_clock0, phase="FINAL_UPDATE")
+            t_real0, t_learn0 = self._start_update(), self.clock.now()
+            self._barrier(t_real0, t_learn0, phase="FINAL_UPDATE")
             self.checkpoint(scene_ready=False)
 
     def _label(self, outcome: Outcome, blocks: list[Block], truncated: bool) -> None:

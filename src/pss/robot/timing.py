@@ -5,6 +5,13 @@ concurrent reset-and-learning window, splits interaction into motion, settling, 
 env/I/O (observing, labelling and the rest), and shows the SAC update time of every reset
 against the reset's duration; from ``deploy.jsonl`` (if present) the aggregation statistics.
 Writes ``timing.json`` and ``timing.png``.
+
+On a virtual clock the log's learning times are the cost model's (docs/robot.md); the measured
+durations of the same updates come from ``updates.jsonl``, and the profile gives both. With
+``--control`` it puts sessions with overlap beside sessions of the overlap-disabled control
+(``pss robot train --no-overlap``), paired by seed: total time, interaction, reset, learning
+and added wait, each with the difference and its paired-t interval over sessions, on the
+measured learning time (``timing_comparison.json`` / ``.md``).
 """
 
 from __future__ import annotations
@@ -25,10 +32,15 @@ from pss.utils.paths import check_output_dir
 class RobotReportArgs:
     """Draw the timing profile of a robot session (timing.png, timing.json)."""
 
-    session_dir: tyro.conf.Positional[Path]
-    """A `pss robot train` session folder (holds session.jsonl)."""
+    session_dir: tyro.conf.Positional[tuple[Path, ...]]
+    """One or more `pss robot train` session folders (each holds session.jsonl); each gets its
+    timing.json and timing.png."""
     out: Path | None = None
-    """Output folder (default: the session folder)."""
+    """Output folder (default: the session folder; with several sessions, the first one's
+    parent for the comparison)."""
+    control: tuple[Path, ...] = ()
+    """Sessions of the overlap-disabled control (`pss robot train --no-overlap`), paired with
+    SESSION_DIR by seed: writes timing_comparison.json and timing_comparison.md."""
 
 
 def _events(path: Path) -> list[dict]:
@@ -96,10 +108,151 @@ def timing_profile(session_dir: Path) -> dict:
     u = np.asarray(out["update_s_per_reset"], float)
     out["mean_update_s_per_reset"] = float(u.mean()) if u.size else 0.0
     out["added_wait_s"] = float(np.sum(out["barrier_wait_s"]))
+    out.update(_measured(Path(session_dir), out))
     dep = Path(session_dir) / "deploy" / "deploy.json"
     if dep.exists():
         out["deployment"] = json.loads(dep.read_text())
     return out
+
+
+def _robot_record(session_dir: Path) -> dict:
+    """The session's recorded ``pss robot train`` options (``config.json``'s ``robot``)."""
+    try:
+        rec = json.loads((session_dir / "config.json").read_text()).get("robot", {})
+    except (OSError, json.JSONDecodeError):
+        return {}
+    return rec if isinstance(rec, dict) else {}
+
+
+def _measured(session_dir: Path, prof: dict) -> dict:
+    """The timing on the updates' measured durations (``updates.jsonl``; a session written
+    before that file existed, or on a real clock, has measured = logged).
+
+    - ``learning_s`` / ``learning_measured_s``: the resets' update time, logged and measured;
+    - ``added_wait_measured_s``: what the robot would have waited on the measured durations:
+      past each reset's end with overlap, the whole update without; on a real clock the
+      barrier waits that really happened;
+    - ``wall_measured_s``: the wall clock with that wait in place of the logged one."""
+    rec = _robot_record(session_dir)
+    overlap = bool(rec.get("overlap", True))
+    virtual = bool(rec.get("virtual_clock", False))
+    logged = np.asarray(prof["update_s_per_reset"], float)
+    path = session_dir / "updates.jsonl"
+    rows = [r for r in _events(path) if r.get("phase") == "UPDATE"] if path.exists() else []
+    measured = np.asarray([r.get("measured_s", 0.0) for r in rows], float)
+    if len(measured) != len(logged):  # no (or a partial) record of the measured times
+        measured = logged
+    reset = np.asarray(prof["reset_s"][: len(measured)], float)
+    if virtual:
+        wait = measured if not overlap else np.maximum(0.0, measured - reset[: len(measured)])
+        added = float(wait.sum())
+    else:
+        added = prof["added_wait_s"]
+    return {
+        "overlap": overlap,
+        "clock": "virtual" if virtual else "real",
+        "reset_total_s": float(np.sum(prof["reset_s"])),
+        "learning_s": float(logged.sum()),
+        "learning_measured_s": float(measured.sum()),
+        "measured_update_s_per_reset": measured.tolist(),
+        "added_wait_measured_s": added,
+        "wall_measured_s": prof["wall_s"] - prof["added_wait_s"] + added,
+    }
+
+
+COMPARED = (
+    ("total session time (s)", "wall_measured_s"),
+    ("online interaction (s)", "interaction_s"),
+    ("operator resets (s)", "reset_total_s"),
+    ("learning, measured (s)", "learning_measured_s"),
+    ("added wait, measured (s)", "added_wait_measured_s"),
+)
+"""The rows of the overlap comparison: (label, timing-profile key)."""
+
+
+def _seed(session_dir: Path) -> int:
+    rec = _robot_record(session_dir)
+    if "seed" not in rec:
+        raise PSSError(f"'{session_dir}/config.json' records no session seed to pair by")
+    return int(rec["seed"])
+
+
+def compare_timing(sessions: list[Path], controls: list[Path]) -> dict:
+    """Sessions with overlap against the overlap-disabled control, paired by seed: per seed
+    each arm's :data:`COMPARED` values and their difference (control - overlap), and over the
+    seeds the mean difference with its paired Student-t 95 % interval and p (n = pairs)."""
+    from pss.utils.stats import paired_t
+
+    arms: dict[str, dict[int, dict]] = {"overlap": {}, "no_overlap": {}}
+    for name, dirs, want in (("overlap", sessions, True), ("no_overlap", controls, False)):
+        for d in dirs:
+            prof = timing_profile(d)
+            if prof["overlap"] != want:
+                raise PSSError(
+                    f"session '{d}' was trained with{'' if prof['overlap'] else ' --no'} "
+                    f"overlap, but is given as {'a control' if not want else 'a session'}; "
+                    "pass sessions first and --no-overlap ones after --control"
+                )
+            seed = _seed(Path(d))
+            if seed in arms[name]:
+                raise PSSError(f"two {name} sessions have seed {seed}: give one per seed")
+            arms[name][seed] = {k: prof[k] for _, k in COMPARED} | {"dir": str(d)}
+    seeds = sorted(set(arms["overlap"]) & set(arms["no_overlap"]))
+    if not seeds:
+        raise PSSError(
+            f"no seed has both arms: sessions {sorted(arms['overlap'])}, controls "
+            f"{sorted(arms['no_overlap'])}"
+        )
+    rows = []
+    for label, key in COMPARED:
+        d = [arms["no_overlap"][s][key] - arms["overlap"][s][key] for s in seeds]
+        m, lo, hi, p = paired_t(d)
+        rows.append(
+            {
+                "quantity": label,
+                "key": key,
+                "overlap_mean": float(np.mean([arms["overlap"][s][key] for s in seeds])),
+                "no_overlap_mean": float(np.mean([arms["no_overlap"][s][key] for s in seeds])),
+                "difference": m,
+                "ci_low": lo,
+                "ci_high": hi,
+                "p": p,
+                "per_seed_difference": d,
+            }
+        )
+    return {
+        "seeds": seeds,
+        "n": len(seeds),
+        "interval": "paired Student-t 95 % over seeds (control - overlap)",
+        "sessions": {k: {str(s): v for s, v in a.items() if s in seeds} for k, a in arms.items()},
+        "rows": rows,
+        "unpaired_seeds": sorted(set(arms["overlap"]) ^ set(arms["no_overlap"])),
+    }
+
+
+def comparison_markdown(cmp: dict) -> str:
+    """The comparison as a markdown table (seconds; the interval and n named)."""
+
+    def f(x: float) -> str:
+        return "n/a" if not np.isfinite(x) else f"{x:,.1f}"
+
+    n = cmp["n"]
+    lines = [
+        f"Overlap vs overlap-disabled control, {n} session seed{'s' if n != 1 else ''} "
+        f"({', '.join(map(str, cmp['seeds']))}) per arm, paired by seed; difference = "
+        f"no overlap - overlap, paired Student-t 95 % interval over seeds (n = {n}); learning "
+        "time as measured:",
+        "",
+        "| quantity | with overlap (mean) | no overlap (mean) | difference | 95% CI | p |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in cmp["rows"]:
+        p = "n/a" if not np.isfinite(r["p"]) else f"{r['p']:.3g}"
+        lines.append(
+            f"| {r['quantity']} | {f(r['overlap_mean'])} | {f(r['no_overlap_mean'])} | "
+            f"{r['difference']:+,.1f} | [{f(r['ci_low'])}, {f(r['ci_high'])}] | {p} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def _title(session_dir: Path, prof: dict) -> str:
@@ -216,9 +369,26 @@ def plot_timing(prof: dict, path: Path, title: str = "") -> None:
 
 
 def run_robot_report(args: RobotReportArgs) -> dict:
-    out = check_output_dir(args.out or args.session_dir, "out")
-    prof = timing_profile(args.session_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "timing.json", prof)
-    plot_timing(prof, out / "timing.png", _title(Path(args.session_dir), prof))
-    return prof
+    """Each session's timing profile (in --out with one session, else in its folder); with
+    --control also the overlap comparison. Returns the first session's profile."""
+    dirs = [Path(d) for d in args.session_dir]
+    if not dirs:
+        raise PSSError("field 'session_dir' needs at least one session folder")
+    profiles = []
+    for d in [*dirs, *args.control]:
+        out = check_output_dir(
+            args.out if args.out and len(dirs) == 1 and not args.control else d, "out"
+        )
+        prof = timing_profile(d)
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "timing.json", prof)
+        plot_timing(prof, out / "timing.png", _title(Path(d), prof))
+        profiles.append(prof)
+    if args.control:
+        cmp = compare_timing(dirs, list(args.control))
+        out = check_output_dir(args.out or dirs[0].parent, "out")
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "timing_comparison.json", cmp)
+        (out / "timing_comparison.md").write_text(comparison_markdown(cmp))
+        profiles[0] = profiles[0] | {"comparison": cmp, "comparison_dir": str(out)}
+    return profiles[0]

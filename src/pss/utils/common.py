@@ -193,10 +193,13 @@ class JsonlLog:
     it redoes.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, stamp: bool = True) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.lines = self._count()
+        self.stamp = stamp
+        """Add the wall time (``time``) to each record; off for a log that must be a pure
+        function of its run's seed (a robot session on a virtual clock)."""
 
     def _count(self) -> int:
         if not self.path.exists():
@@ -237,7 +240,8 @@ class JsonlLog:
         self.lines = len(keep)
 
     def write(self, **record: Any) -> None:
-        record.setdefault("time", time.time())
+        if self.stamp:
+            record.setdefault("time", time.time())
         with open(self.path, "a") as f:
             f.write(dumps(record, indent=None) + "\n")
         self.lines += 1

@@ -125,3 +125,27 @@ def newcombe_difference(
     lo = d - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2)
     hi = d + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2)
     return d, max(-1.0, lo), min(1.0, hi)
+
+
+def paired_t(diffs: Sequence[float], alpha: float = 0.05) -> tuple[float, float, float, float]:
+    """``(mean, lo, hi, p)`` of paired differences: the Student-t ``1 - alpha`` interval of
+    their mean and the two-sided one-sample t-test p of "the mean is 0" (NaN below 2 pairs;
+    a zero spread gives the mean as both ends and p = NaN, not an interval of width 0 that a
+    test would read as certainty)."""
+    d = np.asarray(list(diffs), float)
+    n = len(d)
+    if n == 0:
+        return (float("nan"),) * 4  # type: ignore[return-value]
+    m = float(d.mean())
+    if n < 2 or float(d.std(ddof=1)) == 0.0:
+        return m, (float("nan") if n < 2 else m), (float("nan") if n < 2 else m), float("nan")
+    try:
+        from scipy import stats
+    except ImportError as e:  # pragma: no cover - scipy comes with the report extra
+        from pss.errors import MissingExtraError
+
+        raise MissingExtraError("scipy", "report", "a paired t interval") from e
+    sem = float(d.std(ddof=1)) / math.sqrt(n)
+    half = float(stats.t.ppf(1 - alpha / 2, n - 1)) * sem
+    p = float(2 * stats.t.sf(abs(m) / sem, n - 1))
+    return m, m - half, m + half, p

@@ -1,0 +1,191 @@
+"""A virtual-clock session is a pure function of its seed (learning is charged from the cost
+model, the measured durations kept apart in updates.jsonl), the overlap-disabled control learns
+the same things and only waits longer, and `pss robot report --control` compares the two arms
+paired by seed."""
+
+import json
+import math
+import time
+
+import pytest
+
+from pss.cli import main
+from pss.errors import PSSError
+from pss.learning.learner import Learner
+from pss.robot.args import RobotTrainArgs
+from pss.robot.commands import ROBOT_WARMUP_EPISODES, build_training_session, robot_warmup_blocks
+from pss.robot.timing import compare_timing, timing_profile
+from tests.robot.test_session import args, phases
+
+pytest.importorskip("gymnasium_robotics", reason="needs the fetch extra (gymnasium-robotics)")
+
+COST = 0.05  # seconds charged per gradient step in these tests
+
+
+def run(tmp_path, name, **kw):
+    kw = {"episodes": 3, "warmup_blocks": 2, "update_cost_s": COST} | kw
+    s = build_training_session(args(tmp_path, run_dir=tmp_path / name, **kw))
+    s.run()
+    return s
+
+
+def updates(run_dir):
+    return [json.loads(x) for x in open(run_dir / "updates.jsonl")]
+
+
+def test_a_virtual_session_is_a_pure_function_of_its_seed(tmp_path, monkeypatch):
+    fast = run(tmp_path, "fast")
+    real = Learner.update
+
+    def slow(self, *a, **k):  # a slower machine: every update takes 0.2 s more
+        n = real(self, *a, **k)
+        if n:
+            time.sleep(0.2)
+        return n
+
+    monkeypatch.setattr(Learner, "update", slow)
+    slowed = run(tmp_path, "slow")
+    # the whole log, times included, byte for byte
+    text = (tmp_path / "fast" / "session.jsonl").read_text()
+    assert text == (tmp_path / "slow" / "session.jsonl").read_text()
+    assert fast.clock.now() == slowed.clock.now()
+    # the log charges the cost model: updates x COST for every UPDATE that learned
+    ups = [e for e in phases(tmp_path / "fast") if e["phase"] in ("UPDATE", "FINAL_UPDATE")]
+    assert sum(e["updates"] for e in ups) > 0
+    for e in ups:
+        assert e["update_s"] == pytest.approx(e["updates"] * COST)
+    # the measured durations are kept, apart, and they did differ
+    mf, ms = updates(tmp_path / "fast"), updates(tmp_path / "slow")
+    assert [r["updates"] for r in mf] == [e["updates"] for e in ups] == [r["updates"] for r in ms]
+    learned = [i for i, r in enumerate(mf) if r["updates"]]
+    assert learned and all(ms[i]["measured_s"] >= 0.2 for i in learned)  # the slowdown's sleep
+    # and the timing profile reports them beside the charged time, which did not move
+    pf, ps = timing_profile(tmp_path / "fast"), timing_profile(tmp_path / "slow")
+    assert pf["learning_s"] == ps["learning_s"] > 0
+    resets_learned = sum(1 for e in ups if e["phase"] == "UPDATE" and e["updates"])
+    assert ps["learning_measured_s"] >= 0.2 * resets_learned > 0
+
+
+def test_on_a_virtual_clock_max_update_s_caps_the_charged_steps(tmp_path):
+    # 0.25 s at 0.05 s a step: at most 5 steps per reset, the rest of the debt carried over
+    s = run(tmp_path, "cap", warmup_blocks=0, gradient_steps_per_block=4.0, max_update_s=0.25)
+    ups = [e for e in phases(tmp_path / "cap") if e["phase"] == "UPDATE"]
+    assert max(e["updates"] for e in ups) == 5
+    assert any(e["owed_after"] > 0 for e in ups)
+    assert s.learner.sac.updates == sum(
+        e["updates"] for e in phases(tmp_path / "cap") if e["phase"] in ("UPDATE", "FINAL_UPDATE")
+    )
+
+
+def test_the_overlap_disabled_control_learns_the_same_and_only_waits(tmp_path, monkeypatch):
+    with_overlap = run(tmp_path, "on")
+    started = []  # the session clock's time when each update began
+    real = Learner.update
+    holder = {}
+
+    def spy(self, *a, **k):
+        started.append(holder["clock"].now())
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Learner, "update", spy)
+    s = build_training_session(
+        args(
+            tmp_path,
+            episodes=3,
+            warmup_blocks=2,
+            run_dir=tmp_path / "off",
+            update_cost_s=COST,
+            overlap=False,
+        )
+    )
+    holder["clock"] = s.clock
+    s.run()
+    on, off = phases(tmp_path / "on"), phases(tmp_path / "off")
+    # everything else equal: the same episodes, outcomes, queries, replay and SAC steps
+    keep = ("phase", "episode", "outcome", "blocks", "waypoints", "obs_seq", "latency_s")
+    assert [{k: e.get(k) for k in keep} for e in on] == [{k: e.get(k) for k in keep} for e in off]
+    assert len(with_overlap.learner.replay) == len(s.learner.replay)
+    assert with_overlap.learner.sac.updates == s.learner.sac.updates
+    for a, b in zip(
+        with_overlap.learner.sac.actor.state_dict().values(),
+        s.learner.sac.actor.state_dict().values(),
+        strict=True,
+    ):
+        assert (a == b).all()
+    # without overlap each update starts when its reset has ended, and the robot waits for all
+    # of it; with overlap it hides inside the reset (15 s against a few charged tenths)
+    resets = [e["t"] for e in off if e["phase"] == "RESET"]
+    upd_off = [e for e in off if e["phase"] == "UPDATE"]
+    assert started[: len(resets)] == pytest.approx(resets)
+    for e in upd_off:
+        assert e["barrier_wait_s"] == pytest.approx(e["updates"] * COST)
+    assert sum(e["barrier_wait_s"] for e in upd_off) > 0
+    assert all(e["barrier_wait_s"] == 0 for e in on if e["phase"] == "UPDATE")
+    assert off[-1]["t"] - on[-1]["t"] == pytest.approx(
+        sum(e["barrier_wait_s"] for e in upd_off), abs=1e-6
+    )
+
+
+def test_report_puts_the_arms_side_by_side_paired_by_seed(tmp_path, capsys):
+    for seed in (0, 1):
+        run(tmp_path, f"on{seed}", seed=seed)
+        run(tmp_path, f"off{seed}", seed=seed, overlap=False)
+    on = [tmp_path / "on0", tmp_path / "on1"]
+    off = [tmp_path / "off0", tmp_path / "off1"]
+    cmp = compare_timing(on, off)
+    assert cmp["seeds"] == [0, 1] and cmp["n"] == 2
+    rows = {r["key"]: r for r in cmp["rows"]}
+    for seed, a, b in ((0, on[0], off[0]), (1, on[1], off[1])):
+        pa, pb = timing_profile(a), timing_profile(b)
+        i = cmp["seeds"].index(seed)
+        # the control waits for every measured update; with overlap none outlasts its reset
+        measured = sum(r["measured_s"] for r in updates(b) if r["phase"] == "UPDATE")
+        assert pb["added_wait_measured_s"] == pytest.approx(measured)
+        assert pa["added_wait_measured_s"] == 0.0
+        d = rows["added_wait_measured_s"]["per_seed_difference"][i]
+        assert d == pytest.approx(measured)
+        assert rows["wall_measured_s"]["per_seed_difference"][i] == pytest.approx(
+            pb["wall_measured_s"] - pa["wall_measured_s"]
+        )
+        assert rows["interaction_s"]["per_seed_difference"][i] == pytest.approx(
+            pb["interaction_s"] - pa["interaction_s"]
+        )
+    r = rows["added_wait_measured_s"]
+    assert r["difference"] == pytest.approx(sum(r["per_seed_difference"]) / 2)
+    assert r["ci_low"] < r["difference"] < r["ci_high"]  # a t interval at n = 2 is wide
+    assert math.isfinite(r["p"])
+    # the CLI writes the table
+    rc = main(
+        [
+            "robot",
+            "report",
+            *map(str, on),
+            "--control",
+            *map(str, off),
+            "--out",
+            str(tmp_path / "cmp"),
+        ]
+    )
+    assert rc == 0
+    md = (tmp_path / "cmp" / "timing_comparison.md").read_text()
+    assert "n = 2" in md and "added wait, measured (s)" in md
+    assert json.loads((tmp_path / "cmp" / "timing_comparison.json").read_text())["n"] == 2
+    # arms given the wrong way round: one line
+    with pytest.raises(PSSError, match="--no-overlap ones after --control"):
+        compare_timing(off, on)
+
+
+def test_the_robot_warm_up_defaults_to_a_few_episodes_of_blocks(tmp_path):
+    a = RobotTrainArgs(sim="fetch-pick-place", waypoints_per_block=5)
+    assert robot_warmup_blocks(a, 50) == ROBOT_WARMUP_EPISODES * 10
+    assert robot_warmup_blocks(a, 24) == ROBOT_WARMUP_EPISODES * 5  # a partial last block
+    assert robot_warmup_blocks(RobotTrainArgs(warmup_blocks=3), 50) == 3
+    s = build_training_session(args(tmp_path, warmup_blocks=None, episodes=1))
+    try:
+        assert s.learner.warmup_steps == ROBOT_WARMUP_EPISODES * 5  # max_waypoints 24, blocks of 5
+        rec = json.loads((tmp_path / "s" / "config.json").read_text())["robot"]
+        assert rec["warmup_blocks"] == ROBOT_WARMUP_EPISODES * 5  # recorded resolved
+    finally:
+        s.learner.close()
+        s.lock.release()
+        s.policy.gen.close()
