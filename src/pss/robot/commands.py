@@ -424,6 +424,7 @@ def run_robot_deploy(args: RobotDeployArgs) -> dict:
         "base": str(gen.metadata.get("checkpoint_hash", "")),
         "horizon": int(gen.horizon),
         "clock": "virtual" if args.virtual_clock else "real",
+        "seed": args.seed,  # the trial seed: the scenes episode i faces
     }
     try:
         stats = run_deployment(
