@@ -45,7 +45,7 @@ def rate(o: dict[int, bool]) -> str:
 
 
 def verdict(lo: float, hi: float, p: float) -> str:
-    if not (lo == lo and hi == hi):  # NaN: too few seeds or no spread
+    if not (lo == lo and hi == hi):  # NaN: one seed
         return "too few seeds for an interval"
     if lo > 0 and p < ALPHA:
         return "adapted above frozen"
@@ -86,11 +86,15 @@ def main(root: Path) -> str:
     episodes = cfg["robot"]["episodes"]
     warm = cfg["robot"]["warmup_blocks"]
     H = cfg["generator"].get("horizon", "?")
-    interval = (
-        f"{m:+.3f} [{lo:+.3f}, {hi:+.3f}] (paired t 95 %, n = {len(seeds)} seeds; p = {p_t:.3g})"
-        if lo == lo
-        else f"{m:+.3f} (n = {len(seeds)} seed{'s' if len(seeds) != 1 else ''}: no interval)"
-    )
+    if lo != lo:  # NaN: one seed
+        interval = f"{m:+.3f} (n = {len(seeds)} seed: no interval)"
+    elif p_t != p_t:  # every seed moved by the same amount: no t statistic
+        interval = f"{m:+.3f} on every one of the n = {len(seeds)} seeds (no spread, no t test)"
+    else:
+        interval = (
+            f"{m:+.3f} [{lo:+.3f}, {hi:+.3f}] (paired t 95 %, n = {len(seeds)} seeds; "
+            f"p = {p_t:.3g})"
+        )
     out = [
         f"Simulated Fetch pick-and-place robot, built-in {t['family']} base with chunks of H = {H}, "
         f"{cfg['robot']['waypoints_per_block']}-waypoint training blocks, {episodes} training "

@@ -22,6 +22,17 @@ ROBOT_HORIZON = 8
 """Chunk length of the robot runtime's default base."""
 
 
+ROBOT_FAMILY = {"fetch-pick-place": "flow"}
+"""The family of a task's robot default base, where it is not diffusion: the shipped long-chunk
+base that works (Fetch pick-and-place flow, H = 8: 0.85 [0.79, 0.89] open loop over 200
+episodes, Wilson; its diffusion sibling, docs/bases.md)."""
+
+
+def robot_family(task: str) -> str:
+    """The family ``pss robot train`` / ``deploy`` use for ``task`` without ``--family``."""
+    return ROBOT_FAMILY.get(task, "diffusion")
+
+
 def robot_base(task: str, family: str = "diffusion") -> Path:
     """The base ``pss robot train`` / ``deploy`` use without ``--checkpoint``: the shipped
     long-chunk base of ``task`` (H = 8) where there is one, else the task's standard base."""

@@ -77,7 +77,10 @@ class RobotTrainArgs(SimArgs):
     checkpoint: Path | None = None
     """Frozen base (default: the task's shipped long-chunk base, H = 8, where one ships, e.g.
     Fetch pick-and-place; else the task's standard base)."""
-    family: str = "diffusion"
+    family: str | None = None
+    """Generator family of the base (default: the robot default's, pss.generators.zoo
+    ROBOT_FAMILY: flow for Fetch pick-and-place, whose H = 8 flow base ships; diffusion
+    elsewhere, and with --server, where the server's family is checked against it)."""
     waypoints_per_block: ranged(int, ge=1) = 5
     """Waypoints each synchronous training query executes (the paper: five of 200 ms); one
     block is one transition. At most the base's chunk length."""
@@ -131,7 +134,8 @@ class RobotDeployArgs(SimArgs):
     """Deploy the frozen base with prior noise instead of a trained actor."""
     checkpoint: Path | None = None
     """Frozen base with --base (default: the task's shipped long-chunk base where one ships)."""
-    family: str = "diffusion"
+    family: str | None = None
+    """Generator family of the base with --base (default as for `pss robot train`)."""
     episodes: ranged(int, ge=1) = 50
     aggregate: bool = True
     """Temporal aggregation of overlapping predictions (--no-aggregate: the newest chunk only)."""

@@ -46,13 +46,33 @@ PROBE_TIMEOUT_S = 60.0
 --inference-timeout-s, sized for one robot query)."""
 
 
-def _default_preset(task: str) -> str:
+def _default_preset(task: str, family: str = "diffusion") -> str:
     name = task_spec(task).bases_of  # a task that steers another's bases takes its preset
     return (
-        "diffusion-fetch-pick-place-pss"
+        f"{family}-fetch-pick-place-pss"
         if name == "fetch-pick-place"
-        else f"diffusion-{name.split('-', 1)[1]}-pss-cpu"
+        else f"{family}-{name.split('-', 1)[1]}-pss-cpu"
     )
+
+
+def with_family(args: Any) -> Any:
+    """``args`` with ``family`` resolved: as given; else that of ``--checkpoint``; else
+    diffusion for a served base (what `pss serve` serves by default; a server of another family
+    says so in one line at connect); else the robot default base's for the task
+    (pss.generators.zoo.robot_family)."""
+    if args.family is not None:
+        return args
+    if args.checkpoint is not None:
+        from pss.generators.checkpoint import load_generator
+
+        fam = load_generator(args.checkpoint).family
+    elif args.server:
+        fam = "diffusion"
+    else:
+        from pss.generators.zoo import robot_family
+
+        fam = robot_family(task_spec(args.sim).bases_of)
+    return dataclasses.replace(args, family=fam)
 
 
 ROBOT_FRAME_CAPACITY = 50_000
@@ -75,7 +95,8 @@ def robot_warmup_blocks(args: RobotTrainArgs, max_waypoints: int) -> int:
 
 def session_config(args: RobotTrainArgs) -> TrainConfig:
     """The learning configuration of a session: its preset with the session's overrides."""
-    cfg = preset(args.preset or _default_preset(args.sim))
+    args = with_family(args)
+    cfg = preset(args.preset or _default_preset(args.sim, args.family))
     sim = task_spec(args.sim)
     if task_spec(cfg.task).name not in (sim.name, sim.bases_of):
         raise PSSError(f"preset '{cfg.name}' is for task '{cfg.task}', not '{args.sim}'")
@@ -170,6 +191,7 @@ def _check_args(args: RobotTrainArgs) -> None:
 def build_training_session(args: RobotTrainArgs) -> TrainingSession:
     """Validate, lock the session folder, check a resume, then build the session (the lock is
     held by the returned session's ``lock`` until the process ends or it is released)."""
+    args = with_family(args)
     _check_args(args)
     cfg = session_config(args)
     device = resolve_device(args.device)
@@ -352,7 +374,7 @@ def _deploy_policy(args: RobotDeployArgs, device) -> tuple[Any, Any, Path, dict]
             gen = served
         else:
             cfg = dataclasses.replace(
-                preset(_default_preset(args.sim)),
+                preset(_default_preset(args.sim, args.family)),
                 family=args.family,  # type: ignore[arg-type]
                 checkpoint=args.checkpoint or _robot_base(args.sim, args.family),
             )
@@ -382,6 +404,7 @@ def _deploy_policy(args: RobotDeployArgs, device) -> tuple[Any, Any, Path, dict]
 def run_robot_deploy(args: RobotDeployArgs) -> dict:
     from pss.robot.deploy import DeployConfig, run_deployment
 
+    args = with_family(args)
     device = resolve_device("cpu")
     if args.run_dir is None and not args.base:
         raise PSSError(
