@@ -4,8 +4,9 @@
 # package (src/pss/assets/bases) as the built-in default.
 #
 #   scripts/make_bases.sh [TASK ...]   env: EPOCHS_FETCH (3000), EPOCHS_ROBOMIMIC (200), EPOCHS_SQUARE (200),
-#                                       EPOCHS_ROBOT (1000: the long-chunk Fetch base of the robot runtime)
-# TASK fetch-pick-place-h8 is the robot runtime's base: Fetch pick-and-place, diffusion, chunks of 8.
+#                                       EPOCHS_ROBOT (3000: the long-chunk Fetch bases of the robot runtime)
+# TASK fetch-pick-place-h8 is the robot runtime's bases: Fetch pick-and-place, chunks of 8, flow (the
+# robot default: 0.85 open loop) and diffusion, one after the other.
 # TASK fetch-pick-place-visual is the visual base: 64x64 frames of external_camera_0 and the
 # robot's proprioception (docs/visual.md), diffusion; env EPOCHS_VISUAL (150).
 #
@@ -19,21 +20,26 @@ PSS=${PSS:-.venv/bin/pss}
 EPOCHS_FETCH=${EPOCHS_FETCH:-3000}
 EPOCHS_ROBOMIMIC=${EPOCHS_ROBOMIMIC:-200}
 EPOCHS_SQUARE=${EPOCHS_SQUARE:-200}
-EPOCHS_ROBOT=${EPOCHS_ROBOT:-1000}
+EPOCHS_ROBOT=${EPOCHS_ROBOT:-3000}
 EPOCHS_VISUAL=${EPOCHS_VISUAL:-150}
 EVAL_EPISODES=${EVAL_EPISODES:-200}
 TASKS=("$@")
 [ ${#TASKS[@]} -eq 0 ] && TASKS=(fetch-pick-place fetch-push robomimic-lift robomimic-can robomimic-square fetch-pick-place-h8 fetch-pick-place-visual)
 export OMP_NUM_THREADS=1
 
-robot_base() { # the robot runtime's long-chunk base (diffusion, H = 8), shipped beside the others
-  local data=data/fetch-pick-place out=outputs/bases/fetch-pick-place_diffusion_h8
+robot_base() { # the robot runtime's long-chunk bases (H = 8), shipped beside the others
+  local data=data/fetch-pick-place fam out
   [ -f "$data/demos.json" ] || $PSS demos --task fetch-pick-place --out "$data" --episodes 300 --no-progress > /dev/null
-  [ -f "$out/summary.json" ] || $PSS pretrain --data "$data" --out "$out" --arch small --family diffusion --horizon 8 \
-    --epochs "$EPOCHS_ROBOT" --task fetch-pick-place --device cpu --no-progress > "$out.log" 2>&1
-  [ -f "$out/eval.json" ] || { $PSS eval --checkpoint "$out/best.pt" --task fetch-pick-place --episodes "$EVAL_EPISODES" \
-    --n-envs 2 --no-progress --json > "$out/eval.json.tmp"; mv "$out/eval.json.tmp" "$out/eval.json"; }
-  cp "$out/best.pt" src/pss/assets/bases/fetch-pick-place_diffusion_h8.pt
+  for fam in flow diffusion; do
+    out=outputs/bases/fetch-pick-place_${fam}_h8
+    [ -f "$out/summary.json" ] || $PSS pretrain --data "$data" --out "$out" --arch small --family $fam --horizon 8 \
+      --epochs "$EPOCHS_ROBOT" --task fetch-pick-place --device cpu --no-progress > "$out.log" 2>&1
+    [ -f "$out/eval.json" ] || { $PSS eval --checkpoint "$out/best.pt" --task fetch-pick-place --episodes "$EVAL_EPISODES" \
+      --n-envs 2 --no-progress --json > "$out/eval.json.tmp"; mv "$out/eval.json.tmp" "$out/eval.json"; }
+    cp "$out/best.pt" "src/pss/assets/bases/fetch-pick-place_${fam}_h8.pt"
+    $PSS eval --checkpoint "src/pss/assets/bases/fetch-pick-place_${fam}_h8.pt" --task fetch-pick-place \
+      --episodes "$EVAL_EPISODES" --n-envs 2 --no-progress --json > "docs/bases/fetch-pick-place_${fam}_h8.eval.json"
+  done
 }
 
 visual_base() { # the visual base: it reads a camera frame and the proprioception, not the object

@@ -193,8 +193,33 @@ def test_a_learner_that_raises_ends_in_hold(tmp_path, monkeypatch):
     assert len(s.learner.replay) == labelled  # only labelled episodes, nothing half-written
 
 
-def test_a_learner_slower_than_the_barrier_holds_the_robot(tmp_path, monkeypatch):
-    s = build_training_session(args(tmp_path, episodes=3, warmup_blocks=0, barrier_timeout_s=0.3))
+def test_a_learner_slower_than_the_barrier_holds_the_robot(tmp_path):
+    # on a virtual clock "slower" is the cost model's: 1 s a step, past a 0.3 s barrier
+    s = build_training_session(
+        args(tmp_path, episodes=3, warmup_blocks=0, barrier_timeout_s=0.3, update_cost_s=1.0)
+    )
+    with pytest.raises(SessionFault, match="did not finish within the 0.3 s barrier timeout"):
+        s.run()
+    ev = phases(tmp_path / "s")
+    assert ev[-1]["phase"] == "HOLD" and [e["phase"] for e in ev].count("READY") == 1
+
+
+def test_on_a_real_clock_a_learner_slower_than_the_barrier_holds_the_robot(tmp_path, monkeypatch):
+    s = build_training_session(
+        args(
+            tmp_path,
+            episodes=3,
+            warmup_blocks=0,
+            barrier_timeout_s=0.3,
+            virtual_clock=False,
+            reset_s=0.05,
+            reset_jitter_s=0.0,
+            waypoint_s=0.005,
+            settle_s=0.0,
+            latency_s=0.0,
+            latency_jitter_s=0.0,
+        )
+    )
     real = Learner.update
 
     def slow(self, *a, **k):

@@ -4,7 +4,6 @@ the same things and only waits longer, and `pss robot report --control` compares
 paired by seed."""
 
 import json
-import math
 import time
 
 import pytest
@@ -33,8 +32,10 @@ def updates(run_dir):
     return [json.loads(x) for x in open(run_dir / "updates.jsonl")]
 
 
-def test_a_virtual_session_is_a_pure_function_of_its_seed(tmp_path, monkeypatch):
-    fast = run(tmp_path, "fast")
+@pytest.mark.parametrize("overlap", [True, False])
+def test_a_virtual_session_is_a_pure_function_of_its_seed(tmp_path, monkeypatch, overlap):
+    # without overlap every update's time is on the robot's critical path
+    fast = run(tmp_path, "fast", overlap=overlap)
     real = Learner.update
 
     def slow(self, *a, **k):  # a slower machine: every update takes 0.2 s more
@@ -44,7 +45,7 @@ def test_a_virtual_session_is_a_pure_function_of_its_seed(tmp_path, monkeypatch)
         return n
 
     monkeypatch.setattr(Learner, "update", slow)
-    slowed = run(tmp_path, "slow")
+    slowed = run(tmp_path, "slow", overlap=overlap)
     # the whole log, times included, byte for byte
     text = (tmp_path / "fast" / "session.jsonl").read_text()
     assert text == (tmp_path / "slow" / "session.jsonl").read_text()
@@ -52,11 +53,14 @@ def test_a_virtual_session_is_a_pure_function_of_its_seed(tmp_path, monkeypatch)
     # the log charges the cost model: updates x COST for every UPDATE that learned
     ups = [e for e in phases(tmp_path / "fast") if e["phase"] in ("UPDATE", "FINAL_UPDATE")]
     assert sum(e["updates"] for e in ups) > 0
+    assert ups[-1]["phase"] == "FINAL_UPDATE" and ups[-1]["updates"] > 0  # on the clock's path
     for e in ups:
         assert e["update_s"] == pytest.approx(e["updates"] * COST)
     # the measured durations are kept, apart, and they did differ
     mf, ms = updates(tmp_path / "fast"), updates(tmp_path / "slow")
     assert [r["updates"] for r in mf] == [e["updates"] for e in ups] == [r["updates"] for r in ms]
+    assert all(r["charged_s"] == pytest.approx(r["updates"] * COST) for r in mf + ms)
+    assert all(r["overlap"] is overlap for r in mf)
     learned = [i for i, r in enumerate(mf) if r["updates"]]
     assert learned and all(ms[i]["measured_s"] >= 0.2 for i in learned)  # the slowdown's sleep
     # and the timing profile reports them beside the charged time, which did not move
@@ -67,8 +71,8 @@ def test_a_virtual_session_is_a_pure_function_of_its_seed(tmp_path, monkeypatch)
 
 
 def test_on_a_virtual_clock_max_update_s_caps_the_charged_steps(tmp_path):
-    # 0.25 s at 0.05 s a step: at most 5 steps per reset, the rest of the debt carried over
-    s = run(tmp_path, "cap", warmup_blocks=0, gradient_steps_per_block=4.0, max_update_s=0.25)
+    # 0.29 s at 0.05 s a step: at most 5 whole steps per reset, the rest of the debt carried over
+    s = run(tmp_path, "cap", warmup_blocks=0, gradient_steps_per_block=4.0, max_update_s=0.29)
     ups = [e for e in phases(tmp_path / "cap") if e["phase"] == "UPDATE"]
     assert max(e["updates"] for e in ups) == 5
     assert any(e["owed_after"] > 0 for e in ups)
@@ -77,29 +81,45 @@ def test_on_a_virtual_clock_max_update_s_caps_the_charged_steps(tmp_path):
     )
 
 
-def test_the_overlap_disabled_control_learns_the_same_and_only_waits(tmp_path, monkeypatch):
-    with_overlap = run(tmp_path, "on")
-    started = []  # the session clock's time when each update began
+def spied_run(tmp_path, name, monkeypatch, **kw):
+    """A session that notes the session clock's time as each update begins. With overlap the
+    operator's reset waits (up to 10 s) for the update to have begun, so the time noted is
+    the reset's start if, and only if, the update started with the reset."""
+    import threading
+
+    started, began = [], threading.Event()
     real = Learner.update
     holder = {}
 
     def spy(self, *a, **k):
         started.append(holder["clock"].now())
+        began.set()
         return real(self, *a, **k)
 
     monkeypatch.setattr(Learner, "update", spy)
     s = build_training_session(
         args(
-            tmp_path,
-            episodes=3,
-            warmup_blocks=2,
-            run_dir=tmp_path / "off",
-            update_cost_s=COST,
-            overlap=False,
+            tmp_path, episodes=3, warmup_blocks=2, run_dir=tmp_path / name, update_cost_s=COST, **kw
         )
     )
     holder["clock"] = s.clock
+    reset = s.operator.reset
+
+    def waiting_reset(robot, attempt):
+        if s.cfg.overlap:
+            began.wait(10)
+            began.clear()
+        reset(robot, attempt)
+
+    s.operator.reset = waiting_reset
     s.run()
+    monkeypatch.setattr(Learner, "update", real)
+    return s, started
+
+
+def test_the_overlap_disabled_control_learns_the_same_and_only_waits(tmp_path, monkeypatch):
+    with_overlap, started_on = spied_run(tmp_path, "on", monkeypatch)
+    s, started = spied_run(tmp_path, "off", monkeypatch, overlap=False)
     on, off = phases(tmp_path / "on"), phases(tmp_path / "off")
     # everything else equal: the same episodes, outcomes, queries, replay and SAC steps
     keep = ("phase", "episode", "outcome", "blocks", "waypoints", "obs_seq", "latency_s")
@@ -113,10 +133,17 @@ def test_the_overlap_disabled_control_learns_the_same_and_only_waits(tmp_path, m
     ):
         assert (a == b).all()
     # without overlap each update starts when its reset has ended, and the robot waits for all
-    # of it; with overlap it hides inside the reset (15 s against a few charged tenths)
+    # of it; with overlap it starts with the reset and hides inside it (5 +- 1 s against a few
+    # charged tenths)
     resets = [e["t"] for e in off if e["phase"] == "RESET"]
     upd_off = [e for e in off if e["phase"] == "UPDATE"]
     assert started[: len(resets)] == pytest.approx(resets)
+    reset_starts = [e["t"] for e in on if e["phase"] == "RESET_START"]
+    assert started_on[: len(reset_starts)] == pytest.approx(reset_starts)
+    assert all(
+        r - a > 1.0
+        for r, a in zip([e["t"] for e in on if e["phase"] == "RESET"], reset_starts, strict=True)
+    )
     for e in upd_off:
         assert e["barrier_wait_s"] == pytest.approx(e["updates"] * COST)
     assert sum(e["barrier_wait_s"] for e in upd_off) > 0
@@ -144,16 +171,28 @@ def test_report_puts_the_arms_side_by_side_paired_by_seed(tmp_path, capsys):
         assert pa["added_wait_measured_s"] == 0.0
         d = rows["added_wait_measured_s"]["per_seed_difference"][i]
         assert d == pytest.approx(measured)
-        assert rows["wall_measured_s"]["per_seed_difference"][i] == pytest.approx(
-            pb["wall_measured_s"] - pa["wall_measured_s"]
+        # the control's session is longer by exactly the measured wait, all else equal
+        assert rows["wall_measured_s"]["per_seed_difference"][i] == pytest.approx(measured)
+        # equal up to rounding: the same durations, read off a clock that runs later
+        assert rows["interaction_s"]["per_seed_difference"][i] == pytest.approx(0.0, abs=1e-9)
+        assert rows["reset_total_s"]["per_seed_difference"][i] == pytest.approx(0.0, abs=1e-9)
+        measured_on = sum(r["measured_s"] for r in updates(a) if r["phase"] == "UPDATE")
+        assert rows["learning_measured_s"]["per_seed_difference"][i] == pytest.approx(
+            measured - measured_on
         )
-        assert rows["interaction_s"]["per_seed_difference"][i] == pytest.approx(
-            pb["interaction_s"] - pa["interaction_s"]
-        )
+        assert pa["wall_measured_s"] == pytest.approx(pa["wall_s"])  # nothing waited: as logged
+    from scipy import stats
+
     r = rows["added_wait_measured_s"]
-    assert r["difference"] == pytest.approx(sum(r["per_seed_difference"]) / 2)
-    assert r["ci_low"] < r["difference"] < r["ci_high"]  # a t interval at n = 2 is wide
-    assert math.isfinite(r["p"])
+    d = r["per_seed_difference"]
+    assert r["difference"] == pytest.approx(sum(d) / 2)
+    half = (
+        stats.t.ppf(0.975, 1) * abs(d[0] - d[1]) / 2
+    )  # t(1) x sd / sqrt(2), sd = |d0 - d1| / sqrt 2
+    assert (r["ci_low"], r["ci_high"]) == pytest.approx(
+        (r["difference"] - half, r["difference"] + half)
+    )
+    assert r["p"] == pytest.approx(stats.ttest_1samp(d, 0.0).pvalue)
     # the CLI writes the table
     rc = main(
         [
@@ -176,6 +215,7 @@ def test_report_puts_the_arms_side_by_side_paired_by_seed(tmp_path, capsys):
 
 
 def test_the_robot_warm_up_defaults_to_a_few_episodes_of_blocks(tmp_path):
+    assert ROBOT_WARMUP_EPISODES == 5  # docs/robot.md states five episodes' worth
     a = RobotTrainArgs(sim="fetch-pick-place", waypoints_per_block=5)
     assert robot_warmup_blocks(a, 50) == ROBOT_WARMUP_EPISODES * 10
     assert robot_warmup_blocks(a, 24) == ROBOT_WARMUP_EPISODES * 5  # a partial last block

@@ -183,24 +183,13 @@ def test_a_kill_inside_update_resumes_to_the_uninterrupted_session(
     assert prof["wall_s"] >= parts - 1e-6 and prof["other_s"] >= 0
 
 
-def test_a_barrier_timeout_exits_2_and_the_session_continues_with_a_larger_one(
-    tmp_path, monkeypatch, capsys
-):
-    import time
-
-    real = Learner.update
-
-    def slow(self, *a, **k):
-        if self.owed:
-            time.sleep(1.0)
-        return real(self, *a, **k)
-
-    monkeypatch.setattr(Learner, "update", slow)
+def test_a_barrier_timeout_exits_2_and_the_session_continues_with_a_larger_one(tmp_path, capsys):
+    # the cost model charges 1 s a gradient step: an update outlasts a 2 s reset by seconds
     cli = [
         "robot", "train", "--sim", "fetch-pick-place", "--virtual-clock", "--episodes", "3",
         "--hidden", "32", "32", "--warmup-blocks", "0", "--max-waypoints", "12",
         "--reset-s", "2", "--reset-jitter-s", "0", "--run-dir", str(tmp_path / "s"),
-        "--no-progress",
+        "--no-progress", "--update-cost-s", "1.0",
     ]  # fmt: skip
     assert main(cli + ["--barrier-timeout-s", "0.3"]) == 2
     err = capsys.readouterr().err

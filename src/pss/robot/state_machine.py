@@ -235,8 +235,8 @@ class TrainingSession:
         steps, seconds = self.cfg.max_updates_per_reset, self.cfg.max_update_s
         if not self.clock.virtual:
             return steps, seconds
-        if self.cfg.update_cost_s > 0:
-            cap = int(seconds / self.cfg.update_cost_s)
+        if self.cfg.update_cost_s > 0:  # (a cost of 0: only --max-updates-per-reset bounds)
+            cap = int(seconds / self.cfg.update_cost_s + 1e-9)  # 0.3 / 0.1 is 2.999...: 3 steps
             steps = cap if steps is None else min(steps, cap)
         return steps, None
 
@@ -267,7 +267,13 @@ class TrainingSession:
         t_ready = self.clock.now()  # the reset is over (or there was none)
         th = self._learn_thread
         assert th is not None
-        th.join(timeout=max(0.0, self.cfg.barrier_timeout_s - (time.perf_counter() - t_real0)))
+        # a virtual clock times the learner by its charged cost, below, never by real seconds:
+        # a slower machine must not turn into a barrier fault
+        th.join(
+            timeout=None
+            if self.clock.virtual
+            else max(0.0, self.cfg.barrier_timeout_s - (time.perf_counter() - t_real0))
+        )
         if th.is_alive():
             # stop the learner at its next chunk boundary before holding: the process must not
             # end with the learner thread inside torch; the partial update is never checkpointed

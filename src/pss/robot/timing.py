@@ -140,8 +140,9 @@ def _measured(session_dir: Path, prof: dict) -> dict:
     path = session_dir / "updates.jsonl"
     rows = [r for r in _events(path) if r.get("phase") == "UPDATE"] if path.exists() else []
     measured = np.asarray([r.get("measured_s", 0.0) for r in rows], float)
+    source = "updates.jsonl"
     if len(measured) != len(logged):  # no (or a partial) record of the measured times
-        measured = logged
+        measured, source = logged, "session.jsonl (no complete updates.jsonl)"
     reset = np.asarray(prof["reset_s"][: len(measured)], float)
     if virtual:
         wait = measured if not overlap else np.maximum(0.0, measured - reset[: len(measured)])
@@ -155,6 +156,7 @@ def _measured(session_dir: Path, prof: dict) -> dict:
         "learning_s": float(logged.sum()),
         "learning_measured_s": float(measured.sum()),
         "measured_update_s_per_reset": measured.tolist(),
+        "measured_from": source,
         "added_wait_measured_s": added,
         "wall_measured_s": prof["wall_s"] - prof["added_wait_s"] + added,
     }
@@ -187,6 +189,11 @@ def compare_timing(sessions: list[Path], controls: list[Path]) -> dict:
     for name, dirs, want in (("overlap", sessions, True), ("no_overlap", controls, False)):
         for d in dirs:
             prof = timing_profile(d)
+            if prof["clock"] == "virtual" and prof["measured_from"] != "updates.jsonl":
+                raise PSSError(
+                    f"session '{d}' has no complete updates.jsonl: its updates' measured "
+                    "durations, which the comparison needs, were not recorded"
+                )
             if prof["overlap"] != want:
                 raise PSSError(
                     f"session '{d}' was trained with{'' if prof['overlap'] else ' --no'} "
