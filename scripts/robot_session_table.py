@@ -1,4 +1,6 @@
-"""docs/robot/session.md from a finished scripts/robot_session.sh run: the four deployments
+"""A session's table from a session folder with four deployments (scripts/pi0_standin_session.sh
+writes docs/robot/pi0-standin/session.md with it; scripts/robot_sessions_table.py is the
+multi-seed one of scripts/robot_session.sh): the four deployments
 (frozen base and adapted policy, temporal aggregation on and off) on the same 100 scenes, their
 paired comparisons, and the training session's timing.
 
@@ -88,7 +90,7 @@ def main(run: Path) -> str:
         f"Simulated Fetch pick-and-place robot, {base}, "
         f"{1e3 * b['waypoint_s']:.0f} ms waypoints, {1e3 * b['latency_s']:.0f} ± 50 ms model "
         f"latency, {in_flight} in flight, {trials} asynchronous trials per row on the same scenes "
-        f"({b['clock']} clock, trial seed 7 as in scripts/robot_session.sh):",
+        f"({b['clock']} clock, trial seed {b.get('seed', 7)}):",
         "",
         "| policy | temporal aggregation | success | 95% Wilson CI | mean ESS | idle gaps | "
         "episodes without motion | mean squared jerk | timeouts retried |",
