@@ -4,9 +4,10 @@
 # package (src/pss/assets/bases) as the built-in default.
 #
 #   scripts/make_bases.sh [TASK ...]   env: EPOCHS_FETCH (3000), EPOCHS_ROBOMIMIC (200), EPOCHS_SQUARE (200),
-#                                       EPOCHS_ROBOT (3000: the long-chunk Fetch bases of the robot runtime)
+#                                       EPOCHS_ROBOT (3000: the robot default, flow H = 8),
+#                                       EPOCHS_ROBOT_DIFFUSION (1000: the shipped diffusion H = 8 base)
 # TASK fetch-pick-place-h8 is the robot runtime's bases: Fetch pick-and-place, chunks of 8, flow (the
-# robot default: 0.85 open loop) and diffusion, one after the other.
+# robot default: 0.85 open loop) and diffusion (0.145; 3000 epochs gave 0.295, docs/tasks.md).
 # TASK fetch-pick-place-visual is the visual base: 64x64 frames of external_camera_0 and the
 # robot's proprioception (docs/visual.md), diffusion; env EPOCHS_VISUAL (150).
 #
@@ -21,6 +22,7 @@ EPOCHS_FETCH=${EPOCHS_FETCH:-3000}
 EPOCHS_ROBOMIMIC=${EPOCHS_ROBOMIMIC:-200}
 EPOCHS_SQUARE=${EPOCHS_SQUARE:-200}
 EPOCHS_ROBOT=${EPOCHS_ROBOT:-3000}
+EPOCHS_ROBOT_DIFFUSION=${EPOCHS_ROBOT_DIFFUSION:-1000}
 EPOCHS_VISUAL=${EPOCHS_VISUAL:-150}
 EVAL_EPISODES=${EVAL_EPISODES:-200}
 TASKS=("$@")
@@ -28,12 +30,13 @@ TASKS=("$@")
 export OMP_NUM_THREADS=1
 
 robot_base() { # the robot runtime's long-chunk bases (H = 8), shipped beside the others
-  local data=data/fetch-pick-place fam out
+  local data=data/fetch-pick-place fam out epochs
   [ -f "$data/demos.json" ] || $PSS demos --task fetch-pick-place --out "$data" --episodes 300 --no-progress > /dev/null
   for fam in flow diffusion; do
-    out=outputs/bases/fetch-pick-place_${fam}_h8
+    out=outputs/bases/fetch-pick-place_${fam}_h8 epochs=$EPOCHS_ROBOT
+    [ $fam = diffusion ] && epochs=$EPOCHS_ROBOT_DIFFUSION
     [ -f "$out/summary.json" ] || $PSS pretrain --data "$data" --out "$out" --arch small --family $fam --horizon 8 \
-      --epochs "$EPOCHS_ROBOT" --task fetch-pick-place --device cpu --no-progress > "$out.log" 2>&1
+      --epochs "$epochs" --task fetch-pick-place --device cpu --no-progress > "$out.log" 2>&1
     [ -f "$out/eval.json" ] || { $PSS eval --checkpoint "$out/best.pt" --task fetch-pick-place --episodes "$EVAL_EPISODES" \
       --n-envs 2 --no-progress --json > "$out/eval.json.tmp"; mv "$out/eval.json.tmp" "$out/eval.json"; }
     cp "$out/best.pt" "src/pss/assets/bases/fetch-pick-place_${fam}_h8.pt"
