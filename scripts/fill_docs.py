@@ -1,7 +1,7 @@
 """Copy the measured tables (the fragments under docs/, written by the scripts that measure
 them) into the pages that show them: README.md and every docs/*.md page with a
 <!-- BEGIN name --> / <!-- END name --> pair, where `name` is the fragment's path under docs/
-without `.md` ("robot/session" -> docs/robot/session.md). Relative links in a fragment are
+without `.md` ("robot/sessions" -> docs/robot/sessions.md). Relative links in a fragment are
 written relative to the fragment's folder and rebased onto the page's. Idempotent.
 
     python scripts/fill_docs.py

@@ -4,7 +4,7 @@ multi-seed one of scripts/robot_session.sh): the four deployments
 (frozen base and adapted policy, temporal aggregation on and off) on the same 100 scenes, their
 paired comparisons, and the training session's timing.
 
-    python scripts/robot_session_table.py RUN_DIR > docs/robot/session.md
+    python scripts/robot_session_table.py RUN_DIR > OUT/session.md
 
 The deployments share the trial seed, so episode i of each faces the same scene (the simulated
 operator's scene seed depends only on the trial seed and i): comparisons are paired by scene,

@@ -18,7 +18,7 @@ from typing import Protocol, runtime_checkable
 DEFAULT_UPDATE_COST_S = 0.064
 """The virtual clock's charge per SAC gradient step: the rate measured on this project's 2-core
 CPU for the Fetch preset's 256x3 networks at batch 256 during a session (4,850 updates in
-309 s, docs/robot/timing.json of the 400-episode session)."""
+309 s in the 400-episode session of revision 3421152, its docs/robot/timing.json)."""
 
 
 @runtime_checkable
