@@ -122,7 +122,7 @@ def main() -> None:
 
     torch.set_num_threads(1)
     lines = [
-        "Asynchronous deployment on the simulated Fetch robot (virtual clock, 200 ms waypoints, the robot's default diffusion base with chunks of H = 8 and prior noise, `python benchmarks/robot.py`):",
+        "Asynchronous deployment on the simulated Fetch robot (virtual clock, 200 ms waypoints, the shipped diffusion base with chunks of H = 8 (fetch-pick-place_diffusion_h8.pt) and prior noise, `python benchmarks/robot.py`):",
         "",
         "| model latency | queries in flight | episodes | commands | idle gaps between commands | largest gap (steps) | late points dropped per command | mean ESS | success [95% CI] | real time |",
         "|---|---|---|---|---|---|---|---|---|---|",

@@ -170,15 +170,18 @@ def test_report_puts_the_arms_side_by_side_paired_by_seed(tmp_path, capsys):
         assert pb["added_wait_measured_s"] == pytest.approx(measured)
         assert pa["added_wait_measured_s"] == 0.0
         d = rows["added_wait_measured_s"]["per_seed_difference"][i]
-        assert d == pytest.approx(measured)
+        assert d == pytest.approx(measured, abs=1e-6)  # differences are kept to the microsecond
         # the control's session is longer by exactly the measured wait, all else equal
-        assert rows["wall_measured_s"]["per_seed_difference"][i] == pytest.approx(measured)
-        # equal up to rounding: the same durations, read off a clock that runs later
-        assert rows["interaction_s"]["per_seed_difference"][i] == pytest.approx(0.0, abs=1e-9)
-        assert rows["reset_total_s"]["per_seed_difference"][i] == pytest.approx(0.0, abs=1e-9)
+        assert rows["wall_measured_s"]["per_seed_difference"][i] == pytest.approx(
+            measured, abs=1e-6
+        )
+        # the same durations, read off a clock that runs later: equal to the microsecond, and
+        # kept as exact zeros (no t test of rounding noise)
+        assert rows["interaction_s"]["per_seed_difference"][i] == 0.0
+        assert rows["reset_total_s"]["per_seed_difference"][i] == 0.0
         measured_on = sum(r["measured_s"] for r in updates(a) if r["phase"] == "UPDATE")
         assert rows["learning_measured_s"]["per_seed_difference"][i] == pytest.approx(
-            measured - measured_on
+            measured - measured_on, abs=1e-6
         )
         assert pa["wall_measured_s"] == pytest.approx(pa["wall_s"])  # nothing waited: as logged
     from scipy import stats
@@ -193,6 +196,8 @@ def test_report_puts_the_arms_side_by_side_paired_by_seed(tmp_path, capsys):
         (r["difference"] - half, r["difference"] + half)
     )
     assert r["p"] == pytest.approx(stats.ttest_1samp(d, 0.0).pvalue)
+    zero = rows["interaction_s"]
+    assert zero["difference"] == 0.0 and zero["p"] != zero["p"]  # NaN: nothing to test
     # the CLI writes the table
     rc = main(
         [

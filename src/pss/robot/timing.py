@@ -212,7 +212,9 @@ def compare_timing(sessions: list[Path], controls: list[Path]) -> dict:
         )
     rows = []
     for label, key in COMPARED:
-        d = [arms["no_overlap"][s][key] - arms["overlap"][s][key] for s in seeds]
+        # to the microsecond: two equal durations read off clocks at different times differ in
+        # their last bits, which a t-test over a few seeds would call significant
+        d = [round(arms["no_overlap"][s][key] - arms["overlap"][s][key], 6) for s in seeds]
         m, lo, hi, p = paired_t(d)
         rows.append(
             {
