@@ -1,4 +1,4 @@
-"""The confirmation of the Can fix (docs/robomimic.md): per run, its curve, its final window (the
+"""The confirmation of the Can fix (docs/robomimic.md), on Can and on Lift: per run, its curve, its final window (the
 last three evaluations pooled), the frozen base on the same starts where it was measured
 (``scripts/base_by_evaluation.py RUN --last 3`` writes ``base_by_eval-s<seed>.csv``), else on the
 first evaluation's starts (``base_eval.json``); then over seeds, PSS − base, full − base and
@@ -49,6 +49,7 @@ def run_summary(run: Path) -> dict | None:
         base = (int(b["successes"]), int(b["episodes"]), "the first evaluation's starts")
     return {
         "eval_every": int(cfg["eval_every"]),
+        "task": str(cfg["task"]),
         "eval_episodes": int(cfg["eval_episodes"]),
         "run": run.name,
         "mode": cfg["mode"],
@@ -75,11 +76,11 @@ def table(folders: list[Path]) -> str:
             out += [f"## {folder.name}", "", "No finished run yet.", ""]
             continue
         r0 = runs[0]
-        fam, eps = r0["family"], r0["eval_episodes"]
+        fam, eps, task = r0["family"], r0["eval_episodes"], r0["task"]
         out += [
-            f"## {folder.name}: {fam} Can, the fixed `-cpu` presets",
+            f"## {folder.name}: {fam} {task.split('-', 1)[-1].capitalize()}, the fixed `-cpu` presets",
             "",
-            f"Scale: robomimic-can, {fam} base, {r0['steps']:,} env steps a run, {eps}-episode "
+            f"Scale: {task}, {fam} base, {r0['steps']:,} env steps a run, {eps}-episode "
             f"evaluations every {r0['eval_every']:,} env steps ({len(r0['curve'])} points); final "
             f"window = the last {WINDOW} evaluations pooled ({WINDOW * eps} episodes). Per-run "
             "intervals are Newcombe 95 % over episodes (one seed); the rows below them test over "
