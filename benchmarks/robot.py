@@ -84,6 +84,7 @@ def learning_rows(episodes: int, paper_episodes: int) -> list[str]:
             s = build_training_session(
                 RobotTrainArgs(
                     sim="fetch-pick-place",
+                    family="diffusion",  # the base the table names (the robot default is flow)
                     virtual_clock=True,
                     episodes=n,
                     hidden=hidden,
@@ -99,9 +100,11 @@ def learning_rows(episodes: int, paper_episodes: int) -> list[str]:
             s.run()
             s.learner.close()
             p = timing_profile(Path(d) / "s")
-        u = np.asarray(p["update_s_per_reset"][1:], float)  # the first reset owes nothing
+        # what the updates really took (the virtual clock charges a cost model instead), and the
+        # wait they would cost past each reset; the first reset owes nothing
+        u = np.asarray(p["measured_update_s_per_reset"][1:], float)
         n_up = np.asarray(p["updates_per_reset"][1:], float)
-        waits = np.asarray(p["barrier_wait_s"][1:], float)
+        waits = np.maximum(0.0, u - np.asarray(p["reset_s"][1 : 1 + len(u)], float))
         rows.append(
             f"| {label} | {len(u)} | {n_up.mean():.0f} | {1e3 * u.mean():.0f} ms | {1e3 * u.max():.0f} ms | "
             f"{np.mean(p['reset_s']):.1f} s | {int((waits > 0).sum())} | {waits.sum():.1f} s |"
