@@ -145,7 +145,7 @@ def _measured(session_dir: Path, prof: dict) -> dict:
         measured, source = logged, "session.jsonl (no complete updates.jsonl)"
     reset = np.asarray(prof["reset_s"][: len(measured)], float)
     if virtual:
-        wait = measured if not overlap else np.maximum(0.0, measured - reset[: len(measured)])
+        wait = measured if not overlap else np.maximum(0.0, measured - reset)
         added = float(wait.sum())
     else:
         added = prof["added_wait_s"]
