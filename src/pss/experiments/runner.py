@@ -322,6 +322,7 @@ def _evaluation(
                 "actor": learner.sac.actor.state_dict(),
                 "env_steps": c.env_steps,
                 "success_rate": res.success_rate,
+                "adapt": learner.adapt_state(),  # the basis this actor steered along
             },
             out / "checkpoints" / "best_actor.pt",
         )
@@ -430,6 +431,7 @@ def _train(
                     term | (trunc & cfg.time_limit_terminal),
                     env_steps=int(steps.sum()),
                     episodes_ended=int(ended.sum()),
+                    noise=info["noise"],  # kept only where a re-probe re-expresses actions
                 )
                 dirty = True
                 lines.ended(info, ended)

@@ -22,10 +22,12 @@ from pss.generators.base import Generator, observation_spec_of
 from pss.generators.bases import load_frozen_base
 from pss.learning.base_features import with_base_features
 from pss.learning.config import TrainConfig
-from pss.learning.learner import Learner, WriteHook, load_run_checkpoint
+from pss.learning.learner import Learner, WriteHook, load_run_checkpoint, restored_basis
+from pss.learning.reprobe import Reprobe
 from pss.learning.run_folder import load_run_config
 from pss.observation import ObservationSpec
 from pss.rl.sac import make_actor
+from pss.steering.adaptive import ClusteredBasis, LocalBasis, StateBasis
 from pss.steering.basis import SteeringBasis, make_basis
 from pss.steering.latent_map import LatentMap
 from pss.steering.measure import run_probe
@@ -67,13 +69,49 @@ def prepare_basis(
     cfg: TrainConfig, gen: Generator, out: Path, probe_gen: Generator | None = None
 ) -> SteeringBasis | None:
     """The run's basis: reuse ``out/basis.npz`` (resume), rebuild from ``basis_file``'s spectrum,
-    or probe ``probe_gen`` (default ``gen``) on the task. ``None`` for full latent."""
+    or probe ``probe_gen`` (default ``gen``) on the task; with ``cfg.adapt == "cluster"`` also
+    fit ``out/clusters.npz`` (:func:`fit_cluster_file`). ``None`` for full latent."""
     if cfg.mode == "full":
         return None
     if cfg.k > gen.noise_dim:
         raise PSSError(
             f"field 'k' must be <= the base's noise dimension D={gen.noise_dim}, got {cfg.k}"
         )
+    b = _global_basis(cfg, gen, out, probe_gen)
+    if cfg.adapt == "cluster" and not (out / CLUSTERS_FILE).exists():
+        fit_cluster_file(cfg, probe_gen or gen, b, out)
+    return b
+
+
+CLUSTERS_FILE = "clusters.npz"
+"""The clustered variant's centroids and bases in a run folder (adapt = cluster)."""
+
+
+def fit_cluster_file(cfg: TrainConfig, gen: Generator, basis: SteeringBasis, out: Path) -> None:
+    """Fit ``out/clusters.npz``: ``cfg.adapt_states`` probe states of fresh frozen-policy
+    rollouts (their own seed streams), one finite-difference response each, k-means on the
+    states (pss.steering.adaptive.fit_clusters), each cluster's top-k aligned to ``basis``."""
+    import numpy as np
+
+    from pss.steering.adaptive import fit_clusters
+    from pss.steering.measure import probe_states
+    from pss.steering.probe import jacobian_responses, response_matrices
+
+    seed = derive_seed(cfg.seed, "clusters")
+    states = probe_states(gen, cfg.task, cfg.adapt_states, seed=seed, n_envs=min(cfg.n_envs, 4))
+    w = np.random.default_rng(seed).standard_normal((cfg.adapt_states, gen.noise_dim))
+    R = (
+        jacobian_responses(gen, states, w)
+        if cfg.probe_method == "jacobian"
+        else response_matrices(gen, states, w, cfg.probe_delta)
+    )
+    cl = fit_clusters(gen, states, R, basis.Vk, cfg.adapt_clusters, seed)
+    cl.save(out / CLUSTERS_FILE, gen.metadata.get("checkpoint_hash", ""))
+
+
+def _global_basis(
+    cfg: TrainConfig, gen: Generator, out: Path, probe_gen: Generator | None
+) -> SteeringBasis:
     h = gen.metadata.get("checkpoint_hash", "")
     path = out / "basis.npz"
     if path.exists():
@@ -110,9 +148,58 @@ def prepare_basis(
     return SteeringBasis.load(path, h, gen.noise_dim)
 
 
-def latent_map(cfg: TrainConfig, gen: Generator, basis: SteeringBasis | None) -> LatentMap:
-    """The run's latent map (the bound, the basis, the complement's seeded stream)."""
-    return LatentMap(gen, basis, cfg.bound, derive_seed(cfg.seed, "complement"))
+def latent_map(
+    cfg: TrainConfig, gen: Generator, basis: SteeringBasis | None, out: Path | None = None
+) -> LatentMap:
+    """The run's latent map (the bound, the basis, the complement's seeded stream) and, with
+    ``cfg.adapt`` cluster or local, its state-adaptive basis (``out``: the run folder that
+    holds the clusters)."""
+    return LatentMap(
+        gen,
+        basis,
+        cfg.bound,
+        derive_seed(cfg.seed, "complement"),
+        state_basis(cfg, gen, basis, out),
+    )
+
+
+def state_basis(
+    cfg: TrainConfig, gen: Generator, basis: SteeringBasis | None, out: Path | None
+) -> StateBasis | None:
+    """The per-decode basis of ``cfg.adapt`` (cluster: ``out/clusters.npz``; local: measured
+    at each decode); ``None`` for global and reprobe, which steer along one basis at a time."""
+    if cfg.adapt in ("global", "reprobe") or basis is None:
+        return None
+    if cfg.adapt == "cluster":
+        if out is None or not (out / CLUSTERS_FILE).exists():
+            raise PSSError(
+                f"field 'adapt' is 'cluster' but the run folder has no {CLUSTERS_FILE} "
+                "(prepare_basis fits it)"
+            )
+        return ClusteredBasis.load(
+            gen, out / CLUSTERS_FILE, gen.metadata.get("checkpoint_hash", "")
+        )
+    return LocalBasis(
+        gen,
+        basis.Vk,
+        cfg.adapt_local_draws,
+        cfg.probe_delta,
+        cfg.probe_method,
+        derive_seed(cfg.seed, "local-basis"),
+    )
+
+
+def reprobe_schedule(cfg: TrainConfig) -> Reprobe | None:
+    """The re-probe schedule of ``adapt = "reprobe"`` (else ``None``)."""
+    if cfg.adapt != "reprobe":
+        return None
+    return Reprobe(
+        cfg.adapt_every,
+        cfg.adapt_states,
+        cfg.probe_delta,
+        cfg.probe_method,
+        derive_seed(cfg.seed, "reprobe"),
+    )
 
 
 def sac_observation_spec(cfg: TrainConfig, gen: Generator) -> ObservationSpec:
@@ -154,13 +241,18 @@ def make_learner(
     adapter's features, cameras included; with ``sac_image_encoder == "base"`` the frames the
     base reads become its features of them)."""
     rate, warm = learner_rate(cfg, loop)
+    if loop == "robot" and cfg.adapt == "reprobe":
+        raise PSSError(
+            "field 'adapt': a re-probe runs in simulation (pss train); a robot session steers "
+            "along a fixed, clustered or local basis"
+        )
     if observation_spec is not None and cfg.sac_image_encoder == "base":
         observation_spec = with_base_features(observation_spec, gen)
     return Learner(
         out,
         # what the base reads (bound to the task's or the robot's named features), and a frame
         observation_spec or sac_observation_spec(cfg, gen),
-        latent_map(cfg, gen, basis),
+        latent_map(cfg, gen, basis, out),
         cfg.sac,
         gradient_steps_per_step=rate
         if gradient_steps_per_step is None
@@ -170,6 +262,7 @@ def make_learner(
         device=device,
         seed=cfg.seed,
         on_write=on_write,
+        reprobe=reprobe_schedule(cfg),
     )
 
 
@@ -243,7 +336,9 @@ def _load_actor(
         actor_sd, steps = st["sac"]["actor"], st["counters"]["env_steps"]
         if st["sac"].get("observation_spec") is not None:  # what it observed (a robot's cameras)
             spec = ObservationSpec.from_json(st["sac"]["observation_spec"], f"'{path}'")
-    latent = latent_map(cfg, gen, basis)
+    if st.get("adapt"):  # a re-probed run acts along the basis it had when this actor was saved
+        basis = restored_basis(basis, st["adapt"]["V"])
+    latent = latent_map(cfg, gen, basis, run_dir)
     actor = make_actor(spec, latent.action_dim, cfg.bound, cfg.sac)
     try:
         actor.load_state_dict(actor_sd)

@@ -53,6 +53,24 @@ class TrainConfig:
     basis: BasisKind = "top"
     """top (leading response eigenvectors), random (Haar) or least."""
     basis_seed: int = 0
+    adapt: Literal["global", "reprobe", "cluster", "local"] = "global"
+    """How the controlled directions follow the state (PSS; docs/adaptive.md). global: one basis
+    probed before training, the paper's PSS. reprobe: the Gram measured again every adapt_every
+    env steps over the newest adapt_states replay states, the stored actions re-expressed in the
+    new basis. cluster: one basis per k-means cluster (adapt_clusters) of adapt_states probe
+    states, the decode's cluster the nearest. local: each decode's state's own top-k, measured
+    at decode time (adapt_local_draws noises; fd, or jacobian with --probe-method jacobian).
+    Every adaptive basis is aligned to the previous or global one by orthogonal Procrustes."""
+    adapt_every: ranged(int, ge=1) = 5_000
+    """With adapt reprobe: env steps between re-probes (the first comes after the warm-up)."""
+    adapt_states: ranged(int, ge=1) = 256
+    """With adapt reprobe: the newest replay states each re-probe measures; with cluster: the
+    probe states the clusters are fit on."""
+    adapt_clusters: ranged(int, ge=1) = 4
+    """With adapt cluster: k-means clusters (bases)."""
+    adapt_local_draws: ranged(int, ge=1) = 2
+    """With adapt local: fixed prior noises each state's response is measured at (the same
+    for every state, so its basis is a function of the state)."""
     basis_file: Path | None = None
     """Use this basis.npz instead of probing (must belong to the same checkpoint)."""
     probe_n: ranged(int, ge=1) = 64
@@ -154,6 +172,10 @@ class TrainConfig:
             ("threads", self.threads >= 0, "an integer >= 0 (0: torch's default)"),
             ("server_timeout_s", self.server_timeout_s > 0, "a positive number"),
             ("image_size", self.image_size >= 8, "an integer >= 8"),
+            ("adapt_every", self.adapt_every >= 1, "an integer >= 1"),
+            ("adapt_states", self.adapt_states >= 1, "an integer >= 1"),
+            ("adapt_clusters", self.adapt_clusters >= 1, "an integer >= 1"),
+            ("adapt_local_draws", self.adapt_local_draws >= 1, "an integer >= 1"),
         ]
         for name, ok, expected in checks:
             if not ok:
@@ -163,6 +185,32 @@ class TrainConfig:
             from pss.remote.client import check_server_url
 
             check_server_url(self.server)
+        if self.adapt != "global":
+            if self.mode != "pss":
+                raise PSSError(
+                    f"field 'adapt' is {self.adapt!r}: an adaptive basis steers PSS's k "
+                    "directions; full latent has no basis (use --mode pss or --adapt global)"
+                )
+            if self.basis != "top":
+                raise PSSError(
+                    f"field 'adapt' is {self.adapt!r}: it adapts the top directions; --basis "
+                    f"{self.basis} keeps a fixed random or least basis (use --basis top)"
+                )
+            if self.adapt == "local" and self.probe_method == "sketch":
+                raise PSSError(
+                    "field 'probe_method': a local basis measures each state by 'fd' or "
+                    "'jacobian', not 'sketch'"
+                )
+            if (
+                self.adapt == "reprobe"
+                and self.sac_image_encoder == "base"
+                and (self.visual_base or self.camera is not None)
+            ):
+                raise PSSError(
+                    "field 'adapt': a re-probe decodes the replay's observations, and with "
+                    "--sac-image-encoder base the replay holds features, not frames (use "
+                    "--sac-image-encoder sac or another adapt)"
+                )
         if self.obs_map is not None and self.server is None:
             raise PSSError("field 'obs_map' maps a served policy's request; it needs --server")
         self.sac.validate()

@@ -53,9 +53,11 @@ from pss.errors import PSSError
 from pss.generators.base import batch_size
 from pss.learning.base_features import add_base_features
 from pss.learning.policy import SteeringPolicy
+from pss.learning.reprobe import Reprobe, reprobed_basis
 from pss.observation import ObservationSpec
 from pss.rl.replay import ReplayBuffer
 from pss.rl.sac import SAC, SACConfig
+from pss.steering.basis import SteeringBasis
 from pss.steering.latent_map import LatentMap
 from pss.utils.checkpoint import atomic_torch_save, safe_torch_load
 from pss.utils.common import JsonlLog, derive_seed
@@ -117,6 +119,7 @@ class Learner:
         seed: int = 0,
         tensorboard: bool = True,
         on_write: WriteHook | None = None,
+        reprobe: Reprobe | None = None,
     ) -> None:
         if gradient_steps_per_step < 0:
             raise PSSError(
@@ -132,7 +135,18 @@ class Learner:
         self.sac = SAC(obs_spec, latent.action_dim, latent.bound, sac, device, seed)
         self.policy = SteeringPolicy(self.sac.actor, latent, self.sac.rng)
         """Training's steering policy: the live actor, SAC's sampling stream, the run's map."""
-        self.replay = ReplayBuffer(replay_capacity, obs_spec, latent.action_dim, device)
+        if reprobe is not None and latent.basis is None:
+            raise PSSError("field 'adapt': a re-probed basis needs PSS (mode pss), not full latent")
+        self.reprobe = reprobe
+        """With ``adapt = "reprobe"``: when the basis is measured again (pss.learning.reprobe)."""
+        self.replay = ReplayBuffer(
+            replay_capacity,
+            obs_spec,
+            latent.action_dim,
+            device,
+            # a re-probe re-expresses the stored actions from the latents they decoded to
+            noise_dim=latent.gen.noise_dim if reprobe is not None else None,
+        )
         self.gradient_steps_per_step = float(gradient_steps_per_step)
         self.warmup_steps = int(warmup_steps)
         self.warmup_rng = np.random.default_rng(derive_seed(seed, "warmup"))
@@ -201,9 +215,10 @@ class Learner:
             return self.latent.clip(self.warmup_rng.standard_normal((n, self.act_dim)))
         return self.policy.latent_action(self.sac_view(obs)).cpu().numpy()
 
-    def noise(self, action: np.ndarray | torch.Tensor) -> torch.Tensor:
-        """``w [B, D]`` for latent ``action [B, k or D]`` (PSS draws a fresh complement)."""
-        return self.latent(action)
+    def noise(self, action: np.ndarray | torch.Tensor, obs: Any = None) -> torch.Tensor:
+        """``w [B, D]`` for latent ``action [B, k or D]`` (PSS draws a fresh complement) at
+        ``obs [B, ...]``, which a state-adaptive basis reads."""
+        return self.latent(action, obs)
 
     # ------------------------------------------------------------------------------ store
     def observe(
@@ -215,8 +230,10 @@ class Learner:
         terminal: np.ndarray,
         env_steps: int,
         episodes_ended: int = 0,
+        noise: np.ndarray | None = None,
     ) -> None:
-        """Store one step's transitions ``(s [n, o], z [n, a], r [n], s' [n, o], d [n])``.
+        """Store one step's transitions ``(s [n, o], z [n, a], r [n], s' [n, o], d [n])``
+        and, for a re-probed basis, the latents ``w [n, D]`` they decoded to.
 
         ``terminal`` is true only for real termination (or, with DSRL's time-limit rule, for the
         time limit too), never for a cut episode. ``env_steps`` counts the low-level actions this
@@ -229,7 +246,10 @@ class Learner:
         obs, next_obs = (
             add_base_features(self.obs_spec, self.latent.gen, o) for o in (obs, next_obs)
         )
-        self.replay.add(obs, action, reward, next_obs, np.asarray(terminal, np.float32))
+        self.replay.add(
+            obs, action, reward, next_obs, np.asarray(terminal, np.float32),
+            noise if self.replay.noise is not None else None,
+        )  # fmt: skip
         c = self.counters
         c.transitions += n
         c.env_steps += int(env_steps)
@@ -237,6 +257,30 @@ class Learner:
         c.steps += 1
         if c.steps > self.warmup_steps or self.warmup_steps == 0:
             c.update_debt += self.gradient_steps_per_step
+        rp = self.reprobe
+        if rp is not None and not self.warming_up and c.env_steps >= max(rp.next_at, rp.every):
+            self._reprobe(rp)
+
+    def _reprobe(self, rp: Reprobe) -> None:
+        """Measure the basis again over the newest replay states, steer along it, and
+        re-express the stored actions in it (pss.learning.reprobe)."""
+        assert self.latent.basis is not None
+        obs = self.replay.newest_obs(rp.states)
+        basis, facts = reprobed_basis(self.latent.gen, obs, self.latent.basis, rp)
+        self.latent.set_basis(basis)
+        self.replay.reexpress(torch.as_tensor(basis.Vk, dtype=torch.float32), self.bound)
+        self._replay_saved_at = -1  # the stored actions changed: the next checkpoint saves them
+        rp.count += 1
+        rp.next_at = self.counters.env_steps + rp.every
+        self.write("reprobe", facts)
+
+    def adapt_state(self) -> dict[str, Any] | None:
+        """What a checkpoint keeps of a re-probed basis (the current ``V`` and the re-probe
+        schedule); ``None`` for a basis that never changes."""
+        if self.reprobe is None or self.latent.basis is None:
+            return None
+        V = torch.as_tensor(self.latent.basis.V, dtype=torch.float64)
+        return {"V": V, **self.reprobe.state()}
 
     # ------------------------------------------------------------------------------ update
     @property
@@ -344,6 +388,7 @@ class Learner:
                 "metric_sums": dict(self._sums),
                 "metric_updates": self._n_updates_logged,
                 "extra": extra or {},
+                "adapt": self.adapt_state(),
             },
             self.checkpoint_path,
         )
@@ -386,12 +431,30 @@ class Learner:
                 log.truncate_lines(int(logs.get(name, 0)))
         if replay_file.startswith("replay-"):
             self._remove_stray_replays(keep=replay_file)
+        adapt = st.get("adapt")
+        if self.reprobe is not None and adapt:
+            self.reprobe.load_state(adapt)
+            self.latent.set_basis(restored_basis(self.latent.basis, adapt["V"]))
         return dict(st.get("extra") or {})
 
     def close(self) -> None:
         if self._tb is not None:
             self._tb.close()
             self._tb = None
+
+
+def restored_basis(initial: SteeringBasis | None, V: Any) -> SteeringBasis:
+    """The basis a checkpoint's ``adapt["V"]`` holds, with ``initial``'s k and provenance."""
+    if initial is None:
+        raise PSSError("a checkpoint with a re-probed basis belongs to a PSS run")
+    return SteeringBasis(
+        np.asarray(torch.as_tensor(V).numpy(), np.float64),
+        initial.k,
+        "top",
+        None,
+        initial.checkpoint_hash,
+        initial.seed,
+    )
 
 
 def load_run_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dict[str, Any]:

@@ -90,7 +90,7 @@ class SteeringPolicy:
     def noise(self, obs: np.ndarray | torch.Tensor) -> torch.Tensor:
         """``w [B, D]`` at ``obs [B, o]``: the actor's ``z`` through the latent map (a fresh
         complement for PSS)."""
-        return self.latent(self.latent_action(obs).to(self.latent.device))
+        return self.latent(self.latent_action(obs).to(self.latent.device), obs)
 
     @torch.no_grad()
     def __call__(self, obs: np.ndarray) -> np.ndarray:

@@ -77,6 +77,7 @@ class ReplayBuffer:
         act_dim: int,
         device: torch.device | str = "cpu",
         frames_per_transition: float = FRAMES_PER_TRANSITION,
+        noise_dim: int | None = None,
     ) -> None:
         if capacity < 1:
             raise PSSError(f"field 'replay_capacity' must be >= 1, got {capacity}")
@@ -108,6 +109,9 @@ class ReplayBuffer:
             n: np.zeros(0, np.int64) for n in images
         }  # the previous add's next-observation serials, row by row
         self.action, self.reward, self.done = z(capacity, act_dim), z(capacity), z(capacity)
+        self.noise = z(capacity, noise_dim) if noise_dim is not None else None
+        """With ``noise_dim``: each transition's full latent ``w [D]`` beside its action, so
+        that a new steering basis can re-express the actions (:meth:`reexpress`)."""
         self.ptr = 0
         self.size = 0
         self.filled = 0
@@ -116,9 +120,10 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
-    def add(self, obs, action, reward, next_obs, done) -> None:
+    def add(self, obs, action, reward, next_obs, done, noise=None) -> None:
         """Append a batch of transitions (``[n, ...]`` arrays; observations a dict following the
-        spec, or one array for a one-feature spec), overwriting the oldest."""
+        spec, or one array for a one-feature spec), overwriting the oldest. ``noise [n, D]``:
+        the decoded latents, which a buffer made with ``noise_dim`` requires."""
         obs = self.spec.as_dict(_numpy(obs), batched=True, what="replay observation")
         next_obs = self.spec.as_dict(_numpy(next_obs), batched=True, what="replay next observation")
         arrays = [
@@ -126,9 +131,20 @@ class ReplayBuffer:
             for x in (action, reward, done)
         ]
         n = arrays[0].shape[0]
+        if self.noise is not None:
+            if noise is None or tuple(np.shape(noise)) != (n, self.noise.shape[1]):
+                raise PSSError(
+                    f"replay 'noise' must have shape [{n}, {self.noise.shape[1]}] (this buffer "
+                    f"keeps each transition's latent w), got "
+                    f"{None if noise is None else list(np.shape(noise))}"
+                )
+            arrays.append(
+                torch.as_tensor(np.asarray(noise), dtype=torch.float32, device=self.device)
+            )
         refs = self._store_frames(obs, next_obs, n) if self.images else {}
         idx = (torch.arange(n, device=self.device) + self.ptr) % self.capacity
-        for buf, x in zip((self.action, self.reward, self.done), arrays, strict=True):
+        bufs = (self.action, self.reward, self.done, *(() if self.noise is None else (self.noise,)))
+        for buf, x in zip(bufs, arrays, strict=True):
             buf[idx] = x
         for stores, o in ((self.obs, obs), (self.next_obs, next_obs)):
             for name, buf in stores.items():
@@ -221,6 +237,33 @@ class ReplayBuffer:
         # the one-feature state spec samples one tensor, as before observation specs
         return rows[STATE] if self.spec.is_state else rows
 
+    def live_order(self) -> np.ndarray:
+        """Slots of the live transitions, oldest first."""
+        return ((self.ptr - self.size + np.arange(self.size)) % self.capacity).astype(np.int64)
+
+    def newest_obs(self, n: int) -> ObsTensor:
+        """The observations of the newest ``min(n, len)`` transitions, oldest first (frames
+        included, on the buffer's device): what a re-probe measures the decoder at."""
+        if self.size == 0:
+            raise PSSError("the replay buffer is empty")
+        idx = torch.as_tensor(self.live_order()[-n:], device=self.device)
+        return self._rows(self.obs, self.obs_ref, idx)
+
+    def reexpress(self, Vk: Tensor, bound: float) -> None:
+        """Replace every stored action by ``clip(w V_k, -bound, bound)``: the coordinates of the
+        stored latents in a new steering basis ``Vk [D, k]`` (paper Eq. pss read backwards,
+        ``z = V_k^T w``), so no transition is thrown away when the basis changes."""
+        if self.noise is None:
+            raise PSSError("reexpress needs a buffer that keeps the latents (noise_dim)")
+        if tuple(Vk.shape) != (self.noise.shape[1], self.action.shape[1]):
+            raise PSSError(
+                f"reexpress: the basis must be [D={self.noise.shape[1]}, "
+                f"k={self.action.shape[1]}], got {list(Vk.shape)}"
+            )
+        n = self.filled
+        z = self.noise[:n] @ Vk.to(self.noise)
+        self.action[:n] = z.clamp(-bound, bound)
+
     def bytes_per_transition(self) -> float:
         """Bytes this buffer holds per transition slot, frames included (its allocated size
         divided by ``capacity``); before the first add, without the batch's ``3 n`` frames."""
@@ -238,6 +281,7 @@ class ReplayBuffer:
             self.action,
             self.reward,
             self.done,
+            *(() if self.noise is None else (self.noise,)),
         ]
 
     def _keys(self, which: str) -> dict[str, str]:
@@ -269,6 +313,8 @@ class ReplayBuffer:
             members[f"last_next.{name}"] = self._last_next[name]
         if self.images:
             members["filled"] = n
+        if self.noise is not None:
+            members["noise"] = self.noise[:n].cpu().numpy()
         save_npz(
             path,
             **members,
@@ -291,6 +337,7 @@ class ReplayBuffer:
             for name, key in self._keys(which).items()
         ]
         keys = (*(k for _, _, k in obs_keys), "action", "reward", "done", "ptr", "size", "capacity")
+        keys = (*keys, *(("noise",) if self.noise is not None else ()))
         f = load_npz(path, "replay file", (*keys, *(("filled",) if self.images else ())))
         # a buffer saved before its first add has no frames yet
         framed = [n for n in self.images if f"frame_slots.{n}" in f]
@@ -310,6 +357,7 @@ class ReplayBuffer:
             and f["action"].shape == (n, self.action.shape[1])
             and f["reward"].shape == (n,)
             and f["done"].shape == (n,)
+            and (self.noise is None or f["noise"].shape == (n, self.noise.shape[1]))
             and 0 <= ptr < max(cap, 1)
             and 0 <= size <= n <= cap
             and (len(framed) == len(self.images) or (not framed and n == 0))
@@ -339,7 +387,7 @@ class ReplayBuffer:
                 f"{self.capacity}, observation {self.spec.describe()}, action "
                 f"{self.action.shape[1]})"
             )
-        for name in ("action", "reward", "done"):
+        for name in ("action", "reward", "done", *(("noise",) if self.noise is not None else ())):
             getattr(self, name)[:n] = torch.as_tensor(f[name], device=self.device)
         for stores, name, k in obs_keys:
             buf = stores[name]

@@ -367,7 +367,7 @@ class TrainingSession:
                 raise self.fault("a training query needs a stationary robot")
             t0 = self.clock.now()
             z = self._latent(ob.state)
-            w = self.learner.noise(z[None])[0]
+            w = self.learner.noise(z[None], with_batch_axis(ob.state))[0]
             try:
                 chunk, latency = self.policy.query(ob.state, w)
             except PSSError as e:

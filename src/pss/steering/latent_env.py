@@ -47,7 +47,7 @@ class LatentVectorEnv(gym.vector.VectorWrapper):
 
     def decode(self, obs: np.ndarray, action: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """``(w [B, D], chunk [B, H, A])`` for latent ``action [B, k]`` at ``obs``: one decode call."""
-        w = self.latent(action)
+        w = self.latent(action, obs)  # a state-adaptive basis reads the observation
         return w, self.gen.decode(obs, w)  # it checks and converts obs, a dict or an array
 
     def step(self, action):
@@ -92,8 +92,9 @@ class LatentActionEnv(gym.Wrapper):
         return obs, info
 
     def step(self, action):
-        w = self.latent(np.asarray(action, np.float32)[None])
-        chunk = self.gen.decode(with_batch_axis(self._obs), w)
+        obs = with_batch_axis(self._obs)
+        w = self.latent(np.asarray(action, np.float32)[None], obs)
+        chunk = self.gen.decode(obs, w)
         obs, r, term, trunc, info = self.env.step(chunk[0].cpu().numpy())
         self._obs = obs
         info: dict[str, Any] = dict(info, noise=w[0].cpu().numpy(), chunk=chunk[0].cpu().numpy())
