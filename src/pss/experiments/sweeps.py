@@ -18,7 +18,8 @@ points); ``can-cpu`` the same pair at the smallest size that keeps 9 evaluations
 (24k env steps, 300 warm-up vector steps; about 2.7 h per run here, see ``_CAN_CPU``), and
 ``can-flow-cpu`` the same on the shipped Can flow base. ``can-confirm``, ``can-flow-confirm``
 and ``lift-confirm`` (diffusion Lift) confirm the ``-cpu`` fix at 96k env steps on fresh seeds
-10-12, see ``_CAN_CONFIRM``.
+10-12, see ``_CAN_CONFIRM``. ``fetch-adaptive`` compares the state-adaptive bases with the
+global one (``_FETCH_ADAPTIVE``, 5 seeds).
 """
 
 from __future__ import annotations
@@ -152,6 +153,18 @@ _FETCH_VISUAL = {
 }
 """The visual presets' own schedule (4 evaluations of 100 episodes: every evaluation renders
 its frames, so fewer than ``_FETCH``'s 11) with the frozen base's evaluation beside it."""
+_FETCH_ADAPTIVE = {
+    **_FETCH,
+    "base_horizon": 8,
+    "warmup_steps": 150,
+    "adapt_every": 5_000,
+}
+"""``fetch-adaptive`` (docs/adaptive.md): ``_FETCH``'s schedule on the shipped flow H = 8 Fetch
+base, where the global basis captures the least of each state's response (a median 0.56 against
+0.81 for the state's own top-8). Its chunks are twice as long, so 150 warm-up vector steps cover
+the env steps (about 4,800) that the H = 4 preset's 300 do. Re-probes every 5,000 env steps
+over the newest 256 replay states; 4 clusters of 256 probe states; the local basis at 2 noise
+draws by finite differences (the variants' defaults)."""
 _CAN_CPU = {
     "total_env_steps": 24_000,
     "eval_every": 3_000,
@@ -454,6 +467,23 @@ def _registry() -> dict[str, Sweep]:
             )
             for name, family in (("fetch-visual", "diffusion"), ("fetch-visual-flow", "flow"))
         ),  # fmt: skip
+        Sweep(
+            "fetch-adaptive",
+            "CPU scale: the global basis vs re-probed, clustered and local bases (PSS k = 8) on "
+            "the shipped Fetch flow H = 8 base (D = 32), 30k env steps, 11 evaluations",
+            tuple(
+                SweepRun(
+                    f"pss-{a}",
+                    "flow-fetch-pick-place-pss",
+                    {**_FETCH_ADAPTIVE, "adapt": a},
+                    label=a,
+                )
+                for a in ("global", "reprobe", "cluster", "local")
+            ),
+            "adaptive",
+            seeds=tuple(range(5)),
+            scale="cpu",
+        ),
         _can_diagnosis(),
         _confirm("flow"),
         _confirm("diffusion"),

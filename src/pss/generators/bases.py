@@ -21,11 +21,12 @@ def load_frozen_base(
     normalization: str | Path | None = None,
     device: str | torch.device = "cpu",
     visual: bool = False,
+    horizon: int | None = None,
 ) -> tuple[MLPGenerator, Path, str]:
     """``(generator, checkpoint path, task name)``.
 
     Without ``checkpoint`` the built-in base of ``task`` and ``family`` is used (its visual
-    base with ``visual``); without ``task``
+    base with ``visual``, its long-chunk base with ``horizon``); without ``task``
     the task recorded in the checkpoint. Refuses a checkpoint trained for another task, one whose
     observation/action widths do not fit the task, and one without normalization statistics.
     """
@@ -34,7 +35,7 @@ def load_frozen_base(
     ck = (
         Path(checkpoint)
         if checkpoint is not None
-        else builtin_checkpoint(task_spec(task).bases_of, family, visual)
+        else builtin_checkpoint(task_spec(task).bases_of, family, visual, horizon)
     )  # type: ignore[arg-type]
     gen = load_generator(ck, device, normalization=normalization)
     trained = gen.metadata.get("task") or None

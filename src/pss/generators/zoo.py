@@ -40,10 +40,21 @@ def robot_base(task: str, family: str = "diffusion") -> Path:
     return long if long.is_file() else builtin_checkpoint(task, family)
 
 
-def builtin_checkpoint(task: str, family: str = "diffusion", visual: bool = False) -> Path:
+def builtin_checkpoint(
+    task: str, family: str = "diffusion", visual: bool = False, horizon: int | None = None
+) -> Path:
     """Path of the shipped base for ``task`` and ``family`` (``visual``: the one that reads a
-    camera frame and the robot's proprioception, ``<task>_<family>_visual.pt``); a clear error
-    when there is none."""
+    camera frame and the robot's proprioception, ``<task>_<family>_visual.pt``; ``horizon``: a
+    long-chunk base, ``<task>_<family>_h<H>.pt``); a clear error when there is none."""
+    if horizon is not None:
+        path = bases_dir() / f"{task}_{family}_h{horizon}.pt"
+        if visual or not path.is_file():
+            have = sorted(p.stem for p in bases_dir().glob(f"{task}_*_h*.pt"))
+            raise PSSError(
+                f"field 'base_horizon': no built-in {family} base with chunks of {horizon} for "
+                f"task '{task}' (shipped long-chunk bases: {have or 'none'}); pass --checkpoint"
+            )
+        return path
     path = bases_dir() / f"{task}_{family}{'_visual' if visual else ''}.pt"
     if not path.is_file():
         have = sorted(p.stem for p in bases_dir().glob("*.pt") if "_h" not in p.stem)

@@ -60,7 +60,13 @@ def load_base(cfg: TrainConfig, device: torch.device) -> tuple[Generator, Path |
         )
         return gen, ck
     gen, ck, _ = load_frozen_base(
-        cfg.task, cfg.checkpoint, cfg.family, cfg.normalization, device, cfg.visual_base
+        cfg.task,
+        cfg.checkpoint,
+        cfg.family,
+        cfg.normalization,
+        device,
+        cfg.visual_base,
+        cfg.base_horizon,
     )
     return gen, ck
 

@@ -93,6 +93,10 @@ class TrainConfig:
     """Without --checkpoint: steer the task's built-in visual base (it reads a camera frame and
     the robot's proprioception, never the object's state; docs/visual.md) instead of its state
     base. The envs render the base's camera."""
+    base_horizon: ranged(int | None, ge=1) = None
+    """Without --checkpoint: the task's built-in long-chunk base with chunks of this length
+    (<task>_<family>_h<H>.pt; Fetch pick-and-place ships flow and diffusion H = 8, the robot
+    default). Unset: the standard H = 4 base."""
     sac_image_encoder: Literal["sac", "base"] = "sac"
     """How SAC sees a camera frame: 'sac' trains its own convolutional encoder with the critic's
     loss (DrQ-v2, pixel SAC); 'base' borrows a visual base's frozen image encoder, each frame
@@ -185,6 +189,13 @@ class TrainConfig:
             from pss.remote.client import check_server_url
 
             check_server_url(self.server)
+        if self.base_horizon is not None and (
+            self.checkpoint is not None or self.server is not None
+        ):
+            raise PSSError(
+                "field 'base_horizon' picks a built-in base; --checkpoint or --server already "
+                "names the base (leave one out)"
+            )
         if self.adapt != "global":
             if self.mode != "pss":
                 raise PSSError(
