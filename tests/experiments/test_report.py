@@ -20,7 +20,17 @@ STEPS = [0, 3000, 6000, 9000, 12000, 15000, 18000, 21000, 24000, 27000, 30000]
 
 
 def write_run(
-    folder, seed, mode, rates, k=8, basis="top", sweep=None, done=True, base=0.45, total=30_000
+    folder,
+    seed,
+    mode,
+    rates,
+    k=8,
+    basis="top",
+    sweep=None,
+    done=True,
+    base=0.45,
+    total=30_000,
+    adapt=None,
 ):
     folder.mkdir(parents=True, exist_ok=True)
     train = {
@@ -34,6 +44,7 @@ def write_run(
         "eval_every": 3000,
         "eval_at_start": True,
         "name": f"diffusion-fetch-pick-place-{mode}",
+        **({"adapt": adapt} if adapt is not None else {}),
     }
     write_json(
         folder / "config.json", {"train": train, "checkpoint_hash": "abc123", "command": None}
@@ -626,3 +637,48 @@ def test_a_sweep_that_states_its_window_is_reported_over_it(tmp_path):
     finals = {r.sweep: b.m[r.path].final for r in runs}
     assert finals["can-flow-confirm"] == pytest.approx(0.8)
     assert finals["can-cpu"] == pytest.approx(0.48)
+
+
+def test_adaptive_bases_are_compared_with_the_global_one_by_seed_and_kept_out_of_table_ii(
+    tmp_path,
+):
+    sw = tmp_path / "c" / "fetch-adaptive"
+    rng = np.random.default_rng(0)
+    runs = []
+    for seed in range(5):
+        level = 0.7 + 0.04 * seed  # seeds differ; the pairing removes that
+        for adapt, shift in (("global", 0.0), ("cluster", 0.0), ("local", 0.08)):
+            noise = rng.normal(0, 0.01, 11)
+            rates = np.clip(level + shift + noise, 0, 1).round(3).tolist()
+            rid = f"pss-{adapt}-s{seed}"
+            write_run(sw / rid, seed, "pss", rates, adapt=adapt, base=0.5)
+            runs.append({"id": rid, "label": adapt})
+    write_json(
+        sw / "sweep.json",
+        {"sweep": "fetch-adaptive", "kind": "adaptive", "seeds": list(range(5)), "runs": runs},
+    )
+    out = build_report(ReportArgs((tmp_path / "c",), out=tmp_path / "rep", reps=200))
+    md = (out / "report.md").read_text()
+    assert "## State-adaptive bases at k = 8: diffusion H = 4 on fetch-pick-place" in md
+    assert "Table II" not in md  # the global arm is not a PSS row of the main comparison
+    assert "Basis ablation" not in md  # nor a basis ablation of one label
+    assert [r[0] for r in (_row(md, "global"), _row(md, "cluster"), _row(md, "local"))] == [
+        "global", "cluster", "local",
+    ]  # fmt: skip
+    assert _row(md, "global")[3] == "—"
+    assert _row(md, "local")[3].startswith("local − global = +0.07")
+    claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
+    local = claims["a state-adaptive basis (local) > the global basis at k = 8"]
+    cluster = claims["a state-adaptive basis (cluster) > the global basis at k = 8"]
+    assert local["verdict"] == "confirmed" and local["n"] == 5
+    assert local["effect"] == pytest.approx(0.08, abs=0.01)
+    assert cluster["verdict"] == "not distinguishable"
+    based = claims["PSS with the global basis > the frozen base (final-window mean − base)"]
+    assert based["effect"] == pytest.approx(
+        np.mean([0.7 + 0.04 * s for s in range(5)]) - 0.5, abs=0.01
+    )
+    # one Holm family: the sweep's five claims (two against global, three against the base)
+    fams = {c["family"] for c in claims.values()}
+    assert fams == {"fetch-adaptive"} and len(claims) == 5
+    assert all(c["p_holm"] >= c["p"] for c in claims.values())
+    assert (out / "adaptive_fetch-pick-place_diffusion_h4_30000-3000-100-none-false.png").exists()

@@ -137,6 +137,16 @@ def adjust(claims: list[Claim]) -> None:
                 c.sign_flip_disagrees = (c.p_sign_flip < ALPHA) != (q < ALPHA)
 
 
+ADAPT_ORDER = ["global", "reprobe", "cluster", "local"]
+"""How the adaptive section orders ``TrainConfig.adapt``'s values (the global basis first)."""
+
+
+def _adaptive(r: Run) -> bool:
+    """A run of the adaptive-basis comparison: a ``kind = "adaptive"`` sweep's, or any run
+    whose basis adapts (``adapt`` other than global)."""
+    return r.kind == "adaptive" or r.train.get("adapt", "global") != "global"
+
+
 def _base_mean(rs: list[Run]) -> float | None:
     """The frozen base's mean success over the runs' own base evaluations (None without any)."""
     b = [r.base_rate for r in rs if r.base_rate is not None]
@@ -333,6 +343,8 @@ class _Builder:
         by_cond: dict[tuple, list[Run]] = defaultdict(list)
         for r in self.runs:
             if r.kind == "ablation":  # one factor at a time on one seed: scripts/diagnosis_table.py
+                continue
+            if _adaptive(r):  # the adaptive-basis section compares them
                 continue
             by_cond[r.condition].append(r)
         for (task, fam, mode, k, basis, setting), rs in by_cond.items():
@@ -573,6 +585,8 @@ class _Builder:
             for r in self.runs:
                 if r.mode != "pss" or (r.kind not in (None, kind, "main")):  # never "ablation"
                     continue
+                if _adaptive(r):
+                    continue
                 t = r.train
                 if kind == "basis" and t["k"] == 8:
                     groups[(r.task, r.family, r.setting)][t["basis"]].append(r)
@@ -712,6 +726,93 @@ class _Builder:
                 claim.p_sign_flip = max(flips) if None not in flips else None  # type: ignore[type-var]
             self.rep.claims.append(claim)
 
+    def adaptive(self) -> None:
+        """State-adaptive bases against the global one (docs/adaptive.md): per task, family and
+        setting, each ``adapt`` variant's final-window mean, its difference from the global
+        basis on the seeds both ran (paired t), and every arm against the frozen base."""
+        a, md = self.args, self.rep.md
+        groups: dict[tuple, dict[str, list[Run]]] = defaultdict(lambda: defaultdict(list))
+        for r in self.runs:
+            if _adaptive(r) and r.mode == "pss":
+                t = r.train
+                key = (r.task, r.family, r.setting, t["k"], r.checkpoint_hash)
+                groups[key][t.get("adapt", "global")].append(r)
+        for (task, fam, setting, k, _), g in sorted(groups.items(), key=lambda x: str(x[0])):
+            if "global" not in g or len(g) < 2:
+                continue  # nothing to compare the variants with
+            labels = sorted(g, key=ADAPT_ORDER.index)
+            rs_all = [r for lab in labels for r in g[lab]]
+            d = len(rs_all[0].spectrum["energy"]) if rs_all[0].spectrum else None
+            horizon = rs_all[0].train.get("base_horizon") or "4"
+            title = f"State-adaptive bases at k = {k}: {fam} H = {horizon} on {task}"
+            ivs = {lab: self.interval(g[lab]) for lab in labels}
+            f = f"adaptive_{_slug(task)}_{_slug(fam)}_h{horizon}_{_slug(str(setting))}.png"
+            base = _base_mean(rs_all)
+            fig_bars(
+                labels, ivs, self.out / f, f"{title} (D = {d})", "adapt",
+                {lab: list(self.finals(g[lab]).values()) for lab in labels}, base,
+            )  # fmt: skip
+            md += [f"## {title} ({_setting_title(rs_all)}, D = {d})", "", self.figure(f), ""]
+            md += [
+                "| adapt | final-window mean [interval] | range | − global (paired by seed) | "
+                "frozen base (same seeds) |",
+                "|---|---|---|---|---|",
+            ]
+            glob = self.finals(g["global"])
+            for lab in labels:
+                iv, fin = ivs[lab], self.finals(g[lab])
+                vs = "—"
+                if lab != "global":
+                    vs = paired_test(fin, glob, (lab, "global")).text()
+                b = [r.base_rate for r in g[lab] if r.base_rate is not None]
+                star = "*" if any(r.partial for r in g[lab]) else ""
+                md.append(
+                    f"| {lab} | {(iv.text() + star) if iv else 'n/a'} | "
+                    f"{iv.range_text() if iv else '—'} | {vs} | {_fmt(float(np.mean(b))) if b else '—'} |"
+                )
+                self.rep.provenance.append(f"- adaptive {fam} {task} {lab}: {_provenance(g[lab])}")
+                self.rep.aggregates[f"adaptive {fam} {task} {setting} {lab}"] = (
+                    asdict(iv) if iv else {}
+                )
+            md += [""]
+            fig_curves(dict(g), self.out / f"curves_{f}", title, a.reps, a.seed)
+            md += [self.figure(f"curves_{f}"), ""]
+            scale = _scale(rs_all, dict(g)) + (f", D = {d}" if d else "")
+            family = _family(rs_all)
+            for lab in labels[1:]:
+                t = paired_test(self.finals(g[lab]), glob, (lab, "global"))
+                self.rep.claims.append(
+                    Claim.tested(
+                        f"a state-adaptive basis ({lab}) > the global basis at k = {k}",
+                        "not in the paper: its named future work (state-adaptive response bases)",
+                        scale,
+                        f"{lab} {ivs[lab].text() if ivs[lab] else 'n/a'}, global "
+                        f"{ivs['global'].text() if ivs['global'] else 'n/a'}",
+                        t,
+                        family,
+                    )
+                )
+            for lab in labels:
+                fin = self.finals(g[lab])
+                bases = {r.seed: r.base_rate for r in g[lab] if r.base_rate is not None}
+                both = sorted(set(fin) & set(bases))
+                if not both:
+                    continue
+                t = paired_test(
+                    {s: fin[s] for s in both}, {s: bases[s] for s in both}, (lab, "frozen base")
+                )
+                self.rep.claims.append(
+                    Claim.tested(
+                        f"PSS with the {lab} basis > the frozen base (final-window mean − base)",
+                        "the paper's curves start at the base and rise above it",
+                        scale,
+                        f"{lab} {np.mean([fin[s] for s in both]):.3f} vs base "
+                        f"{np.mean([bases[s] for s in both]):.3f} over {_seeds_text(both)}",
+                        t,
+                        family,
+                    )
+                )
+
     def every_run(self) -> None:
         md = self.rep.md
         md += [
@@ -824,6 +925,7 @@ def build_report(args: ReportArgs) -> Path:
         ("spectra", lambda: b.spectra()),
         ("Table II and curves", lambda: b.main_comparison()),
         ("ablations", lambda: b.ablations()),
+        ("adaptive bases", lambda: b.adaptive()),
         ("claims", lambda: (adjust(b.rep.claims), b.claims_section())),
         ("every run", lambda: b.every_run()),
         ("provenance", lambda: b.provenance()),
@@ -847,7 +949,9 @@ def build_report(args: ReportArgs) -> Path:
     write_json(out / "aggregates.json", b.rep.aggregates)
     (out / "report.html").write_text(_html(md, out))
     stale = {"curve.png", "spectra.png"} | {
-        p.name for pat in ("curves_*.png", "basis_*.png", "k_*.png") for p in out.glob(pat)
+        p.name
+        for pat in ("curves_*.png", "basis_*.png", "k_*.png", "adaptive_*.png")
+        for p in out.glob(pat)
     }
     for name in stale - set(b.rep.figures):  # figures of an earlier report of other runs
         (out / name).unlink(missing_ok=True)
