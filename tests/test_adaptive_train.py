@@ -57,6 +57,18 @@ def test_an_adaptive_run_resumes_to_the_unbroken_run_and_deploys(tmp_path, adapt
         torch.testing.assert_close(b["adapt"]["V"], a["adapt"]["V"], rtol=0, atol=0)
         assert not np.allclose(a["adapt"]["V"].numpy()[:, :8], V0[:, :8])  # it moved
         assert a["adapt"]["count"] == 3
+        # a deployed actor steers along the basis it learned with, latest and best alike
+        from pss.learning.build import load_actor
+
+        ta = load_actor(whole, torch.device("cpu"))
+        np.testing.assert_array_equal(ta.latent.basis.V, a["adapt"]["V"].numpy())
+        best = torch.load(whole / "checkpoints" / "best_actor.pt", weights_only=True)
+        tb = load_actor(whole, torch.device("cpu"), best=True)
+        np.testing.assert_array_equal(tb.latent.basis.V, best["adapt"]["V"].numpy())
     else:
         assert a["adapt"] is None and not _lines(whole, "reprobe")
+        from pss.learning.build import load_actor
+
+        ta = load_actor(whole, torch.device("cpu"))
+        assert ta.latent.follows_state  # deployed with its per-decode basis
     assert main(["eval", str(whole), "--episodes", "2", "--n-envs", "2", "--no-progress"]) == 0

@@ -642,43 +642,65 @@ def test_a_sweep_that_states_its_window_is_reported_over_it(tmp_path):
 def test_adaptive_bases_are_compared_with_the_global_one_by_seed_and_kept_out_of_table_ii(
     tmp_path,
 ):
+    from pss.experiments.report.stats import holm
+
     sw = tmp_path / "c" / "fetch-adaptive"
     rng = np.random.default_rng(0)
     runs = []
-    for seed in range(5):
-        level = 0.7 + 0.04 * seed  # seeds differ; the pairing removes that
-        for adapt, shift in (("global", 0.0), ("cluster", 0.0), ("local", 0.08)):
+    level = lambda seed: 0.7 + 0.04 * seed  # noqa: E731  (seeds differ; pairing removes that)
+    base = lambda seed: 0.4 + 0.03 * seed  # noqa: E731
+    # global and cluster ran seeds 0-4, local seeds 1-5: pairs on the common seeds 1-4 only
+    for adapt, shift, seeds in (("global", 0.0, range(5)), ("cluster", 0.0, range(5)),
+                                ("local", 0.08, range(1, 6))):  # fmt: skip
+        for seed in seeds:
             noise = rng.normal(0, 0.01, 11)
-            rates = np.clip(level + shift + noise, 0, 1).round(3).tolist()
+            rates = np.clip(level(seed) + shift + noise, 0, 1).round(3).tolist()
             rid = f"pss-{adapt}-s{seed}"
-            write_run(sw / rid, seed, "pss", rates, adapt=adapt, base=0.5)
+            write_run(sw / rid, seed, "pss", rates, adapt=adapt, base=base(seed))
             runs.append({"id": rid, "label": adapt})
     write_json(
         sw / "sweep.json",
-        {"sweep": "fetch-adaptive", "kind": "adaptive", "seeds": list(range(5)), "runs": runs},
+        {"sweep": "fetch-adaptive", "kind": "adaptive", "seeds": list(range(6)), "runs": runs},
     )
     out = build_report(ReportArgs((tmp_path / "c",), out=tmp_path / "rep", reps=200))
     md = (out / "report.md").read_text()
-    assert "## State-adaptive bases at k = 8: diffusion H = 4 on fetch-pick-place" in md
+    assert "## State-adaptive bases at k = 8: diffusion H = ? on fetch-pick-place" in md
     assert "Table II" not in md  # the global arm is not a PSS row of the main comparison
-    assert "Basis ablation" not in md  # nor a basis ablation of one label
     assert [r[0] for r in (_row(md, "global"), _row(md, "cluster"), _row(md, "local"))] == [
         "global", "cluster", "local",
     ]  # fmt: skip
     assert _row(md, "global")[3] == "—"
-    assert _row(md, "local")[3].startswith("local − global = +0.07")
+    assert _row(md, "local")[3].startswith("local − global = +0.08")
     claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
     local = claims["a state-adaptive basis (local) > the global basis at k = 8"]
     cluster = claims["a state-adaptive basis (cluster) > the global basis at k = 8"]
-    assert local["verdict"] == "confirmed" and local["n"] == 5
+    # paired by seed on 1-4 (by position, seed 1 against 0, ... the effect would be +0.12)
+    assert local["verdict"] == "confirmed" and local["n"] == 4
     assert local["effect"] == pytest.approx(0.08, abs=0.01)
-    assert cluster["verdict"] == "not distinguishable"
-    based = claims["PSS with the global basis > the frozen base (final-window mean − base)"]
-    assert based["effect"] == pytest.approx(
-        np.mean([0.7 + 0.04 * s for s in range(5)]) - 0.5, abs=0.01
-    )
+    assert cluster["verdict"] == "not distinguishable" and cluster["n"] == 5
+    # every arm against the base of its own seeds (the base differs by seed)
+    based = claims["PSS with the local basis > the frozen base (final-window mean − base)"]
+    want = np.mean([level(s) + 0.08 - base(s) for s in range(1, 6)])
+    assert based["effect"] == pytest.approx(want, abs=0.01) and based["n"] == 5
     # one Holm family: the sweep's five claims (two against global, three against the base)
-    fams = {c["family"] for c in claims.values()}
-    assert fams == {"fetch-adaptive"} and len(claims) == 5
-    assert all(c["p_holm"] >= c["p"] for c in claims.values())
-    assert (out / "adaptive_fetch-pick-place_diffusion_h4_30000-3000-100-none-false.png").exists()
+    assert {c["family"] for c in claims.values()} == {"fetch-adaptive"} and len(claims) == 5
+    ps = [c["p"] for c in claims.values()]
+    for c, q in zip(claims.values(), holm(ps), strict=True):
+        assert c["p_holm"] == pytest.approx(q)
+    assert min(c["p_holm"] for c in claims.values()) == pytest.approx(min(1.0, 5 * min(ps)))
+    assert list(out.glob("adaptive_fetch-pick-place_diffusion_k8_abc123_*.png"))
+
+
+def test_runs_outside_a_sweep_whose_basis_adapts_stay_out_of_the_basis_ablation(tmp_path):
+    root = tmp_path / "c"
+    for seed in range(2):
+        write_run(root / f"top-s{seed}", seed, "pss", [0.9] * 11)
+        write_run(root / f"random-s{seed}", seed, "pss", [0.5] * 11, basis="random")
+        write_run(root / f"local-s{seed}", seed, "pss", [0.99] * 11, adapt="local")
+    out = build_report(ReportArgs((root,), out=tmp_path / "rep", reps=200))
+    md = (out / "report.md").read_text()
+    ablation = md[md.index("## Basis ablation") : md.index("## State-adaptive")]
+    assert _row(ablation, "top")[1].startswith("0.900")  # the local runs are not "top" here
+    adaptive = md[md.index("## State-adaptive") :]
+    assert _row(adaptive, "global")[1].startswith("0.900")  # ... they are compared with it
+    assert _row(adaptive, "local")[1].startswith("0.990")

@@ -33,7 +33,9 @@ def test_the_default_is_the_global_basis_and_every_variant_validates():
 
 
 def test_fetch_adaptive_crosses_the_four_bases_with_five_seeds_on_the_h8_flow_base():
-    cells = sweep("fetch-adaptive").configs()
+    sw = sweep("fetch-adaptive")
+    assert sw.kind == "adaptive"  # what keeps its global arm out of Table II
+    cells = sw.configs()
     assert sorted({c.adapt for _, _, _, c in cells}) == ["cluster", "global", "local", "reprobe"]
     assert sorted({s for _, _, s, _ in cells}) == [0, 1, 2, 3, 4]
     for _, _, _, c in cells:
@@ -41,4 +43,5 @@ def test_fetch_adaptive_crosses_the_four_bases_with_five_seeds_on_the_h8_flow_ba
         assert (c.total_env_steps, c.eval_every, c.eval_episodes, c.eval_base) == (
             30_000, 3_000, 100, True,
         )  # fmt: skip
+        assert (c.warmup_steps, c.adapt_every, c.adapt_states) == (150, 5_000, 256)
         c.validate()

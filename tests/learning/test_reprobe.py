@@ -24,7 +24,7 @@ TINY = SACConfig(hidden=(8, 8), batch_size=4)
 BOUND = 1.5
 
 
-def _learner(tmp_path, gen, every=20, reprobe=True):
+def _learner(tmp_path, gen, every=20, reprobe=True, capacity=200, n_states=16):
     # the run's global basis: regime 2's directions (as if probed where s_0 < 0)
     rest = np.linalg.qr(np.concatenate([gen.top2, np.eye(D)], 1))[0][:, K:]
     V = np.concatenate([gen.top2, rest], 1)
@@ -36,16 +36,20 @@ def _learner(tmp_path, gen, every=20, reprobe=True):
         TINY,
         gradient_steps_per_step=0.0,
         warmup_steps=0,
-        replay_capacity=200,
+        replay_capacity=capacity,
         tensorboard=False,
-        reprobe=Reprobe(every, states=16, delta=0.05, method="fd", seed=3) if reprobe else None,
+        reprobe=Reprobe(every, states=n_states, delta=0.05, method="fd", seed=3)
+        if reprobe
+        else None,
     )
 
 
-def _step(learner, s, seed):
+def _step(learner, s, seed, scale=1.0):
+    """One observed step at states ``s``; the replay keeps ``scale`` times the decoded latents
+    (a scale above 1 makes the re-expressed actions leave the bound)."""
     rng = np.random.default_rng(seed)
     z = learner.act(s)
-    w = learner.noise(z).numpy()
+    w = scale * learner.noise(z).numpy()
     learner.observe(
         s, z, rng.normal(size=len(s)), s, np.zeros(len(s)), env_steps=4 * len(s), noise=w
     )
@@ -56,7 +60,7 @@ def test_a_reprobe_follows_the_visited_states_and_reexpresses_the_replay(tmp_pat
     gen = SwitchingGenerator()
     learner = _learner(tmp_path, gen)
     old = learner.latent.basis.Vk.copy()
-    ws = [_step(learner, states(4, +1, seed=i), i) for i in range(2)]  # 32 env steps
+    ws = [_step(learner, states(4, +1, seed=i), i, scale=3.0) for i in range(2)]  # 32 env steps
     # due at 20 env steps: the second step re-probed over regime 1's states
     assert learner.reprobe.count == 1 and learner.reprobe.next_at == 32 + 20
     new = learner.latent.basis.Vk
@@ -67,6 +71,7 @@ def test_a_reprobe_follows_the_visited_states_and_reexpresses_the_replay(tmp_pat
     )
     # every stored action is now z = clip(V_k^T w) of the latent it decoded to
     w = np.concatenate(ws)
+    assert (np.abs(w @ new) > BOUND).any()  # some coordinates are clipped back into the box
     np.testing.assert_allclose(
         learner.replay.action[:8].numpy(), np.clip(w @ new, -BOUND, BOUND), atol=1e-5
     )
@@ -77,6 +82,32 @@ def test_a_reprobe_follows_the_visited_states_and_reexpresses_the_replay(tmp_pat
     assert line["event"] == "reprobe" and line["adapt/reprobe"] == 1.0
     assert line["adapt/decodes"] == 8 * (D + 1)  # the 8 transitions the replay held
     assert line["adapt/energy_new"] > 0.99 > line["adapt/energy_old"] + 0.5
+
+
+def test_a_reprobe_measures_the_newest_states_of_a_wrapped_replay_aligned_to_the_last_basis(
+    tmp_path,
+):
+    gen = SwitchingGenerator()
+    # capacity 14, 8 states a re-probe: the ring wraps, and only the newest rows may count (the
+    # slots [6, 14) would hold two rows of regime 2)
+    learner = _learner(tmp_path, gen, every=40, capacity=14, n_states=8)
+    for i in range(3):  # 48 env steps of regime 2 (the run's own basis): a first re-probe
+        _step(learner, states(4, -1, seed=i), i)
+    assert learner.reprobe.count == 1
+    first = learner.latent.basis.Vk.copy()
+    np.testing.assert_allclose(projector(first), projector(gen.top2), atol=1e-4)
+    for i in range(3, 6):  # then regime 1, re-probed at 96 env steps over its 8 newest rows
+        _step(learner, states(4, +1, seed=i), i)
+    assert learner.reprobe.count == 2 and learner.replay.ptr == 10
+    second = learner.latent.basis.Vk
+    np.testing.assert_allclose(projector(second), projector(gen.top1), atol=1e-4)
+    # aligned to the basis it replaced, not to the run's first one
+    torch.testing.assert_close(
+        aligned(torch.as_tensor(second), torch.as_tensor(first)),
+        torch.as_tensor(second),
+        atol=1e-6,
+        rtol=0,
+    )
 
 
 def test_the_reprobed_basis_and_its_schedule_survive_a_resume(tmp_path):
@@ -94,6 +125,9 @@ def test_the_reprobed_basis_and_its_schedule_survive_a_resume(tmp_path):
     assert (again.reprobe.count, again.reprobe.next_at) == (1, 52)
     torch.testing.assert_close(again.replay.action[:8], actions)
     torch.testing.assert_close(again.replay.noise[:8], learner.replay.noise[:8])
+    # and it decodes along it (the map's own tensors were replaced, not only its record)
+    z = np.full((2, K), 0.5, np.float32)
+    np.testing.assert_allclose(again.noise(z).double().numpy() @ V[:, :K], z, atol=1e-5)
 
 
 def test_nothing_is_reprobed_during_the_warm_up_or_without_the_schedule(tmp_path):
@@ -109,6 +143,10 @@ def test_nothing_is_reprobed_during_the_warm_up_or_without_the_schedule(tmp_path
     for i in range(3):
         _step(warm, states(4, +1, seed=i), i)  # 48 env steps, all in the warm-up
     assert warm.reprobe.count == 0
+    for i in range(3, 6):  # the warm-up ends with the 5th step (80 env steps): the re-probe due
+        # since 20 comes then
+        _step(warm, states(4, +1, seed=i), i)
+    assert warm.reprobe.count == 1 and warm.reprobe.next_at == 80 + 20
 
 
 def test_a_replay_that_keeps_latents_refuses_a_batch_without_them(tmp_path):

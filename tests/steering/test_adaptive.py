@@ -41,6 +41,8 @@ def test_top_subspaces_are_the_leading_eigenvectors_with_their_energy():
     C = torch.as_tensor((Q * lam) @ Q.T)[None]
     U, energy = top_subspaces(C, K)
     np.testing.assert_allclose(projector(U[0]), projector(Q[:, :K]), atol=1e-10)
+    # largest first: column i is the i-th eigenvector (up to its sign)
+    np.testing.assert_allclose(np.abs(U[0].numpy().T @ Q[:, :K]), np.eye(K), atol=1e-10)
     assert float(energy[0]) == pytest.approx(8.0 / lam.sum())
     _, dead = top_subspaces(torch.zeros(1, D, D, dtype=torch.float64), K)
     assert torch.isnan(dead).all()  # no response energy: no share to report
@@ -57,6 +59,9 @@ def test_clusters_find_each_regimes_own_directions_and_route_states_to_them():
     V = cl.controlled(s).double().numpy()  # [80, D, K]
     for j, want in ((0, gen.top1), (79, gen.top2)):
         np.testing.assert_allclose(projector(V[j]), projector(want), atol=1e-5)
+        # in the frame of its span closest to the global basis (Procrustes)
+        Vj = torch.as_tensor(V[j])
+        torch.testing.assert_close(aligned(Vj, torch.as_tensor(glob)), Vj, atol=1e-6, rtol=0)
     # every state of a regime is routed to that regime's basis
     a = cl.assign(s)
     assert len(set(a[:40])) == 1 and len(set(a[40:])) == 1 and a[0] != a[79]
@@ -95,6 +100,29 @@ def test_a_local_basis_is_each_states_own_top_k_aligned_to_the_global_one():
     torch.testing.assert_close(local.controlled(s), local.controlled(s))
 
 
+def test_a_state_without_response_keeps_the_global_directions():
+    gen = SwitchingGenerator()
+    gen.M1 = torch.zeros_like(gen.M1)  # regime 1 ignores the noise
+    glob = np.linalg.qr(np.random.default_rng(8).normal(size=(D, K)))[0]
+    V = LocalBasis(gen, glob, draws=1).controlled(np.concatenate([states(2, +1), states(2, -1)]))
+    np.testing.assert_allclose(V[:2].numpy(), np.stack([glob, glob]), atol=1e-6)
+    np.testing.assert_allclose(projector(V[2]), projector(gen.top2), atol=1e-5)
+
+
+def test_the_local_basis_by_the_exact_jacobian_agrees_with_finite_differences():
+    from tests.steering.test_probe_methods import _small_base
+
+    gen = _small_base("flow")
+    s = np.random.default_rng(9).normal(size=(4, 6)).astype(np.float32)
+    glob = np.linalg.qr(np.random.default_rng(10).normal(size=(gen.noise_dim, 3)))[0]
+    fd = LocalBasis(gen, glob, draws=2, delta=1e-3, seed=1).controlled(s).double()
+    jac = LocalBasis(gen, glob, draws=2, method="jacobian", seed=1)
+    J = jac.controlled(s).double()
+    for a, b in zip(fd, J, strict=True):
+        np.testing.assert_allclose(projector(a), projector(b), atol=2e-2)
+    assert jac.decodes == 4 * 2 * gen.noise_dim  # m D dual decodes per state
+
+
 def test_the_adaptive_map_puts_z_on_the_states_basis_and_draws_the_prior_elsewhere():
     gen = SwitchingGenerator()
     glob = SteeringBasis(np.linalg.qr(np.random.default_rng(5).normal(size=(D, D)))[0], K, "top")
@@ -115,6 +143,10 @@ def test_the_adaptive_map_puts_z_on_the_states_basis_and_draws_the_prior_elsewhe
     np.testing.assert_allclose(np.einsum("bdk,bd->bk", V, w2), z, atol=1e-5)
     with pytest.raises(PSSError, match="needs each decode's observation"):
         latent(z)
+    # the bound applies before the state's basis: V_k(s)^T w is the clipped z
+    tight = LatentMap(gen, glob, bound=0.5, seed=0, state_basis=local)
+    w = tight(3 * z, s).double().numpy()
+    np.testing.assert_allclose(np.einsum("bdk,bd->bk", V, w), np.clip(3 * z, -0.5, 0.5), atol=1e-5)
     # a fork keeps the state basis
     assert latent.fork(3).state_basis is local
 

@@ -269,7 +269,6 @@ class Learner:
         basis, facts = reprobed_basis(self.latent.gen, obs, self.latent.basis, rp)
         self.latent.set_basis(basis)
         self.replay.reexpress(torch.as_tensor(basis.Vk, dtype=torch.float32), self.bound)
-        self._replay_saved_at = -1  # the stored actions changed: the next checkpoint saves them
         rp.count += 1
         rp.next_at = self.counters.env_steps + rp.every
         self.write("reprobe", facts)

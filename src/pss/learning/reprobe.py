@@ -46,7 +46,9 @@ class Reprobe:
     method: str
     seed: int
     next_at: int = 0
-    """Env-step count at which the next re-probe is due (0: ``every`` after the warm-up)."""
+    """Env-step count at which the next re-probe is due: the first at ``every`` env steps from
+    the start, or at the first step after the warm-up if that ends later (no re-probe measures
+    the prior's own states); then ``every`` after the last."""
     count: int = 0
 
     def state(self) -> dict[str, int]:

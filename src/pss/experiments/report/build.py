@@ -727,26 +727,32 @@ class _Builder:
             self.rep.claims.append(claim)
 
     def adaptive(self) -> None:
-        """State-adaptive bases against the global one (docs/adaptive.md): per task, family and
-        setting, each ``adapt`` variant's final-window mean, its difference from the global
-        basis on the seeds both ran (paired t), and every arm against the frozen base."""
+        """State-adaptive bases against the global one (docs/adaptive.md): per base (its
+        checkpoint hash), task, k and setting, each ``adapt`` variant's final-window mean, its
+        difference from the global basis on the seeds both ran (paired t), and every arm
+        against the frozen base. A group is shown where an adaptive run has global runs of the
+        same base, k and setting to compare with."""
         a, md = self.args, self.rep.md
         groups: dict[tuple, dict[str, list[Run]]] = defaultdict(lambda: defaultdict(list))
         for r in self.runs:
-            if _adaptive(r) and r.mode == "pss":
-                t = r.train
+            t = r.train
+            if r.mode == "pss" and r.kind != "ablation" and t["basis"] == "top":
                 key = (r.task, r.family, r.setting, t["k"], r.checkpoint_hash)
                 groups[key][t.get("adapt", "global")].append(r)
-        for (task, fam, setting, k, _), g in sorted(groups.items(), key=lambda x: str(x[0])):
+        for (task, fam, setting, k, ck), g in sorted(groups.items(), key=lambda x: str(x[0])):
             if "global" not in g or len(g) < 2:
-                continue  # nothing to compare the variants with
+                continue  # no adaptive run, or no global runs to compare it with
             labels = sorted(g, key=ADAPT_ORDER.index)
             rs_all = [r for lab in labels for r in g[lab]]
             d = len(rs_all[0].spectrum["energy"]) if rs_all[0].spectrum else None
-            horizon = rs_all[0].train.get("base_horizon") or "4"
+            horizon = rs_all[0].horizon or "?"  # the chunk length its config.json records
             title = f"State-adaptive bases at k = {k}: {fam} H = {horizon} on {task}"
             ivs = {lab: self.interval(g[lab]) for lab in labels}
-            f = f"adaptive_{_slug(task)}_{_slug(fam)}_h{horizon}_{_slug(str(setting))}.png"
+            # one figure per group: the base (its hash) and k name it beside the setting
+            f = (
+                f"adaptive_{_slug(task)}_{_slug(fam)}_k{k}_{_slug(ck or 'base')}_"
+                f"{_slug(str(setting))}.png"
+            )
             base = _base_mean(rs_all)
             fig_bars(
                 labels, ivs, self.out / f, f"{title} (D = {d})", "adapt",
@@ -771,7 +777,7 @@ class _Builder:
                     f"{iv.range_text() if iv else '—'} | {vs} | {_fmt(float(np.mean(b))) if b else '—'} |"
                 )
                 self.rep.provenance.append(f"- adaptive {fam} {task} {lab}: {_provenance(g[lab])}")
-                self.rep.aggregates[f"adaptive {fam} {task} {setting} {lab}"] = (
+                self.rep.aggregates[f"adaptive {fam} {task} {setting} k={k} {ck} {lab}"] = (
                     asdict(iv) if iv else {}
                 )
             md += [""]

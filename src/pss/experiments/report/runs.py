@@ -48,6 +48,8 @@ class Run:
     """The sweep copied this finished run from a sibling sweep instead of training it."""
     revision: str = ""
     """The git revision of the code that trained the run (config.json), or "" if unrecorded."""
+    horizon: int | None = None
+    """The base's chunk length H (config.json's generator), or None if unrecorded."""
 
     @property
     def seed(self) -> int:
@@ -177,6 +179,7 @@ def load_runs(dirs: tuple[Path, ...]) -> tuple[list[Run], list[dict]]:
                 resumed=_resumed(rd),
                 reused_from=_reused_from(rd),
                 revision=str(rec.get("git_revision") or ""),
+                horizon=(rec.get("generator") or {}).get("horizon"),
             )
             sw = rd.parent / "sweep.json"
             if sw.exists():
