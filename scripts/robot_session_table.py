@@ -68,8 +68,12 @@ def main(run: Path) -> str:
         )
         how = f" --server {server}" + (f" --obs-map {obs_map}" if obs_map else "")
     else:
-        base = f"built-in {train.get('family', 'diffusion')} base with chunks of H = {H}"
-        how = ""
+        ck = str(cfg.get("checkpoint") or "")
+        name = Path(ck).name if ck else ""
+        # a shipped base by its file (the visual one reads a camera frame, not the state)
+        kind = " visual" if name.endswith("_visual.pt") else ""
+        base = f"built-in {train.get('family', 'diffusion')}{kind} base with chunks of H = {H}"
+        how = f" --checkpoint {name}" if kind else ""
 
     def row(name: str, x: dict) -> str:
         agg = "on" if x["aggregate"] else "off (newest chunk)"
