@@ -1,5 +1,6 @@
 """A session's table from a session folder with four deployments (scripts/pi0_standin_session.sh
-writes docs/robot/pi0-standin/session.md with it; scripts/robot_sessions_table.py is the
+writes docs/robot/pi0-standin/session.md with it, scripts/visual_session.sh
+docs/robot/visual/session.md; scripts/robot_sessions_table.py is the
 multi-seed one of scripts/robot_session.sh): the four deployments
 (frozen base and adapted policy, temporal aggregation on and off) on the same 100 scenes, their
 paired comparisons, and the training session's timing.
