@@ -57,6 +57,7 @@ def main(root: Path) -> str:
             pooled[key].update({(s, i): v for i, v in o.items()})
     m, lo, hi, p_t = paired_t(diffs)
     n_all, oa, ob, p_all = mcnemar(pooled["on"], pooled["base"])
+    n_agg, ga, gb, p_agg = mcnemar(pooled["on"], pooled["off"])
     t, r = cfg["train"], cfg["robot"]
     if lo != lo:  # NaN: one seed
         interval = f"{m:+.3f} (n = {len(seeds)} seed: no interval)"
@@ -88,6 +89,10 @@ def main(root: Path) -> str:
         f"{rate(pooled['base'])}, adapted {rate(pooled['on'])}; {oa} scenes only the adapted "
         f"policy solved, {ob} only the frozen base, exact McNemar p = {p_all:.3g}. Verdict "
         f"(interval over seeds and pooled McNemar at {ALPHA}): **{verdict(lo, hi, p_all)}**.",
+        "",
+        f"Temporal aggregation, adapted policy, pooled over {n_agg} scenes: on {rate(pooled['on'])}, "
+        f"off {rate(pooled['off'])}; {ga} scenes only on solved, {gb} only off, McNemar p = "
+        f"{p_agg:.3g}.",
         "",
     ]
     return "\n".join(out) + "\n"
