@@ -54,6 +54,15 @@ def verdict(lo: float, hi: float, p: float) -> str:
     return "not distinguishable"
 
 
+def interval_text(m: float, lo: float, hi: float, p_t: float, n: int) -> str:
+    """The over-seeds difference as the tables state it (``paired_t``'s output, ``n`` seeds)."""
+    if lo != lo:  # NaN: one seed
+        return f"{m:+.3f} (n = {n} seed: no interval)"
+    if p_t != p_t:  # every seed moved by the same amount: no t statistic
+        return f"{m:+.3f} on every one of the n = {n} seeds (no spread, no t test)"
+    return f"{m:+.3f} [{lo:+.3f}, {hi:+.3f}] (paired t 95 %, n = {n} seeds; p = {p_t:.3g})"
+
+
 def main(root: Path) -> str:
     seeds = sorted(int(d.name[1:]) for d in root.glob("s*") if d.is_dir() and d.name[1:].isdigit())
     if not seeds:
@@ -86,15 +95,7 @@ def main(root: Path) -> str:
     episodes = cfg["robot"]["episodes"]
     warm = cfg["robot"]["warmup_blocks"]
     H = cfg["generator"].get("horizon", "?")
-    if lo != lo:  # NaN: one seed
-        interval = f"{m:+.3f} (n = {len(seeds)} seed: no interval)"
-    elif p_t != p_t:  # every seed moved by the same amount: no t statistic
-        interval = f"{m:+.3f} on every one of the n = {len(seeds)} seeds (no spread, no t test)"
-    else:
-        interval = (
-            f"{m:+.3f} [{lo:+.3f}, {hi:+.3f}] (paired t 95 %, n = {len(seeds)} seeds; "
-            f"p = {p_t:.3g})"
-        )
+    interval = interval_text(m, lo, hi, p_t, len(seeds))
     out = [
         f"Simulated Fetch pick-and-place robot, built-in {t['family']} base with chunks of H = {H}, "
         f"{cfg['robot']['waypoints_per_block']}-waypoint training blocks, {episodes} training "

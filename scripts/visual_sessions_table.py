@@ -16,7 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-from robot_sessions_table import ALPHA, mcnemar, rate, verdict
+from robot_sessions_table import ALPHA, interval_text, mcnemar, rate, verdict
 
 from pss.utils.stats import paired_t
 
@@ -59,15 +59,7 @@ def main(root: Path) -> str:
     n_all, oa, ob, p_all = mcnemar(pooled["on"], pooled["base"])
     n_agg, ga, gb, p_agg = mcnemar(pooled["on"], pooled["off"])
     t, r = cfg["train"], cfg["robot"]
-    if lo != lo:  # NaN: one seed
-        interval = f"{m:+.3f} (n = {len(seeds)} seed: no interval)"
-    elif p_t != p_t:
-        interval = f"{m:+.3f} on every one of the n = {len(seeds)} seeds (no spread, no t test)"
-    else:
-        interval = (
-            f"{m:+.3f} [{lo:+.3f}, {hi:+.3f}] (paired t 95 %, n = {len(seeds)} seeds; "
-            f"p = {p_t:.3g})"
-        )
+    interval = interval_text(m, lo, hi, p_t, len(seeds))
     out = [
         f"Simulated Fetch pick-and-place robot with its camera (`external_camera_0`, "
         f"{cfg['generator'].get('horizon', '?')}-action chunks), the built-in visual "

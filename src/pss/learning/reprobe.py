@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from pss.generators.base import base_inputs
+from pss.rl.replay import obs_numpy
 from pss.steering.adaptive import aligned
 from pss.steering.basis import SteeringBasis
 from pss.steering.probe import response_spectrum
@@ -66,7 +67,7 @@ def reprobed_basis(
     are what the metrics line records: the principal angles between the old and new spans,
     the energy each captures of the new Gram, the decodes and the seconds."""
     t0 = time.perf_counter()
-    states = base_inputs(gen, _numpy(obs))
+    states = base_inputs(gen, obs_numpy(obs))
     n = len(next(iter(states.values()))) if isinstance(states, dict) else len(states)
     g = np.random.default_rng(derive_seed(rp.seed, "reprobe", rp.count))
     w = g.standard_normal((n, gen.noise_dim)).astype(np.float32)
@@ -98,9 +99,3 @@ def reprobed_basis(
         "adapt/seconds": time.perf_counter() - t0,
     }
     return basis, facts
-
-
-def _numpy(obs: Any) -> Any:
-    if isinstance(obs, dict):
-        return {k: v.cpu().numpy() for k, v in obs.items()}
-    return obs.cpu().numpy()

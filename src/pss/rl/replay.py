@@ -124,8 +124,10 @@ class ReplayBuffer:
         """Append a batch of transitions (``[n, ...]`` arrays; observations a dict following the
         spec, or one array for a one-feature spec), overwriting the oldest. ``noise [n, D]``:
         the decoded latents, which a buffer made with ``noise_dim`` requires."""
-        obs = self.spec.as_dict(_numpy(obs), batched=True, what="replay observation")
-        next_obs = self.spec.as_dict(_numpy(next_obs), batched=True, what="replay next observation")
+        obs = self.spec.as_dict(obs_numpy(obs), batched=True, what="replay observation")
+        next_obs = self.spec.as_dict(
+            obs_numpy(next_obs), batched=True, what="replay next observation"
+        )
         arrays = [
             torch.as_tensor(np.asarray(x), dtype=torch.float32, device=self.device)
             for x in (action, reward, done)
@@ -412,8 +414,8 @@ def _allocated_bytes(rb: ReplayBuffer, planned_slots: int | None) -> float:
     return total / rb.capacity
 
 
-def _numpy(obs):
-    """Tensors (a dict of them or one) as numpy, for the spec's checks."""
+def obs_numpy(obs):
+    """Tensors (a dict of them or one) as numpy: the spec's checks, a re-probe's decodes."""
     if isinstance(obs, Mapping):
         return {k: v.cpu().numpy() if isinstance(v, Tensor) else v for k, v in obs.items()}
     return obs.cpu().numpy() if isinstance(obs, Tensor) else obs
