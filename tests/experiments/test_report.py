@@ -5,6 +5,7 @@ folder without runs gives one line."""
 import csv
 import json
 import re
+import shutil
 
 import numpy as np
 import pytest
@@ -31,6 +32,8 @@ def write_run(
     base=0.45,
     total=30_000,
     adapt=None,
+    wall=1.0,
+    **train_fields,
 ):
     folder.mkdir(parents=True, exist_ok=True)
     train = {
@@ -45,6 +48,7 @@ def write_run(
         "eval_at_start": True,
         "name": f"diffusion-fetch-pick-place-{mode}",
         **({"adapt": adapt} if adapt is not None else {}),
+        **train_fields,
     }
     write_json(
         folder / "config.json", {"train": train, "checkpoint_hash": "abc123", "command": None}
@@ -63,7 +67,7 @@ def write_run(
             ]
         )
         for s, r in zip(STEPS, rates, strict=False):
-            w.writerow([s, r, 100, max(0, r - 0.1), min(1, r + 0.1), 1.0, 30])
+            w.writerow([s, r, 100, max(0, r - 0.1), min(1, r + 0.1), wall, 30])
     write_json(folder / "base_eval.json", {"success_rate": base})
     if mode == "pss":
         e = np.cumsum(np.r_[0.6, 0.2, 0.1, 0.05, np.full(12, 0.05 / 12)])
@@ -704,3 +708,99 @@ def test_runs_outside_a_sweep_whose_basis_adapts_stay_out_of_the_basis_ablation(
     adaptive = md[md.index("## State-adaptive") :]
     assert _row(adaptive, "global")[1].startswith("0.900")  # ... they are compared with it
     assert _row(adaptive, "local")[1].startswith("0.990")
+
+
+def _lead(cell):
+    """The number a table cell starts with."""
+    return float(cell.split()[0].rstrip("*"))
+
+
+def _visual_campaign(root, pixel_shift, seeds=range(3)):
+    """fetch-visual-flow (full latent and PSS on the base's features) and the encoder sweep
+    beside it: its features arm reused (copied) from the first, its pixel arm its own, slower
+    runs. The base's features learn to 0.7 + 0.05 * seed; pixels ``pixel_shift`` above that."""
+    rng = np.random.default_rng(1)
+    seen = {"visual_base": True, "sac_image_encoder": "base"}
+    main, enc = root / "fetch-visual-flow", root / "fetch-visual-encoder"
+    main_runs, enc_runs, status = [], [], {}
+    for seed in seeds:
+        level = 0.7 + 0.05 * seed
+        write_run(main / f"full-s{seed}", seed, "full", [0.4] * 11, base=0.4, **seen)
+        features = np.clip(level + rng.normal(0, 0.005, 11), 0, 1).round(3).tolist()
+        write_run(main / f"pss-top-k8-s{seed}", seed, "pss", features, base=0.4, wall=3000.0,
+                  **seen)  # fmt: skip
+        shutil.copytree(main / f"pss-top-k8-s{seed}", enc / f"pss-top-k8-s{seed}")
+        status[f"pss-top-k8-s{seed}"] = {"state": "done", "reused_from": str(main)}
+        pixels = np.clip(level + pixel_shift + rng.normal(0, 0.005, 11), 0, 1).round(3).tolist()
+        write_run(enc / f"pss-top-k8-pixels-s{seed}", seed, "pss", pixels, base=0.4,
+                  wall=12000.0, visual_base=True, sac_image_encoder="sac")  # fmt: skip
+        main_runs += [{"id": f"full-s{seed}", "label": "full latent"},
+                      {"id": f"pss-top-k8-s{seed}", "label": "PSS"}]  # fmt: skip
+        enc_runs += [{"id": f"pss-top-k8-s{seed}", "label": "base features"},
+                     {"id": f"pss-top-k8-pixels-s{seed}", "label": "pixels"}]  # fmt: skip
+    defn = {"seeds": list(seeds)}
+    write_json(main / "sweep.json", {**defn, "sweep": "fetch-visual-flow", "kind": "main",
+                                     "runs": main_runs})  # fmt: skip
+    write_json(enc / "sweep.json", {**defn, "sweep": "fetch-visual-encoder", "kind": "encoder",
+                                    "runs": enc_runs})  # fmt: skip
+    write_json(enc / "status.json", status)
+    return root
+
+
+def test_pixel_sac_is_compared_with_the_base_features_by_seed_and_kept_out_of_table_ii(tmp_path):
+    root = _visual_campaign(tmp_path / "c", pixel_shift=0.1)
+    out = build_report(ReportArgs((root,), out=tmp_path / "rep", reps=200))
+    md = (out / "report.md").read_text()
+    # Table II: the visual pair on the base's features only (the pixel runs are not PSS seeds
+    # there, and the reused copies are not second seeds)
+    row = _row(md, "diffusion", "fetch-pick-place",
+               "30,000 env steps, 100-episode evaluations, SAC on base features")  # fmt: skip
+    assert _lead(row[4]) == pytest.approx(0.75, abs=0.01) and "n=3" in row[4]  # 0.7 + 0.05
+    section = md[md.index("## SAC's image encoder: PSS k = 8, diffusion visual base") :]
+    features, pixels = _row(section, "base features"), _row(section, "pixels")
+    assert _lead(features[1]) == pytest.approx(0.75, abs=0.01)
+    assert _lead(pixels[1]) == pytest.approx(0.85, abs=0.01)
+    assert features[3] == "3,000 s (3)" and pixels[3] == "12,000 s (3)"
+    assert (
+        "Pixel SAC against the base's features, paired by seed: pixels − base features = +0.09"
+        in section
+    )
+    # the rule applied to the data: pixels learn better by the test, so the dearer one wins
+    assert "base features is the cheaper, 4.0x less wall time" in section
+    assert "the dearer pixels learns better by the paired test, so it is the default" in section
+    claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
+    c = claims["pixel SAC (its own encoder) > SAC on the visual base's frozen features"]
+    assert c["verdict"] == "confirmed" and c["n"] == 3 and c["family"] == "fetch-visual-encoder"
+    assert c["effect"] == pytest.approx(0.1, abs=0.01)
+    assert c["p_holm"] == pytest.approx(c["p"])  # its own family of one row
+    assert list(out.glob("encoder_fetch-pick-place_diffusion_pss-k-8_abc123.png"))
+
+
+def test_the_cheaper_encoder_stays_the_default_when_the_dearer_does_not_learn_better(tmp_path):
+    root = _visual_campaign(tmp_path / "c", pixel_shift=0.0)
+    md = build_report(ReportArgs((root,), out=tmp_path / "rep", reps=200)) / "report.md"
+    text = md.read_text()
+    assert "the dearer pixels does not learn better by the paired test" in text
+    assert "so the cheaper base features is the default" in text
+    # one seed a side: no decision
+    root1 = _visual_campaign(tmp_path / "d", pixel_shift=0.3, seeds=range(1))
+    text1 = build_report(ReportArgs((root1,), out=tmp_path / "rep1", reps=200)) / "report.md"
+    assert "too few paired seeds to test, so no decision yet" in text1.read_text()
+
+
+def test_the_encoder_section_needs_an_encoder_sweep_and_both_arms(tmp_path):
+    """Without the encoder sweep (only fetch-visual-flow) there is no encoder section, and a
+    loose pixel run outside any sweep is a condition of its own, not a seed of Table II's PSS."""
+    root = _visual_campaign(tmp_path / "c", pixel_shift=0.0)
+    shutil.rmtree(root / "fetch-visual-encoder")
+    write_run(root / "loose" / "pixels-s7", 7, "pss", [0.1] * 11, visual_base=True,
+              sac_image_encoder="sac")  # fmt: skip
+    md = build_report(ReportArgs((root,), out=tmp_path / "rep", reps=200)) / "report.md"
+    text = md.read_text()
+    assert "SAC's image encoder" not in text
+    row = _row(text, "diffusion", "fetch-pick-place",
+               "30,000 env steps, 100-episode evaluations, SAC on base features")  # fmt: skip
+    assert _lead(row[4]) == pytest.approx(0.75, abs=0.01) and "n=3" in row[4]
+    alone = _row(text, "diffusion", "fetch-pick-place",
+                 "30,000 env steps, 100-episode evaluations, SAC on pixels")  # fmt: skip
+    assert alone[3] == "—" and alone[4].startswith("0.100")

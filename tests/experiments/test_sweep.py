@@ -564,3 +564,42 @@ def test_the_diagnosis_sweep_changes_one_factor_at_a_time_from_its_baseline():
         changed = {k for k in d if d[k] != base[k]} - {"eval_policy"}
         named = {f"sac.{k}" for k in over.get("sac", {})} | (set(over) - {"sac"})
         assert changed == named, name  # exactly the factor, nothing else
+
+
+@pytest.mark.parametrize(
+    "name, twin, shared, arm, field, value",
+    [
+        # pixel SAC against the base's features: the features arm is fetch-visual-flow's PSS run
+        ("fetch-visual-encoder", "fetch-visual-flow", "pss-top-k8", "pss-top-k8-pixels",
+         "sac_image_encoder", "sac"),
+        # the re-probed basis on Can: the global arm is can-confirm's PSS run
+        ("can-adaptive", "can-confirm", "pss", "pss-reprobe", "adapt", "reprobe"),
+    ],
+)  # fmt: skip
+def test_a_comparison_sweep_reuses_its_twin_and_changes_one_field(
+    tmp_path, name, twin, shared, arm, field, value
+):
+    import dataclasses
+
+    from pss.experiments.sweep import find_reusable
+    from pss.utils.common import write_json
+
+    sw, tw = sweep(name), sweep(twin)
+    assert sw.seeds == tw.seeds and sw.final_window == tw.final_window
+    ours = {rid: cfg for rid, _, _, cfg in sw.configs()}
+    theirs = {rid: cfg for rid, _, _, cfg in tw.configs()}
+    for seed in sw.seeds:
+        a, b = ours[f"{shared}-s{seed}"], theirs[f"{shared}-s{seed}"]
+        assert dataclasses.asdict(a) == dataclasses.asdict(b)  # one run, not a look-alike
+        c = dataclasses.asdict(ours[f"{arm}-s{seed}"])
+        changed = {k for k, v in c.items() if v != dataclasses.asdict(a)[k]}
+        assert changed == {field} and c[field] == value
+    # a finished twin run in a sibling folder is found (and the other arm's is not)
+    defn = tw.definition(tw.seeds)
+    seed = sw.seeds[0]
+    rec = next(r for r in defn["runs"] if r["id"] == f"{shared}-s{seed}")
+    write_json(tmp_path / twin / rec["id"] / "config.json", {"train": rec["train"]})
+    write_json(tmp_path / twin / rec["id"] / "done.json", {"run": rec["id"]})
+    mine = {r["id"]: r for r in sw.definition(sw.seeds)["runs"]}
+    assert find_reusable(tmp_path / name, mine[f"{shared}-s{seed}"]) == tmp_path / twin / rec["id"]
+    assert find_reusable(tmp_path / name, mine[f"{arm}-s{seed}"]) is None

@@ -19,7 +19,10 @@ points); ``can-cpu`` the same pair at the smallest size that keeps 9 evaluations
 ``can-flow-cpu`` the same on the shipped Can flow base. ``can-confirm``, ``can-flow-confirm``
 and ``lift-confirm`` (diffusion Lift) confirm the ``-cpu`` fix at 96k env steps on fresh seeds
 10-12, see ``_CAN_CONFIRM``. ``fetch-adaptive`` compares the state-adaptive bases with the
-global one (``_FETCH_ADAPTIVE``, 5 seeds).
+global one (``_FETCH_ADAPTIVE``, 5 seeds). ``fetch-visual-encoder`` compares pixel SAC with SAC
+on the visual base's features (3 seeds; its features arm is ``fetch-visual-flow``'s PSS run).
+``can-adaptive`` is the re-probed basis against the global one on diffusion Can, whose global
+arm is ``can-confirm``'s PSS run.
 """
 
 from __future__ import annotations
@@ -54,7 +57,8 @@ class Sweep:
     runs: tuple[SweepRun, ...]
     kind: str
     """main (full vs PSS), basis (top / random / least), k (dimension sweep), ablation (one
-    factor at a time from a baseline) or smoke."""
+    factor at a time from a baseline), adaptive (state-adaptive bases against the global one),
+    encoder (how SAC reads a camera: its own pixel encoder or the base's features) or smoke."""
     seeds: tuple[int, ...] = (0,)
     """Default seeds (``pss sweep NAME --seeds ...`` overrides them)."""
     scale: str = "paper"
@@ -468,6 +472,30 @@ def _registry() -> dict[str, Sweep]:
             for name, family in (("fetch-visual", "diffusion"), ("fetch-visual-flow", "flow"))
         ),  # fmt: skip
         Sweep(
+            "fetch-visual-encoder",
+            "CPU scale: how SAC reads the frames of the built-in visual Fetch flow base, PSS k = "
+            "8 on fetch-visual-flow's schedule: pixel SAC (its own encoder, trained by the "
+            "critic, random shift) vs the base's frozen image features",
+            (
+                # the same run as fetch-visual-flow's PSS arm: a sweep beside it reuses that run
+                SweepRun(
+                    "pss-top-k8",
+                    "flow-fetch-pick-place-visual-pss",
+                    _FETCH_VISUAL,
+                    label="base features",
+                ),
+                SweepRun(
+                    "pss-top-k8-pixels",
+                    "flow-fetch-pick-place-visual-pss",
+                    {**_FETCH_VISUAL, "sac_image_encoder": "sac"},
+                    label="pixels",
+                ),
+            ),
+            "encoder",
+            seeds=(0, 1, 2),
+            scale="cpu",
+        ),
+        Sweep(
             "fetch-adaptive",
             "CPU scale: the global basis vs re-probed, clustered and local bases (PSS k = 8) on "
             "the shipped Fetch flow H = 8 base (D = 32), 30k env steps, 11 evaluations",
@@ -483,6 +511,26 @@ def _registry() -> dict[str, Sweep]:
             "adaptive",
             seeds=tuple(range(5)),
             scale="cpu",
+        ),
+        Sweep(
+            "can-adaptive",
+            "CPU scale: the global basis vs the re-probed one (PSS k = 8) on the shipped Can "
+            "diffusion base with the -cpu fix, can-confirm's protocol (96k env steps, 7 "
+            "evaluations of 20 episodes, seeds 10-12)",
+            (
+                # the global arm is can-confirm's PSS run: a sweep beside it reuses that run
+                SweepRun("pss", "diffusion-can-pss-cpu", _CAN_CONFIRM, label="global"),
+                SweepRun(
+                    "pss-reprobe",
+                    "diffusion-can-pss-cpu",
+                    {**_CAN_CONFIRM, "adapt": "reprobe"},
+                    label="reprobe",
+                ),
+            ),
+            "adaptive",
+            seeds=(10, 11, 12),
+            scale="cpu",
+            final_window=3,  # can-confirm's window: 64k, 80k and 96k
         ),
         _can_diagnosis(),
         _confirm("flow"),

@@ -137,6 +137,9 @@ def adjust(claims: list[Claim]) -> None:
                 c.sign_flip_disagrees = (c.p_sign_flip < ALPHA) != (q < ALPHA)
 
 
+ENCODER_ORDER = ["base features", "pixels"]
+"""How the SAC-encoder section orders :attr:`Run.sac_sees` (the cheaper, shipped default first)."""
+
 ADAPT_ORDER = ["global", "reprobe", "cluster", "local"]
 """How the adaptive section orders ``TrainConfig.adapt``'s values (the global basis first)."""
 
@@ -208,9 +211,12 @@ def _scale(rs: list[Run], groups: dict[str, list[Run]] | None = None) -> str:
     return ", ".join(bits)
 
 
-def _setting_title(rs: list[Run]) -> str:
+def _setting_title(rs: list[Run], sac_sees: bool = True) -> str:
+    """The setting in words (``sac_sees``: and how SAC reads a camera, where it has one)."""
     t = rs[0].train
     extra = ", DSRL's time-limit rule" if t.get("time_limit_terminal") else ""
+    if sac_sees and rs[0].sac_sees:
+        extra += f", SAC on {rs[0].sac_sees}"
     return f"{t['total_env_steps']:,} env steps, {rs[0].n_episodes}-episode evaluations{extra}"
 
 
@@ -345,6 +351,8 @@ class _Builder:
             if r.kind == "ablation":  # one factor at a time on one seed: scripts/diagnosis_table.py
                 continue
             if _adaptive(r):  # the adaptive-basis section compares them
+                continue
+            if r.kind == "encoder":  # the SAC-encoder section compares them
                 continue
             by_cond[r.condition].append(r)
         for (task, fam, mode, k, basis, setting), rs in by_cond.items():
@@ -736,7 +744,7 @@ class _Builder:
         groups: dict[tuple, dict[str, list[Run]]] = defaultdict(lambda: defaultdict(list))
         for r in self.runs:
             t = r.train
-            if r.mode == "pss" and r.kind != "ablation" and t["basis"] == "top":
+            if r.mode == "pss" and r.kind not in ("ablation", "encoder") and t["basis"] == "top":
                 key = (r.task, r.family, r.setting, t["k"], r.checkpoint_hash)
                 groups[key][t.get("adapt", "global")].append(r)
         for (task, fam, setting, k, ck), g in sorted(groups.items(), key=lambda x: str(x[0])):
@@ -818,6 +826,105 @@ class _Builder:
                         family,
                     )
                 )
+
+    def encoders(self) -> None:
+        """How SAC reads the frames (docs/visual.md): pixel SAC (its own encoder) against the
+        visual base's frozen image features, per condition, base (its checkpoint hash) and
+        schedule, paired by seed, with each arm's wall time. Shown where a ``kind = "encoder"``
+        sweep ran and both arms have runs; its one claim is a Holm family of its own."""
+        md = self.rep.md
+        groups: dict[tuple, dict[str, list[Run]]] = defaultdict(lambda: defaultdict(list))
+        for r in self.runs:
+            if r.kind == "ablation" or _adaptive(r) or r.sac_sees is None:
+                continue
+            t = r.train
+            key = (r.task, r.family, r.mode, t.get("k") if r.mode == "pss" else None,
+                   t.get("basis") if r.mode == "pss" else None, r.schedule, r.checkpoint_hash)  # fmt: skip
+            groups[key][r.sac_sees].append(r)
+        for key, g in sorted(groups.items(), key=lambda x: str(x[0])):
+            task, fam, mode, k, _, schedule, ck = key
+            rs_all = [r for lab in ENCODER_ORDER for r in g.get(lab, [])]
+            if set(g) != set(ENCODER_ORDER) or not any(r.kind == "encoder" for r in rs_all):
+                continue
+            cond = f"PSS k = {k}" if mode == "pss" else "full latent"
+            title = f"SAC's image encoder: {cond}, {fam} visual base on {task}"
+            ivs = {lab: self.interval(g[lab]) for lab in ENCODER_ORDER}
+            f = f"encoder_{_slug(task)}_{_slug(fam)}_{_slug(cond)}_{_slug(ck or 'base')}.png"
+            fig_bars(
+                ENCODER_ORDER, ivs, self.out / f, title, "SAC on",
+                {lab: list(self.finals(g[lab]).values()) for lab in ENCODER_ORDER},
+                _base_mean(rs_all),
+            )  # fmt: skip
+            md += [f"## {title} ({_setting_title(rs_all, sac_sees=False)})", "", self.figure(f), ""]
+            md += [
+                "| SAC on | final-window mean [interval] | range | wall time a run, mean (runs) | "
+                "frozen base (same seeds) |",
+                "|---|---|---|---|---|",
+            ]
+            walls: dict[str, float | None] = {}
+            for lab in ENCODER_ORDER:
+                iv = ivs[lab]
+                w = [r.wall_s for r in g[lab] if r.wall_s is not None and not r.partial]
+                walls[lab] = float(np.mean(w)) if w else None
+                b = [r.base_rate for r in g[lab] if r.base_rate is not None]
+                star = "*" if any(r.partial for r in g[lab]) else ""
+                wall = f"{walls[lab]:,.0f} s ({len(w)})" if walls[lab] is not None else "—"
+                md.append(
+                    f"| {lab} | {(iv.text() + star) if iv else 'n/a'} | "
+                    f"{iv.range_text() if iv else '—'} | {wall} | "
+                    f"{_fmt(float(np.mean(b))) if b else '—'} |"
+                )
+                self.rep.provenance.append(
+                    f"- encoder {fam} {task} {cond} {lab}: {_provenance(g[lab])}"
+                )
+                self.rep.aggregates[f"encoder {fam} {task} {cond} {ck} {lab}"] = (
+                    asdict(iv) if iv else {}
+                )
+            test = paired_test(
+                self.finals(g["pixels"]), self.finals(g["base features"]),
+                ("pixels", "base features"),
+            )  # fmt: skip
+            md += ["", f"Pixel SAC against the base's features, paired by seed: {test.text()}."]
+            md += ["", self._default_encoder(test, walls), ""]
+            fig_curves(dict(g), self.out / f"curves_{f}", title, self.args.reps, self.args.seed)
+            md += [self.figure(f"curves_{f}"), ""]
+            self.rep.claims.append(
+                Claim.tested(
+                    "pixel SAC (its own encoder) > SAC on the visual base's frozen features",
+                    "not in the paper: dsrl_pi0 trains a pixel encoder; the base's encoder is the "
+                    "cheaper choice",
+                    _scale(rs_all, dict(g)) + f", {cond}",
+                    f"pixels {ivs['pixels'].text() if ivs['pixels'] else 'n/a'}, base features "
+                    f"{ivs['base features'].text() if ivs['base features'] else 'n/a'}",
+                    test,
+                    _family(g["pixels"]),
+                )
+            )
+
+    @staticmethod
+    def _default_encoder(test: PairedTest, walls: dict[str, float | None]) -> str:
+        """The rule of docs/visual.md, applied to the data: the cheaper encoder is the visual
+        presets' default unless the dearer one learns better by the paired test."""
+        if any(w is None for w in walls.values()):
+            return "Which is cheaper needs a finished run of each arm: no decision yet."
+        cheap = min(walls, key=lambda lab: walls[lab])  # type: ignore[arg-type,return-value]
+        dear = next(lab for lab in walls if lab != cheap)
+        ratio = walls[dear] / max(walls[cheap], 1e-9)  # type: ignore[operator]
+        better = {"confirmed": "pixels", "contradicted": "base features"}.get(test.verdict)
+        if test.verdict == "too few seeds":
+            outcome = "too few paired seeds to test, so no decision yet"
+        elif better == dear:
+            outcome = f"the dearer {dear} learns better by the paired test, so it is the default"
+        else:
+            outcome = (
+                f"the dearer {dear} does not learn better by the paired test "
+                f"({test.verdict}), so the cheaper {cheap} is the default"
+            )
+        return (
+            f"Cost: {cheap} is the cheaper, {ratio:.1f}x less wall time a run. The rule "
+            f"(docs/visual.md: the cheaper encoder unless the other learns better) gives: "
+            f"{outcome}."
+        )
 
     def every_run(self) -> None:
         md = self.rep.md
@@ -932,6 +1039,7 @@ def build_report(args: ReportArgs) -> Path:
         ("Table II and curves", lambda: b.main_comparison()),
         ("ablations", lambda: b.ablations()),
         ("adaptive bases", lambda: b.adaptive()),
+        ("SAC's image encoder", lambda: b.encoders()),
         ("claims", lambda: (adjust(b.rep.claims), b.claims_section())),
         ("every run", lambda: b.every_run()),
         ("provenance", lambda: b.provenance()),
@@ -956,7 +1064,7 @@ def build_report(args: ReportArgs) -> Path:
     (out / "report.html").write_text(_html(md, out))
     stale = {"curve.png", "spectra.png"} | {
         p.name
-        for pat in ("curves_*.png", "basis_*.png", "k_*.png", "adaptive_*.png")
+        for pat in ("curves_*.png", "basis_*.png", "k_*.png", "adaptive_*.png", "encoder_*.png")
         for p in out.glob(pat)
     }
     for name in stale - set(b.rep.figures):  # figures of an earlier report of other runs

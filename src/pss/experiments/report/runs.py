@@ -50,6 +50,8 @@ class Run:
     """The git revision of the code that trained the run (config.json), or "" if unrecorded."""
     horizon: int | None = None
     """The base's chunk length H (config.json's generator), or None if unrecorded."""
+    wall_s: float | None = None
+    """The run's wall time at its last evaluation (evals.csv), or None if unrecorded."""
 
     @property
     def seed(self) -> int:
@@ -68,9 +70,18 @@ class Run:
         return self.train["mode"]
 
     @property
-    def setting(self) -> tuple:
-        """What makes two runs of a condition comparable: budget, schedule, evaluation size,
-        warm-up and the time-limit rule."""
+    def sac_sees(self) -> str | None:
+        """How SAC reads the frames where its observation has a camera: ``"pixels"`` (its own
+        encoder, ``sac_image_encoder = sac``) or ``"base features"`` (the visual base's frozen
+        encoder, ``base``); None for a state-only observation."""
+        t = self.train
+        if not (t.get("visual_base") or t.get("camera")):
+            return None
+        return "base features" if t.get("sac_image_encoder") == "base" else "pixels"
+
+    @property
+    def schedule(self) -> tuple:
+        """Budget, schedule, evaluation size, warm-up and the time-limit rule."""
         t = self.train
         return (
             t["total_env_steps"],
@@ -79,6 +90,13 @@ class Run:
             t.get("warmup_steps"),
             bool(t.get("time_limit_terminal", False)),
         )
+
+    @property
+    def setting(self) -> tuple:
+        """What makes two runs of a condition comparable: the :attr:`schedule` and, where SAC
+        observes a camera, how it reads the frames (:attr:`sac_sees`): a pixel SAC and one on
+        the base's features are two conditions, not two seeds of one."""
+        return self.schedule + ((self.sac_sees,) if self.sac_sees else ())
 
     @property
     def condition(self) -> tuple:
@@ -101,12 +119,13 @@ class Run:
         return self.path.name
 
 
-def _read_evals(path: Path) -> tuple[np.ndarray, np.ndarray, int]:
+def _read_evals(path: Path) -> tuple[np.ndarray, np.ndarray, int, float | None]:
     rows = read_evals(path)  # checked; a repeated step is dropped with a warning
     steps = np.array([int(r["env_steps"]) for r in rows], dtype=np.int64)
     rates = np.array([float(r["success_rate"]) for r in rows])
     n = int(rows[0]["n_episodes"]) if rows else 0
-    return steps, rates, n
+    wall = rows[-1].get("wall_s") if rows else None
+    return steps, rates, n, float(wall) if wall not in (None, "") else None
 
 
 def _expected_evals(t: dict) -> int:
@@ -161,7 +180,7 @@ def load_runs(dirs: tuple[Path, ...]) -> tuple[list[Run], list[dict]]:
             if "train" not in rec:
                 continue  # a pretraining folder, not an RL run
             seen.add(rd)
-            steps, rates, n = _read_evals(rd / "evals.csv")
+            steps, rates, n, wall = _read_evals(rd / "evals.csv")
             run = Run(
                 rd,
                 rec["train"],
@@ -180,6 +199,7 @@ def load_runs(dirs: tuple[Path, ...]) -> tuple[list[Run], list[dict]]:
                 reused_from=_reused_from(rd),
                 revision=str(rec.get("git_revision") or ""),
                 horizon=(rec.get("generator") or {}).get("horizon"),
+                wall_s=wall,
             )
             sw = rd.parent / "sweep.json"
             if sw.exists():
