@@ -33,6 +33,7 @@ def write_run(
     total=30_000,
     adapt=None,
     wall=1.0,
+    eval_every=3000,
     **train_fields,
 ):
     folder.mkdir(parents=True, exist_ok=True)
@@ -44,7 +45,7 @@ def write_run(
         "basis": basis,
         "seed": seed,
         "total_env_steps": total,
-        "eval_every": 3000,
+        "eval_every": eval_every,
         "eval_at_start": True,
         "name": f"diffusion-fetch-pick-place-{mode}",
         **({"adapt": adapt} if adapt is not None else {}),
@@ -66,7 +67,8 @@ def write_run(
                 "mean_length",
             ]
         )
-        for s, r in zip(STEPS, rates, strict=False):
+        steps = STEPS if eval_every == 3000 else range(0, total + 1, eval_every)
+        for s, r in zip(steps, rates, strict=False):
             w.writerow([s, r, 100, max(0, r - 0.1), min(1, r + 0.1), wall, 30])
     write_json(folder / "base_eval.json", {"success_rate": base})
     if mode == "pss":
@@ -715,29 +717,33 @@ def _lead(cell):
     return float(cell.split()[0].rstrip("*"))
 
 
-def _visual_campaign(root, pixel_shift, seeds=range(3)):
+def _visual_campaign(root, pixel_shift, seeds=range(3), pixel_wall=12000.0, pixel_seeds=None):
     """fetch-visual-flow (full latent and PSS on the base's features) and the encoder sweep
-    beside it: its features arm reused (copied) from the first, its pixel arm its own, slower
-    runs. The base's features learn to 0.7 + 0.05 * seed; pixels ``pixel_shift`` above that."""
+    beside it, on their own schedule (4 evaluations, every 10k; the sweeps' final window is the
+    last 2): the encoder sweep's features arm reused (copied) from the first, its pixel arm its
+    own runs. The base's features learn to 0.7 + 0.05 * seed; pixels ``pixel_shift`` above."""
     rng = np.random.default_rng(1)
-    seen = {"visual_base": True, "sac_image_encoder": "base"}
+    sched = {"eval_every": 10_000, "visual_base": True}
+    seen = {**sched, "sac_image_encoder": "base"}
     main, enc = root / "fetch-visual-flow", root / "fetch-visual-encoder"
     main_runs, enc_runs, status = [], [], {}
     for seed in seeds:
         level = 0.7 + 0.05 * seed
-        write_run(main / f"full-s{seed}", seed, "full", [0.4] * 11, base=0.4, **seen)
-        features = np.clip(level + rng.normal(0, 0.005, 11), 0, 1).round(3).tolist()
+        write_run(main / f"full-s{seed}", seed, "full", [0.4] * 4, base=0.4, **seen)
+        features = np.clip(level + rng.normal(0, 0.005, 4), 0, 1).round(3).tolist()
         write_run(main / f"pss-top-k8-s{seed}", seed, "pss", features, base=0.4, wall=3000.0,
                   **seen)  # fmt: skip
         shutil.copytree(main / f"pss-top-k8-s{seed}", enc / f"pss-top-k8-s{seed}")
         status[f"pss-top-k8-s{seed}"] = {"state": "done", "reused_from": str(main)}
-        pixels = np.clip(level + pixel_shift + rng.normal(0, 0.005, 11), 0, 1).round(3).tolist()
-        write_run(enc / f"pss-top-k8-pixels-s{seed}", seed, "pss", pixels, base=0.4,
-                  wall=12000.0, visual_base=True, sac_image_encoder="sac")  # fmt: skip
         main_runs += [{"id": f"full-s{seed}", "label": "full latent"},
                       {"id": f"pss-top-k8-s{seed}", "label": "PSS"}]  # fmt: skip
-        enc_runs += [{"id": f"pss-top-k8-s{seed}", "label": "base features"},
-                     {"id": f"pss-top-k8-pixels-s{seed}", "label": "pixels"}]  # fmt: skip
+        enc_runs += [{"id": f"pss-top-k8-s{seed}", "label": "base features"}]
+    for seed in seeds if pixel_seeds is None else pixel_seeds:
+        level = 0.7 + 0.05 * seed
+        pixels = np.clip(level + pixel_shift + rng.normal(0, 0.005, 4), 0, 1).round(3).tolist()
+        write_run(enc / f"pss-top-k8-pixels-s{seed}", seed, "pss", pixels, base=0.4,
+                  wall=pixel_wall, **sched, sac_image_encoder="sac")  # fmt: skip
+        enc_runs += [{"id": f"pss-top-k8-pixels-s{seed}", "label": "pixels"}]
     defn = {"seeds": list(seeds)}
     write_json(main / "sweep.json", {**defn, "sweep": "fetch-visual-flow", "kind": "main",
                                      "runs": main_runs})  # fmt: skip
@@ -747,45 +753,68 @@ def _visual_campaign(root, pixel_shift, seeds=range(3)):
     return root
 
 
+_FAMILY = "fetch-visual-encoder (PSS k = 8, top basis, base abc123)"
+_SECTION = "## SAC's image encoder: PSS k = 8, top basis, diffusion visual base"
+
+
+def _report(root, out, **args):
+    return (build_report(ReportArgs((root,), out=out, reps=200, **args)) / "report.md").read_text()
+
+
 def test_pixel_sac_is_compared_with_the_base_features_by_seed_and_kept_out_of_table_ii(tmp_path):
-    root = _visual_campaign(tmp_path / "c", pixel_shift=0.1)
-    out = build_report(ReportArgs((root,), out=tmp_path / "rep", reps=200))
-    md = (out / "report.md").read_text()
-    # Table II: the visual pair on the base's features only (the pixel runs are not PSS seeds
-    # there, and the reused copies are not second seeds)
-    row = _row(md, "diffusion", "fetch-pick-place",
+    # pixels ran seeds 1-2 only: pairs on those two (by position, seed 1 against 0, ... the
+    # difference would be +0.15)
+    root = _visual_campaign(tmp_path / "c", pixel_shift=0.1, pixel_seeds=(1, 2))
+    out = tmp_path / "rep"
+    md = _report(root, out)
+    before = md[: md.index(_SECTION)]
+    # Table II: the visual pair on the base's features only, over the sweep's window (the last
+    # 2 of 4 evaluations); the reused copies are not second seeds
+    row = _row(before, "diffusion", "fetch-pick-place",
                "30,000 env steps, 100-episode evaluations, SAC on base features")  # fmt: skip
     assert _lead(row[4]) == pytest.approx(0.75, abs=0.01) and "n=3" in row[4]  # 0.7 + 0.05
-    section = md[md.index("## SAC's image encoder: PSS k = 8, diffusion visual base") :]
+    assert _lead(row[3]) == pytest.approx(0.4)
+    assert "SAC on pixels" not in before  # no half row of pixel runs in Table II
+    section = md[md.index(_SECTION) :]
     features, pixels = _row(section, "base features"), _row(section, "pixels")
-    assert _lead(features[1]) == pytest.approx(0.75, abs=0.01)
-    assert _lead(pixels[1]) == pytest.approx(0.85, abs=0.01)
-    assert features[3] == "3,000 s (3)" and pixels[3] == "12,000 s (3)"
-    assert (
-        "Pixel SAC against the base's features, paired by seed: pixels − base features = +0.09"
-        in section
-    )
+    assert _lead(features[1]) == pytest.approx(0.75, abs=0.01) and "n=3" in features[1]
+    assert _lead(pixels[1]) == pytest.approx(0.875, abs=0.01) and "n=2" in pixels[1]
+    assert features[3] == "3,000 s (3)" and pixels[3] == "12,000 s (2)"
+    assert re.search(r"paired by seed: pixels − base features = \+0\.(09|10)\d \[.*n=2;", section)
     # the rule applied to the data: pixels learn better by the test, so the dearer one wins
-    assert "base features is the cheaper, 4.0x less wall time" in section
+    assert "base features is the cheaper; pixels takes 4.0x its wall time" in section
     assert "the dearer pixels learns better by the paired test, so it is the default" in section
     claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
     c = claims["pixel SAC (its own encoder) > SAC on the visual base's frozen features"]
-    assert c["verdict"] == "confirmed" and c["n"] == 3 and c["family"] == "fetch-visual-encoder"
+    assert c["verdict"] == "confirmed" and c["n"] == 2 and c["family"] == _FAMILY
     assert c["effect"] == pytest.approx(0.1, abs=0.01)
     assert c["p_holm"] == pytest.approx(c["p"])  # its own family of one row
-    assert list(out.glob("encoder_fetch-pick-place_diffusion_pss-k-8_abc123.png"))
+    assert list(out.glob("encoder_fetch-pick-place_diffusion_pss-k-8-top-basis_abc123_*.png"))
 
 
 def test_the_cheaper_encoder_stays_the_default_when_the_dearer_does_not_learn_better(tmp_path):
-    root = _visual_campaign(tmp_path / "c", pixel_shift=0.0)
-    md = build_report(ReportArgs((root,), out=tmp_path / "rep", reps=200)) / "report.md"
-    text = md.read_text()
+    text = _report(_visual_campaign(tmp_path / "c", pixel_shift=0.0), tmp_path / "rep")
     assert "the dearer pixels does not learn better by the paired test" in text
     assert "so the cheaper base features is the default" in text
+    # pixels the cheaper: the rule follows the measured cost, not the arm's name
+    text = _report(
+        _visual_campaign(tmp_path / "p", pixel_shift=0.0, pixel_wall=1000.0), tmp_path / "rep-p"
+    )
+    assert "pixels is the cheaper; base features takes 3.0x its wall time" in text
+    assert "so the cheaper pixels is the default" in text
     # one seed a side: no decision
-    root1 = _visual_campaign(tmp_path / "d", pixel_shift=0.3, seeds=range(1))
-    text1 = build_report(ReportArgs((root1,), out=tmp_path / "rep1", reps=200)) / "report.md"
-    assert "too few paired seeds to test, so no decision yet" in text1.read_text()
+    text = _report(
+        _visual_campaign(tmp_path / "d", pixel_shift=0.3, seeds=range(1)), tmp_path / "r1"
+    )
+    assert "too few paired seeds to test, so no decision yet" in text
+
+
+def test_no_encoder_decision_while_a_run_is_going(tmp_path):
+    root = _visual_campaign(tmp_path / "c", pixel_shift=0.3)
+    (root / "fetch-visual-encoder" / "pss-top-k8-pixels-s2" / "done.json").unlink()
+    text = _report(root, tmp_path / "rep")
+    assert "1 run still going: no decision yet." in text
+    assert "is the default" not in text
 
 
 def test_the_encoder_section_needs_an_encoder_sweep_and_both_arms(tmp_path):
@@ -793,10 +822,9 @@ def test_the_encoder_section_needs_an_encoder_sweep_and_both_arms(tmp_path):
     loose pixel run outside any sweep is a condition of its own, not a seed of Table II's PSS."""
     root = _visual_campaign(tmp_path / "c", pixel_shift=0.0)
     shutil.rmtree(root / "fetch-visual-encoder")
-    write_run(root / "loose" / "pixels-s7", 7, "pss", [0.1] * 11, visual_base=True,
-              sac_image_encoder="sac")  # fmt: skip
-    md = build_report(ReportArgs((root,), out=tmp_path / "rep", reps=200)) / "report.md"
-    text = md.read_text()
+    write_run(root / "loose" / "pixels-s7", 7, "pss", [0.1] * 4, eval_every=10_000,
+              visual_base=True, sac_image_encoder="sac")  # fmt: skip
+    text = _report(root, tmp_path / "rep", window=2)  # a loose run has no sweep's window
     assert "SAC's image encoder" not in text
     row = _row(text, "diffusion", "fetch-pick-place",
                "30,000 env steps, 100-episode evaluations, SAC on base features")  # fmt: skip

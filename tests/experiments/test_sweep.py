@@ -602,4 +602,17 @@ def test_a_comparison_sweep_reuses_its_twin_and_changes_one_field(
     write_json(tmp_path / twin / rec["id"] / "done.json", {"run": rec["id"]})
     mine = {r["id"]: r for r in sw.definition(sw.seeds)["runs"]}
     assert find_reusable(tmp_path / name, mine[f"{shared}-s{seed}"]) == tmp_path / twin / rec["id"]
-    assert find_reusable(tmp_path / name, mine[f"{arm}-s{seed}"]) is None
+    # a finished run under the shared id whose config is the other arm's is not reused for it
+    other = tmp_path / "other" / f"{shared}-s{seed}"
+    write_json(other / "config.json", {"train": mine[f"{arm}-s{seed}"]["train"]})
+    write_json(other / "done.json", {"run": other.name})
+    (tmp_path / twin / rec["id"] / "done.json").unlink()
+    assert find_reusable(tmp_path / name, mine[f"{shared}-s{seed}"]) is None
+    if field == "sac_image_encoder":  # the report reads each arm's label from its config
+        import numpy as np
+
+        from pss.experiments.report.runs import Run
+
+        for r in mine.values():
+            e = np.array([])
+            assert Run(tmp_path, r["train"], e, e, 0, None, "", "").sac_sees == r["label"]

@@ -157,6 +157,9 @@ _FETCH_VISUAL = {
 }
 """The visual presets' own schedule (4 evaluations of 100 episodes: every evaluation renders
 its frames, so fewer than ``_FETCH``'s 11) with the frozen base's evaluation beside it."""
+VISUAL_WINDOW = 2
+"""The visual sweeps' final window: the last 2 of their 4 evaluations (20k and 30k env steps,
+the run's last third, as can-confirm's 3 of 7); the report's default 5 is more than they have."""
 _FETCH_ADAPTIVE = {
     **_FETCH,
     "base_horizon": 8,
@@ -468,6 +471,7 @@ def _registry() -> dict[str, Sweep]:
                 "main",
                 seeds=(0, 1, 2),
                 scale="cpu",
+                final_window=VISUAL_WINDOW,
             )
             for name, family in (("fetch-visual", "diffusion"), ("fetch-visual-flow", "flow"))
         ),  # fmt: skip
@@ -494,6 +498,7 @@ def _registry() -> dict[str, Sweep]:
             "encoder",
             seeds=(0, 1, 2),
             scale="cpu",
+            final_window=VISUAL_WINDOW,
         ),
         Sweep(
             "fetch-adaptive",

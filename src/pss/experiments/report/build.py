@@ -829,9 +829,10 @@ class _Builder:
 
     def encoders(self) -> None:
         """How SAC reads the frames (docs/visual.md): pixel SAC (its own encoder) against the
-        visual base's frozen image features, per condition, base (its checkpoint hash) and
-        schedule, paired by seed, with each arm's wall time. Shown where a ``kind = "encoder"``
-        sweep ran and both arms have runs; its one claim is a Holm family of its own."""
+        visual base's frozen image features, per condition, basis, schedule and base (its
+        checkpoint hash), paired by seed, with each arm's wall time. Shown where a ``kind =
+        "encoder"`` sweep ran and both arms have runs. Each group's one claim is a Holm family of
+        its own, so the adjusted p is the raw one and the rule below reads the claim's verdict."""
         md = self.rep.md
         groups: dict[tuple, dict[str, list[Run]]] = defaultdict(lambda: defaultdict(list))
         for r in self.runs:
@@ -842,14 +843,15 @@ class _Builder:
                    t.get("basis") if r.mode == "pss" else None, r.schedule, r.checkpoint_hash)  # fmt: skip
             groups[key][r.sac_sees].append(r)
         for key, g in sorted(groups.items(), key=lambda x: str(x[0])):
-            task, fam, mode, k, _, schedule, ck = key
+            task, fam, mode, k, basis, schedule, ck = key
             rs_all = [r for lab in ENCODER_ORDER for r in g.get(lab, [])]
             if set(g) != set(ENCODER_ORDER) or not any(r.kind == "encoder" for r in rs_all):
                 continue
-            cond = f"PSS k = {k}" if mode == "pss" else "full latent"
+            cond = f"PSS k = {k}, {basis} basis" if mode == "pss" else "full latent"
             title = f"SAC's image encoder: {cond}, {fam} visual base on {task}"
             ivs = {lab: self.interval(g[lab]) for lab in ENCODER_ORDER}
-            f = f"encoder_{_slug(task)}_{_slug(fam)}_{_slug(cond)}_{_slug(ck or 'base')}.png"
+            name = f"{_slug(task)}_{_slug(fam)}_{_slug(cond)}_{_slug(ck or 'base')}_{_slug(str(schedule))}"
+            f = f"encoder_{name}.png"
             fig_bars(
                 ENCODER_ORDER, ivs, self.out / f, title, "SAC on",
                 {lab: list(self.finals(g[lab]).values()) for lab in ENCODER_ORDER},
@@ -877,15 +879,18 @@ class _Builder:
                 self.rep.provenance.append(
                     f"- encoder {fam} {task} {cond} {lab}: {_provenance(g[lab])}"
                 )
-                self.rep.aggregates[f"encoder {fam} {task} {cond} {ck} {lab}"] = (
+                self.rep.aggregates[f"encoder {fam} {task} {cond} {ck} {schedule} {lab}"] = (
                     asdict(iv) if iv else {}
                 )
             test = paired_test(
                 self.finals(g["pixels"]), self.finals(g["base features"]),
                 ("pixels", "base features"),
             )  # fmt: skip
+            # a family of one claim: Holm leaves its p as it is, so this is the claim's verdict
+            v = verdict_from_p(test.p_paired, test.diff, test.n)
+            going = sum(r.partial for r in rs_all)
             md += ["", f"Pixel SAC against the base's features, paired by seed: {test.text()}."]
-            md += ["", self._default_encoder(test, walls), ""]
+            md += ["", self._default_encoder(v, walls, going), ""]
             fig_curves(dict(g), self.out / f"curves_{f}", title, self.args.reps, self.args.seed)
             md += [self.figure(f"curves_{f}"), ""]
             self.rep.claims.append(
@@ -897,33 +902,43 @@ class _Builder:
                     f"pixels {ivs['pixels'].text() if ivs['pixels'] else 'n/a'}, base features "
                     f"{ivs['base features'].text() if ivs['base features'] else 'n/a'}",
                     test,
-                    _family(g["pixels"]),
+                    f"{_family(g['pixels'])} ({cond}, base {ck})",
                 )
             )
 
     @staticmethod
-    def _default_encoder(test: PairedTest, walls: dict[str, float | None]) -> str:
+    def _default_encoder(verdict: str, walls: dict[str, float | None], going: int) -> str:
         """The rule of docs/visual.md, applied to the data: the cheaper encoder is the visual
-        presets' default unless the dearer one learns better by the paired test."""
+        presets' default unless the dearer one learns better by the paired test (``verdict``:
+        the claim "pixels > base features"). ``going``: runs not finished, in either arm."""
+        if going:
+            return f"{going} run{'s' if going != 1 else ''} still going: no decision yet."
         if any(w is None for w in walls.values()):
-            return "Which is cheaper needs a finished run of each arm: no decision yet."
-        cheap = min(walls, key=lambda lab: walls[lab])  # type: ignore[arg-type,return-value]
-        dear = next(lab for lab in walls if lab != cheap)
-        ratio = walls[dear] / max(walls[cheap], 1e-9)  # type: ignore[operator]
-        better = {"confirmed": "pixels", "contradicted": "base features"}.get(test.verdict)
-        if test.verdict == "too few seeds":
+            return "Which is cheaper needs the wall time of a finished run of each arm: no decision yet."
+        w_px, w_bf = walls["pixels"], walls["base features"]
+        assert w_px is not None and w_bf is not None
+        if w_px == w_bf:  # no cheaper arm: the shipped default stands in for it
+            cheap, dear = "base features", "pixels"
+            cost = "Cost: both arms took the same wall time a run."
+        else:
+            cheap, dear = (
+                ("pixels", "base features") if w_px < w_bf else ("base features", "pixels")
+            )
+            ratio = max(w_px, w_bf) / max(min(w_px, w_bf), 1e-9)
+            cost = f"Cost: {cheap} is the cheaper; {dear} takes {ratio:.1f}x its wall time a run."
+        better = {"confirmed": "pixels", "contradicted": "base features"}.get(verdict)
+        if verdict == "too few seeds":
             outcome = "too few paired seeds to test, so no decision yet"
         elif better == dear:
             outcome = f"the dearer {dear} learns better by the paired test, so it is the default"
         else:
             outcome = (
                 f"the dearer {dear} does not learn better by the paired test "
-                f"({test.verdict}), so the cheaper {cheap} is the default"
+                f"({verdict}), so the cheaper {cheap} is the default"
             )
         return (
-            f"Cost: {cheap} is the cheaper, {ratio:.1f}x less wall time a run. The rule "
-            f"(docs/visual.md: the cheaper encoder unless the other learns better) gives: "
-            f"{outcome}."
+            f"{cost} The rule (docs/visual.md: the cheaper encoder unless the other learns "
+            f"better) gives: {outcome}."
         )
 
     def every_run(self) -> None:
