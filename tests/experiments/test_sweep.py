@@ -424,6 +424,26 @@ def test_identical_runs_are_reused_from_a_sibling_sweep(tmp_path, monkeypatch):
     ).read_text()
 
 
+def test_runs_picks_one_arm_and_the_rest_stay_pending(tmp_path, capsys):
+    out = tmp_path / "s"
+    st = run_sweep(SweepArgs("fetch-smoke", runs=("pss-top-k8",), workers=1, out=out,
+                             progress=False))  # fmt: skip
+    assert list(st) == ["pss-top-k8-s0"] and st["pss-top-k8-s0"]["state"] == "done"
+    board = json.loads((out / "status.json").read_text())
+    assert board["full-s0"]["state"] == "pending" and not (out / "full-s0").exists()
+    # the same folder without --runs trains the rest and keeps the finished arm as it is
+    before = (out / "pss-top-k8-s0" / "evals.csv").read_text()
+    st = run_sweep(SweepArgs("fetch-smoke", workers=1, out=out, progress=False))
+    assert st["full-s0"]["state"] == "done"
+    assert (out / "pss-top-k8-s0" / "evals.csv").read_text() == before
+    # a name the sweep does not have: one line naming the field and the names it has
+    assert main(["sweep", "fetch-smoke", "--runs", "pss-k8", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (
+        "pss: error: field 'runs' must name runs of sweep fetch-smoke (full, pss-top-k8), got pss-k8"
+    )
+
+
 def test_the_runs_of_a_sweep_evaluate_their_shared_base_once(tmp_path, monkeypatch):
     import dataclasses
 

@@ -72,6 +72,9 @@ class SweepArgs:
     name: Annotated[str, tyro.conf.Positional, tyro.conf.arg(help=_NAME_HELP)]
     seeds: tuple[int, ...] | None = None
     """Seeds to run (default: the sweep's own, e.g. 0-9 for fetch-main, 0-4 for fetch-k)."""
+    runs: tuple[str, ...] | None = None
+    """Run names to run (default: all of them), e.g. ``--runs pss-top-k8-pixels`` for one arm
+    while another clone or a sibling sweep trains the rest; the folder still lists every run."""
     workers: ranged(int | None, ge=1) = None
     """Runs at once in the local pool (default: one per CPU core)."""
     ray_address: str | None = None
@@ -423,13 +426,22 @@ def run_sweep(args: SweepArgs) -> dict[str, dict]:
     seeds = tuple(args.seeds) if args.seeds else sw.seeds
     if args.workers is not None and args.workers < 1:
         raise PSSError(f"field 'workers' must be >= 1, got {args.workers}")
+    names = [r.name for r in sw.runs]
+    unknown = [n for n in args.runs or () if n not in names]
+    if unknown:
+        raise PSSError(
+            f"field 'runs' must name runs of sweep {sw.name} ({', '.join(names)}), got "
+            f"{', '.join(unknown)}"
+        )
     out = check_output_dir(
         Path(args.out) if args.out is not None else Path("runs") / "sweeps" / sw.name, "out"
     )
     out.mkdir(parents=True, exist_ok=True)
     lock = _lock(out)
     defn = prepare_folder(sw, seeds, out)
-    wanted = [r for r in defn["runs"] if r["seed"] in seeds]
+    wanted = [
+        r for r in defn["runs"] if r["seed"] in seeds and (not args.runs or r["name"] in args.runs)
+    ]
     ids = [r["id"] for r in wanted]
     board = _Board(out, [r["id"] for r in defn["runs"]])
     for r in wanted:
