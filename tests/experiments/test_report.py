@@ -717,12 +717,16 @@ def _lead(cell):
     return float(cell.split()[0].rstrip("*"))
 
 
-def _visual_campaign(root, pixel_shift, seeds=range(3), pixel_wall=12000.0, pixel_seeds=None):
-    """fetch-visual-flow (full latent and PSS on the base's features) and the encoder sweep
-    beside it, on their own schedule (4 evaluations, every 10k; the sweeps' final window is the
-    last 2): the encoder sweep's features arm reused (copied) from the first, its pixel arm its
-    own runs. The base's features learn to 0.7 + 0.05 * seed; pixels ``pixel_shift`` above."""
+def _visual_campaign(
+    root, pixel_shift, seeds=range(3), pixel_wall=12000.0, enc_seeds=None, noise=0.005
+):
+    """fetch-visual-flow (full latent and PSS on the base's features, ``seeds``) and the encoder
+    sweep beside it (``enc_seeds``, default the same), on their own schedule (4 evaluations,
+    every 10k; the sweeps' final window is the last 2): the encoder sweep's features arm reused
+    (copied) from the first, its pixel arm its own runs. The base's features learn to
+    0.7 + 0.05 * seed (plus ``noise``); pixels ``pixel_shift`` above."""
     rng = np.random.default_rng(1)
+    enc_seeds = seeds if enc_seeds is None else enc_seeds
     sched = {"eval_every": 10_000, "visual_base": True}
     seen = {**sched, "sac_image_encoder": "base"}
     main, enc = root / "fetch-visual-flow", root / "fetch-visual-encoder"
@@ -730,30 +734,32 @@ def _visual_campaign(root, pixel_shift, seeds=range(3), pixel_wall=12000.0, pixe
     for seed in seeds:
         level = 0.7 + 0.05 * seed
         write_run(main / f"full-s{seed}", seed, "full", [0.4] * 4, base=0.4, **seen)
-        features = np.clip(level + rng.normal(0, 0.005, 4), 0, 1).round(3).tolist()
+        features = np.clip(level + rng.normal(0, noise, 4), 0, 1).round(3).tolist()
         write_run(main / f"pss-top-k8-s{seed}", seed, "pss", features, base=0.4, wall=3000.0,
                   **seen)  # fmt: skip
-        shutil.copytree(main / f"pss-top-k8-s{seed}", enc / f"pss-top-k8-s{seed}")
-        status[f"pss-top-k8-s{seed}"] = {"state": "done", "reused_from": str(main)}
         main_runs += [{"id": f"full-s{seed}", "label": "full latent"},
                       {"id": f"pss-top-k8-s{seed}", "label": "PSS"}]  # fmt: skip
-        enc_runs += [{"id": f"pss-top-k8-s{seed}", "label": "base features"}]
-    for seed in seeds if pixel_seeds is None else pixel_seeds:
+    for seed in enc_seeds:
+        shutil.copytree(main / f"pss-top-k8-s{seed}", enc / f"pss-top-k8-s{seed}")
+        status[f"pss-top-k8-s{seed}"] = {"state": "done", "reused_from": str(main)}
         level = 0.7 + 0.05 * seed
-        pixels = np.clip(level + pixel_shift + rng.normal(0, 0.005, 4), 0, 1).round(3).tolist()
+        pixels = np.clip(level + pixel_shift + rng.normal(0, noise, 4), 0, 1).round(3).tolist()
         write_run(enc / f"pss-top-k8-pixels-s{seed}", seed, "pss", pixels, base=0.4,
                   wall=pixel_wall, **sched, sac_image_encoder="sac")  # fmt: skip
-        enc_runs += [{"id": f"pss-top-k8-pixels-s{seed}", "label": "pixels"}]
-    defn = {"seeds": list(seeds)}
-    write_json(main / "sweep.json", {**defn, "sweep": "fetch-visual-flow", "kind": "main",
-                                     "runs": main_runs})  # fmt: skip
-    write_json(enc / "sweep.json", {**defn, "sweep": "fetch-visual-encoder", "kind": "encoder",
-                                    "runs": enc_runs})  # fmt: skip
+        enc_runs += [{"id": f"pss-top-k8-s{seed}", "label": "base features"},
+                     {"id": f"pss-top-k8-pixels-s{seed}", "label": "pixels"}]  # fmt: skip
+    write_json(main / "sweep.json", {"seeds": list(seeds), "sweep": "fetch-visual-flow",
+                                     "kind": "main", "runs": main_runs})  # fmt: skip
+    write_json(enc / "sweep.json", {"seeds": list(enc_seeds), "sweep": "fetch-visual-encoder",
+                                    "kind": "encoder", "runs": enc_runs})  # fmt: skip
     write_json(enc / "status.json", status)
     return root
 
 
-_FAMILY = "fetch-visual-encoder (PSS k = 8, top basis, base abc123)"
+_FAMILY = (
+    "fetch-visual-encoder (PSS k = 8, top basis, base abc123, 30,000 env steps, 100-episode "
+    "evaluations)"
+)
 _SECTION = "## SAC's image encoder: PSS k = 8, top basis, diffusion visual base"
 
 
@@ -762,9 +768,9 @@ def _report(root, out, **args):
 
 
 def test_pixel_sac_is_compared_with_the_base_features_by_seed_and_kept_out_of_table_ii(tmp_path):
-    # pixels ran seeds 1-2 only: pairs on those two (by position, seed 1 against 0, ... the
-    # difference would be +0.15)
-    root = _visual_campaign(tmp_path / "c", pixel_shift=0.1, pixel_seeds=(1, 2))
+    # the encoder sweep ran seeds 1-2 only: pairs on those two with fetch-visual-flow's features
+    # runs of seeds 0-2 (by position, seed 1 against 0, ... the difference would be +0.15)
+    root = _visual_campaign(tmp_path / "c", pixel_shift=0.1, enc_seeds=(1, 2))
     out = tmp_path / "rep"
     md = _report(root, out)
     before = md[: md.index(_SECTION)]
@@ -809,9 +815,32 @@ def test_the_cheaper_encoder_stays_the_default_when_the_dearer_does_not_learn_be
     assert "too few paired seeds to test, so no decision yet" in text
 
 
-def test_no_encoder_decision_while_a_run_is_going(tmp_path):
+def test_the_rule_reads_the_claims_verdict_and_a_tie_names_no_cheaper_arm(tmp_path):
+    # every seed moved by exactly +0.1: the interval is a point above 0, but the claim's
+    # verdict (the exact sign-flip p, 0.25 at n = 3) is not distinguishable, and so is the rule
+    root = _visual_campaign(tmp_path / "c", pixel_shift=0.1, noise=0.0)
+    text = _report(root, tmp_path / "rep")
+    assert (
+        "the dearer pixels does not learn better by the paired test (not distinguishable)" in text
+    )
+    claims = json.loads((tmp_path / "rep" / "claims.json").read_text())
+    assert [c["verdict"] for c in claims if c["claim"].startswith("pixel SAC")] == [
+        "not distinguishable"
+    ]
+    # wall times within 5 %: no cheaper arm, the shipped default stands in
+    text = _report(_visual_campaign(tmp_path / "t", 0.0, pixel_wall=3100.0), tmp_path / "r2")
+    assert "within 5% of each other (3,000 s and 3,100 s), so neither is the cheaper" in text
+    assert "so the cheaper base features is the default" in text
+
+
+@pytest.mark.parametrize("unfinished", ["pixels-missing", "features-partial"])
+def test_no_encoder_decision_while_a_run_is_going(tmp_path, unfinished):
     root = _visual_campaign(tmp_path / "c", pixel_shift=0.3)
-    (root / "fetch-visual-encoder" / "pss-top-k8-pixels-s2" / "done.json").unlink()
+    if unfinished == "pixels-missing":  # listed in sweep.json, never started
+        shutil.rmtree(root / "fetch-visual-encoder" / "pss-top-k8-pixels-s2")
+    else:  # the features arm's run (its original in fetch-visual-flow) not finished
+        (root / "fetch-visual-flow" / "pss-top-k8-s1" / "done.json").unlink()
+        (root / "fetch-visual-encoder" / "pss-top-k8-s1" / "done.json").unlink()
     text = _report(root, tmp_path / "rep")
     assert "1 run still going: no decision yet." in text
     assert "is the default" not in text

@@ -424,23 +424,47 @@ def test_identical_runs_are_reused_from_a_sibling_sweep(tmp_path, monkeypatch):
     ).read_text()
 
 
-def test_runs_picks_one_arm_and_the_rest_stay_pending(tmp_path, capsys):
-    out = tmp_path / "s"
-    st = run_sweep(SweepArgs("fetch-smoke", runs=("pss-top-k8",), workers=1, out=out,
+def test_runs_picks_one_arm_and_the_rest_stay_pending(tmp_path, capsys, monkeypatch):
+    import dataclasses
+
+    import pss.experiments.sweeps as sweeps
+
+    base = sweep("fetch-smoke")  # runs: full, pss-top-k8
+    k4 = dataclasses.replace(
+        base.runs[1], name="pss-top-k8-k4", overrides={**base.runs[1].overrides, "k": 4}
+    )  # a name that extends the picked one's: picked by name, not by prefix
+    three = dataclasses.replace(base, name="fetch-smoke-three", runs=base.runs + (k4,))
+    monkeypatch.setitem(sweeps.SWEEPS, three.name, three)
+    # a sibling folder has full-s0 finished: the picked sweep still reuses it
+    run_sweep(SweepArgs("fetch-smoke", runs=("full",), workers=1, out=tmp_path / "a",
+                        progress=False))  # fmt: skip
+    out = tmp_path / "b"
+    st = run_sweep(SweepArgs(three.name, runs=("pss-top-k8",), workers=1, out=out,
                              progress=False))  # fmt: skip
     assert list(st) == ["pss-top-k8-s0"] and st["pss-top-k8-s0"]["state"] == "done"
     board = json.loads((out / "status.json").read_text())
-    assert board["full-s0"]["state"] == "pending" and not (out / "full-s0").exists()
-    # the same folder without --runs trains the rest and keeps the finished arm as it is
+    assert (
+        board["pss-top-k8-k4-s0"]["state"] == "pending" and not (out / "pss-top-k8-k4-s0").exists()
+    )
+    assert board["full-s0"]["reused_from"] == str(tmp_path / "a" / "full-s0")
+    # the command names what it left out; rerun, the finished arm is kept as it is
     before = (out / "pss-top-k8-s0" / "evals.csv").read_text()
-    st = run_sweep(SweepArgs("fetch-smoke", workers=1, out=out, progress=False))
-    assert st["full-s0"]["state"] == "done"
+    capsys.readouterr()
+    assert (
+        main(["sweep", three.name, "--runs", "pss-top-k8", "--out", str(out), "--no-progress"]) == 0
+    )
+    printed = capsys.readouterr().out.strip().splitlines()
+    assert printed == [
+        "pss-top-k8-s0: done",
+        "2 run(s) not selected (--runs): full-s0, pss-top-k8-k4-s0",
+    ]
     assert (out / "pss-top-k8-s0" / "evals.csv").read_text() == before
     # a name the sweep does not have: one line naming the field and the names it has
-    assert main(["sweep", "fetch-smoke", "--runs", "pss-k8", "--out", str(out)]) == 2
+    assert main(["sweep", three.name, "--runs", "pss-k8", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == (
-        "pss: error: field 'runs' must name runs of sweep fetch-smoke (full, pss-top-k8), got pss-k8"
+        "pss: error: field 'runs' must name runs of sweep fetch-smoke-three "
+        "(full, pss-top-k8, pss-top-k8-k4), got pss-k8"
     )
 
 

@@ -421,7 +421,8 @@ def _postfix(bar, board: _Board) -> None:
 
 # ---------------------------------------------------------------------------------- driver
 def run_sweep(args: SweepArgs) -> dict[str, dict]:
-    """Run (or resume) the sweep; returns the final status of every run."""
+    """Run (or resume) the sweep; returns the final status of every run asked for (the seeds,
+    and the ``--runs`` arms where given; the others are only reused where a sibling has them)."""
     sw = sweep(args.name)
     seeds = tuple(args.seeds) if args.seeds else sw.seeds
     if args.workers is not None and args.workers < 1:
@@ -444,8 +445,8 @@ def run_sweep(args: SweepArgs) -> dict[str, dict]:
     ]
     ids = [r["id"] for r in wanted]
     board = _Board(out, [r["id"] for r in defn["runs"]])
-    for r in wanted:
-        if board.s[r["id"]]["state"] == "done" or not args.reuse:
+    for r in defn["runs"]:  # every run of these seeds, picked by --runs or not: copying is cheap
+        if r["seed"] not in seeds or board.s[r["id"]]["state"] == "done" or not args.reuse:
             continue
         src = find_reusable(out, r)
         if src is not None:
@@ -543,6 +544,12 @@ def run_sweep_command(args: SweepArgs) -> int:
     with _TermAsInterrupt():
         status = run_sweep(args)
     print("\n".join(summary_lines(status)))
+    if args.runs:
+        sw = sweep(args.name)
+        others = [rid for rid, *_ in sw.configs(tuple(args.seeds) if args.seeds else None)
+                  if rid not in status]  # fmt: skip
+        if others:
+            print(f"{len(others)} run(s) not selected (--runs): {', '.join(others)}")
     failed = [rid for rid, st in status.items() if st["state"] == "failed"]
     if failed:
         print(

@@ -137,6 +137,10 @@ def adjust(claims: list[Claim]) -> None:
                 c.sign_flip_disagrees = (c.p_sign_flip < ALPHA) != (q < ALPHA)
 
 
+WALL_TIE = 0.05
+"""Wall times a run within this fraction of each other name no cheaper encoder: the machine's
+load moves a run's wall time by more than that."""
+
 ENCODER_ORDER = ["base features", "pixels"]
 """How the SAC-encoder section orders :attr:`Run.sac_sees` (the cheaper, shipped default first)."""
 
@@ -888,7 +892,9 @@ class _Builder:
             )  # fmt: skip
             # a family of one claim: Holm leaves its p as it is, so this is the claim's verdict
             v = verdict_from_p(test.p_paired, test.diff, test.n)
-            going = sum(r.partial for r in rs_all)
+            # unfinished: a partial run, or one its encoder sweep lists that has not started
+            sweeps = {r.sweep for r in rs_all if r.kind == "encoder"}
+            going = sum(r.partial for r in rs_all) + sum(m["sweep"] in sweeps for m in self.missing)
             md += ["", f"Pixel SAC against the base's features, paired by seed: {test.text()}."]
             md += ["", self._default_encoder(v, walls, going), ""]
             fig_curves(dict(g), self.out / f"curves_{f}", title, self.args.reps, self.args.seed)
@@ -902,7 +908,7 @@ class _Builder:
                     f"pixels {ivs['pixels'].text() if ivs['pixels'] else 'n/a'}, base features "
                     f"{ivs['base features'].text() if ivs['base features'] else 'n/a'}",
                     test,
-                    f"{_family(g['pixels'])} ({cond}, base {ck})",
+                    f"{_family(g['pixels'])} ({cond}, base {ck}, {_setting_title(rs_all, False)})",
                 )
             )
 
@@ -917,9 +923,13 @@ class _Builder:
             return "Which is cheaper needs the wall time of a finished run of each arm: no decision yet."
         w_px, w_bf = walls["pixels"], walls["base features"]
         assert w_px is not None and w_bf is not None
-        if w_px == w_bf:  # no cheaper arm: the shipped default stands in for it
+        if abs(w_px - w_bf) <= WALL_TIE * min(w_px, w_bf):  # no cheaper arm: the default stands
             cheap, dear = "base features", "pixels"
-            cost = "Cost: both arms took the same wall time a run."
+            cost = (
+                f"Cost: the arms' wall times a run are within {WALL_TIE:.0%} of each other "
+                f"({w_bf:,.0f} s and {w_px:,.0f} s), so neither is the cheaper and the shipped "
+                "default, base features, stands in for the cheaper."
+            )
         else:
             cheap, dear = (
                 ("pixels", "base features") if w_px < w_bf else ("base features", "pixels")
