@@ -73,8 +73,8 @@ class SweepArgs:
     seeds: tuple[int, ...] | None = None
     """Seeds to run (default: the sweep's own, e.g. 0-9 for fetch-main, 0-4 for fetch-k)."""
     runs: tuple[str, ...] | None = None
-    """Run names to run (default: all of them), e.g. ``--runs pss-top-k8-pixels`` for one arm
-    while another clone or a sibling sweep trains the rest; the folder still lists every run."""
+    """Run names to run (default: all of them), e.g. --runs pss-top-k8-pixels for one arm while
+    another clone or a sibling sweep trains the rest; the folder still lists every run."""
     workers: ranged(int | None, ge=1) = None
     """Runs at once in the local pool (default: one per CPU core)."""
     ray_address: str | None = None
