@@ -261,6 +261,13 @@ class _Builder:
         star = "*" if any(r.partial for r in rs) else ""
         return f"{iv.text()}{star}; range {iv.range_text()}"
 
+    def mean_and_range(self, rs: list[Run], iv: Interval | None) -> str:
+        """Two table cells, ``mean [interval] | range``, with ``*`` where a run is partial."""
+        if iv is None:
+            return "n/a | —"
+        star = "*" if any(r.partial for r in rs) else ""
+        return f"{iv.text()}{star} | {iv.range_text()}"
+
     def figure(self, name: str) -> str:
         self.rep.figures.append(name)
         return f"![{name}]({name})"
@@ -640,11 +647,7 @@ class _Builder:
                         "never" if self.m[r.path].stable is None else f"{self.m[r.path].stable:,}"
                         for r in g[lab]
                     )
-                    star = "*" if any(r.partial for r in g[lab]) else ""
-                    md.append(
-                        f"| {lab} | {(iv.text() + star) if iv else 'n/a'} | {iv.range_text() if iv else '—'} | "
-                        f"{_fmt(q)} | {st} |"
-                    )
+                    md.append(f"| {lab} | {self.mean_and_range(g[lab], iv)} | {_fmt(q)} | {st} |")
                     self.rep.provenance.append(
                         f"- {kind} {fam} {task} {lab}: {_provenance(g[lab])}"
                     )
@@ -782,11 +785,9 @@ class _Builder:
                 vs = "—"
                 if lab != "global":
                     vs = paired_test(fin, glob, (lab, "global")).text()
-                b = [r.base_rate for r in g[lab] if r.base_rate is not None]
-                star = "*" if any(r.partial for r in g[lab]) else ""
                 md.append(
-                    f"| {lab} | {(iv.text() + star) if iv else 'n/a'} | "
-                    f"{iv.range_text() if iv else '—'} | {vs} | {_fmt(float(np.mean(b))) if b else '—'} |"
+                    f"| {lab} | {self.mean_and_range(g[lab], iv)} | {vs} | "
+                    f"{_fmt(_base_mean(g[lab]))} |"
                 )
                 self.rep.provenance.append(f"- adaptive {fam} {task} {lab}: {_provenance(g[lab])}")
                 self.rep.aggregates[f"adaptive {fam} {task} {setting} k={k} {ck} {lab}"] = (
@@ -872,13 +873,10 @@ class _Builder:
                 iv = ivs[lab]
                 w = [r.wall_s for r in g[lab] if r.wall_s is not None and not r.partial]
                 walls[lab] = float(np.mean(w)) if w else None
-                b = [r.base_rate for r in g[lab] if r.base_rate is not None]
-                star = "*" if any(r.partial for r in g[lab]) else ""
                 wall = f"{walls[lab]:,.0f} s ({len(w)})" if walls[lab] is not None else "—"
                 md.append(
-                    f"| {lab} | {(iv.text() + star) if iv else 'n/a'} | "
-                    f"{iv.range_text() if iv else '—'} | {wall} | "
-                    f"{_fmt(float(np.mean(b))) if b else '—'} |"
+                    f"| {lab} | {self.mean_and_range(g[lab], iv)} | {wall} | "
+                    f"{_fmt(_base_mean(g[lab]))} |"
                 )
                 self.rep.provenance.append(
                     f"- encoder {fam} {task} {cond} {lab}: {_provenance(g[lab])}"
