@@ -295,6 +295,17 @@ def test_a_claims_scale_names_each_groups_seeds_when_they_differ(tmp_path):
     assert "top: seeds 0–3 (n=4); random: seeds 0, 1 (n=2)" in basis
     k = claims["the k sweep peaks at k = 8 (above both neighbours)"]["scale"]
     assert "k=4: seeds 0, 1 (n=2); k=8: seeds 0–3 (n=4); k=16: seeds 0, 1 (n=2)" in k
+    # ... while the means beside each test are over the seeds that test pairs (0 and 1), and
+    # the seeds only k = 8 ran are named apart
+    one = "(t 95% CI, n=2)"
+    assert claims["basis: top > random at k = 8"]["result"] == (
+        f"top 0.900 [0.900, 0.900] {one} vs random 0.500 [0.500, 0.500] {one}, over the paired "
+        "seeds; unpaired: top seed 2 (0.900), top seed 3 (0.900)"
+    )
+    result = claims["the k sweep peaks at k = 8 (above both neighbours)"]["result"]
+    assert result.split("; unpaired")[0].startswith(f"k=8 0.900 [0.900, 0.900] {one} vs k=4 0.600")
+    assert result.count("over the paired seeds; unpaired: k=8 seed 2 (0.900), k=8 seed 3") == 2
+    assert "k=16 0.600" in result and "n=4" not in result
 
 
 def test_one_seed_per_mode_gets_no_interval_and_no_verdict(tmp_path):
@@ -684,6 +695,18 @@ def test_adaptive_bases_are_compared_with_the_global_one_by_seed_and_kept_out_of
     assert local["verdict"] == "confirmed" and local["n"] == 4
     assert local["effect"] == pytest.approx(0.08, abs=0.01)
     assert cluster["verdict"] == "not distinguishable" and cluster["n"] == 5
+    # the two means beside the test are over its pairs (seeds 1-4), so their difference is its
+    # effect; seed 0 (global only) and seed 5 (local only) are named apart
+    mean_of = lambda text, lab: float(text.split(f"{lab} ")[1].split()[0])  # noqa: E731
+    assert mean_of(local["result"], "local") - mean_of(local["result"], "global") == (
+        pytest.approx(local["effect"], abs=0.0015)
+    )
+    assert local["result"].startswith("local ") and " vs global " in local["result"]
+    assert "(t 95% CI, n=4)" in local["result"] and "n=5" not in local["result"]
+    assert local["result"].endswith(
+        f"over the paired seeds; unpaired: local seed 5 ({_final_of(sw / 'pss-local-s5'):.3f}), "
+        f"global seed 0 ({_final_of(sw / 'pss-global-s0'):.3f})"
+    )
     # every arm against the base of its own seeds (the base differs by seed)
     based = claims["PSS with the local basis > the frozen base (final-window mean − base)"]
     want = np.mean([level(s) + 0.08 - base(s) for s in range(1, 6)])
@@ -695,6 +718,13 @@ def test_adaptive_bases_are_compared_with_the_global_one_by_seed_and_kept_out_of
         assert c["p_holm"] == pytest.approx(q)
     assert min(c["p_holm"] for c in claims.values()) == pytest.approx(min(1.0, 5 * min(ps)))
     assert list(out.glob("adaptive_fetch-pick-place_diffusion_k8_abc123_*.png"))
+
+
+def _final_of(run):
+    """A run's final-window mean, from its evals.csv: the report's default window, the last 5."""
+    with open(run / "evals.csv") as f:
+        rates = [float(row["success_rate"]) for row in csv.DictReader(f)]
+    return float(np.mean(rates[-5:]))
 
 
 def test_runs_outside_a_sweep_whose_basis_adapts_stay_out_of_the_basis_ablation(tmp_path):
@@ -795,6 +825,14 @@ def test_pixel_sac_is_compared_with_the_base_features_by_seed_and_kept_out_of_ta
     assert c["verdict"] == "confirmed" and c["n"] == 2 and c["family"] == _FAMILY
     assert c["effect"] == pytest.approx(0.1, abs=0.01)
     assert c["p_holm"] == pytest.approx(c["p"])  # its own family of one row
+    # the claim's two means are over the pairs (seeds 1-2), not the table's three features seeds
+    assert c["result"].startswith("pixels ") and " vs base features " in c["result"]
+    assert "n=3" not in c["result"] and c["result"].count(", n=2)") == 2
+    assert (
+        c["result"]
+        .split(", over the paired seeds; unpaired: ")[1]
+        .startswith("base features seed 0 (")
+    )
     assert list(out.glob("encoder_fetch-pick-place_diffusion_pss-k-8-top-basis_abc123_*.png"))
 
 

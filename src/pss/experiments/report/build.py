@@ -261,6 +261,25 @@ class _Builder:
         star = "*" if any(r.partial for r in rs) else ""
         return f"{iv.text()}{star}; range {iv.range_text()}"
 
+    def paired_means(self, a: tuple[str, list[Run]], b: tuple[str, list[Run]]) -> str:
+        """``"A mean [interval] vs B mean [interval]"`` over the seeds both sides have a final
+        window for, the seeds their paired test uses, so that the difference of the two means
+        is the test's; a seed only one side has is named apart (the tables keep every seed)."""
+        (la, ra), (lb, rb) = a, b
+        fa, fb = self.finals(ra), self.finals(rb)
+        both = set(fa) & set(fb)
+        ia = self.interval([r for r in ra if r.seed in both])
+        ib = self.interval([r for r in rb if r.seed in both])
+        text = f"{la} {ia.text() if ia else 'n/a'} vs {lb} {ib.text() if ib else 'n/a'}"
+        alone = [
+            f"{name} seed {s} ({vals[s]:.3f})"
+            for name, vals in ((la, fa), (lb, fb))
+            for s in sorted(set(vals) - both)
+        ]
+        if alone:
+            text += f", over the paired seeds; unpaired: {', '.join(alone)}"
+        return text
+
     def mean_and_range(self, rs: list[Run], iv: Interval | None) -> str:
         """Two table cells, ``mean [interval] | range``, with ``*`` where a run is partial."""
         if iv is None:
@@ -450,21 +469,7 @@ class _Builder:
 
     def claims_main(self, fam, task, full, pss, test: PairedTest, paper) -> None:
         scale = _scale(full + pss)
-        # the means beside the paired test are over the seeds it pairs, so that their difference
-        # is the test's; a seed only one side has a final window for is named apart (Table II keeps every
-        # seed of each side)
-        fp, ff = self.finals(pss), self.finals(full)
-        both = set(fp) & set(ff)
-        ip = self.interval([r for r in pss if r.seed in both])
-        iff = self.interval([r for r in full if r.seed in both])
-        alone = [
-            f"{name} seed {s} ({vals[s]:.3f})"
-            for name, vals in (("PSS", fp), ("full", ff))
-            for s in sorted(set(vals) - both)
-        ]
-        measured = f"PSS {ip.text() if ip else 'n/a'} vs full {iff.text() if iff else 'n/a'}"
-        if alone:
-            measured += f", over the paired seeds; unpaired: {', '.join(alone)}"
+        measured = self.paired_means(("PSS", pss), ("full", full))
         family = _family(full + pss)
         self.rep.claims.append(
             Claim.tested(
@@ -683,18 +688,15 @@ class _Builder:
                 for x, y in (("top", "random"), ("top", "least"), ("least", "random"))
                 if x in g and y in g
             ]
-            tests = [paired_test(self.finals(g[x]), self.finals(g[y]), (x, y)) for x, y in pairs]
-            means = ", ".join(
-                f"{lab} {self.interval(g[lab]).text()}" for lab in labels if self.interval(g[lab])
-            )
             family = _family([r for lab in labels for r in g[lab]])
-            for t in tests:
+            for x, y in pairs:
+                t = paired_test(self.finals(g[x]), self.finals(g[y]), (x, y))
                 self.rep.claims.append(
                     Claim.tested(
                         f"basis: {t.a} > {t.b} at k = 8",
                         f"top 0.838, least 0.498, random 0.346 (Diffusion-Square, D = {PAPER_TABLE_III_D})",
                         scale + (f", D = {d}" if d else ""),
-                        means,
+                        self.paired_means((x, g[x]), (y, g[y])),
                         t,
                         family,
                     )
@@ -719,8 +721,8 @@ class _Builder:
                 if "too few seeds" in vs
                 else "not distinguishable"
             )
-            means = ", ".join(
-                f"k={lab} {self.interval(g[lab]).text()}" for lab in labels if self.interval(g[lab])
+            means = "; ".join(
+                self.paired_means(("k=8", g["8"]), (f"k={k}", g[str(k)])) for k in neighbours
             )
             claim = Claim(
                 "the k sweep peaks at k = 8 (above both neighbours)",
@@ -805,8 +807,7 @@ class _Builder:
                         f"a state-adaptive basis ({lab}) > the global basis at k = {k}",
                         "not in the paper: its named future work (state-adaptive response bases)",
                         scale,
-                        f"{lab} {ivs[lab].text() if ivs[lab] else 'n/a'}, global "
-                        f"{ivs['global'].text() if ivs['global'] else 'n/a'}",
+                        self.paired_means((lab, g[lab]), ("global", g["global"])),
                         t,
                         family,
                     )
@@ -903,8 +904,9 @@ class _Builder:
                     "not in the paper: dsrl_pi0 trains a pixel encoder; the base's encoder is the "
                     "cheaper choice",
                     _scale(rs_all, dict(g)) + f", {cond}",
-                    f"pixels {ivs['pixels'].text() if ivs['pixels'] else 'n/a'}, base features "
-                    f"{ivs['base features'].text() if ivs['base features'] else 'n/a'}",
+                    self.paired_means(
+                        ("pixels", g["pixels"]), ("base features", g["base features"])
+                    ),
                     test,
                     f"{_family(g['pixels'])} ({cond}, base {ck}, {_setting_title(rs_all, False)})",
                 )
