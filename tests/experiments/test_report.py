@@ -70,7 +70,8 @@ def write_run(
         steps = STEPS if eval_every == 3000 else range(0, total + 1, eval_every)
         for s, r in zip(steps, rates, strict=False):
             w.writerow([s, r, 100, max(0, r - 0.1), min(1, r + 0.1), wall, 30])
-    write_json(folder / "base_eval.json", {"success_rate": base})
+    if base is not None:  # a run that did not evaluate the frozen base has no file
+        write_json(folder / "base_eval.json", {"success_rate": base})
     if mode == "pss":
         e = np.cumsum(np.r_[0.6, 0.2, 0.1, 0.05, np.full(12, 0.05 / 12)])
         write_json(
@@ -182,9 +183,10 @@ def test_tables_hold_the_closed_form_metrics(campaign, tmp_path):
     main = next(c for c in claims if c["claim"].startswith("PSS ≥ full latent"))
     assert "seeds 0–2 (n=3)" in main["scale"] and "100-episode evaluations" in main["scale"]
     assert main["verdict"] == row[6]
-    # both sides have seeds 0-2: no unpaired note, and the never-run s3 is not named
+    # both sides have seeds 0-2: no unpaired note, and the never-run s3 is not named; full
+    # seed 2 is partial, so its side is starred as in Table II
     pi, fi = mean_interval(pss_final, 500, 0), mean_interval(full_final, 500, 0)
-    assert main["result"] == f"PSS {pi.text()} vs full {fi.text()}"
+    assert main["result"] == f"PSS {pi.text()} vs full {fi.text()}*"
     stable = next(c for c in claims if "stable-80" in c["claim"])
     assert (
         stable["result"].startswith("earlier on 3, later on 0")
@@ -281,8 +283,10 @@ def test_basis_and_k_ablations_beside_the_papers_numbers(tmp_path):
 def test_a_claims_scale_names_each_groups_seeds_when_they_differ(tmp_path):
     # k = 8 (from the basis sweep) ran seeds 0-3, its neighbours 0-1, random 0-1
     root = tmp_path / "c"
-    for seed in range(4):
-        write_run(root / "fetch-basis" / f"pss-top-k8-s{seed}", seed, "pss", [0.9] * 11)
+    for seed in range(4):  # top differs by seed: its mean over seeds 0-1 is not over 0-3
+        write_run(
+            root / "fetch-basis" / f"pss-top-k8-s{seed}", seed, "pss", [0.9 + 0.01 * seed] * 11
+        )
     for seed in range(2):
         write_run(
             root / "fetch-basis" / f"pss-random-k8-s{seed}", seed, "pss", [0.5] * 11, basis="random"
@@ -295,17 +299,18 @@ def test_a_claims_scale_names_each_groups_seeds_when_they_differ(tmp_path):
     assert "top: seeds 0–3 (n=4); random: seeds 0, 1 (n=2)" in basis
     k = claims["the k sweep peaks at k = 8 (above both neighbours)"]["scale"]
     assert "k=4: seeds 0, 1 (n=2); k=8: seeds 0–3 (n=4); k=16: seeds 0, 1 (n=2)" in k
-    # ... while the means beside each test are over the seeds that test pairs (0 and 1), and
-    # the seeds only k = 8 ran are named apart
-    one = "(t 95% CI, n=2)"
+    # ... while the means beside each test are over the seeds that test pairs (0 and 1): top
+    # 0.905, not 0.915 over its four seeds; the seeds only k = 8 ran are named apart
+    top2, one = mean_interval([0.9, 0.91], 200, 0), "(t 95% CI, n=2)"
+    assert top2.text().startswith("0.905 [")
+    apart = "over the paired seeds (not paired: {} seed 2 at 0.920, {} seed 3 at 0.930)"
     assert claims["basis: top > random at k = 8"]["result"] == (
-        f"top 0.900 [0.900, 0.900] {one} vs random 0.500 [0.500, 0.500] {one}, over the paired "
-        "seeds; unpaired: top seed 2 (0.900), top seed 3 (0.900)"
+        f"top {top2.text()} vs random 0.500 [0.500, 0.500] {one}, " + apart.format("top", "top")
     )
-    result = claims["the k sweep peaks at k = 8 (above both neighbours)"]["result"]
-    assert result.split("; unpaired")[0].startswith(f"k=8 0.900 [0.900, 0.900] {one} vs k=4 0.600")
-    assert result.count("over the paired seeds; unpaired: k=8 seed 2 (0.900), k=8 seed 3") == 2
-    assert "k=16 0.600" in result and "n=4" not in result
+    assert claims["the k sweep peaks at k = 8 (above both neighbours)"]["result"] == "; ".join(
+        f"k=8 {top2.text()} vs k={k} 0.600 [0.600, 0.600] {one}, " + apart.format("k=8", "k=8")
+        for k in (4, 16)
+    )
 
 
 def test_one_seed_per_mode_gets_no_interval_and_no_verdict(tmp_path):
@@ -587,13 +592,13 @@ def test_the_final_window_claim_pairs_its_means_and_names_a_seed_only_one_side_h
     # the two means are over seeds 0 and 1, the test's pairs: their difference is its estimate
     ip, iff = mean_interval(pf, 200, 0), mean_interval(ff[:2], 200, 0)
     assert main_claim["result"] == (
-        f"PSS {ip.text()} vs full {iff.text()}, over the paired seeds; "
-        f"unpaired: full seed 2 ({ff[2]:.3f})"
+        f"PSS {ip.text()} vs full {iff.text()}, over the paired seeds "
+        f"(not paired: full seed 2 at {ff[2]:.3f})"
     )
     # the same, pinned as text (t intervals over two seeds: mean ± 12.706 · sd / √2)
     assert main_claim["result"] == (
         "PSS 0.917 [0.879, 0.955] (t 95% CI, n=2) vs full 0.840 [0.789, 0.891] (t 95% CI, n=2), "
-        "over the paired seeds; unpaired: full seed 2 (0.784)"
+        "over the paired seeds (not paired: full seed 2 at 0.784)"
     )
     d = np.mean(pf) - np.mean(ff[:2])
     assert main_claim["test"].startswith(f"PSS − full latent = {d:+.3f}")
@@ -603,6 +608,50 @@ def test_the_final_window_claim_pairs_its_means_and_names_a_seed_only_one_side_h
     row = _row(md, "diffusion", "fetch-pick-place")
     assert row[3].startswith(f"{np.mean(ff):.3f}") and "n=3" in row[3]
     assert row[4].startswith(f"{np.mean(pf):.3f}") and "n=2" in row[4]
+
+
+def test_a_claim_names_a_run_without_a_final_window_and_a_seed_without_a_base(tmp_path):
+    sw = tmp_path / "c" / "fetch-main"
+    runs = []
+    for seed in range(3):
+        # PSS seed 2 has three evaluations so far, too few for the window of 5; full seed 1 has
+        # no frozen-base evaluation
+        rates = PSS[seed][:3] if seed == 2 else PSS[seed]
+        write_run(sw / f"pss-s{seed}", seed, "pss", rates, done=seed != 2)
+        write_run(sw / f"full-s{seed}", seed, "full", FULL[seed], base=None if seed == 1 else 0.45)
+        runs += [
+            {"id": f"pss-s{seed}", "label": "PSS"},
+            {"id": f"full-s{seed}", "label": "full latent"},
+        ]
+    write_json(
+        sw / "sweep.json", {"sweep": "fetch-main", "kind": "main", "seeds": [0, 1, 2], "runs": runs}
+    )
+    out = build_report(ReportArgs((tmp_path / "c",), out=tmp_path / "rep", reps=200))
+    claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
+    main_claim = claims["PSS ≥ full latent (final-window mean)"]
+    ff2 = float(np.mean(FULL[2][-5:]))
+    assert main_claim["result"].endswith(
+        f"over the paired seeds (not paired: full seed 2 at {ff2:.3f}, "
+        "PSS seed 2 without a final window)"
+    )
+    assert main_claim["n"] == 2
+    based = claims["full latent > the frozen base (final-window mean − base)"]
+    assert based["n"] == 2 and based["result"].endswith(
+        "over seeds 0, 2 (n=2) (no base measured: seed 1 (n=1))"
+    )
+
+
+def test_a_pair_without_a_common_seed_says_so(tmp_path):
+    sw = tmp_path / "c" / "fetch-basis"
+    write_run(sw / "pss-top-k8-s0", 0, "pss", [0.9] * 11)
+    write_run(sw / "pss-random-k8-s1", 1, "pss", [0.5] * 11, basis="random")
+    out = build_report(ReportArgs((tmp_path / "c",), out=tmp_path / "rep", reps=200))
+    claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
+    assert claims["basis: top > random at k = 8"]["result"] == (
+        "top vs random: no seed with a final window on both sides "
+        "(top seed 0 at 0.900, random seed 1 at 0.500)"
+    )
+    assert claims["basis: top > random at k = 8"]["verdict"] == "too few seeds"
 
 
 def test_two_runs_of_one_condition_and_seed_that_learn_differently_are_not_copies(tmp_path):
@@ -704,8 +753,8 @@ def test_adaptive_bases_are_compared_with_the_global_one_by_seed_and_kept_out_of
     assert local["result"].startswith("local ") and " vs global " in local["result"]
     assert "(t 95% CI, n=4)" in local["result"] and "n=5" not in local["result"]
     assert local["result"].endswith(
-        f"over the paired seeds; unpaired: local seed 5 ({_final_of(sw / 'pss-local-s5'):.3f}), "
-        f"global seed 0 ({_final_of(sw / 'pss-global-s0'):.3f})"
+        f"over the paired seeds (not paired: local seed 5 at {_final_of(sw / 'pss-local-s5'):.3f}, "
+        f"global seed 0 at {_final_of(sw / 'pss-global-s0'):.3f})"
     )
     # every arm against the base of its own seeds (the base differs by seed)
     based = claims["PSS with the local basis > the frozen base (final-window mean − base)"]
@@ -828,11 +877,10 @@ def test_pixel_sac_is_compared_with_the_base_features_by_seed_and_kept_out_of_ta
     # the claim's two means are over the pairs (seeds 1-2), not the table's three features seeds
     assert c["result"].startswith("pixels ") and " vs base features " in c["result"]
     assert "n=3" not in c["result"] and c["result"].count(", n=2)") == 2
-    assert (
-        c["result"]
-        .split(", over the paired seeds; unpaired: ")[1]
-        .startswith("base features seed 0 (")
-    )
+    mean_of = lambda lab: float(c["result"].split(f"{lab} ")[1].split()[0])  # noqa: E731
+    assert mean_of("base features") == pytest.approx(0.775, abs=0.01)  # seeds 1-2; 0.75 over 0-2
+    assert mean_of("pixels") - mean_of("base features") == pytest.approx(c["effect"], abs=0.0015)
+    assert "over the paired seeds (not paired: base features seed 0 at " in c["result"]
     assert list(out.glob("encoder_fetch-pick-place_diffusion_pss-k-8-top-basis_abc123_*.png"))
 
 

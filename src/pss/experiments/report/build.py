@@ -194,6 +194,13 @@ def _seeds_text(seeds: list[int]) -> str:
     return f"seed{'s' if len(s) != 1 else ''} {', '.join(map(str, s))} (n={len(s)})"
 
 
+def _unbased(finals: dict[int, float], bases: dict[int, float]) -> str:
+    """The seeds with a final window but no frozen-base evaluation, named apart from the ones
+    the row against the base pairs ("" when every seed has both)."""
+    left = sorted(set(finals) - set(bases))
+    return f" (no base measured: {_seeds_text(left)})" if left else ""
+
+
 def _scale(rs: list[Run], groups: dict[str, list[Run]] | None = None) -> str:
     """Task, budget, evaluation size and seeds of a group of runs, in words. With ``groups``
     (label -> its runs) whose seeds differ, each group's seeds are named (e.g. the k = 8 runs
@@ -264,20 +271,34 @@ class _Builder:
     def paired_means(self, a: tuple[str, list[Run]], b: tuple[str, list[Run]]) -> str:
         """``"A mean [interval] vs B mean [interval]"`` over the seeds both sides have a final
         window for, the seeds their paired test uses, so that the difference of the two means
-        is the test's; a seed only one side has is named apart (the tables keep every seed)."""
+        is the test's (``*``: a paired run is partial). The seeds left out are named apart, in
+        parentheses and without a semicolon, so that several pairs can share one cell: a seed
+        only one side ran, and a run without a final window (the tables keep every seed)."""
         (la, ra), (lb, rb) = a, b
         fa, fb = self.finals(ra), self.finals(rb)
         both = set(fa) & set(fb)
-        ia = self.interval([r for r in ra if r.seed in both])
-        ib = self.interval([r for r in rb if r.seed in both])
-        text = f"{la} {ia.text() if ia else 'n/a'} vs {lb} {ib.text() if ib else 'n/a'}"
-        alone = [
-            f"{name} seed {s} ({vals[s]:.3f})"
+        apart = [
+            f"{name} seed {s} at {vals[s]:.3f}"
             for name, vals in ((la, fa), (lb, fb))
             for s in sorted(set(vals) - both)
+        ] + [
+            f"{name} seed {r.seed} without a final window"
+            for name, rs, vals in ((la, ra, fa), (lb, rb, fb))
+            for r in sorted(rs, key=lambda r: r.seed)
+            if r.seed not in vals
         ]
-        if alone:
-            text += f", over the paired seeds; unpaired: {', '.join(alone)}"
+        if not both:
+            return f"{la} vs {lb}: no seed with a final window on both sides ({', '.join(apart)})"
+
+        def side(label: str, rs: list[Run]) -> str:
+            paired = [r for r in rs if r.seed in both]
+            iv = self.interval(paired)
+            star = "*" if any(r.partial for r in paired) else ""
+            return f"{label} {iv.text() if iv else 'n/a'}{star}"
+
+        text = f"{side(la, ra)} vs {side(lb, rb)}"
+        if apart:
+            text += f", over the paired seeds (not paired: {', '.join(apart)})"
         return text
 
     def mean_and_range(self, rs: list[Run], iv: Interval | None) -> str:
@@ -593,7 +614,8 @@ class _Builder:
                     f"{lab} > the frozen base (final-window mean − base)",
                     "the paper's curves start at the base and rise above it",
                     scale,
-                    f"{lab} {f_mean:.3f} vs base {b_mean:.3f} over {_seeds_text(both)}",
+                    f"{lab} {f_mean:.3f} vs base {b_mean:.3f} over {_seeds_text(both)}"
+                    + _unbased(finals, base),
                     t,
                     family,
                 )
@@ -827,7 +849,8 @@ class _Builder:
                         "the paper's curves start at the base and rise above it",
                         scale,
                         f"{lab} {np.mean([fin[s] for s in both]):.3f} vs base "
-                        f"{np.mean([bases[s] for s in both]):.3f} over {_seeds_text(both)}",
+                        f"{np.mean([bases[s] for s in both]):.3f} over {_seeds_text(both)}"
+                        + _unbased(fin, bases),
                         t,
                         family,
                     )
