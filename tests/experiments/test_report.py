@@ -202,7 +202,10 @@ def test_tables_hold_the_closed_form_metrics(campaign, tmp_path):
         t = paired_test(dict(enumerate(finals)), bases, (lab, "frozen base"))
         assert c["p"] == pytest.approx(t.p_paired) and c["n"] == 3
         assert c["effect"] == pytest.approx(np.mean(finals) - 0.45)
-        assert c["result"] == f"{lab} {np.mean(finals):.3f} vs base 0.450 over seeds 0–2 (n=3)"
+        assert c["result"] == (
+            f"{lab} {np.mean(finals):.3f} vs base 0.450 over seeds 0–2 (n=3), "
+            "base on the first evaluation's starts"
+        )
         assert c["family"] == "fetch-main" and c["p_sign_flip"] is not None
     # the family's Holm adjustment: every paired-t row of the sweep, none of the sign test's
     tested = [c for c in claims if c["p"] is not None]
@@ -637,8 +640,58 @@ def test_a_claim_names_a_run_without_a_final_window_and_a_seed_without_a_base(tm
     assert main_claim["n"] == 2
     based = claims["full latent > the frozen base (final-window mean − base)"]
     assert based["n"] == 2 and based["result"].endswith(
-        "over seeds 0, 2 (n=2) (no base measured: seed 1 (n=1))"
+        "over seeds 0, 2 (n=2), base on the first evaluation's starts "
+        "(no base measured: seed 1 (n=1))"
     )
+
+
+def _base_by_eval(folder, seed, rows):
+    """``base_by_eval-s<seed>.csv`` as scripts/base_by_evaluation.py writes it."""
+    with open(folder / f"base_by_eval-s{seed}.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["index", "env_steps", "success_rate", "n_episodes", "mean_length"])
+        for index, step, rate, n in rows:
+            w.writerow([index, step, f"{rate:.6f}", n, "30.00"])
+
+
+def test_the_base_on_the_final_windows_own_starts_replaces_the_first_evaluations(tmp_path):
+    sw = tmp_path / "c" / "fetch-main"
+    runs = []
+    for seed in range(4):
+        for mode, curves in (("full", FULL), ("pss", PSS)):
+            write_run(sw / f"{mode}-s{seed}", seed, mode, curves[seed % 3], base=0.45)
+            runs.append(
+                {"id": f"{mode}-s{seed}", "label": "PSS" if mode == "pss" else "full latent"}
+            )
+    write_json(
+        sw / "sweep.json",
+        {"sweep": "fetch-main", "kind": "main", "seeds": [0, 1, 2, 3], "runs": runs},
+    )
+    last5 = [(i, 3000 * i) for i in range(6, 11)]  # the window: evaluations 6-10, 18k-30k
+    # seed 0: 60/100 at each of the five -> 0.6; seed 1: pooled 350/500 = 0.7
+    _base_by_eval(sw, 0, [(i, st, 0.6, 100) for i, st in last5])
+    _base_by_eval(
+        sw,
+        1,
+        [(i, st, r, 100) for (i, st), r in zip(last5, (0.5, 0.6, 0.7, 0.8, 0.9), strict=True)],
+    )
+    # seed 2 measured one evaluation short of the window, seed 3 on other episode counts: both
+    # keep the first evaluation's base
+    _base_by_eval(sw, 2, [(i, st, 0.9, 100) for i, st in last5[1:]])
+    _base_by_eval(sw, 3, [(i, st, 0.9, 20) for i, st in last5])
+    out = build_report(ReportArgs((tmp_path / "c",), out=tmp_path / "rep", reps=200))
+    claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
+    c = claims["PSS > the frozen base (final-window mean − base)"]
+    pf = [float(np.mean(PSS[s % 3][-5:])) for s in range(4)]
+    assert c["effect"] == pytest.approx(np.mean(pf) - np.mean([0.6, 0.7, 0.45, 0.45]))
+    assert c["result"] == (
+        f"PSS {np.mean(pf):.3f} vs base {np.mean([0.6, 0.7, 0.45, 0.45]):.3f} over seeds 0–3 "
+        "(n=4), base on the final window's starts for seeds 0, 1 (n=2); on the first "
+        "evaluation's starts for seeds 2, 3 (n=2)"
+    )
+    md = (out / "report.md").read_text()
+    assert _row(md, "pss-s1")[13] == "0.700 (final window)"
+    assert _row(md, "pss-s2")[13] == "0.450"
 
 
 def test_a_pair_without_a_common_seed_says_so(tmp_path):

@@ -25,7 +25,15 @@ from pss.experiments.report.paper import (
     PAPER_TABLE_II,
     PAPER_TABLE_III_D,
 )
-from pss.experiments.report.runs import CurveMetrics, Run, _shown, curve_metrics, load_runs
+from pss.experiments.report.runs import (
+    FINAL_WINDOW,
+    CurveMetrics,
+    Run,
+    _shown,
+    curve_metrics,
+    final_window_base,
+    load_runs,
+)
 from pss.experiments.report.stats import (
     ALPHA,
     IQM_MIN,
@@ -194,6 +202,18 @@ def _seeds_text(seeds: list[int]) -> str:
     return f"seed{'s' if len(s) != 1 else ''} {', '.join(map(str, s))} (n={len(s)})"
 
 
+def _base_where(rs: list[Run], seeds: list[int]) -> str:
+    """Which starts the frozen base of ``seeds`` was measured on, in words: one phrase where
+    all agree, else each with its seeds."""
+    on: dict[str, list[int]] = defaultdict(list)
+    for r in rs:
+        if r.seed in seeds:
+            on[r.base_on].append(r.seed)
+    if len(on) == 1:
+        return f", base on {next(iter(on))}"
+    return ", base on " + "; on ".join(f"{w} for {_seeds_text(s)}" for w, s in sorted(on.items()))
+
+
 def _unbased(finals: dict[int, float], bases: dict[int, float]) -> str:
     """The seeds with a final window but no frozen-base evaluation, named apart from the ones
     the row against the base pairs ("" when every seed has both)."""
@@ -244,6 +264,12 @@ class _Builder:
         self.m: dict[Path, CurveMetrics] = {
             r.path: curve_metrics(r, self.window(r), args.threshold) for r in runs
         }
+        # where the frozen base was measured on the final window's own starts, every row
+        # against the base pairs with that, not with the first evaluation's episodes
+        for r in runs:
+            b = final_window_base(r, self.window(r)) if self.m[r.path].final is not None else None
+            if b is not None:
+                r.base_rate, r.base_on = b, FINAL_WINDOW
         self.rep = Report()
 
     # -------------------------------------------------------------------------- helpers
@@ -596,8 +622,10 @@ class _Builder:
 
     def claims_base(self, fam, task, full, pss, scale: str, family: str) -> None:
         """Each condition against the frozen base it steers: the final-window mean minus the
-        base's success on the first evaluation's episodes, paired by seed (the user's question:
-        did RL make the policy better?)."""
+        base's success, paired by seed (the user's question: did RL make the policy better?).
+        The base is measured on the final window's own starts where a ``base_by_eval`` file
+        has them (:func:`final_window_base`), else on the first evaluation's; the row says
+        which."""
         for lab, rs in (("PSS", pss), ("full latent", full)):
             finals = self.finals(rs)
             base = {r.seed: r.base_rate for r in rs if r.base_rate is not None}
@@ -615,6 +643,7 @@ class _Builder:
                     "the paper's curves start at the base and rise above it",
                     scale,
                     f"{lab} {f_mean:.3f} vs base {b_mean:.3f} over {_seeds_text(both)}"
+                    + _base_where(rs, both)
                     + _unbased(finals, base),
                     t,
                     family,
@@ -850,6 +879,7 @@ class _Builder:
                         scale,
                         f"{lab} {np.mean([fin[s] for s in both]):.3f} vs base "
                         f"{np.mean([bases[s] for s in both]):.3f} over {_seeds_text(both)}"
+                        + _base_where(g[lab], both)
                         + _unbased(fin, bases),
                         t,
                         family,
@@ -1003,7 +1033,7 @@ class _Builder:
                 f"{r.train['k'] if r.mode == 'pss' else '—'} | {r.train['basis'] if r.mode == 'pss' else '—'} | {r.seed} | "
                 f"{len(r.steps)}/{r.expected_evals} | {_fmt(m.final) if m.final is not None else 'n/a: ' + m.final_note} | "
                 f"{'never' if m.stable is None else f'{m.stable:,}'} | {_fmt(m.late_std)} | {m.regressions} | "
-                f"{_fmt(float(r.rates[-1])) if len(r.rates) else '—'} | {_fmt(r.base_rate)} | {hist} |"
+                f"{_fmt(float(r.rates[-1])) if len(r.rates) else '—'} | {_fmt(r.base_rate)}{' (final window)' if r.base_on == FINAL_WINDOW else ''} | {hist} |"
             )
         if len(self.runs) == 1:
             r = self.runs[0]

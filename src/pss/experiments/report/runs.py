@@ -5,6 +5,7 @@ checkpoints or replay."""
 
 from __future__ import annotations
 
+import csv
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +25,9 @@ from pss.utils.stats import (
     post_threshold_regressions,
     stable_step,
 )
+
+FIRST_EVALUATION = "the first evaluation's starts"
+FINAL_WINDOW = "the final window's starts"
 
 
 @dataclass
@@ -52,6 +56,9 @@ class Run:
     """The base's chunk length H (config.json's generator), or None if unrecorded."""
     wall_s: float | None = None
     """The run's wall time at its last evaluation (evals.csv), or None if unrecorded."""
+    base_on: str = FIRST_EVALUATION
+    """Which episodes :attr:`base_rate` was measured on: the first evaluation's (the run's own
+    ``base_eval.json``), or the final window's (:func:`final_window_base`)."""
 
     @property
     def seed(self) -> int:
@@ -277,6 +284,35 @@ def _free_fields() -> frozenset[str]:
     return operational_fields(TrainConfig) | {"name", "run_dir", "total_env_steps"}
 
 
+def final_window_base(run: Run, window: int) -> float | None:
+    """The frozen base's success on the final window's own starts, pooled over its episodes,
+    or None where it was not measured.
+
+    A run's ``i``-th evaluation plays the starts of ``runner.eval_seeds(cfg, i)``, which depend
+    on its seed only, so every run of a seed in one sweep plays the same starts at the same
+    index. ``scripts/base_by_evaluation.py RUN --last N`` evaluates the frozen base on them and
+    writes ``base_by_eval-s<seed>.csv`` beside the runs. Against the first evaluation's starts
+    (``base_eval.json``) this pairs the final window with the base on the very episodes it
+    played, and on as many of them (docs/protocol.md). Used only where the file has every
+    evaluation of the window at the run's own index, env steps and episode count."""
+    path = run.path.parent / f"base_by_eval-s{run.seed}.csv"
+    n_ev = len(run.steps)
+    if not path.exists() or _horizon(run) or window < 1 or n_ev < window:
+        return None
+    with open(path, newline="") as f:
+        got = {int(r["index"]): r for r in csv.DictReader(f)}
+    succ = eps = 0
+    for i in range(n_ev - window, n_ev):
+        row = got.get(i)
+        if row is None or int(row["env_steps"]) != int(run.steps[i]):
+            return None
+        if int(row["n_episodes"]) != run.n_episodes:
+            return None
+        n = int(row["n_episodes"])
+        succ, eps = succ + round(float(row["success_rate"]) * n), eps + n
+    return succ / eps if eps else None
+
+
 @dataclass
 class CurveMetrics:
     final: float | None
@@ -291,12 +327,18 @@ class CurveMetrics:
     regressions: int
 
 
-def curve_metrics(run: Run, window: int, threshold: float) -> CurveMetrics:
-    horizon = (
+def _horizon(run: Run) -> int | None:
+    """The paper's reporting horizon for a paper-scale run (its final window is over env steps,
+    not the last evaluations), None for the CPU-scale runs."""
+    return (
         REPORTING_HORIZON.get((run.family, run.task))
         if run.train["total_env_steps"] > 2_000_000
         else None
     )
+
+
+def curve_metrics(run: Run, window: int, threshold: float) -> CurveMetrics:
+    horizon = _horizon(run)
     try:
         final = (
             final_window_mean(run.rates, window, run.steps, horizon)
