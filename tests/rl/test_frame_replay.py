@@ -218,3 +218,91 @@ def test_bad_capacity_and_damaged_files_are_one_line(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(PSSError, match="replay file"):
         ReplayBuffer(20, SPEC, 1).load(tmp_path / "bad.npz")
+
+
+def test_the_frames_grow_as_they_are_written_and_keep_every_frame_through_the_wrap():
+    from pss.rl.frames import FIRST_ROWS
+
+    cap, n = 2000, 4  # 2,512 frame slots: the store grows 1,024 -> 2,048 -> 2,512, then wraps
+    rb, ref, stream = ReplayBuffer(cap, SPEC, 1), _TwoCopies(cap), _Stream(n, (6, 9), seed=4)
+    rows = []
+    for step in range(600):  # 2,400 transitions: the ring wraps once
+        b = stream.batch(step)
+        _add(rb, b)
+        ref.add(b)
+        rows.append(len(rb.frames["image.cam"].frames))
+    store = rb.frames["image.cam"]
+    assert rows[0] == FIRST_ROWS and sorted(set(rows)) == [FIRST_ROWS, 2 * FIRST_ROWS, store.slots]
+    assert store.count > store.slots  # it wrapped after growing
+    idx = torch.randint(0, cap, (4, 100), generator=torch.Generator().manual_seed(1))
+    batch = rb.sample(4, 100, torch.Generator().manual_seed(1))
+    for j, slot in enumerate(idx.flatten().tolist()):
+        o, nx, a = ref.rows[slot]
+        k = np.unravel_index(j, (4, 100))
+        assert float(batch.action[k][0]) == a
+        np.testing.assert_array_equal(batch.obs["image.cam"][k].numpy(), o)
+        np.testing.assert_array_equal(batch.next_obs["image.cam"][k].numpy(), nx)
+
+
+def test_a_grown_buffer_saves_and_loads_exactly(tmp_path):
+    cap, n = 2000, 4
+    a, stream = ReplayBuffer(cap, SPEC, 1), _Stream(n, (2, 7), seed=6)
+    batches = [stream.batch(s) for s in range(560)]
+    for b in batches[:300]:  # past the first 1,024 frames, before the ring wraps
+        _add(a, b)
+    assert len(a.frames["image.cam"].frames) == 2048
+    a.save(tmp_path / "r.npz")
+    b_ = ReplayBuffer(cap, SPEC, 1)
+    b_.load(tmp_path / "r.npz")
+    _assert_same_samples(a, b_, seed=2)
+    for b in batches[300:]:  # both grow to full size and wrap the same way
+        _add(a, b)
+        _add(b_, b)
+    _assert_same_samples(a, b_, seed=3)
+
+
+def test_a_million_transition_camera_replay_holds_only_the_frames_written():
+    from pss.rl.frames import FIRST_ROWS
+
+    spec = ObservationSpec(
+        {"image.cam": Feature((64, 64, 3), "uint8", "image"), "state": Feature((10,))}
+    )
+    rb = ReplayBuffer(1_000_000, spec, 8)  # the config's default capacity: 15 GB at full size
+    o = {"image.cam": np.zeros((4, 64, 64, 3), np.uint8), "state": np.zeros((4, 10), np.float32)}
+    rb.add(o, np.zeros((4, 8)), np.zeros(4), o, np.zeros(4))
+    store = rb.frames["image.cam"]
+    assert store.slots == 1_250_012 and len(store.frames) == FIRST_ROWS  # 12.6 MB, not 15 GB
+    assert rb.bytes_per_transition() > 1.25 * 64 * 64 * 3  # what it holds once full
+
+
+def test_a_growth_the_machine_cannot_hold_is_one_line_and_loses_nothing(monkeypatch):
+    import pss.rl.replay as replay
+
+    rb, stream = ReplayBuffer(5000, SPEC, 1), _Stream(4, (6, 9), seed=7)
+    _add(rb, stream.batch(0))
+    step = 1
+    while len(rb.frames["image.cam"].frames) == 1024:  # grown once, to 2,048 rows
+        _add(rb, stream.batch(step))
+        step += 1
+    before = (len(rb), rb.ptr, rb.frames["image.cam"].count)
+    want = rb.sample(1, 32, torch.Generator().manual_seed(0))
+    monkeypatch.setattr(replay, "available_memory_bytes", lambda: 10_000)
+    with pytest.raises(
+        PSSError,
+        match=r"^field 'replay_capacity': the replay's frames need 0.0 GiB more \(up to 0.0 GiB "
+        r"for 5,000 transitions\), and this machine has 0.0 GiB free; pass --replay-capacity "
+        r"[\d,]+ or less$",
+    ):
+        for _ in range(400):  # more frames than 2,048 rows: the next growth is refused
+            _add(rb, stream.batch(step))
+            step += 1
+            before = (len(rb), rb.ptr, rb.frames["image.cam"].count)
+            want = rb.sample(1, 32, torch.Generator().manual_seed(0))
+    assert len(rb.frames["image.cam"].frames) == 2048
+    assert (len(rb), rb.ptr, rb.frames["image.cam"].count) == before
+    got = rb.sample(1, 32, torch.Generator().manual_seed(0))
+    assert torch.equal(want.obs["image.cam"], got.obs["image.cam"])
+    assert torch.equal(want.next_obs["image.cam"], got.next_obs["image.cam"])
+    monkeypatch.setattr(replay, "available_memory_bytes", lambda: None)  # unknown: no check
+    _add(rb, stream.batch(step))
+    assert len(rb) == before[0] + 4 and len(rb.frames["image.cam"].frames) > 2048

@@ -11,19 +11,59 @@ serials per transition and drops the transitions whose frames are about to be ov
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import torch
 from torch import Tensor
 
+FIRST_ROWS = 1024
+"""Frames a store allocates at first; it doubles as they are written, up to its ``slots``."""
+
 
 class FrameStore:
-    """``slots`` frames of ``shape`` (``[H, W, C]`` uint8) in host memory."""
+    """``slots`` frames of ``shape`` (``[H, W, C]`` uint8) in host memory.
 
-    def __init__(self, slots: int, shape: tuple[int, ...]) -> None:
+    The ring's memory grows as frames are written (doubling, up to ``slots``) instead of being
+    allocated whole: a replay sized for 1M transitions of a 64 px camera would be 15 GB of
+    frames, while a 30k-step run writes under 0.5 GB of them. Until the ring wraps, serial ``s``
+    lives in slot ``s``, so growing keeps every frame where it was. ``afford(bytes)`` is asked
+    before each growth and may refuse it (:class:`pss.errors.PSSError`)."""
+
+    def __init__(
+        self, slots: int, shape: tuple[int, ...], afford: Callable[[int], None] | None = None
+    ) -> None:
         self.slots, self.shape = int(slots), tuple(shape)
-        self.frames = torch.zeros(self.slots, *self.shape, dtype=torch.uint8)
+        self.frame_bytes = int(np.prod(self.shape))
+        self._afford = afford
+        self.frames = torch.empty(0, *self.shape, dtype=torch.uint8)
+        self._reserve(min(self.slots, FIRST_ROWS))
         self.count = 0
         """Serials issued so far; serial ``s`` is present while ``s >= count - slots``."""
+
+    def reserve_for(self, m: int) -> None:
+        """Room for the next ``m`` frames (asks ``afford`` first, changes nothing if refused)."""
+        self._reserve(min(self.slots, self.count + m))
+
+    def _reserve(self, rows: int) -> None:
+        """Room for slots ``[0, rows)``: grow to at least ``rows`` (doubling, at most
+        ``slots``), keeping the frames written so far."""
+        have = len(self.frames)
+        if rows <= have:
+            return
+        new = min(self.slots, max(rows, 2 * have))
+        if self._afford is not None:
+            self._afford((new - have) * self.frame_bytes)
+        grown = torch.empty(new, *self.shape, dtype=torch.uint8)
+        grown[:have] = self.frames  # unwritten slots are never read: present serials only
+        self.frames = grown
+
+    def restore(self, frames: np.ndarray, count: int) -> None:
+        """Put back what :meth:`filled` slots a save wrote (``frames [min(count, slots), H, W,
+        C]``) and the serial counter."""
+        self._reserve(len(frames))
+        self.frames[: len(frames)] = torch.as_tensor(frames)
+        self.count = int(count)
 
     @property
     def first_present(self) -> int:
@@ -40,6 +80,7 @@ class FrameStore:
         m = len(frames)
         serials = np.arange(self.count, self.count + m, dtype=np.int64)
         if m:
+            self.reserve_for(m)
             self.frames[torch.as_tensor(serials % self.slots)] = torch.as_tensor(frames)
         self.count += m
         return serials

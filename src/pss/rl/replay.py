@@ -21,6 +21,7 @@ from pss.errors import PSSError
 from pss.observation import STATE, ObservationSpec
 from pss.rl.encoders import ObsTensor, map_obs
 from pss.rl.frames import FrameStore
+from pss.utils.common import available_memory_bytes
 
 
 @dataclass(frozen=True)
@@ -177,6 +178,7 @@ class ReplayBuffer:
             last = self._last_next[name]
             reuse = store.equal_rows(last, o) if len(last) == n else np.zeros(n, dtype=bool)
             fresh = int((~reuse).sum()) + n
+            store.reserve_for(fresh)  # before anything changes: a refusal loses nothing
             plan[name] = (o, reuse, store.count + fresh - store.slots)  # serials below: gone
         self._drop_before({name: threshold for name, (_, _, threshold) in plan.items()}, incoming=n)
         refs = {}
@@ -192,7 +194,26 @@ class ReplayBuffer:
         return refs
 
     def _allocate_frames(self, slots: int) -> None:
-        self.frames = {n: FrameStore(slots, self.spec[n].shape) for n in self.images}
+        self.frames = {
+            n: FrameStore(slots, self.spec[n].shape, afford=self._afford) for n in self.images
+        }
+
+    def _afford(self, extra: int) -> None:
+        """Refuse, in one line, a growth of the frames the machine has no memory for, rather
+        than be killed by the kernel part-way through a run."""
+        free = available_memory_bytes()
+        if free is None or extra <= free:
+            return
+        per = sum(s.slots * s.frame_bytes for s in self.frames.values()) / self.capacity
+        # the frames already held stay: what fits is what is held plus what is free
+        held = sum(len(s.frames) * s.frame_bytes for s in self.frames.values())
+        fit = int((held + free) / per / 2) if per else self.capacity
+        raise PSSError(
+            f"field 'replay_capacity': the replay's frames need {extra / 2**30:.1f} GiB more "
+            f"(up to {per * self.capacity / 2**30:.1f} GiB for {self.capacity:,} transitions), "
+            f"and this machine has {free / 2**30:.1f} GiB free; pass --replay-capacity "
+            f"{max(fit, 1):,} or less"
+        )
 
     def _drop_before(self, threshold: dict[str, int], incoming: int) -> None:
         """Drop the oldest live transitions up to the youngest one that uses a frame serial
@@ -267,8 +288,9 @@ class ReplayBuffer:
         self.action[:n] = z.clamp(-bound, bound)
 
     def bytes_per_transition(self) -> float:
-        """Bytes this buffer holds per transition slot, frames included (its allocated size
-        divided by ``capacity``); before the first add, without the batch's ``3 n`` frames."""
+        """Bytes this buffer holds per transition slot once full, frames included (its size at
+        ``capacity`` divided by ``capacity``; the frames grow to that as they are written);
+        before the first add, without the batch's ``3 n`` frames."""
         if self.images and not self.frames:
             return _allocated_bytes(self, int(np.ceil(self.capacity * self.frames_per_transition)))
         return _allocated_bytes(self, None)
@@ -279,7 +301,6 @@ class ReplayBuffer:
             *self.next_obs.values(),
             *self.obs_ref.values(),
             *self.next_ref.values(),
-            *(s.frames for s in self.frames.values()),
             self.action,
             self.reward,
             self.done,
@@ -398,8 +419,7 @@ class ReplayBuffer:
         if framed:
             self._allocate_frames(slots[framed[0]])
         for name, store in self.frames.items():
-            store.frames[: min(counts[name], store.slots)] = torch.as_tensor(f[f"frames.{name}"])
-            store.count = counts[name]
+            store.restore(f[f"frames.{name}"], counts[name])
             self.obs_ref[name][:n] = torch.as_tensor(f[f"obs_ref.{name}"], dtype=torch.int64)
             self.next_ref[name][:n] = torch.as_tensor(f[f"next_ref.{name}"], dtype=torch.int64)
             self._last_next[name] = np.asarray(f[f"last_next.{name}"], np.int64)
@@ -409,6 +429,7 @@ class ReplayBuffer:
 def _allocated_bytes(rb: ReplayBuffer, planned_slots: int | None) -> float:
     """``rb``'s bytes per transition slot; ``planned_slots`` counts frames not yet allocated."""
     total = sum(t.numel() * t.element_size() for t in rb._tensors())
+    total += sum(s.slots * s.frame_bytes for s in rb.frames.values())  # at full size
     if planned_slots is not None:
         total += sum(planned_slots * rb.spec[n].size for n in rb.images)
     return total / rb.capacity

@@ -259,6 +259,19 @@ class JsonlLog:
         return out
 
 
+def available_memory_bytes() -> int | None:
+    """The memory the kernel can still give this process (``MemAvailable`` of
+    ``/proc/meminfo``), or None where that is not known (not Linux)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
 def git_revision() -> str:
     try:
         return (
