@@ -48,16 +48,16 @@ def main(run_dir: str, last: int | None = None, planned: bool = False) -> int:
     out = run.parent / f"base_by_eval-s{cfg.seed}.csv"
     first = 0 if last is None else max(0, len(steps) - last)
     done = set()
-    if out.exists():  # resumable: indices already measured are kept
+    if out.exists():  # resumable: evaluations already measured (index and env steps) are kept
         with open(out) as f:
-            done = {int(r["index"]) for r in csv.DictReader(f)}
+            done = {(int(r["index"]), int(r["env_steps"])) for r in csv.DictReader(f)}
     new = not out.exists()
     with open(out, "a", newline="") as f:
         w = csv.writer(f)
         if new:
             w.writerow(["index", "env_steps", "success_rate", "n_episodes", "mean_length"])
         for index, step in enumerate(steps):
-            if index in done or index < first:
+            if (index, step) in done or index < first:
                 continue
             ep_seed, policy_seed = eval_seeds(cfg, index)
             res = evaluate(

@@ -657,15 +657,18 @@ def _base_by_eval(folder, seed, rows):
 def test_the_base_on_the_final_windows_own_starts_replaces_the_first_evaluations(tmp_path):
     sw = tmp_path / "c" / "fetch-main"
     runs = []
-    for seed in range(4):
+    seeds = range(6)
+    for seed in seeds:
         for mode, curves in (("full", FULL), ("pss", PSS)):
             write_run(sw / f"{mode}-s{seed}", seed, mode, curves[seed % 3], base=0.45)
             runs.append(
                 {"id": f"{mode}-s{seed}", "label": "PSS" if mode == "pss" else "full latent"}
             )
+    # seed 5's file would also be read by a run of another task in the folder: not used
+    write_run(sw / "other-s5", 5, "pss", PSS[0], base=0.45, task="robomimic-can")
     write_json(
         sw / "sweep.json",
-        {"sweep": "fetch-main", "kind": "main", "seeds": [0, 1, 2, 3], "runs": runs},
+        {"sweep": "fetch-main", "kind": "main", "seeds": list(seeds), "runs": runs},
     )
     last5 = [(i, 3000 * i) for i in range(6, 11)]  # the window: evaluations 6-10, 18k-30k
     # seed 0: 60/100 at each of the five -> 0.6; seed 1: pooled 350/500 = 0.7
@@ -675,23 +678,36 @@ def test_the_base_on_the_final_windows_own_starts_replaces_the_first_evaluations
         1,
         [(i, st, r, 100) for (i, st), r in zip(last5, (0.5, 0.6, 0.7, 0.8, 0.9), strict=True)],
     )
-    # seed 2 measured one evaluation short of the window, seed 3 on other episode counts: both
+    # seed 2 measured one evaluation short of the window, seed 3 on other episode counts, seed
+    # 4 at the same indices but other env steps, seed 5 shared with another task: all four
     # keep the first evaluation's base
     _base_by_eval(sw, 2, [(i, st, 0.9, 100) for i, st in last5[1:]])
     _base_by_eval(sw, 3, [(i, st, 0.9, 20) for i, st in last5])
+    _base_by_eval(sw, 4, [(i, st + 1000, 0.9, 100) for i, st in last5])
+    _base_by_eval(sw, 5, [(i, st, 0.9, 100) for i, st in last5])
     out = build_report(ReportArgs((tmp_path / "c",), out=tmp_path / "rep", reps=200))
     claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
     c = claims["PSS > the frozen base (final-window mean − base)"]
-    pf = [float(np.mean(PSS[s % 3][-5:])) for s in range(4)]
-    assert c["effect"] == pytest.approx(np.mean(pf) - np.mean([0.6, 0.7, 0.45, 0.45]))
+    pf = [float(np.mean(PSS[s % 3][-5:])) for s in seeds]
+    bases = [0.6, 0.7, 0.45, 0.45, 0.45, 0.45]
+    assert c["effect"] == pytest.approx(np.mean(pf) - np.mean(bases))
     assert c["result"] == (
-        f"PSS {np.mean(pf):.3f} vs base {np.mean([0.6, 0.7, 0.45, 0.45]):.3f} over seeds 0–3 "
-        "(n=4), base on the final window's starts for seeds 0, 1 (n=2); on the first "
-        "evaluation's starts for seeds 2, 3 (n=2)"
+        f"PSS {np.mean(pf):.3f} vs base {np.mean(bases):.3f} over seeds 0–5 (n=6), base on the "
+        "final window's starts for seeds 0, 1 (n=2); on the first evaluation's starts for "
+        "seeds 2–5 (n=4)"
     )
     md = (out / "report.md").read_text()
-    assert _row(md, "pss-s1")[13] == "0.700 (final window)"
-    assert _row(md, "pss-s2")[13] == "0.450"
+    assert _row(md, "pss-s1")[13] == "0.450; final window 0.700"
+    assert _row(md, "pss-s2")[13] == "0.450" and _row(md, "pss-s5")[13] == "0.450"
+    # Table II's base column stays the first evaluation's, as its header says
+    assert (
+        _lead(
+            _row(md, "diffusion", "fetch-pick-place", "30,000 env steps, 100-episode evaluations")[
+                8
+            ]
+        )
+        == 0.45
+    )
 
 
 def test_a_pair_without_a_common_seed_says_so(tmp_path):

@@ -259,6 +259,17 @@ def test_a_grown_buffer_saves_and_loads_exactly(tmp_path):
         _add(a, b)
         _add(b_, b)
     _assert_same_samples(a, b_, seed=3)
+    # saved again once full and wrapped: the file holds exactly `slots` frames
+    assert a.frames["image.cam"].count > a.frames["image.cam"].slots
+    a.save(tmp_path / "full.npz")
+    c = ReplayBuffer(cap, SPEC, 1)
+    c.load(tmp_path / "full.npz")
+    assert len(c.frames["image.cam"].frames) == a.frames["image.cam"].slots
+    _assert_same_samples(a, c, seed=4)
+    for b in batches[:40]:  # and adds on as the unbroken one
+        _add(a, b)
+        _add(c, b)
+    _assert_same_samples(a, c, seed=5)
 
 
 def test_a_million_transition_camera_replay_holds_only_the_frames_written():
@@ -278,31 +289,34 @@ def test_a_million_transition_camera_replay_holds_only_the_frames_written():
 def test_a_growth_the_machine_cannot_hold_is_one_line_and_loses_nothing(monkeypatch):
     import pss.rl.replay as replay
 
-    rb, stream = ReplayBuffer(5000, SPEC, 1), _Stream(4, (6, 9), seed=7)
-    _add(rb, stream.batch(0))
-    step = 1
-    while len(rb.frames["image.cam"].frames) == 1024:  # grown once, to 2,048 rows
+    # one-transition episodes: every row brings two fresh frames, 16 a batch of 8. The store
+    # has 2,057 slots (ceil(1,626 x 1.25) + 3 x 8) and grows 1,024 -> 2,048 -> 2,057; the batch
+    # that needs the last growth also overwrites the oldest frames, so it would drop the
+    # oldest transitions if the growth were refused after the drop
+    rb, stream = ReplayBuffer(1626, SPEC, 1), _Stream(8, (1, 1), seed=7)
+    step = 0
+    while rb.frames.get("image.cam") is None or rb.frames["image.cam"].count < 2048:
         _add(rb, stream.batch(step))
         step += 1
-    before = (len(rb), rb.ptr, rb.frames["image.cam"].count)
+    store = rb.frames["image.cam"]
+    assert store.slots == 2057 and len(store.frames) == 2048 and store.count == 2048
+    before = (len(rb), rb.ptr, store.count)
     want = rb.sample(1, 32, torch.Generator().manual_seed(0))
     monkeypatch.setattr(replay, "available_memory_bytes", lambda: 10_000)
+    # what fits: half of the 2,048 frames held plus the 10,000 bytes free, at 1.25 frames of
+    # 48 bytes a transition
+    fit = int((2048 * 48 + 10_000) / (1.25 * 48) / 2)
     with pytest.raises(
         PSSError,
-        match=r"^field 'replay_capacity': the replay's frames need 0.0 GiB more \(up to 0.0 GiB "
-        r"for 5,000 transitions\), and this machine has 0.0 GiB free; pass --replay-capacity "
-        r"[\d,]+ or less$",
+        match=rf"^field 'replay_capacity': the replay's frames need 0.0 GiB more \(up to 0.0 GiB "
+        rf"for 1,626 transitions\), and this machine has 0.0 GiB free; pass --replay-capacity "
+        rf"{fit:,} or less$",
     ):
-        for _ in range(400):  # more frames than 2,048 rows: the next growth is refused
-            _add(rb, stream.batch(step))
-            step += 1
-            before = (len(rb), rb.ptr, rb.frames["image.cam"].count)
-            want = rb.sample(1, 32, torch.Generator().manual_seed(0))
-    assert len(rb.frames["image.cam"].frames) == 2048
-    assert (len(rb), rb.ptr, rb.frames["image.cam"].count) == before
+        _add(rb, stream.batch(step))
+    assert (len(rb), rb.ptr, store.count) == before and len(store.frames) == 2048
     got = rb.sample(1, 32, torch.Generator().manual_seed(0))
     assert torch.equal(want.obs["image.cam"], got.obs["image.cam"])
     assert torch.equal(want.next_obs["image.cam"], got.next_obs["image.cam"])
     monkeypatch.setattr(replay, "available_memory_bytes", lambda: None)  # unknown: no check
     _add(rb, stream.batch(step))
-    assert len(rb) == before[0] + 4 and len(rb.frames["image.cam"].frames) > 2048
+    assert len(store.frames) == 2057 and store.count == 2064  # grown, and wrapped

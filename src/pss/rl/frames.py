@@ -27,8 +27,9 @@ class FrameStore:
     The ring's memory grows as frames are written (doubling, up to ``slots``) instead of being
     allocated whole: a replay sized for 1M transitions of a 64 px camera would be 15 GB of
     frames, while a 30k-step run writes under 0.5 GB of them. Until the ring wraps, serial ``s``
-    lives in slot ``s``, so growing keeps every frame where it was. ``afford(bytes)`` is asked
-    before each growth and may refuse it (:class:`pss.errors.PSSError`)."""
+    lives in slot ``s``, so growing keeps every frame in its slot (it copies them into the
+    larger block, so both blocks are held for a moment). ``afford(bytes)`` is asked for the new
+    block's bytes before each growth and may refuse it (:class:`pss.errors.PSSError`)."""
 
     def __init__(
         self, slots: int, shape: tuple[int, ...], afford: Callable[[int], None] | None = None
@@ -52,8 +53,8 @@ class FrameStore:
         if rows <= have:
             return
         new = min(self.slots, max(rows, 2 * have))
-        if self._afford is not None:
-            self._afford((new - have) * self.frame_bytes)
+        if self._afford is not None:  # the old block stays until the copy is made
+            self._afford(new * self.frame_bytes)
         grown = torch.empty(new, *self.shape, dtype=torch.uint8)
         grown[:have] = self.frames  # unwritten slots are never read: present serials only
         self.frames = grown

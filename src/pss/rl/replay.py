@@ -204,10 +204,12 @@ class ReplayBuffer:
         free = available_memory_bytes()
         if free is None or extra <= free:
             return
-        per = sum(s.slots * s.frame_bytes for s in self.frames.values()) / self.capacity
-        # the frames already held stay: what fits is what is held plus what is free
+        # frame bytes per transition at full size (the stores may not exist yet: first growth)
+        per = self.frames_per_transition * sum(self.spec[n].size for n in self.images)
+        # what is held stays; the last growth holds the old and the new block at once, so half
+        # of what is held plus free fits
         held = sum(len(s.frames) * s.frame_bytes for s in self.frames.values())
-        fit = int((held + free) / per / 2) if per else self.capacity
+        fit = int((held + free) / per / 2)
         raise PSSError(
             f"field 'replay_capacity': the replay's frames need {extra / 2**30:.1f} GiB more "
             f"(up to {per * self.capacity / 2**30:.1f} GiB for {self.capacity:,} transitions), "

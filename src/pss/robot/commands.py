@@ -223,7 +223,8 @@ def _session(args: RobotTrainArgs, cfg: TrainConfig, device, out: Path, gen, ck)
         args, clock, gen, derive_seed(args.seed, "robot"), camera_options(gen, cfg.env_options())
     )
     if robot.spec.observation_spec.image_features and cfg.replay_capacity > ROBOT_FRAME_CAPACITY:
-        # the replay allocates its frame store whole: 1M frames of 64 px would be 12 GB
+        # the frames grow as they are written, but a session that fills 1M transitions of 64 px
+        # would hold 15 GB of them
         cfg = dataclasses.replace(cfg, replay_capacity=ROBOT_FRAME_CAPACITY)
     changes = FolderChanges(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -260,16 +260,34 @@ class JsonlLog:
 
 
 def available_memory_bytes() -> int | None:
-    """The memory the kernel can still give this process (``MemAvailable`` of
-    ``/proc/meminfo``), or None where that is not known (not Linux)."""
+    """The memory this process can still take: the kernel's ``MemAvailable``
+    (``/proc/meminfo``), or less where a cgroup limits the process (a container: v2
+    ``memory.max`` - ``memory.current``, v1 ``limit_in_bytes`` - ``usage_in_bytes``). None where
+    neither is known (not Linux)."""
+    found: list[int] = []
     try:
         with open("/proc/meminfo") as f:
             for line in f:
                 if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
+                    found.append(int(line.split()[1]) * 1024)
+                    break
     except (OSError, ValueError, IndexError):
-        return None
-    return None
+        pass
+    for limit, usage in (
+        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+        (
+            "/sys/fs/cgroup/memory/memory.limit_in_bytes",
+            "/sys/fs/cgroup/memory/memory.usage_in_bytes",
+        ),
+    ):
+        try:
+            cap = Path(limit).read_text().strip()
+            if cap != "max" and int(cap) < 2**60:  # v1 writes a huge number for "no limit"
+                found.append(max(0, int(cap) - int(Path(usage).read_text())))
+            break
+        except (OSError, ValueError):
+            continue
+    return min(found) if found else None
 
 
 def git_revision() -> str:

@@ -26,7 +26,6 @@ from pss.experiments.report.paper import (
     PAPER_TABLE_III_D,
 )
 from pss.experiments.report.runs import (
-    FINAL_WINDOW,
     CurveMetrics,
     Run,
     _shown,
@@ -264,12 +263,15 @@ class _Builder:
         self.m: dict[Path, CurveMetrics] = {
             r.path: curve_metrics(r, self.window(r), args.threshold) for r in runs
         }
-        # where the frozen base was measured on the final window's own starts, every row
-        # against the base pairs with that, not with the first evaluation's episodes
+        # where the frozen base was measured on the final window's own starts, the rows against
+        # the base pair with that. The file is named by seed only, so it is read only where
+        # every run of that seed in the folder plays the same starts: one task, base, schedule
+        kinds: dict[tuple, set] = defaultdict(set)
         for r in runs:
-            b = final_window_base(r, self.window(r)) if self.m[r.path].final is not None else None
-            if b is not None:
-                r.base_rate, r.base_on = b, FINAL_WINDOW
+            kinds[(r.path.parent, r.seed)].add((r.task, r.checkpoint_hash, r.schedule))
+        for r in runs:
+            if self.m[r.path].final is not None and len(kinds[(r.path.parent, r.seed)]) == 1:
+                r.base_final = final_window_base(r, self.window(r))
         self.rep = Report()
 
     # -------------------------------------------------------------------------- helpers
@@ -628,7 +630,7 @@ class _Builder:
         which."""
         for lab, rs in (("PSS", pss), ("full latent", full)):
             finals = self.finals(rs)
-            base = {r.seed: r.base_rate for r in rs if r.base_rate is not None}
+            base = {r.seed: r.base_paired for r in rs if r.base_paired is not None}
             both = sorted(set(finals) & set(base))
             if not both:
                 continue
@@ -865,7 +867,7 @@ class _Builder:
                 )
             for lab in labels:
                 fin = self.finals(g[lab])
-                bases = {r.seed: r.base_rate for r in g[lab] if r.base_rate is not None}
+                bases = {r.seed: r.base_paired for r in g[lab] if r.base_paired is not None}
                 both = sorted(set(fin) & set(bases))
                 if not both:
                     continue
@@ -1011,7 +1013,7 @@ class _Builder:
             "",
             "`resumed`: killed and continued from its checkpoint; `reused`: copied from another sweep folder (counted once).",
             "",
-            "| run | task | family | mode | k | basis | seed | evaluations | final-window | stable-80 | late std | regressions | last | base | history |",
+            "| run | task | family | mode | k | basis | seed | evaluations | final-window | stable-80 | late std | regressions | last | base (first evaluation; final window where measured) | history |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
 
@@ -1033,7 +1035,7 @@ class _Builder:
                 f"{r.train['k'] if r.mode == 'pss' else '—'} | {r.train['basis'] if r.mode == 'pss' else '—'} | {r.seed} | "
                 f"{len(r.steps)}/{r.expected_evals} | {_fmt(m.final) if m.final is not None else 'n/a: ' + m.final_note} | "
                 f"{'never' if m.stable is None else f'{m.stable:,}'} | {_fmt(m.late_std)} | {m.regressions} | "
-                f"{_fmt(float(r.rates[-1])) if len(r.rates) else '—'} | {_fmt(r.base_rate)}{' (final window)' if r.base_on == FINAL_WINDOW else ''} | {hist} |"
+                f"{_fmt(float(r.rates[-1])) if len(r.rates) else '—'} | {_fmt(r.base_rate)}{f'; final window {r.base_final:.3f}' if r.base_final is not None else ''} | {hist} |"
             )
         if len(self.runs) == 1:
             r = self.runs[0]

@@ -56,13 +56,24 @@ class Run:
     """The base's chunk length H (config.json's generator), or None if unrecorded."""
     wall_s: float | None = None
     """The run's wall time at its last evaluation (evals.csv), or None if unrecorded."""
-    base_on: str = FIRST_EVALUATION
-    """Which episodes :attr:`base_rate` was measured on: the first evaluation's (the run's own
-    ``base_eval.json``), or the final window's (:func:`final_window_base`)."""
+    base_final: float | None = None
+    """The frozen base on the final window's own starts (:func:`final_window_base`), where it
+    was measured; :attr:`base_rate` stays the first evaluation's (``base_eval.json``)."""
 
     @property
     def seed(self) -> int:
         return int(self.train["seed"])
+
+    @property
+    def base_paired(self) -> float | None:
+        """The base a row against the frozen base pairs the final window with: on the window's
+        own starts where measured, else the first evaluation's."""
+        return self.base_final if self.base_final is not None else self.base_rate
+
+    @property
+    def base_on(self) -> str:
+        """Which starts :attr:`base_paired` was measured on."""
+        return FINAL_WINDOW if self.base_final is not None else FIRST_EVALUATION
 
     @property
     def task(self) -> str:
@@ -299,17 +310,18 @@ def final_window_base(run: Run, window: int) -> float | None:
     n_ev = len(run.steps)
     if not path.exists() or _horizon(run) or window < 1 or n_ev < window:
         return None
-    with open(path, newline="") as f:
-        got = {int(r["index"]): r for r in csv.DictReader(f)}
     succ = eps = 0
-    for i in range(n_ev - window, n_ev):
-        row = got.get(i)
-        if row is None or int(row["env_steps"]) != int(run.steps[i]):
-            return None
-        if int(row["n_episodes"]) != run.n_episodes:
-            return None
-        n = int(row["n_episodes"])
-        succ, eps = succ + round(float(row["success_rate"]) * n), eps + n
+    try:
+        with open(path, newline="") as f:
+            got = {(int(r["index"]), int(r["env_steps"])): r for r in csv.DictReader(f)}
+        for i in range(n_ev - window, n_ev):
+            row = got.get((i, int(run.steps[i])))
+            if row is None or int(row["n_episodes"]) != run.n_episodes:
+                return None
+            n = int(row["n_episodes"])
+            succ, eps = succ + round(float(row["success_rate"]) * n), eps + n
+    except (OSError, KeyError, TypeError, ValueError):  # a damaged file measures nothing
+        return None
     return succ / eps if eps else None
 
 
