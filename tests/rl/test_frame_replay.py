@@ -74,6 +74,19 @@ class _TwoCopies:
             self.ptr = (self.ptr + 1) % self.capacity
 
 
+def _assert_samples_match_two_copies(rb: ReplayBuffer, ref: _TwoCopies, cap: int, shape, seed: int):
+    """A sample of ``shape`` draws the slots ``randint(0, cap)`` draws with the same seed (the
+    ring is full): each row's frames and action must be what the two-copies ring holds there."""
+    batch = rb.sample(*shape, torch.Generator().manual_seed(seed))
+    idx = torch.randint(0, cap, shape, generator=torch.Generator().manual_seed(seed))
+    for j, slot in enumerate(idx.flatten().tolist()):
+        o, nx, a = ref.rows[slot]
+        k = np.unravel_index(j, shape)
+        assert float(batch.action[k][0]) == a
+        np.testing.assert_array_equal(batch.obs["image.cam"][k].numpy(), o)
+        np.testing.assert_array_equal(batch.next_obs["image.cam"][k].numpy(), nx)
+
+
 def _add(rb: ReplayBuffer, b) -> None:
     rb.add(b["obs"], b["action"], b["reward"], b["next_obs"], b["done"])
 
@@ -92,15 +105,7 @@ def test_long_episodes_store_each_frame_once_and_sample_what_two_copies_would():
     # one frame per transition, plus the first observations and one per reset
     assert rb.frames["image.cam"].count == 30 * n + n + resets
     assert len(rb) == cap  # episodes of 6+ transitions never drop one early
-    g = torch.Generator().manual_seed(3)
-    batch = rb.sample(3, 50, g)
-    idx = torch.randint(0, cap, (3, 50), generator=torch.Generator().manual_seed(3))
-    for j, slot in enumerate(idx.flatten().tolist()):
-        o, nx, a = ref.rows[slot]
-        k = np.unravel_index(j, (3, 50))
-        assert float(batch.action[k][0]) == a
-        np.testing.assert_array_equal(batch.obs["image.cam"][k].numpy(), o)
-        np.testing.assert_array_equal(batch.next_obs["image.cam"][k].numpy(), nx)
+    _assert_samples_match_two_copies(rb, ref, cap, (3, 50), seed=3)
 
 
 def test_one_transition_episodes_drop_the_oldest_and_never_serve_an_overwritten_frame():
@@ -234,14 +239,7 @@ def test_the_frames_grow_as_they_are_written_and_keep_every_frame_through_the_wr
     store = rb.frames["image.cam"]
     assert rows[0] == FIRST_ROWS and sorted(set(rows)) == [FIRST_ROWS, 2 * FIRST_ROWS, store.slots]
     assert store.count > store.slots  # it wrapped after growing
-    idx = torch.randint(0, cap, (4, 100), generator=torch.Generator().manual_seed(1))
-    batch = rb.sample(4, 100, torch.Generator().manual_seed(1))
-    for j, slot in enumerate(idx.flatten().tolist()):
-        o, nx, a = ref.rows[slot]
-        k = np.unravel_index(j, (4, 100))
-        assert float(batch.action[k][0]) == a
-        np.testing.assert_array_equal(batch.obs["image.cam"][k].numpy(), o)
-        np.testing.assert_array_equal(batch.next_obs["image.cam"][k].numpy(), nx)
+    _assert_samples_match_two_copies(rb, ref, cap, (4, 100), seed=1)
 
 
 def test_a_grown_buffer_saves_and_loads_exactly(tmp_path):
