@@ -629,28 +629,34 @@ class _Builder:
         has them (:func:`final_window_base`), else on the first evaluation's; the row says
         which."""
         for lab, rs in (("PSS", pss), ("full latent", full)):
-            finals = self.finals(rs)
-            base = {r.seed: r.base_paired for r in rs if r.base_paired is not None}
-            both = sorted(set(finals) & set(base))
-            if not both:
-                continue
-            t = paired_test(
-                {s: finals[s] for s in both}, {s: base[s] for s in both}, (lab, "frozen base")
+            self.claim_against_base(lab, f"{lab} > the frozen base", rs, scale, family)
+
+    def claim_against_base(self, lab: str, claim: str, rs: list[Run], scale: str, family: str):
+        """One claim row: ``rs``'s final-window means minus the frozen base
+        (:attr:`Run.base_paired`), paired by seed, with the means over the paired seeds, which
+        base they used and the seeds without one. No row where no seed has both."""
+        finals = self.finals(rs)
+        base = {r.seed: r.base_paired for r in rs if r.base_paired is not None}
+        both = sorted(set(finals) & set(base))
+        if not both:
+            return
+        t = paired_test(
+            {s: finals[s] for s in both}, {s: base[s] for s in both}, (lab, "frozen base")
+        )
+        f_mean = float(np.mean([finals[s] for s in both]))
+        b_mean = float(np.mean([base[s] for s in both]))
+        self.rep.claims.append(
+            Claim.tested(
+                f"{claim} (final-window mean − base)",
+                "the paper's curves start at the base and rise above it",
+                scale,
+                f"{lab} {f_mean:.3f} vs base {b_mean:.3f} over {_seeds_text(both)}"
+                + _base_where(rs, both)
+                + _unbased(finals, base),
+                t,
+                family,
             )
-            f_mean = float(np.mean([finals[s] for s in both]))
-            b_mean = float(np.mean([base[s] for s in both]))
-            self.rep.claims.append(
-                Claim.tested(
-                    f"{lab} > the frozen base (final-window mean − base)",
-                    "the paper's curves start at the base and rise above it",
-                    scale,
-                    f"{lab} {f_mean:.3f} vs base {b_mean:.3f} over {_seeds_text(both)}"
-                    + _base_where(rs, both)
-                    + _unbased(finals, base),
-                    t,
-                    family,
-                )
-            )
+        )
 
     def ablations(self) -> None:
         a, md = self.args, self.rep.md
@@ -866,26 +872,8 @@ class _Builder:
                     )
                 )
             for lab in labels:
-                fin = self.finals(g[lab])
-                bases = {r.seed: r.base_paired for r in g[lab] if r.base_paired is not None}
-                both = sorted(set(fin) & set(bases))
-                if not both:
-                    continue
-                t = paired_test(
-                    {s: fin[s] for s in both}, {s: bases[s] for s in both}, (lab, "frozen base")
-                )
-                self.rep.claims.append(
-                    Claim.tested(
-                        f"PSS with the {lab} basis > the frozen base (final-window mean − base)",
-                        "the paper's curves start at the base and rise above it",
-                        scale,
-                        f"{lab} {np.mean([fin[s] for s in both]):.3f} vs base "
-                        f"{np.mean([bases[s] for s in both]):.3f} over {_seeds_text(both)}"
-                        + _base_where(g[lab], both)
-                        + _unbased(fin, bases),
-                        t,
-                        family,
-                    )
+                self.claim_against_base(
+                    lab, f"PSS with the {lab} basis > the frozen base", g[lab], scale, family
                 )
 
     def encoders(self) -> None:
