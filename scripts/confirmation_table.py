@@ -38,11 +38,14 @@ def run_summary(run: Path) -> dict | None:
     by = run.parent / f"base_by_eval-s{seed}.csv"
     base = None
     if by.exists():
-        got = {int(r["index"]): r for r in _rows(by)}
-        want = range(len(evals) - WINDOW, len(evals))
-        if all(i in got for i in want):
-            bs = sum(round(float(got[i]["success_rate"]) * int(got[i]["n_episodes"])) for i in want)
-            bn = sum(int(got[i]["n_episodes"]) for i in want)
+        # Keyed as the report keys it (report/runs.py final_window_base): the same index, env
+        # steps and episode count, so a file measured for another schedule pairs with nothing.
+        got = {(int(r["index"]), int(r["env_steps"])): r for r in _rows(by)}
+        want = [(i, int(evals[i]["env_steps"])) for i in range(len(evals) - WINDOW, len(evals))]
+        eps_run = int(cfg["eval_episodes"])
+        if all(k in got and int(got[k]["n_episodes"]) == eps_run for k in want):
+            bs = sum(round(float(got[k]["success_rate"]) * int(got[k]["n_episodes"])) for k in want)
+            bn = sum(int(got[k]["n_episodes"]) for k in want)
             base = (bs, bn, "the final window's starts")
     if base is None and (run / "base_eval.json").exists():
         b = json.loads((run / "base_eval.json").read_text())
