@@ -193,13 +193,13 @@ def test_bytes_per_transition_at_64_px_are_about_one_frame_not_two():
 
 
 def test_bad_capacity_and_damaged_files_are_one_line(tmp_path):
-    rb = ReplayBuffer(2, SPEC, 1)
-    _add(rb, _Stream(1, (3, 3)).batch(0))  # sized for batches of one: 3 + 3 slots
-    b = _Stream(4, (3, 3)).batch(0)
+    rb = ReplayBuffer(8, SPEC, 1)
+    _add(rb, _Stream(1, (3, 3)).batch(0))  # sized for batches of one: 8 * 1.25 + 3 slots
+    b = _Stream(5, (3, 3)).batch(0)  # within the ring's 8 rows, beyond the frames' 13 slots
     with pytest.raises(
         PSSError,
-        match=r"a batch of 4 image observations needs 12 frame slots; "
-        r"this buffer has 6, .* at most 2 rows",
+        match=r"a batch of 5 image observations needs 15 frame slots; "
+        r"this buffer has 13, .* at most 4 rows",
     ):
         _add(rb, b)
     assert len(rb) == 1 and rb.frames["image.cam"].count == 2  # nothing half-written
@@ -318,3 +318,36 @@ def test_a_growth_the_machine_cannot_hold_is_one_line_and_loses_nothing(monkeypa
     monkeypatch.setattr(replay, "available_memory_bytes", lambda: None)  # unknown: no check
     _add(rb, stream.batch(step))
     assert len(store.frames) == 2057 and store.count == 2064  # grown, and wrapped
+
+
+@pytest.mark.parametrize("first", [0, 3])
+def test_a_batch_longer_than_the_ring_keeps_its_last_rows_where_a_row_by_row_ring_puts_them(first):
+    cap = 5
+    rb, ref, stream = ReplayBuffer(cap, SPEC, 1), _TwoCopies(cap), _Stream(12, (1, 3), seed=8)
+    if first:  # start the long batch part-way round the ring
+        small = _Stream(first, (1, 3), seed=9).batch(0)
+        _add(rb, small)
+        ref.add(small)
+    b = stream.batch(1)
+    _add(rb, b)
+    ref.add(b)
+    assert len(rb) == cap and rb.ptr == ref.ptr
+    _assert_samples_match_two_copies(rb, ref, cap, (2, 20), seed=3)
+    # the actions sampled are those of the kept rows, never of the overwritten ones
+    batch = rb.sample(1, 200, torch.Generator().manual_seed(4))
+    assert set(batch.action[..., 0].flatten().tolist()) == set(b["action"][-cap:, 0].tolist())
+
+
+def test_a_state_batch_longer_than_the_ring_keeps_its_last_rows():
+    spec = ObservationSpec.state(2)
+    rb = ReplayBuffer(4, spec, 1, noise_dim=3)
+    n = 10
+    obs = np.arange(2 * n, dtype=np.float32).reshape(n, 2)
+    act = np.arange(n, dtype=np.float32)[:, None]
+    noise = np.repeat(act, 3, axis=1)
+    rb.add(obs, act, np.arange(n, dtype=np.float32), obs + 1, np.zeros(n), noise=noise)
+    # row i of 10 goes to slot i % 4 in a row-by-row ring: rows 6..9 land in slots 2, 3, 0, 1
+    assert rb.action[:, 0].tolist() == [8.0, 9.0, 6.0, 7.0]
+    assert rb.noise[:, 0].tolist() == [8.0, 9.0, 6.0, 7.0]
+    assert rb.obs["state"][:, 0].tolist() == [16.0, 18.0, 12.0, 14.0]
+    assert rb.ptr == 10 % 4 and len(rb) == 4

@@ -144,8 +144,20 @@ class ReplayBuffer:
             arrays.append(
                 torch.as_tensor(np.asarray(noise), dtype=torch.float32, device=self.device)
             )
+        skip = 0  # rows of a batch longer than the ring that are overwritten within it
+        if n > self.capacity:
+            # A ring overwrites its oldest rows: of a batch longer than the ring only the last
+            # `capacity` rows survive, and writing them all would scatter duplicate indices,
+            # whose winner torch leaves unspecified. They land where a row-by-row write puts
+            # them, so the pointer advances by the whole batch.
+            skip = n - self.capacity
+            keep = slice(skip, n)
+            obs = {k: v[keep] for k, v in obs.items()}
+            next_obs = {k: v[keep] for k, v in next_obs.items()}
+            arrays = [x[keep] for x in arrays]
+            n = self.capacity
         refs = self._store_frames(obs, next_obs, n) if self.images else {}
-        idx = (torch.arange(n, device=self.device) + self.ptr) % self.capacity
+        idx = (torch.arange(n, device=self.device) + self.ptr + skip) % self.capacity
         bufs = (self.action, self.reward, self.done, *(() if self.noise is None else (self.noise,)))
         for buf, x in zip(bufs, arrays, strict=True):
             buf[idx] = x
@@ -157,7 +169,7 @@ class ReplayBuffer:
         for name, (o_ref, n_ref) in refs.items():
             self.obs_ref[name][idx.cpu()] = torch.as_tensor(o_ref)
             self.next_ref[name][idx.cpu()] = torch.as_tensor(n_ref)
-        self.ptr = (self.ptr + n) % self.capacity
+        self.ptr = (self.ptr + skip + n) % self.capacity
         self.size = min(self.size + n, self.capacity)
         self.filled = min(self.filled + n, self.capacity)
 
