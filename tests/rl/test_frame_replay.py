@@ -323,31 +323,87 @@ def test_a_growth_the_machine_cannot_hold_is_one_line_and_loses_nothing(monkeypa
 @pytest.mark.parametrize("first", [0, 3])
 def test_a_batch_longer_than_the_ring_keeps_its_last_rows_where_a_row_by_row_ring_puts_them(first):
     cap = 5
-    rb, ref, stream = ReplayBuffer(cap, SPEC, 1), _TwoCopies(cap), _Stream(12, (1, 3), seed=8)
-    if first:  # start the long batch part-way round the ring
+    rb, ref, stream = ReplayBuffer(cap, SPEC, 1), _TwoCopies(cap), _Stream(12, (6, 9), seed=8)
+    if first:  # start the long batches part-way round the ring
         small = _Stream(first, (1, 3), seed=9).batch(0)
         _add(rb, small)
         ref.add(small)
-    b = stream.batch(1)
-    _add(rb, b)
-    ref.add(b)
-    assert len(rb) == cap and rb.ptr == ref.ptr
-    _assert_samples_match_two_copies(rb, ref, cap, (2, 20), seed=3)
-    # the actions sampled are those of the kept rows, never of the overwritten ones
-    batch = rb.sample(1, 200, torch.Generator().manual_seed(4))
-    assert set(batch.action[..., 0].flatten().tolist()) == set(b["action"][-cap:, 0].tolist())
+    counts = []
+    for step in (1, 2):  # a second long batch continues the first's episodes: frames reused
+        b = stream.batch(step)
+        _add(rb, b)
+        ref.add(b)
+        assert (len(rb), rb.filled, rb.ptr) == (cap, cap, ref.ptr)
+        _assert_samples_match_two_copies(rb, ref, cap, (2, 20), seed=3 + step)
+        # the actions sampled are those of the kept rows, never of the overwritten ones
+        batch = rb.sample(1, 200, torch.Generator().manual_seed(4))
+        assert set(batch.action[..., 0].flatten().tolist()) == set(b["action"][-cap:, 0].tolist())
+        counts.append(rb.frames["image.cam"].count)
+    # each kept row's observation is the previous batch's next observation of the same row, so
+    # the second batch writes only its cap next frames
+    assert counts[1] - counts[0] == cap
 
 
-def test_a_state_batch_longer_than_the_ring_keeps_its_last_rows():
+def test_a_state_batch_longer_than_the_ring_keeps_its_last_rows_in_every_field(tmp_path):
     spec = ObservationSpec.state(2)
     rb = ReplayBuffer(4, spec, 1, noise_dim=3)
     n = 10
     obs = np.arange(2 * n, dtype=np.float32).reshape(n, 2)
     act = np.arange(n, dtype=np.float32)[:, None]
-    noise = np.repeat(act, 3, axis=1)
-    rb.add(obs, act, np.arange(n, dtype=np.float32), obs + 1, np.zeros(n), noise=noise)
+    done = (np.arange(n) % 3 == 0).astype(np.float32)
+    rb.add(obs, act, 10 * act[:, 0], obs + 1, done, noise=np.repeat(act, 3, axis=1) + 0.5)
     # row i of 10 goes to slot i % 4 in a row-by-row ring: rows 6..9 land in slots 2, 3, 0, 1
-    assert rb.action[:, 0].tolist() == [8.0, 9.0, 6.0, 7.0]
-    assert rb.noise[:, 0].tolist() == [8.0, 9.0, 6.0, 7.0]
-    assert rb.obs["state"][:, 0].tolist() == [16.0, 18.0, 12.0, 14.0]
-    assert rb.ptr == 10 % 4 and len(rb) == 4
+    rows = [8, 9, 6, 7]
+    assert rb.action[:, 0].tolist() == rows
+    assert rb.reward.tolist() == [10.0 * r for r in rows]
+    assert rb.done.tolist() == [float(r % 3 == 0) for r in rows]
+    assert rb.noise.tolist() == [[r + 0.5] * 3 for r in rows]
+    assert rb.obs["state"][:, 0].tolist() == [2.0 * r for r in rows]
+    assert rb.next_obs["state"][:, 0].tolist() == [2.0 * r + 1 for r in rows]
+    assert (rb.ptr, len(rb), rb.filled) == (10 % 4, 4, 4)
+    rb.save(tmp_path / "r.npz")
+    back = ReplayBuffer(4, spec, 1, noise_dim=3)
+    back.load(tmp_path / "r.npz")
+    assert (back.ptr, len(back), back.filled) == (rb.ptr, len(rb), rb.filled)
+    assert torch.equal(back.noise, rb.noise) and torch.equal(back.action, rb.action)
+
+
+def test_a_batch_of_exactly_the_rings_size_and_one_beyond_a_full_ring():
+    cap = 5
+    rb, ref, stream = ReplayBuffer(cap, SPEC, 1), _TwoCopies(cap), _Stream(cap, (1, 3), seed=10)
+    for step in range(3):  # fills, then wraps whole
+        b = stream.batch(step)
+        _add(rb, b)
+        ref.add(b)
+        assert (len(rb), rb.ptr) == (cap, ref.ptr)
+    _assert_samples_match_two_copies(rb, ref, cap, (2, 20), seed=6)
+    longer = _Stream(cap + 2, (1, 3), seed=11).batch(3)  # onto the full, wrapped ring
+    _add(rb, longer)
+    ref.add(longer)
+    assert (len(rb), rb.ptr) == (cap, ref.ptr)
+    _assert_samples_match_two_copies(rb, ref, cap, (2, 20), seed=7)
+
+
+def test_a_refused_long_batch_is_one_line_that_names_its_rows_and_loses_nothing():
+    rb = ReplayBuffer(8, SPEC, 1)
+    _add(rb, _Stream(1, (3, 3)).batch(0))  # frames sized for batches of one: 13 slots
+    before = (len(rb), rb.ptr, rb.filled, rb.frames["image.cam"].count)
+    with pytest.raises(
+        PSSError,
+        match=r"a batch of 20 \(its last 8 kept\) image observations needs 24 frame slots; "
+        r"this buffer has 13",
+    ):
+        _add(rb, _Stream(20, (3, 3)).batch(1))
+    assert (len(rb), rb.ptr, rb.filled, rb.frames["image.cam"].count) == before
+
+
+def test_a_long_batch_after_a_short_one_is_kept_where_it_fits_the_frames():
+    # ring of 2, frames sized for batches of one (2 * 1.25 + 3 = 6 slots): a batch of 4 keeps
+    # its last 2 rows, which need 6 slots, so it is taken (before, all 4 needed 12 and it was
+    # refused)
+    rb, ref = ReplayBuffer(2, SPEC, 1), _TwoCopies(2)
+    for b in (_Stream(1, (3, 3)).batch(0), _Stream(4, (3, 3), seed=12).batch(1)):
+        _add(rb, b)
+        ref.add(b)
+    assert (len(rb), rb.ptr) == (2, ref.ptr)
+    _assert_samples_match_two_copies(rb, ref, 2, (2, 10), seed=8)

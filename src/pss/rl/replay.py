@@ -156,7 +156,7 @@ class ReplayBuffer:
             next_obs = {k: v[keep] for k, v in next_obs.items()}
             arrays = [x[keep] for x in arrays]
             n = self.capacity
-        refs = self._store_frames(obs, next_obs, n) if self.images else {}
+        refs = self._store_frames(obs, next_obs, n, skip) if self.images else {}
         idx = (torch.arange(n, device=self.device) + self.ptr + skip) % self.capacity
         bufs = (self.action, self.reward, self.done, *(() if self.noise is None else (self.noise,)))
         for buf, x in zip(bufs, arrays, strict=True):
@@ -173,16 +173,20 @@ class ReplayBuffer:
         self.size = min(self.size + n, self.capacity)
         self.filled = min(self.filled + n, self.capacity)
 
-    def _store_frames(self, obs, next_obs, n: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Write the batch's new frames, dropping the oldest transitions whose frames they
-        overwrite; returns ``(obs serials, next serials)`` per image feature."""
+    def _store_frames(
+        self, obs, next_obs, n: int, skip: int = 0
+    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Write the batch's new frames (``n`` rows, the last of ``skip + n`` added), dropping
+        the oldest transitions whose frames they overwrite; returns ``(obs serials, next
+        serials)`` per image feature."""
         if not self.frames:
             self._allocate_frames(int(np.ceil(self.capacity * self.frames_per_transition)) + 3 * n)
         plan = {}
         for name, store in self.frames.items():
             if 3 * n > store.slots:  # the reused serials are among the last n written
+                rows = f"{n}" if not skip else f"{skip + n} (its last {n} kept)"
                 raise PSSError(
-                    f"replay: a batch of {n} image observations needs {3 * n} frame slots; this "
+                    f"replay: a batch of {rows} image observations needs {3 * n} frame slots; this "
                     f"buffer has {store.slots}, sized at its first batch (add at most "
                     f"{store.slots // 3} rows at once)"
                 )
