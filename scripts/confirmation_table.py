@@ -37,23 +37,15 @@ def run_summary(run: Path) -> dict | None:
     seed = int(cfg["seed"])
     by = run.parent / f"base_by_eval-s{seed}.csv"
     base = None
-    if by.exists() and len(evals) >= WINDOW:
-        # Keyed as the report keys it (report/runs.py final_window_base): the same index, env
-        # steps and episode count, so a file measured for another schedule pairs with nothing,
-        # and a damaged one measures nothing.
-        try:
-            got = {(int(r["index"]), int(r["env_steps"])): r for r in _rows(by)}
-            want = [(i, evals[i]) for i in range(len(evals) - WINDOW, len(evals))]
-            rows = [got.get((i, int(e["env_steps"]))) for i, e in want]
-            if all(
-                r is not None and int(r["n_episodes"]) == int(e["n_episodes"])
-                for r, (_, e) in zip(rows, want, strict=True)
-            ):
-                bs = sum(round(float(r["success_rate"]) * int(r["n_episodes"])) for r in rows)
-                bn = sum(int(r["n_episodes"]) for r in rows)
-                base = (bs, bn, "the final window's starts")
-        except (KeyError, TypeError, ValueError):
-            base = None
+    if len(evals) >= WINDOW:
+        # keyed as the report keys it: the window's index, env steps and episode count
+        from pss.experiments.report.runs import base_counts_on
+
+        wanted = [(i, int(evals[i]["env_steps"]), int(evals[i]["n_episodes"]))
+                  for i in range(len(evals) - WINDOW, len(evals))]  # fmt: skip
+        counts = base_counts_on(by, wanted)
+        if counts is not None:
+            base = (*counts, "the final window's starts")
     if base is None and (run / "base_eval.json").exists():
         b = json.loads((run / "base_eval.json").read_text())
         base = (int(b["successes"]), int(b["episodes"]), "the first evaluation's starts")

@@ -308,21 +308,34 @@ def final_window_base(run: Run, window: int) -> float | None:
     evaluation of the window at the run's own index, env steps and episode count."""
     path = run.path.parent / f"base_by_eval-s{run.seed}.csv"
     n_ev = len(run.steps)
-    if not path.exists() or _horizon(run) or window < 1 or n_ev < window:
+    if _horizon(run) or window < 1 or n_ev < window:
+        return None
+    wanted = [(i, int(run.steps[i]), run.n_episodes) for i in range(n_ev - window, n_ev)]
+    counts = base_counts_on(path, wanted)
+    return counts[0] / counts[1] if counts and counts[1] else None
+
+
+def base_counts_on(path: Path, wanted: list[tuple[int, int, int]]) -> tuple[int, int] | None:
+    """``(successes, episodes)`` of the frozen base pooled over the evaluations ``wanted``, each
+    ``(index, env_steps, n_episodes)``, from a ``base_by_eval-s<seed>.csv`` written by
+    ``scripts/base_by_evaluation.py``; None unless the file has every one of them at that index,
+    env steps and episode count (a file measured for another schedule, or damaged, measures
+    nothing)."""
+    if not path.exists():
         return None
     succ = eps = 0
     try:
         with open(path, newline="") as f:
             got = {(int(r["index"]), int(r["env_steps"])): r for r in csv.DictReader(f)}
-        for i in range(n_ev - window, n_ev):
-            row = got.get((i, int(run.steps[i])))
-            if row is None or int(row["n_episodes"]) != run.n_episodes:
+        for i, steps, n_episodes in wanted:
+            row = got.get((i, steps))
+            if row is None or int(row["n_episodes"]) != n_episodes:
                 return None
             n = int(row["n_episodes"])
             succ, eps = succ + round(float(row["success_rate"]) * n), eps + n
     except (OSError, KeyError, TypeError, ValueError):  # a damaged file measures nothing
         return None
-    return succ / eps if eps else None
+    return succ, eps
 
 
 @dataclass
