@@ -988,6 +988,46 @@ def test_the_rule_reads_the_claims_verdict_and_a_tie_names_no_cheaper_arm(tmp_pa
     assert "so the cheaper base features is the default" in text
 
 
+@pytest.mark.parametrize(
+    ("verdict", "px_wall", "bf_wall", "default"),
+    [
+        # the claim "pixels > base features" contradicted: base features learns better, so it
+        # is the default whichever arm is cheaper
+        ("contradicted", 1000.0, 3000.0, "the dearer base features learns better"),
+        ("contradicted", 3000.0, 1000.0, "so the cheaper base features is the default"),
+        # a tie names no cheaper arm; the dearer one stands for pixels and still wins on a
+        # confirmed claim
+        ("confirmed", 3100.0, 3000.0, "the dearer pixels learns better"),
+        # 5 % of the smaller time exactly is a tie; a little over it is not (145 s is under 5 %
+        # of the larger 3,000 s, over 5 % of the smaller 2,855 s)
+        ("not distinguishable", 3150.0, 3000.0, "so the cheaper base features is the default"),
+        ("not distinguishable", 2855.0, 3000.0, "so the cheaper pixels is the default"),
+    ],
+)
+def test_the_encoder_rule_on_each_verdict_and_at_the_tie_boundary(
+    verdict, px_wall, bf_wall, default
+):
+    from pss.experiments.report.build import _Builder
+
+    text = _Builder._default_encoder(verdict, {"pixels": px_wall, "base features": bf_wall}, 0)
+    assert default in text
+    tie = abs(px_wall - bf_wall) <= 0.05 * min(px_wall, bf_wall)
+    assert ("so neither is the cheaper" in text) == tie
+    assert f"({verdict})" in text or "learns better by the paired test, so it is" in text
+
+
+def test_the_encoder_rule_makes_no_decision_without_walls_or_while_runs_go():
+    from pss.experiments.report.build import _Builder
+
+    walls = {"pixels": 9000.0, "base features": 3000.0}
+    assert _Builder._default_encoder("confirmed", walls, 2) == (
+        "2 runs still going: no decision yet."
+    )
+    text = _Builder._default_encoder("confirmed", {**walls, "pixels": None}, 0)
+    assert "needs the wall time of a finished run of each arm: no decision yet" in text
+    assert "is the default" not in text
+
+
 @pytest.mark.parametrize("unfinished", ["pixels-missing", "features-partial"])
 def test_no_encoder_decision_while_a_run_is_going(tmp_path, unfinished):
     root = _visual_campaign(tmp_path / "c", pixel_shift=0.3)
